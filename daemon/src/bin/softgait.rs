@@ -1,0 +1,4 @@
+fn main() {
+    eprintln!("softgait: no subcommands yet");
+    std::process::exit(2);
+}

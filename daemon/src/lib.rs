@@ -1,0 +1,1 @@
+//! softgait daemon library (being written).

@@ -1,0 +1,1 @@
+//! softgait driver-can (being written).

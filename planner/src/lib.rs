@@ -1,0 +1,1 @@
+//! softgait planner (being written).
