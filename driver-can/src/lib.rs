@@ -1,1 +1,12 @@
-//! softgait driver-can (being written).
+//! softgait driver-can: the SMA driver-board protocol over SocketCAN.
+//!
+//! - [`protocol`]: typed messages <-> CAN frames (the spec is `PROTOCOL.md` and `sma.dbc`).
+//! - `bus`: a non-blocking SocketCAN bus for a real-time loop (no allocation in drain/send).
+//! - `sim`: simulated SMA driver boards, run by the `sma-sim` binary.
+
+pub mod protocol;
+
+pub use protocol::{
+    Channel, Command, DecodeError, Duty, Emcy, EmcyCode, ErrorRegister, Faults, Frame, FrameKind,
+    MAX_CHANNELS, Message, NmtCommand, NmtState, NodeId, Status,
+};

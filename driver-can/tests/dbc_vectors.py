@@ -1,0 +1,70 @@
+"""sma.dbc against test-vectors.json: cantools must load the DBC and decode (and encode) every
+valid vector of a listed node to the meaning the vectors give. Run: python dbc_vectors.py"""
+
+import json
+import pathlib
+import sys
+
+import cantools
+
+HERE = pathlib.Path(__file__).resolve().parent.parent
+FAULTS = ["open_circuit", "overcurrent", "overtemperature", "on_time_limit", "command_timeout"]
+FAULT_SIGNALS = ["OpenCircuit", "Overcurrent", "Overtemperature", "OnTimeLimit", "CommandTimeout"]
+
+
+def expected_signals(d: dict) -> dict:
+    k = d["kind"]
+    if k == "nmt":
+        return {"Command": d["command"], "Node": d["node"]}
+    if k == "heartbeat":
+        return {"State": d["state"]}
+    if k == "command":
+        return {"Seq": d["seq"], **{f"Duty{i}": v for i, v in enumerate(d["duty_pct"])}}
+    if k == "status":
+        s = {
+            "Channel": d["channel"],
+            "SeqSeen": d["seq_seen"],
+            "Duty": d["duty_pct"],
+            "Current": d["current_ma"],
+            "Temperature": d["temperature_c"],
+            "Activated": int(d["activated"]),
+        }
+        for f, sig in zip(FAULTS, FAULT_SIGNALS, strict=True):
+            s[sig] = int(f in d["faults"])
+        return s
+    if k == "emcy":
+        ch = "board_wide" if d["channel"] is None else d["channel"]
+        return {"ErrorCode": d["code"], "ErrorRegister": d["error_register"], "Channel": ch}
+    raise ValueError(f"unknown kind {k}")
+
+
+def main() -> int:
+    db = cantools.database.load_file(str(HERE / "sma.dbc"), strict=True)
+    vectors = json.loads((HERE / "test-vectors.json").read_text())["vectors"]
+    ids = {m.frame_id for m in db.messages}
+    checked, failures = 0, []
+    for v in vectors:
+        if "decoded" not in v:
+            continue
+        fid, data = int(v["id"], 16), bytes.fromhex(v["data"])
+        if fid not in ids:
+            continue
+        got = {k: (str(x) if hasattr(x, "name") else x) for k, x in db.decode_message(fid, data).items()}
+        want = expected_signals(v["decoded"])
+        for key, val in want.items():
+            g = got.get(key)
+            same = abs(g - val) < 1e-6 if isinstance(val, float) else g == val
+            if not same:
+                failures.append(f"{v['name']}: {key} decodes to {g!r}, vectors say {val!r}")
+        enc = db.encode_message(fid, db.decode_message(fid, data, decode_choices=False))
+        if enc != data:
+            failures.append(f"{v['name']}: re-encodes to {enc.hex()}, vectors say {data.hex()}")
+        checked += 1
+    for f in failures:
+        print("FAIL", f)
+    print(f"sma.dbc: {len(db.messages)} messages, {checked} vectors checked, {len(failures)} failures")
+    return 1 if failures or checked < 20 else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
