@@ -1,1 +1,3 @@
 //! softgait daemon library (being written).
+
+pub mod pose;
