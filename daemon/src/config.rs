@@ -1,0 +1,1054 @@
+//! softgaitd's configuration: one TOML file.
+//!
+//! Parsing is done by serde (unknown keys are errors), then every value is checked for meaning
+//! (limb wiring, duties, bounds, the task). Every error names the key and the line:column where it
+//! is, found through toml's spans. Arrays of tables are named with 1-based indices, so the second
+//! `[[limb]]` is `limb[2]`, matching the robot's limb numbering (limb 1 is the leftmost digit).
+//!
+//! Relative paths (`learning.prior`, `pose.iceoryx2_config`, `state.dir`, `control.socket`) are
+//! resolved against the directory of the config file, so a config and its data can move together.
+
+use serde::Deserialize;
+use std::fmt;
+use std::path::{Path, PathBuf};
+use toml::Spanned;
+use toml::de::{DeTable, DeValue};
+
+/// Most limbs a config may have: states are bit patterns and the planner's arc-flow ILP has
+/// n(n-1) arcs for n = 2^m states, so 8 limbs (256 states, 65,280 arcs) is already far past what
+/// can be re-planned online.
+pub const MAX_LIMBS: usize = 8;
+/// Highest SMA channel index on a board: driver-can's protocol gives a board four channels
+/// (driver_can::protocol::MAX_CHANNELS, one duty byte each in the command frame).
+pub const MAX_CHANNEL: u8 = 3;
+
+/// The whole configuration, validated.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub bus: Bus,
+    /// The limbs in order: limb 1 is the leftmost digit of a state.
+    #[serde(rename = "limb")]
+    pub limbs: Vec<Limb>,
+    #[serde(default, rename = "loop")]
+    pub rt: Rt,
+    #[serde(default)]
+    pub transition: Transition,
+    #[serde(default)]
+    pub sma: Sma,
+    pub task: Task,
+    #[serde(default)]
+    pub learning: Learning,
+    #[serde(default)]
+    pub drift: Drift,
+    #[serde(default)]
+    pub pose: Pose,
+    #[serde(default)]
+    pub state: State,
+    #[serde(default)]
+    pub control: Control,
+}
+
+/// The CAN side.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Bus {
+    /// SocketCAN interface, e.g. `can0` or `vcan0`.
+    pub interface: String,
+    /// The daemon's own node id, used for its heartbeat (0x700 + node).
+    #[serde(default = "default_daemon_node")]
+    pub daemon_node: u8,
+    /// Period of the daemon's heartbeat; the boards stop their outputs when it goes missing.
+    #[serde(default = "default_heartbeat_ms")]
+    pub heartbeat_ms: u32,
+    /// A board whose status has not been seen for this long is declared silent (a limb fault).
+    #[serde(default = "default_board_timeout_ms")]
+    pub board_timeout_ms: u32,
+}
+
+/// One limb: which SMA channel of which board drives it.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limb {
+    pub name: String,
+    /// CANopen node id of the driver board, 1..=127.
+    pub node: u8,
+    /// Channel on that board, 0..=MAX_CHANNEL.
+    pub channel: u8,
+}
+
+/// The real-time loop.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Rt {
+    pub rate_hz: u32,
+    /// SCHED_FIFO priority 1..=99; absent: normal scheduling.
+    pub priority: Option<u8>,
+    /// CPU to pin the loop to; absent: no pinning.
+    pub cpu: Option<usize>,
+    /// mlockall(MCL_CURRENT | MCL_FUTURE) before the loop starts.
+    pub lock_memory: bool,
+}
+
+/// How long transitions take, and when they have failed.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Transition {
+    /// Where per-arc times for t_max come from: the default and overrides, or learned online.
+    pub timing: Timing,
+    /// Expected time of one transition, seconds (used for t_max and as the learned prior).
+    pub default_s: f64,
+    /// A transition not finished (feedback != target) after this long is a transition fault.
+    pub timeout_s: f64,
+    /// After the feedback matches, wait this long before taking the end pose (the body settles).
+    pub settle_s: f64,
+    /// Per-arc expected times that override `default_s`.
+    #[serde(rename = "arc")]
+    pub arcs: Vec<ArcTime>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Timing {
+    /// `default_s` with the `[[transition.arc]]` overrides.
+    Fixed,
+    /// Start from the fixed times, then use the measured duration of each arc.
+    Learned,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArcTime {
+    pub from: String,
+    pub to: String,
+    pub time_s: f64,
+}
+
+/// SMA drive levels.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Sma {
+    /// Duty (percent) while heating a limb towards activation.
+    pub activate_duty: u8,
+    /// Duty (percent) that keeps an activated limb activated.
+    pub hold_duty: u8,
+    /// Longest a limb may stay heated (heat + hold) before the daemon cools it and calls it a
+    /// fault; the boards enforce their own limit too.
+    pub max_on_time_s: f64,
+}
+
+/// The gait task: the paper's ILP objective and constraints.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Task {
+    /// `+x`, `-x`, `+y`, `-y`, `+theta`, `-theta`.
+    pub objective: Objective,
+    /// Bounds on the gait's total reward per component: a number e means [-e, +e]; a pair
+    /// [lo, hi] is an asymmetric bound. Absent: unbounded.
+    pub eps_x: Option<Bound>,
+    pub eps_y: Option<Bound>,
+    pub eps_theta: Option<Bound>,
+    /// At most this many transitions per gait period (the paper's l_max).
+    pub l_max: Option<u32>,
+    /// Or at most this many seconds per period, with per-arc times (t_max).
+    pub t_max: Option<f64>,
+}
+
+/// Which component of J(L) the gait maximises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Objective {
+    pub component: Component,
+    /// +1 maximise, -1 minimise.
+    pub sign: i8,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Component {
+    X,
+    Y,
+    Theta,
+}
+
+impl Component {
+    /// Index into a reward [dx, dy, dtheta].
+    pub fn index(self) -> usize {
+        match self {
+            Component::X => 0,
+            Component::Y => 1,
+            Component::Theta => 2,
+        }
+    }
+}
+
+impl std::str::FromStr for Objective {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (sign, rest) = match s.as_bytes().first() {
+            Some(b'+') => (1, &s[1..]),
+            Some(b'-') => (-1, &s[1..]),
+            _ => return Err(format!("objective `{s}` must start with + or -")),
+        };
+        let component = match rest {
+            "x" => Component::X,
+            "y" => Component::Y,
+            "theta" => Component::Theta,
+            _ => {
+                return Err(format!(
+                    "objective `{s}` is not one of +x, -x, +y, -y, +theta, -theta"
+                ));
+            }
+        };
+        Ok(Objective { component, sign })
+    }
+}
+
+impl fmt::Display for Objective {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let sign = if self.sign > 0 { '+' } else { '-' };
+        let c = match self.component {
+            Component::X => "x",
+            Component::Y => "y",
+            Component::Theta => "theta",
+        };
+        write!(f, "{sign}{c}")
+    }
+}
+
+impl<'de> Deserialize<'de> for Objective {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        s.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+/// A closed interval [lo, hi] on one reward component.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bound {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+impl<'de> Deserialize<'de> for Bound {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Sym(f64),
+            Pair([f64; 2]),
+        }
+        match Raw::deserialize(d) {
+            Ok(Raw::Sym(e)) => Ok(Bound { lo: -e, hi: e }),
+            Ok(Raw::Pair([lo, hi])) => Ok(Bound { lo, hi }),
+            Err(_) => Err(serde::de::Error::custom(
+                "a bound is a number e (meaning [-e, e]) or a pair [lo, hi]",
+            )),
+        }
+    }
+}
+
+/// Online learning of the rewards.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Learning {
+    /// Forgetting factor lambda in (0, 1]: each old sample's weight is multiplied by it when a new
+    /// one arrives, so the estimate follows a changing surface. 1 = plain average.
+    pub forgetting: f64,
+    /// Reject a sample further than this many standard deviations from the mean (per component)...
+    pub outlier_sigma: f64,
+    /// ...once the arc has at least this many samples.
+    pub min_samples: u32,
+    /// Floors on the standard deviation used for outlier rejection and drift: [dx, dy, dtheta]
+    /// (length units of the pose, degrees). Keeps a perfectly repeatable arc from rejecting all.
+    pub min_sigma: [f64; 3],
+    /// With no prior rewards, explore first: a closed walk over every allowed arc this many times.
+    pub explore_repetitions: u32,
+    /// A reward CSV (`from,to,dx,dy,dtheta`) that seeds the estimates when no learned state exists.
+    pub prior: Option<PathBuf>,
+}
+
+/// Drift detection: has the surface changed?
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Drift {
+    /// CUSUM slack k, in standard deviations of a period's reward: changes smaller than this are
+    /// tolerated.
+    pub slack_sigma: f64,
+    /// CUSUM decision threshold h, in standard deviations: drift when the cumulative sum passes it.
+    pub threshold_sigma: f64,
+    /// Periods to observe after a (re-)plan before the detector may fire.
+    pub min_periods: u32,
+}
+
+/// Where poses come from.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Pose {
+    /// iceoryx2 service name of the pose publisher.
+    pub service: String,
+    /// iceoryx2 config file, passed explicitly so both sides surely meet.
+    pub iceoryx2_config: Option<PathBuf>,
+    /// A pose older than this is stale: learning pauses, the gait goes on open-loop.
+    pub stale_ms: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct State {
+    /// Where learned rewards are persisted.
+    pub dir: PathBuf,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Control {
+    /// The control socket (mode 0660).
+    pub socket: PathBuf,
+}
+
+/// driver-can's NodeId::DAEMON_DEFAULT.
+fn default_daemon_node() -> u8 {
+    127
+}
+fn default_heartbeat_ms() -> u32 {
+    20
+}
+fn default_board_timeout_ms() -> u32 {
+    200
+}
+
+impl Default for Rt {
+    fn default() -> Self {
+        Rt {
+            rate_hz: 1000,
+            priority: None,
+            cpu: None,
+            lock_memory: true,
+        }
+    }
+}
+
+impl Default for Transition {
+    fn default() -> Self {
+        Transition {
+            timing: Timing::Fixed,
+            default_s: 3.0,
+            timeout_s: 8.0,
+            settle_s: 0.2,
+            arcs: Vec::new(),
+        }
+    }
+}
+
+impl Default for Sma {
+    fn default() -> Self {
+        Sma {
+            activate_duty: 100,
+            hold_duty: 30,
+            max_on_time_s: 20.0,
+        }
+    }
+}
+
+impl Default for Learning {
+    fn default() -> Self {
+        Learning {
+            forgetting: 0.9,
+            outlier_sigma: 4.0,
+            min_samples: 5,
+            min_sigma: [0.1, 0.1, 1.0],
+            explore_repetitions: 3,
+            prior: None,
+        }
+    }
+}
+
+impl Default for Drift {
+    fn default() -> Self {
+        Drift {
+            slack_sigma: 0.5,
+            threshold_sigma: 5.0,
+            min_periods: 3,
+        }
+    }
+}
+
+impl Default for Pose {
+    fn default() -> Self {
+        Pose {
+            service: "softgait/pose".into(),
+            iceoryx2_config: None,
+            stale_ms: 200,
+        }
+    }
+}
+
+impl Default for State {
+    fn default() -> Self {
+        State {
+            dir: PathBuf::from("/var/lib/softgait"),
+        }
+    }
+}
+
+impl Default for Control {
+    fn default() -> Self {
+        Control {
+            socket: PathBuf::from("/run/softgait/control.sock"),
+        }
+    }
+}
+
+/// A config error: what is wrong, at which key, on which line.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: cannot read: {message}")]
+    Read { path: String, message: String },
+    #[error("{file}:{line}:{column}: {key}: {message}")]
+    Invalid {
+        file: String,
+        /// 1-based.
+        line: usize,
+        /// 1-based, in characters.
+        column: usize,
+        /// Dotted key, e.g. `loop.rate_hz` or `limb[2].node`; empty for a syntax error at top level.
+        key: String,
+        message: String,
+    },
+}
+
+impl Config {
+    /// Reads and validates a config file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        Config::parse(&text, &path.display().to_string(), base)
+    }
+
+    /// Parses and validates config text. `file` names it in errors; `base` resolves relative paths.
+    pub fn parse(text: &str, file: &str, base: &Path) -> Result<Config, ConfigError> {
+        let doc = match DeTable::parse(text) {
+            Ok(d) => d,
+            Err(e) => {
+                let (line, column) = line_col(text, e.span().map_or(0, |s| s.start));
+                return Err(ConfigError::Invalid {
+                    file: file.into(),
+                    line,
+                    column,
+                    key: String::new(),
+                    message: e.message().trim().to_string(),
+                });
+            }
+        };
+        let mut cfg: Config = toml::from_str(text).map_err(|e| {
+            let pos = e.span().map_or(0, |s| s.start);
+            let mut key = key_at(doc.get_ref(), pos);
+            // serde names the missing field only in its message; the span is the enclosing table.
+            if let Some(field) = missing_field(e.message()) {
+                if key.is_empty() {
+                    key = field.to_string();
+                } else {
+                    key = format!("{key}.{field}");
+                }
+            }
+            let (line, column) = line_col(text, pos);
+            ConfigError::Invalid {
+                file: file.into(),
+                line,
+                column,
+                key: if key.is_empty() {
+                    "(top level)".into()
+                } else {
+                    key
+                },
+                message: e.message().trim().to_string(),
+            }
+        })?;
+        let v = Validator {
+            text,
+            file,
+            doc: doc.get_ref(),
+        };
+        v.check(&cfg)?;
+        cfg.resolve_paths(base);
+        Ok(cfg)
+    }
+
+    fn resolve_paths(&mut self, base: &Path) {
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        };
+        if let Some(p) = self.learning.prior.as_mut() {
+            fix(p);
+        }
+        if let Some(p) = self.pose.iceoryx2_config.as_mut() {
+            fix(p);
+        }
+        fix(&mut self.state.dir);
+        fix(&mut self.control.socket);
+    }
+
+    /// Number of limbs m.
+    pub fn limb_count(&self) -> usize {
+        self.limbs.len()
+    }
+
+    /// Parses a state written as a digit string (limb 1 leftmost) into its index.
+    pub fn parse_state(&self, s: &str) -> Result<u32, String> {
+        parse_state(s, self.limbs.len())
+    }
+
+    /// Loop period in nanoseconds.
+    pub fn period_ns(&self) -> u64 {
+        1_000_000_000 / u64::from(self.rt.rate_hz.max(1))
+    }
+}
+
+/// Parses a binary state string of width `limbs` (limb 1 leftmost) into its index 0..2^m.
+pub fn parse_state(s: &str, limbs: usize) -> Result<u32, String> {
+    if s.len() != limbs {
+        return Err(format!(
+            "state `{s}` has {} digits, the robot has {limbs} limbs",
+            s.chars().count()
+        ));
+    }
+    let mut v = 0u32;
+    for c in s.chars() {
+        let d = match c {
+            '0' => 0,
+            '1' => 1,
+            _ => {
+                return Err(format!(
+                    "state `{s}`: digit `{c}` is not 0 or 1 (SMA limbs)"
+                ));
+            }
+        };
+        v = (v << 1) | d;
+    }
+    Ok(v)
+}
+
+/// Writes state index `s` as a digit string of width `limbs`.
+pub fn state_string(s: u32, limbs: usize) -> String {
+    (0..limbs)
+        .map(|k| {
+            if (s >> (limbs - 1 - k)) & 1 == 1 {
+                '1'
+            } else {
+                '0'
+            }
+        })
+        .collect()
+}
+
+fn missing_field(msg: &str) -> Option<&str> {
+    let rest = msg.strip_prefix("missing field `")?;
+    rest.split('`').next()
+}
+
+/// 1-based line and column (in characters) of byte offset `pos`.
+fn line_col(text: &str, pos: usize) -> (usize, usize) {
+    let pos = pos.min(text.len());
+    let before = text.get(..pos).unwrap_or(text);
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, col)
+}
+
+/// The dotted key whose key or value contains byte offset `pos` (deepest match).
+fn key_at(table: &DeTable<'_>, pos: usize) -> String {
+    find_in_table(table, pos).unwrap_or_default()
+}
+
+fn find_in_table(table: &DeTable<'_>, pos: usize) -> Option<String> {
+    for (k, v) in table.iter() {
+        let name: &str = k.get_ref();
+        let here = k.span().contains(&pos) || v.span().contains(&pos);
+        // A `[table]` header's span does not cover the keys under it, so tables and arrays of
+        // tables are searched even when their own span does not contain pos.
+        match find_in_value(v.get_ref(), pos) {
+            Some(rest) => return Some(format!("{name}{rest}")),
+            None if here => return Some(name.to_string()),
+            None => {}
+        }
+    }
+    None
+}
+
+/// The key path inside `v` (starting with `.` or `[i]`) that contains pos.
+fn find_in_value(v: &DeValue<'_>, pos: usize) -> Option<String> {
+    match v {
+        DeValue::Table(t) => find_in_table(t, pos).map(|p| format!(".{p}")),
+        DeValue::Array(a) => {
+            for (i, item) in a.iter().enumerate() {
+                let inner = find_in_value(item.get_ref(), pos);
+                if inner.is_some() || item.span().contains(&pos) {
+                    return Some(format!("[{}]{}", i + 1, inner.unwrap_or_default()));
+                }
+            }
+            None
+        }
+        _ => None,
+    }
+}
+
+/// Semantic checks, with errors located through the parsed document's spans.
+struct Validator<'a> {
+    text: &'a str,
+    file: &'a str,
+    doc: &'a DeTable<'a>,
+}
+
+/// One step of a key path: a table key or a 1-based array index.
+enum Seg<'a> {
+    Key(&'a str),
+    Index(usize),
+}
+
+impl Validator<'_> {
+    fn err(&self, key: &str, message: impl Into<String>) -> ConfigError {
+        let pos = self.span_of(key).map_or(0, |s| s.start);
+        let (line, column) = line_col(self.text, pos);
+        ConfigError::Invalid {
+            file: self.file.into(),
+            line,
+            column,
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+
+    /// The span of the deepest existing prefix of `key` (so a defaulted key points at its table).
+    fn span_of(&self, key: &str) -> Option<std::ops::Range<usize>> {
+        let mut segs = Vec::new();
+        for part in key.split('.') {
+            match part.find('[') {
+                Some(i) => {
+                    segs.push(Seg::Key(&part[..i]));
+                    for idx in part[i..].split('[').filter(|s| !s.is_empty()) {
+                        let n: usize = idx.trim_end_matches(']').parse().ok()?;
+                        segs.push(Seg::Index(n));
+                    }
+                }
+                None => segs.push(Seg::Key(part)),
+            }
+        }
+        let mut best: Option<std::ops::Range<usize>> = None;
+        let mut cur: Option<&DeValue<'_>> = None;
+        for seg in segs {
+            let next: Option<&Spanned<DeValue<'_>>> = match (seg, cur) {
+                (Seg::Key(k), None) => lookup(self.doc, k),
+                (Seg::Key(k), Some(DeValue::Table(t))) => lookup(t, k),
+                (Seg::Index(i), Some(DeValue::Array(a))) => a.get(i.wrapping_sub(1)),
+                _ => None,
+            };
+            match next {
+                Some(v) => {
+                    best = Some(v.span());
+                    cur = Some(v.get_ref());
+                }
+                None => break,
+            }
+        }
+        best
+    }
+
+    fn check(&self, c: &Config) -> Result<(), ConfigError> {
+        if c.bus.interface.is_empty() {
+            return Err(self.err("bus.interface", "must name a CAN interface, e.g. can0"));
+        }
+        if !(1..=127).contains(&c.bus.daemon_node) {
+            return Err(self.err("bus.daemon_node", "a CANopen node id is 1..=127"));
+        }
+        if c.bus.heartbeat_ms == 0 {
+            return Err(self.err("bus.heartbeat_ms", "must be at least 1"));
+        }
+        if c.bus.board_timeout_ms <= c.bus.heartbeat_ms {
+            return Err(self.err(
+                "bus.board_timeout_ms",
+                "must be longer than bus.heartbeat_ms",
+            ));
+        }
+
+        let m = c.limbs.len();
+        if m == 0 {
+            return Err(self.err("limb", "at least one [[limb]] is needed"));
+        }
+        if m > MAX_LIMBS {
+            return Err(self.err(
+                "limb",
+                format!("{m} limbs; at most {MAX_LIMBS} are supported"),
+            ));
+        }
+        for (i, l) in c.limbs.iter().enumerate() {
+            let k = i + 1;
+            if l.name.trim().is_empty() {
+                return Err(self.err(&format!("limb[{k}].name"), "must not be empty"));
+            }
+            if !(1..=127).contains(&l.node) {
+                return Err(self.err(
+                    &format!("limb[{k}].node"),
+                    format!("node {} is not a CANopen node id (1..=127)", l.node),
+                ));
+            }
+            if l.node == c.bus.daemon_node {
+                return Err(self.err(
+                    &format!("limb[{k}].node"),
+                    format!("node {} is the daemon's own (bus.daemon_node)", l.node),
+                ));
+            }
+            if l.channel > MAX_CHANNEL {
+                return Err(self.err(
+                    &format!("limb[{k}].channel"),
+                    format!(
+                        "channel {} is past the last channel {MAX_CHANNEL}",
+                        l.channel
+                    ),
+                ));
+            }
+            for (j, o) in c.limbs[..i].iter().enumerate() {
+                if o.name == l.name {
+                    return Err(self.err(
+                        &format!("limb[{k}].name"),
+                        format!("name `{}` is also limb {}", l.name, j + 1),
+                    ));
+                }
+                if o.node == l.node && o.channel == l.channel {
+                    return Err(self.err(
+                        &format!("limb[{k}].channel"),
+                        format!(
+                            "node {} channel {} already drives limb {}",
+                            l.node,
+                            l.channel,
+                            j + 1
+                        ),
+                    ));
+                }
+            }
+        }
+
+        if !(1..=10_000).contains(&c.rt.rate_hz) {
+            return Err(self.err("loop.rate_hz", "must be 1..=10000"));
+        }
+        if let Some(p) = c.rt.priority
+            && !(1..=99).contains(&p)
+        {
+            return Err(self.err(
+                "loop.priority",
+                "SCHED_FIFO priority is 1..=99 (leave it out for normal scheduling)",
+            ));
+        }
+        if let Some(cpu) = c.rt.cpu
+            && cpu >= libc::CPU_SETSIZE as usize
+        {
+            return Err(self.err("loop.cpu", "past the largest CPU number"));
+        }
+
+        let t = &c.transition;
+        positive(self, "transition.default_s", t.default_s)?;
+        positive(self, "transition.timeout_s", t.timeout_s)?;
+        if !(t.settle_s.is_finite() && t.settle_s >= 0.0) {
+            return Err(self.err("transition.settle_s", "must be >= 0 seconds"));
+        }
+        if t.timeout_s <= t.settle_s {
+            return Err(self.err(
+                "transition.timeout_s",
+                "must be longer than transition.settle_s",
+            ));
+        }
+        for (i, a) in t.arcs.iter().enumerate() {
+            let k = i + 1;
+            let from = parse_state(&a.from, m)
+                .map_err(|e| self.err(&format!("transition.arc[{k}].from"), e))?;
+            let to = parse_state(&a.to, m)
+                .map_err(|e| self.err(&format!("transition.arc[{k}].to"), e))?;
+            if from == to {
+                return Err(self.err(
+                    &format!("transition.arc[{k}].to"),
+                    "an arc joins two different states",
+                ));
+            }
+            positive(self, &format!("transition.arc[{k}].time_s"), a.time_s)?;
+            if t.arcs[..i].iter().any(|o| o.from == a.from && o.to == a.to) {
+                return Err(self.err(
+                    &format!("transition.arc[{k}]"),
+                    format!("arc {} -> {} is given twice", a.from, a.to),
+                ));
+            }
+        }
+
+        let s = &c.sma;
+        if !(1..=100).contains(&s.activate_duty) {
+            return Err(self.err("sma.activate_duty", "a duty is 1..=100 percent"));
+        }
+        if s.hold_duty > s.activate_duty {
+            return Err(self.err(
+                "sma.hold_duty",
+                "must not exceed sma.activate_duty (holding needs less heat than activating)",
+            ));
+        }
+        positive(self, "sma.max_on_time_s", s.max_on_time_s)?;
+
+        let task = &c.task;
+        for (key, b) in [
+            ("task.eps_x", task.eps_x),
+            ("task.eps_y", task.eps_y),
+            ("task.eps_theta", task.eps_theta),
+        ] {
+            if let Some(b) = b {
+                if !(b.lo.is_finite() && b.hi.is_finite()) {
+                    return Err(self.err(key, "bounds must be finite numbers"));
+                }
+                if b.lo > b.hi {
+                    return Err(self.err(
+                        key,
+                        format!("lower bound {} is above upper bound {}", b.lo, b.hi),
+                    ));
+                }
+            }
+        }
+        match (task.l_max, task.t_max) {
+            (None, None) => {
+                return Err(self.err("task", "give task.l_max or task.t_max"));
+            }
+            (Some(_), Some(_)) => {
+                return Err(self.err("task.t_max", "give task.l_max or task.t_max, not both"));
+            }
+            (Some(0), None) => return Err(self.err("task.l_max", "must be at least 1")),
+            (None, Some(t)) => positive(self, "task.t_max", t)?,
+            _ => {}
+        }
+
+        let l = &c.learning;
+        if !(l.forgetting > 0.0 && l.forgetting <= 1.0) {
+            return Err(self.err("learning.forgetting", "must be in (0, 1]"));
+        }
+        positive(self, "learning.outlier_sigma", l.outlier_sigma)?;
+        if l.min_samples < 2 {
+            return Err(self.err(
+                "learning.min_samples",
+                "must be at least 2 (a variance needs two samples)",
+            ));
+        }
+        for v in l.min_sigma {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(self.err("learning.min_sigma", "each floor must be > 0"));
+            }
+        }
+        if l.explore_repetitions == 0 {
+            return Err(self.err("learning.explore_repetitions", "must be at least 1"));
+        }
+
+        let d = &c.drift;
+        if !(d.slack_sigma.is_finite() && d.slack_sigma >= 0.0) {
+            return Err(self.err("drift.slack_sigma", "must be >= 0"));
+        }
+        positive(self, "drift.threshold_sigma", d.threshold_sigma)?;
+
+        if c.pose.service.trim().is_empty() {
+            return Err(self.err("pose.service", "must name the iceoryx2 pose service"));
+        }
+        if c.pose.stale_ms == 0 {
+            return Err(self.err("pose.stale_ms", "must be at least 1"));
+        }
+        if c.state.dir.as_os_str().is_empty() {
+            return Err(self.err("state.dir", "must not be empty"));
+        }
+        if c.control.socket.as_os_str().is_empty() {
+            return Err(self.err("control.socket", "must not be empty"));
+        }
+        Ok(())
+    }
+}
+
+fn lookup<'a, 'i>(t: &'a DeTable<'i>, key: &str) -> Option<&'a Spanned<DeValue<'i>>> {
+    t.iter()
+        .find(|(k, _)| k.get_ref().as_ref() == key)
+        .map(|(_, v)| v)
+}
+
+fn positive(v: &Validator<'_>, key: &str, x: f64) -> Result<(), ConfigError> {
+    if x.is_finite() && x > 0.0 {
+        Ok(())
+    } else {
+        Err(v.err(key, format!("must be a positive number, not {x}")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+[bus]
+interface = "vcan0"
+
+[[limb]]
+name = "front"
+node = 1
+channel = 0
+
+[[limb]]
+name = "left"
+node = 1
+channel = 1
+
+[[limb]]
+name = "right"
+node = 1
+channel = 2
+
+[loop]
+rate_hz = 500
+priority = 80
+
+[transition]
+timing = "learned"
+[[transition.arc]]
+from = "001"
+to = "111"
+time_s = 2.5
+
+[task]
+objective = "+x"
+eps_y = 1
+eps_theta = [-5, 2.5]
+l_max = 15
+
+[learning]
+prior = "rewards.csv"
+"#;
+
+    /// 1-based line of the first occurrence of `needle`.
+    fn line_of(text: &str, needle: &str) -> usize {
+        let pos = text.find(needle).expect("needle in test text");
+        text[..pos].matches('\n').count() + 1
+    }
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        Config::parse(text, "test.toml", Path::new("/etc/softgait"))
+    }
+
+    fn invalid(text: &str) -> (usize, String, String) {
+        match parse(text) {
+            Err(ConfigError::Invalid {
+                line, key, message, ..
+            }) => (line, key, message),
+            other => panic!("expected an invalid-config error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn good_config_parses_with_defaults_and_resolved_paths() {
+        let c = parse(GOOD).unwrap();
+        assert_eq!(c.limbs.len(), 3);
+        assert_eq!(c.limbs[2].channel, 2);
+        assert_eq!(c.rt.rate_hz, 500);
+        assert_eq!(c.rt.priority, Some(80));
+        assert_eq!(c.transition.timing, Timing::Learned);
+        assert_eq!(c.task.objective.to_string(), "+x");
+        assert_eq!(c.task.eps_y, Some(Bound { lo: -1.0, hi: 1.0 }));
+        assert_eq!(c.task.eps_theta, Some(Bound { lo: -5.0, hi: 2.5 }));
+        assert_eq!(c.task.eps_x, None);
+        assert_eq!(c.sma.activate_duty, 100);
+        assert_eq!(
+            c.learning.prior.as_deref(),
+            Some(Path::new("/etc/softgait/rewards.csv"))
+        );
+        assert_eq!(c.period_ns(), 2_000_000);
+    }
+
+    #[test]
+    fn unknown_key_names_key_and_line() {
+        let text = GOOD.replace("rate_hz = 500", "rate_hz = 500\nrate = 3");
+        let (line, key, msg) = invalid(&text);
+        assert_eq!(line, line_of(&text, "rate = 3"));
+        assert_eq!(key, "loop.rate");
+        assert!(msg.contains("unknown field `rate`"), "{msg}");
+    }
+
+    #[test]
+    fn wrong_type_names_key_and_line() {
+        let text = GOOD.replace("channel = 1", "channel = \"one\"");
+        let (line, key, _) = invalid(&text);
+        assert_eq!(line, line_of(&text, "channel = \"one\""));
+        assert_eq!(key, "limb[2].channel");
+    }
+
+    #[test]
+    fn missing_field_names_the_field() {
+        let text = GOOD.replace("node = 1\nchannel = 2", "channel = 2");
+        let (line, key, msg) = invalid(&text);
+        assert_eq!(key, "limb[3].node", "{msg}");
+        // serde reports a missing field at the start of its table.
+        assert_eq!(line, line_of(&text, "name = \"right\"") - 1, "line {line}");
+    }
+
+    #[test]
+    fn duplicate_channel_is_rejected_at_its_line() {
+        let text = GOOD.replace("channel = 2", "channel = 1");
+        let (line, key, msg) = invalid(&text);
+        assert_eq!(key, "limb[3].channel");
+        assert_eq!(line, line_of(&text, "channel = 1\n\n[loop]"));
+        assert!(msg.contains("already drives limb 2"), "{msg}");
+    }
+
+    #[test]
+    fn bad_objective_bound_and_state_are_named() {
+        let (line, key, _) = invalid(&GOOD.replace("\"+x\"", "\"x\""));
+        let obj = line_of(GOOD, "objective");
+        assert_eq!((line, key.as_str()), (obj, "task.objective"));
+        let (line, key, msg) = invalid(&GOOD.replace("[-5, 2.5]", "[5, 2.5]"));
+        assert_eq!((line, key.as_str()), (obj + 2, "task.eps_theta"));
+        assert!(msg.contains("above upper"), "{msg}");
+        let (line, key, msg) = invalid(&GOOD.replace("to = \"111\"", "to = \"1121\""));
+        let to = line_of(GOOD, "to = \"111\"");
+        assert_eq!((line, key.as_str()), (to, "transition.arc[1].to"));
+        assert!(msg.contains("4 digits"), "{msg}");
+    }
+
+    #[test]
+    fn both_or_neither_length_limits_are_rejected() {
+        let (_, key, _) = invalid(&GOOD.replace("l_max = 15", "l_max = 15\nt_max = 30.0"));
+        assert_eq!(key, "task.t_max");
+        let (line, key, _) = invalid(&GOOD.replace("l_max = 15", ""));
+        assert_eq!(key, "task");
+        assert_eq!(line, line_of(GOOD, "[task]"));
+    }
+
+    #[test]
+    fn defaulted_key_points_at_its_table() {
+        // hold_duty defaults to 30; activate 20 makes it invalid though not written.
+        let text = format!("{GOOD}\n[sma]\nactivate_duty = 20\n");
+        let (line, key, _) = invalid(&text);
+        assert_eq!(key, "sma.hold_duty");
+        assert_eq!(line, line_of(&text, "[sma]"));
+    }
+
+    #[test]
+    fn syntax_error_has_a_line() {
+        let (line, _, _) = invalid("[bus]\ninterface = \n");
+        assert_eq!(line, 2);
+    }
+
+    #[test]
+    fn the_example_config_is_valid() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-robot.toml");
+        let c = Config::load(&path).unwrap();
+        assert_eq!(c.limbs.len(), 3);
+        assert_eq!(c.bus.interface, "vcan0");
+        assert!(c.learning.prior.unwrap().ends_with("paper-rewards.csv"));
+    }
+
+    #[test]
+    fn states_round_trip() {
+        assert_eq!(parse_state("011", 3), Ok(3));
+        assert_eq!(parse_state("100", 3), Ok(4));
+        assert_eq!(state_string(4, 3), "100");
+        assert!(parse_state("012", 3).is_err());
+    }
+}
