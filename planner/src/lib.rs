@@ -4,14 +4,23 @@
 //! - [`model`]: limbs, behaviours, states (digit strings, limb 1 leftmost), stuck limbs.
 //! - [`graph`]: the allowed transitions (petgraph), removing states and arcs, pruning.
 //! - [`rewards`]: each transition's reward [dx, dy, dtheta] with its statistics, CSV in and out.
+//! - [`cycles`]: Johnson's enumeration of simple cycles, with optional length bounds.
+//! - [`optimize`]: the gait ILP (cycle and arc-flow formulations, connectivity cuts), [`plan`].
 //! - [`gait`]: circulation -> closed walk (Eulerian circuit), simple-cycle decomposition, transit.
 
+pub mod cycles;
 pub mod gait;
 pub mod graph;
 pub mod model;
+pub mod optimize;
 pub mod rewards;
 
+pub use cycles::{CycleBounds, CycleError, count_cycles, simple_cycles};
 pub use gait::{Circulation, CycleCount, Gait, GaitError, transit_path};
 pub use graph::{Graph, GraphError, Transition};
 pub use model::{MAX_STATES, Model, ModelError, State, StuckLimb};
+pub use optimize::{
+    Backend, Bound, Bounds, Formulation, Plan, PlanError, PlanRequest, PlanStats, Task, TimeBudget,
+    plan,
+};
 pub use rewards::{ArcStats, Component, CsvError, Reward, Rewards, RewardsError, TransitionTimes};

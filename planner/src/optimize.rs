@@ -1,0 +1,822 @@
+//! Step 4, optimisation: the paper's integer linear program, solved with good_lp.
+//!
+//! Maximise (or minimise) one component of J(L) over circulations L, with the other components
+//! bounded (J^y in [-eps_y-, eps_y+], J^theta in [-eps_theta-, eps_theta+]) and len(L) <= l_max,
+//! or the time-weighted t(L) = sum T_j L_j <= t_max. Two exact formulations with the same optimum:
+//!
+//! - [`Formulation::Cycles`], the paper's: one integer x_i >= 0 per simple cycle c_i,
+//!   L = sum x_i c_i. Needs every simple cycle (16,064 for three limbs), so it does not scale.
+//! - [`Formulation::Flow`]: one integer flow f_a >= 0 per arc with conservation at every state.
+//!   Every balanced integer flow is a sum of simple cycles and vice versa, so the feasible
+//!   circulations, and the optimum, are the same; the model has n(n-1) variables.
+//!
+//! A circulation may fall apart into loops that share no state; no robot can run that. When the
+//! optimum does, connectivity cuts are added and the ILP solved again until the optimum is
+//! connected, so the result is optimal among gaits a robot can actually walk.
+
+// Arc data lives in parallel vectors indexed by arc; index loops read clearest here.
+#![allow(clippy::needless_range_loop)]
+
+use crate::cycles::{CycleBounds, CycleError, simple_cycles};
+use crate::gait::{Circulation, CycleCount, Gait, transit_path};
+use crate::graph::{Graph, Transition};
+use crate::model::State;
+use crate::rewards::{Component, Reward, Rewards, TransitionTimes};
+use good_lp::{
+    Constraint, Expression, ProblemVariables, ResolutionError, Solution, SolutionStatus,
+    SolverModel, Variable, WithTimeLimit, variable, variable::UnsolvedProblem,
+};
+use std::str::FromStr;
+use thiserror::Error;
+
+/// What the gait should do: move along or against one component of J(L).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Task {
+    PlusX,
+    MinusX,
+    PlusY,
+    MinusY,
+    PlusTheta,
+    MinusTheta,
+}
+
+impl Task {
+    pub const ALL: [Task; 6] = [
+        Task::PlusX,
+        Task::MinusX,
+        Task::PlusY,
+        Task::MinusY,
+        Task::PlusTheta,
+        Task::MinusTheta,
+    ];
+
+    /// The component the task optimises.
+    pub fn component(self) -> Component {
+        match self {
+            Task::PlusX | Task::MinusX => Component::X,
+            Task::PlusY | Task::MinusY => Component::Y,
+            Task::PlusTheta | Task::MinusTheta => Component::Theta,
+        }
+    }
+
+    /// Whether the component is maximised (+) or minimised (-).
+    pub fn maximise(self) -> bool {
+        matches!(self, Task::PlusX | Task::PlusY | Task::PlusTheta)
+    }
+
+    /// "+x", "-theta", ...
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::PlusX => "+x",
+            Task::MinusX => "-x",
+            Task::PlusY => "+y",
+            Task::MinusY => "-y",
+            Task::PlusTheta => "+theta",
+            Task::MinusTheta => "-theta",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("unknown task `{0}`: expected +x, -x, +y, -y, +theta or -theta")]
+pub struct TaskError(String);
+
+impl FromStr for Task {
+    type Err = TaskError;
+    fn from_str(s: &str) -> Result<Task, TaskError> {
+        Task::ALL
+            .into_iter()
+            .find(|t| t.name() == s)
+            .ok_or_else(|| TaskError(s.to_string()))
+    }
+}
+
+/// An interval [lo, hi] for one component of J(L); infinite ends mean no bound.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bound {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+impl Bound {
+    pub const FREE: Bound = Bound {
+        lo: f64::NEG_INFINITY,
+        hi: f64::INFINITY,
+    };
+
+    /// [-eps, +eps].
+    pub fn symmetric(eps: f64) -> Bound {
+        Bound { lo: -eps, hi: eps }
+    }
+
+    /// [-eps_minus, +eps_plus], the paper's asymmetric tolerances.
+    pub fn asymmetric(eps_minus: f64, eps_plus: f64) -> Bound {
+        Bound {
+            lo: -eps_minus,
+            hi: eps_plus,
+        }
+    }
+
+    /// Whether `v` lies within the bound, allowing the solver's rounding.
+    pub fn contains(&self, v: f64) -> bool {
+        v >= self.lo - TOLERANCE && v <= self.hi + TOLERANCE
+    }
+
+    fn is_free(&self) -> bool {
+        self.lo == f64::NEG_INFINITY && self.hi == f64::INFINITY
+    }
+}
+
+/// Slack allowed when checking a solution against its bounds (the solvers' feasibility
+/// tolerance is about 1e-9 relative).
+pub const TOLERANCE: f64 = 1e-6;
+
+/// Bounds on each component of J(L).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bounds {
+    pub x: Bound,
+    pub y: Bound,
+    pub theta: Bound,
+}
+
+impl Default for Bounds {
+    fn default() -> Self {
+        Bounds {
+            x: Bound::FREE,
+            y: Bound::FREE,
+            theta: Bound::FREE,
+        }
+    }
+}
+
+impl Bounds {
+    pub fn get(&self, c: Component) -> Bound {
+        match c {
+            Component::X => self.x,
+            Component::Y => self.y,
+            Component::Theta => self.theta,
+        }
+    }
+
+    /// Whether a reward satisfies all three bounds.
+    pub fn contain(&self, r: Reward) -> bool {
+        Component::ALL
+            .into_iter()
+            .all(|c| self.get(c).contains(r.get(c)))
+    }
+}
+
+/// Which exact ILP to solve.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Formulation {
+    /// Integer flow per arc with conservation at every state (scales; the default).
+    #[default]
+    Flow,
+    /// The paper's: one integer per enumerated simple cycle.
+    Cycles,
+}
+
+impl FromStr for Formulation {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "flow" => Ok(Formulation::Flow),
+            "cycles" => Ok(Formulation::Cycles),
+            _ => Err(format!(
+                "unknown formulation `{s}`: expected flow or cycles"
+            )),
+        }
+    }
+}
+
+/// The ILP solver good_lp drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Backend {
+    /// microlp, pure Rust (always available).
+    #[default]
+    MicroLp,
+    /// HiGHS (only with the `highs` cargo feature).
+    Highs,
+}
+
+/// A time budget: t(L) = sum over transitions of T_j x uses <= t_max.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimeBudget {
+    pub t_max: f64,
+    pub times: TransitionTimes,
+}
+
+/// Everything that defines one gait optimisation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanRequest {
+    pub task: Task,
+    /// Bounds on J(L); the task's own component may be bounded too.
+    pub bounds: Bounds,
+    /// len(L) <= l_max.
+    pub l_max: Option<u32>,
+    /// t(L) <= t_max (with or instead of l_max).
+    pub time_budget: Option<TimeBudget>,
+    pub formulation: Formulation,
+    /// Which simple cycles the cycle formulation may use (the paper's figures show 3-4).
+    pub cycle_bounds: CycleBounds,
+    /// The state the robot is in: the walk starts there, or a transit path leads to it.
+    pub start: Option<State>,
+    /// Limit for each ILP solve, in seconds.
+    pub time_limit_s: f64,
+    pub backend: Backend,
+    /// At most this many simple cycles are enumerated for the cycle formulation.
+    pub max_cycles: usize,
+    /// At most this many rounds of connectivity cuts.
+    pub max_cut_rounds: usize,
+}
+
+impl PlanRequest {
+    /// A request with the given task and l_max, nothing bounded, the flow formulation, microlp,
+    /// 10 s per solve.
+    pub fn new(task: Task, l_max: u32) -> PlanRequest {
+        PlanRequest {
+            task,
+            bounds: Bounds::default(),
+            l_max: Some(l_max),
+            time_budget: None,
+            formulation: Formulation::Flow,
+            cycle_bounds: CycleBounds::default(),
+            start: None,
+            time_limit_s: 10.0,
+            backend: Backend::MicroLp,
+            max_cycles: 200_000,
+            max_cut_rounds: 50,
+        }
+    }
+
+    /// The paper's experiment: l_max = 15, |J^y| <= 1, |J^theta| <= 5.
+    pub fn paper(task: Task) -> PlanRequest {
+        let mut r = PlanRequest::new(task, 15);
+        r.bounds.y = Bound::symmetric(1.0);
+        r.bounds.theta = Bound::symmetric(5.0);
+        r
+    }
+}
+
+/// Counters of the work a plan took.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PlanStats {
+    /// ILP solves (1 + rounds of connectivity cuts).
+    pub solves: usize,
+    /// Connectivity cuts added.
+    pub cuts: usize,
+    /// Simple cycles enumerated (cycle formulation only).
+    pub simple_cycles: Option<usize>,
+    /// Integer variables of the first solve.
+    pub variables: usize,
+}
+
+/// An optimal (or best found) gait.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// The closed walk; empty when the best gait is standing still.
+    pub gait: Gait,
+    /// From the request's start state to the gait's first state (both included), when the gait
+    /// does not pass through the start state; empty otherwise.
+    pub transit: Vec<State>,
+    pub circulation: Circulation,
+    /// J(L) of one period of the gait.
+    pub objective: Reward,
+    /// len(L).
+    pub length: usize,
+    /// t(L), when a time budget was given.
+    pub time: Option<f64>,
+    /// The simple cycles with counts: the ILP's own for the cycle formulation, else the
+    /// decomposition of the walk.
+    pub cycles: Vec<CycleCount>,
+    /// Whether the solver proved the gait optimal (false when a time limit cut it short).
+    pub optimal: bool,
+    /// The relative optimality gap the solver reports, when it reports one.
+    pub gap: Option<f64>,
+    pub stats: PlanStats,
+}
+
+impl Plan {
+    /// The optimised component's value.
+    pub fn value(&self, task: Task) -> f64 {
+        self.objective.get(task.component())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum PlanError {
+    #[error("transition {0} has no reward: measure it or remove it from the graph")]
+    MissingReward(String),
+    #[error("infeasible: no gait satisfies the bounds and the budget")]
+    Infeasible,
+    #[error("the solver found no gait within its time limit of {0} s")]
+    NoSolutionInTime(f64),
+    #[error("bad request: {0}")]
+    BadRequest(String),
+    #[error("the start state {0} is not in the graph")]
+    StartNotInGraph(String),
+    #[error("no path leads from the start state {0} to the gait")]
+    StartCannotReachGait(String),
+    #[error("{0}")]
+    Cycles(#[from] CycleError),
+    #[error("the optimum was still disconnected after {0} rounds of connectivity cuts")]
+    CutRounds(usize),
+    #[error("solver error: {0}")]
+    Solver(String),
+}
+
+/// The arcs of the ILP and their data.
+struct Arcs {
+    list: Vec<Transition>,
+    reward: Vec<Reward>,
+    time: Vec<f64>,
+    /// Upper bound on each arc's uses.
+    ub: Vec<f64>,
+    /// States of the graph, and each arc's endpoints as positions in it.
+    states: Vec<State>,
+    ends: Vec<(usize, usize)>,
+}
+
+/// A connectivity cut: if states u (inside S) and w (outside) are both visited, some arc must
+/// leave S.
+struct Cut {
+    inside: Vec<bool>,
+    u: usize,
+    w: usize,
+}
+
+/// Plans a gait: solves the ILP, enforces connectivity, and turns the circulation into a walk.
+pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan, PlanError> {
+    let arcs = collect_arcs(graph, rewards, req)?;
+    if let Some(s) = req.start
+        && !graph.contains_state(s)
+    {
+        return Err(PlanError::StartNotInGraph(graph.model().format_state(s)));
+    }
+    let cycles = match req.formulation {
+        Formulation::Flow => None,
+        Formulation::Cycles => Some(simple_cycles(graph, req.cycle_bounds, req.max_cycles)?),
+    };
+    let cycle_arcs: Option<Vec<Vec<usize>>> = cycles.as_ref().map(|cs| {
+        cs.iter()
+            .map(|c| {
+                (0..c.len())
+                    .filter_map(|i| {
+                        let t = Transition::new(c[i], c[(i + 1) % c.len()]);
+                        arcs.list.binary_search(&t).ok()
+                    })
+                    .collect()
+            })
+            .collect()
+    });
+
+    let mut cuts: Vec<Cut> = Vec::new();
+    let mut stats = PlanStats {
+        simple_cycles: cycles.as_ref().map(Vec::len),
+        ..PlanStats::default()
+    };
+    loop {
+        if stats.solves > req.max_cut_rounds {
+            return Err(PlanError::CutRounds(req.max_cut_rounds));
+        }
+        let out = solve_round(&arcs, cycle_arcs.as_deref(), &cuts, req)?;
+        stats.solves += 1;
+        if stats.variables == 0 {
+            stats.variables = out.variables;
+        }
+        let mut circ = Circulation::new();
+        for (a, &f) in out.flows.iter().enumerate() {
+            circ.add(arcs.list[a], f);
+        }
+        let parts = circ.components();
+        if parts.len() > 1 {
+            let before = cuts.len();
+            add_cuts(&arcs, &parts, &mut cuts);
+            stats.cuts += cuts.len() - before;
+            continue;
+        }
+        return finish(
+            graph,
+            rewards,
+            req,
+            &arcs,
+            circ,
+            out,
+            cycles.as_deref(),
+            stats,
+        );
+    }
+}
+
+fn collect_arcs(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Arcs, PlanError> {
+    let m = graph.model();
+    if rewards.model() != m {
+        return Err(PlanError::BadRequest(format!(
+            "the rewards are for {} limbs with {} behaviours, the graph for {} with {}",
+            rewards.model().limbs(),
+            rewards.model().behaviours(),
+            m.limbs(),
+            m.behaviours()
+        )));
+    }
+    if req.l_max.is_none() && req.time_budget.is_none() {
+        return Err(PlanError::BadRequest(
+            "give l_max or t_max: without a budget the gait is unbounded".into(),
+        ));
+    }
+    if !(req.time_limit_s > 0.0 && req.time_limit_s.is_finite()) {
+        return Err(PlanError::BadRequest(format!(
+            "the solver time limit must be positive, not {}",
+            req.time_limit_s
+        )));
+    }
+    for c in Component::ALL {
+        let b = req.bounds.get(c);
+        if b.lo.is_nan() || b.hi.is_nan() || b.lo > b.hi {
+            return Err(PlanError::BadRequest(format!(
+                "the bound on {} is empty: [{}, {}]",
+                c.name(),
+                b.lo,
+                b.hi
+            )));
+        }
+    }
+    let list = graph.transitions();
+    let states = graph.states();
+    let mut reward = Vec::with_capacity(list.len());
+    let mut time = Vec::with_capacity(list.len());
+    let mut ends = Vec::with_capacity(list.len());
+    for &t in &list {
+        let r = rewards
+            .mean(t)
+            .ok_or_else(|| PlanError::MissingReward(crate::gait::transition_name(&m, t)))?;
+        reward.push(r);
+        if let Some(tb) = &req.time_budget {
+            if tb.times.model() != m {
+                return Err(PlanError::BadRequest(
+                    "the transition times are for a different robot".into(),
+                ));
+            }
+            let s = tb.times.get(t).filter(|s| *s > 0.0).ok_or_else(|| {
+                PlanError::BadRequest(format!(
+                    "transition {} has no positive time",
+                    crate::gait::transition_name(&m, t)
+                ))
+            })?;
+            time.push(s);
+        }
+        let pos = |s: State| states.binary_search(&s).unwrap_or(0);
+        ends.push((pos(t.from), pos(t.to)));
+    }
+    // An arc used k times needs k returns through other arcs, so 2k <= len(L) <= l_max, and
+    // k (T_a + T_min) <= t_max. Tight bounds make the LP relaxation, and so the search, smaller.
+    let t_min = time.iter().copied().fold(f64::INFINITY, f64::min);
+    let ub = (0..list.len())
+        .map(|a| {
+            let mut u = f64::INFINITY;
+            if let Some(l) = req.l_max {
+                u = u.min((l / 2) as f64);
+            }
+            if let Some(tb) = &req.time_budget {
+                u = u.min((tb.t_max / (time[a] + t_min) + 1e-9).floor().max(0.0));
+            }
+            u
+        })
+        .collect();
+    Ok(Arcs {
+        list,
+        reward,
+        time,
+        ub,
+        states,
+        ends,
+    })
+}
+
+struct RoundOut {
+    flows: Vec<u32>,
+    cycle_counts: Vec<u32>,
+    optimal: bool,
+    gap: Option<f64>,
+    variables: usize,
+}
+
+fn solve_round(
+    arcs: &Arcs,
+    cycle_arcs: Option<&[Vec<usize>]>,
+    cuts: &[Cut],
+    req: &PlanRequest,
+) -> Result<RoundOut, PlanError> {
+    let mut vars = ProblemVariables::new();
+    let na = arcs.list.len();
+    // f_a: a variable per arc, or the sum of the cycle variables through it.
+    let mut flow: Vec<Expression> = vec![Expression::with_capacity(1); na];
+    let mut decision: Vec<Variable> = Vec::new();
+    let mut constraints: Vec<Constraint> = Vec::new();
+    match cycle_arcs {
+        None => {
+            for a in 0..na {
+                let v = vars.add(variable().integer().min(0).max(arcs.ub[a]));
+                flow[a].add_mul(1.0, v);
+                decision.push(v);
+            }
+            // Conservation: every state is left as often as it is entered.
+            let mut net = vec![Expression::with_capacity(2); arcs.states.len()];
+            for (a, &(u, w)) in arcs.ends.iter().enumerate() {
+                net[u].add_mul(1.0, decision[a]);
+                net[w].add_mul(-1.0, decision[a]);
+            }
+            for e in net {
+                constraints.push(e.eq(0.0));
+            }
+        }
+        Some(cycles) => {
+            for c in cycles {
+                let len = c.len() as f64;
+                let mut ub = f64::INFINITY;
+                if let Some(l) = req.l_max {
+                    ub = ub.min((l as f64 / len).floor());
+                }
+                if let Some(tb) = &req.time_budget {
+                    let t: f64 = c.iter().map(|&a| arcs.time[a]).sum();
+                    ub = ub.min((tb.t_max / t + 1e-9).floor());
+                }
+                let v = vars.add(variable().integer().min(0).max(ub.max(0.0)));
+                for &a in c {
+                    flow[a].add_mul(1.0, v);
+                }
+                decision.push(v);
+            }
+        }
+    }
+    // J(L) per component.
+    let mut total = [
+        Expression::with_capacity(na),
+        Expression::with_capacity(na),
+        Expression::with_capacity(na),
+    ];
+    for a in 0..na {
+        for (k, c) in Component::ALL.into_iter().enumerate() {
+            let r = arcs.reward[a].get(c);
+            if r != 0.0 {
+                total[k] += flow[a].clone() * r;
+            }
+        }
+    }
+    for (k, c) in Component::ALL.into_iter().enumerate() {
+        let b = req.bounds.get(c);
+        if b.is_free() {
+            continue;
+        }
+        if b.lo.is_finite() {
+            constraints.push(total[k].clone().geq(b.lo));
+        }
+        if b.hi.is_finite() {
+            constraints.push(total[k].clone().leq(b.hi));
+        }
+    }
+    if let Some(l) = req.l_max {
+        let len: Expression = flow.iter().cloned().sum();
+        constraints.push(len.leq(l as f64));
+    }
+    if let Some(tb) = &req.time_budget {
+        let mut t = Expression::with_capacity(na);
+        for a in 0..na {
+            t += flow[a].clone() * arcs.time[a];
+        }
+        constraints.push(t.leq(tb.t_max));
+    }
+    if !cuts.is_empty() {
+        // y_a = [f_a > 0], z_v = [v visited]; the cuts are stated on them.
+        let y: Vec<Variable> = (0..na).map(|_| vars.add(variable().binary())).collect();
+        let z: Vec<Variable> = (0..arcs.states.len())
+            .map(|_| vars.add(variable().binary()))
+            .collect();
+        let mut out_y = vec![Expression::with_capacity(4); arcs.states.len()];
+        for a in 0..na {
+            let ub = if arcs.ub[a].is_finite() {
+                arcs.ub[a]
+            } else {
+                1e6
+            };
+            constraints.push(Expression::from(y[a]).leq(flow[a].clone()));
+            constraints.push(flow[a].clone().leq(y[a] * ub));
+            let (u, _) = arcs.ends[a];
+            constraints.push(Expression::from(y[a]).leq(z[u]));
+            out_y[u].add_mul(1.0, y[a]);
+        }
+        for (v, e) in out_y.into_iter().enumerate() {
+            constraints.push(Expression::from(z[v]).leq(e));
+        }
+        for cut in cuts {
+            let mut leaving = Expression::with_capacity(na);
+            for (a, &(u, w)) in arcs.ends.iter().enumerate() {
+                if cut.inside[u] && !cut.inside[w] {
+                    leaving.add_mul(1.0, y[a]);
+                }
+            }
+            constraints.push(leaving.geq(z[cut.u] + z[cut.w] - 1.0));
+        }
+    }
+    let component = req.task.component() as usize;
+    let objective = total[component].clone();
+    let problem = if req.task.maximise() {
+        vars.maximise(objective)
+    } else {
+        vars.minimise(objective)
+    };
+    let (values, optimal, gap) = run_solver(problem, constraints, &flow, &decision, req)?;
+    let (flow_values, decision_values) = values;
+    let flows = flow_values.iter().map(|&v| to_count(v)).collect();
+    let cycle_counts = if cycle_arcs.is_some() {
+        decision_values.iter().map(|&v| to_count(v)).collect()
+    } else {
+        Vec::new()
+    };
+    Ok(RoundOut {
+        flows,
+        cycle_counts,
+        optimal,
+        gap,
+        variables: decision.len(),
+    })
+}
+
+fn to_count(v: f64) -> u32 {
+    if v > 0.5 { v.round() as u32 } else { 0 }
+}
+
+type Values = (Vec<f64>, Vec<f64>);
+
+fn values_of<S: Solution>(sol: &S, flow: &[Expression], decision: &[Variable]) -> Values {
+    (
+        flow.iter().map(|e| e.eval_with(sol)).collect(),
+        decision.iter().map(|&v| sol.value(v)).collect(),
+    )
+}
+
+fn map_error(e: ResolutionError, limit: f64) -> PlanError {
+    match e {
+        ResolutionError::Infeasible => PlanError::Infeasible,
+        ResolutionError::Unbounded => PlanError::BadRequest("the objective is unbounded".into()),
+        ResolutionError::Other(s) if s.contains("Time limit") => PlanError::NoSolutionInTime(limit),
+        other => PlanError::Solver(other.to_string()),
+    }
+}
+
+fn run_solver(
+    problem: UnsolvedProblem,
+    constraints: Vec<Constraint>,
+    flow: &[Expression],
+    decision: &[Variable],
+    req: &PlanRequest,
+) -> Result<(Values, bool, Option<f64>), PlanError> {
+    let limit = req.time_limit_s;
+    match req.backend {
+        Backend::MicroLp => {
+            let sol = problem
+                .using(good_lp::microlp)
+                .with_time_limit(limit)
+                .with_all(constraints)
+                .solve()
+                .map_err(|e| map_error(e, limit))?;
+            let optimal = matches!(sol.status(), SolutionStatus::Optimal);
+            let values = values_of(&sol, flow, decision);
+            let gap = sol.into_inner().gap();
+            Ok((values, optimal, if optimal { Some(0.0) } else { gap }))
+        }
+        Backend::Highs => run_highs(problem, constraints, flow, decision, limit),
+    }
+}
+
+#[cfg(feature = "highs")]
+fn run_highs(
+    problem: UnsolvedProblem,
+    constraints: Vec<Constraint>,
+    flow: &[Expression],
+    decision: &[Variable],
+    limit: f64,
+) -> Result<(Values, bool, Option<f64>), PlanError> {
+    let sol = problem
+        .using(good_lp::highs)
+        .set_threads(1)
+        .with_time_limit(limit)
+        .with_all(constraints)
+        .solve()
+        .map_err(|e| map_error(e, limit))?;
+    let optimal = matches!(sol.status(), SolutionStatus::Optimal);
+    Ok((
+        values_of(&sol, flow, decision),
+        optimal,
+        optimal.then_some(0.0),
+    ))
+}
+
+#[cfg(not(feature = "highs"))]
+fn run_highs(
+    _: UnsolvedProblem,
+    _: Vec<Constraint>,
+    _: &[Expression],
+    _: &[Variable],
+    _: f64,
+) -> Result<(Values, bool, Option<f64>), PlanError> {
+    Err(PlanError::BadRequest(
+        "this build has no HiGHS: rebuild the planner with the `highs` feature".into(),
+    ))
+}
+
+/// For each connected part S of a disconnected circulation: a cut saying that if a state of S
+/// and a visited state outside S are both visited, some arc leaves S. Every connected
+/// circulation satisfies these, so they never cut off a gait a robot can walk.
+fn add_cuts(arcs: &Arcs, parts: &[Vec<State>], cuts: &mut Vec<Cut>) {
+    let pos = |s: State| arcs.states.binary_search(&s).unwrap_or(0);
+    for (i, part) in parts.iter().enumerate() {
+        let mut inside = vec![false; arcs.states.len()];
+        for &s in part {
+            inside[pos(s)] = true;
+        }
+        let u = pos(part[0]);
+        for (j, other) in parts.iter().enumerate() {
+            if i == j {
+                continue;
+            }
+            for &w in other {
+                cuts.push(Cut {
+                    inside: inside.clone(),
+                    u,
+                    w: pos(w),
+                });
+            }
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    graph: &Graph,
+    rewards: &Rewards,
+    req: &PlanRequest,
+    arcs: &Arcs,
+    circ: Circulation,
+    out: RoundOut,
+    cycles: Option<&[Vec<State>]>,
+    stats: PlanStats,
+) -> Result<Plan, PlanError> {
+    let m = graph.model();
+    let objective = circ.reward(rewards).unwrap_or(Reward::ZERO);
+    let time = req.time_budget.as_ref().map(|_| {
+        circ.iter()
+            .map(|(t, k)| {
+                let a = arcs.list.binary_search(&t).unwrap_or(0);
+                arcs.time[a] * k as f64
+            })
+            .sum()
+    });
+    // The walk starts at the robot's state when the gait passes through it; otherwise at the
+    // gait state nearest to it, with the transit path to get there.
+    let mut transit = Vec::new();
+    let entry = match req.start {
+        Some(s) if !circ.is_empty() => {
+            let on = circ.states();
+            if on.binary_search(&s).is_ok() {
+                Some(s)
+            } else {
+                let best = on
+                    .iter()
+                    .filter_map(|&g| transit_path(graph, s, g))
+                    .min_by_key(|p| p.len())
+                    .ok_or_else(|| PlanError::StartCannotReachGait(m.format_state(s)))?;
+                let e = best.last().copied();
+                transit = best;
+                e
+            }
+        }
+        _ => None,
+    };
+    let gait = Gait::from_circulation(&circ, entry, &m)
+        .map_err(|e| PlanError::Solver(format!("internal: {e}")))?;
+    let cycles = match cycles {
+        Some(cs) => cs
+            .iter()
+            .zip(&out.cycle_counts)
+            .filter(|(_, k)| **k > 0)
+            .map(|(c, &k)| CycleCount {
+                states: c.clone(),
+                count: k,
+            })
+            .collect(),
+        None => gait.cycles(),
+    };
+    Ok(Plan {
+        length: circ.len(),
+        gait,
+        transit,
+        circulation: circ,
+        objective,
+        time,
+        cycles,
+        optimal: out.optimal,
+        gap: out.gap,
+        stats,
+    })
+}
