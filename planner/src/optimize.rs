@@ -24,7 +24,7 @@ use crate::model::State;
 use crate::rewards::{Component, Reward, Rewards, TransitionTimes};
 use good_lp::{
     Constraint, Expression, ProblemVariables, ResolutionError, Solution, SolutionStatus,
-    SolverModel, Variable, WithTimeLimit, variable, variable::UnsolvedProblem,
+    SolverModel, Variable, WithInitialSolution, WithTimeLimit, variable, variable::UnsolvedProblem,
 };
 use std::str::FromStr;
 use thiserror::Error;
@@ -228,6 +228,8 @@ pub struct PlanRequest {
     pub max_cycles: usize,
     /// At most this many rounds of connectivity cuts.
     pub max_cut_rounds: usize,
+    /// Start the cycle formulation's search from the flow formulation's gait.
+    pub warm_start: bool,
 }
 
 impl PlanRequest {
@@ -246,6 +248,7 @@ impl PlanRequest {
             backend: Backend::MicroLp,
             max_cycles: 200_000,
             max_cut_rounds: 50,
+            warm_start: true,
         }
     }
 
@@ -346,13 +349,22 @@ struct Cut {
 }
 
 /// Plans a gait: solves the ILP, enforces connectivity, and turns the circulation into a walk.
+///
+/// With a start state, only the states the robot can reach from it are used, so the gait is
+/// always one it can get to.
 pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan, PlanError> {
+    let reachable;
+    let graph = match req.start {
+        Some(s) if !graph.contains_state(s) => {
+            return Err(PlanError::StartNotInGraph(graph.model().format_state(s)));
+        }
+        Some(s) => {
+            reachable = reachable_from(graph, s);
+            &reachable
+        }
+        None => graph,
+    };
     let arcs = collect_arcs(graph, rewards, req)?;
-    if let Some(s) = req.start
-        && !graph.contains_state(s)
-    {
-        return Err(PlanError::StartNotInGraph(graph.model().format_state(s)));
-    }
     let cycles = match req.formulation {
         Formulation::Flow => None,
         Formulation::Cycles => Some(simple_cycles(graph, req.cycle_bounds, req.max_cycles)?),
@@ -370,6 +382,19 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
             .collect()
     });
 
+    // The cycle formulation starts from the flow formulation's gait, split into its simple
+    // cycles (when they are all allowed): a strong incumbent from a much smaller model.
+    let hint = match (&cycles, &cycle_arcs) {
+        (Some(cs), Some(ca)) if req.warm_start => {
+            let mut flow_req = req.clone();
+            flow_req.formulation = Formulation::Flow;
+            flow_req.start = None;
+            plan(graph, rewards, &flow_req)
+                .ok()
+                .and_then(|p| cycle_hint(&p, cs, ca, arcs.list.len()))
+        }
+        _ => None,
+    };
     let mut cuts: Vec<Cut> = Vec::new();
     let mut stats = PlanStats {
         simple_cycles: cycles.as_ref().map(Vec::len),
@@ -379,7 +404,7 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
         if stats.solves > req.max_cut_rounds {
             return Err(PlanError::CutRounds(req.max_cut_rounds));
         }
-        let out = solve_round(&arcs, cycle_arcs.as_deref(), &cuts, req)?;
+        let out = solve_round(&arcs, cycle_arcs.as_deref(), &cuts, hint.as_ref(), req)?;
         stats.solves += 1;
         if stats.variables == 0 {
             stats.variables = out.variables;
@@ -406,6 +431,54 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
             stats,
         );
     }
+}
+
+/// `graph` without the states that cannot be reached from `start`.
+fn reachable_from(graph: &Graph, start: State) -> Graph {
+    let n = graph.model().state_count();
+    let mut seen = vec![false; n];
+    seen[start.index()] = true;
+    let mut todo = vec![start];
+    while let Some(u) = todo.pop() {
+        for v in graph.successors(u) {
+            if !seen[v.index()] {
+                seen[v.index()] = true;
+                todo.push(v);
+            }
+        }
+    }
+    let mut g = graph.clone();
+    for s in graph.states() {
+        if !seen[s.index()] {
+            g.remove_state(s);
+        }
+    }
+    g
+}
+
+/// The cycle formulation's values for a gait found by the flow formulation, if each of its
+/// simple cycles is one the cycle formulation may use.
+fn cycle_hint(
+    p: &Plan,
+    cycles: &[Vec<State>],
+    cycle_arcs: &[Vec<usize>],
+    na: usize,
+) -> Option<Hint> {
+    let index: std::collections::HashMap<&[State], usize> = cycles
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (c.as_slice(), i))
+        .collect();
+    let mut decision = vec![0u32; cycles.len()];
+    let mut flows = vec![0u32; na];
+    for c in &p.cycles {
+        let i = *index.get(c.states.as_slice())?;
+        decision[i] += c.count;
+        for &a in &cycle_arcs[i] {
+            flows[a] += c.count;
+        }
+    }
+    Some(Hint { decision, flows })
 }
 
 fn collect_arcs(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Arcs, PlanError> {
@@ -501,10 +574,18 @@ struct RoundOut {
     variables: usize,
 }
 
+/// A known feasible, connected solution to start the search from: the value of each decision
+/// variable (arc flows or cycle counts) and the resulting arc flows.
+struct Hint {
+    decision: Vec<u32>,
+    flows: Vec<u32>,
+}
+
 fn solve_round(
     arcs: &Arcs,
     cycle_arcs: Option<&[Vec<usize>]>,
     cuts: &[Cut],
+    hint: Option<&Hint>,
     req: &PlanRequest,
 ) -> Result<RoundOut, PlanError> {
     let mut vars = ProblemVariables::new();
@@ -513,6 +594,7 @@ fn solve_round(
     let mut flow: Vec<Expression> = vec![Expression::with_capacity(1); na];
     let mut decision: Vec<Variable> = Vec::new();
     let mut constraints: Vec<Constraint> = Vec::new();
+    let mut initial: Vec<(Variable, f64)> = Vec::new();
     match cycle_arcs {
         None => {
             for a in 0..na {
@@ -592,6 +674,19 @@ fn solve_round(
         let z: Vec<Variable> = (0..arcs.states.len())
             .map(|_| vars.add(variable().binary()))
             .collect();
+        if let Some(h) = hint {
+            let mut visited = vec![false; arcs.states.len()];
+            for a in 0..na {
+                let used = h.flows[a] > 0;
+                initial.push((y[a], used as u8 as f64));
+                if used {
+                    visited[arcs.ends[a].0] = true;
+                }
+            }
+            for (v, &on) in visited.iter().enumerate() {
+                initial.push((z[v], on as u8 as f64));
+            }
+        }
         let mut out_y = vec![Expression::with_capacity(4); arcs.states.len()];
         for a in 0..na {
             let ub = if arcs.ub[a].is_finite() {
@@ -618,6 +713,14 @@ fn solve_round(
             constraints.push(leaving.geq(z[cut.u] + z[cut.w] - 1.0));
         }
     }
+    if let Some(h) = hint {
+        initial.extend(
+            decision
+                .iter()
+                .zip(&h.decision)
+                .map(|(&v, &k)| (v, k as f64)),
+        );
+    }
     let component = req.task.component() as usize;
     let objective = total[component].clone();
     let problem = if req.task.maximise() {
@@ -625,7 +728,7 @@ fn solve_round(
     } else {
         vars.minimise(objective)
     };
-    let (values, optimal, gap) = run_solver(problem, constraints, &flow, &decision, req)?;
+    let (values, optimal, gap) = run_solver(problem, constraints, initial, &flow, &decision, req)?;
     let (flow_values, decision_values) = values;
     let flows = flow_values.iter().map(|&v| to_count(v)).collect();
     let cycle_counts = if cycle_arcs.is_some() {
@@ -667,6 +770,7 @@ fn map_error(e: ResolutionError, limit: f64) -> PlanError {
 fn run_solver(
     problem: UnsolvedProblem,
     constraints: Vec<Constraint>,
+    initial: Vec<(Variable, f64)>,
     flow: &[Expression],
     decision: &[Variable],
     req: &PlanRequest,
@@ -674,9 +778,11 @@ fn run_solver(
     let limit = req.time_limit_s;
     match req.backend {
         Backend::MicroLp => {
-            let sol = problem
-                .using(good_lp::microlp)
-                .with_time_limit(limit)
+            let mut model = problem.using(good_lp::microlp).with_time_limit(limit);
+            if !initial.is_empty() {
+                model = model.with_initial_solution(initial);
+            }
+            let sol = model
                 .with_all(constraints)
                 .solve()
                 .map_err(|e| map_error(e, limit))?;
@@ -685,7 +791,7 @@ fn run_solver(
             let gap = sol.into_inner().gap();
             Ok((values, optimal, if optimal { Some(0.0) } else { gap }))
         }
-        Backend::Highs => run_highs(problem, constraints, flow, decision, limit),
+        Backend::Highs => run_highs(problem, constraints, initial, flow, decision, limit),
     }
 }
 
@@ -693,14 +799,19 @@ fn run_solver(
 fn run_highs(
     problem: UnsolvedProblem,
     constraints: Vec<Constraint>,
+    initial: Vec<(Variable, f64)>,
     flow: &[Expression],
     decision: &[Variable],
     limit: f64,
 ) -> Result<(Values, bool, Option<f64>), PlanError> {
-    let sol = problem
+    let mut model = problem
         .using(good_lp::highs)
         .set_threads(1)
-        .with_time_limit(limit)
+        .with_time_limit(limit);
+    if !initial.is_empty() {
+        model = model.with_initial_solution(initial);
+    }
+    let sol = model
         .with_all(constraints)
         .solve()
         .map_err(|e| map_error(e, limit))?;
@@ -716,6 +827,7 @@ fn run_highs(
 fn run_highs(
     _: UnsolvedProblem,
     _: Vec<Constraint>,
+    _: Vec<(Variable, f64)>,
     _: &[Expression],
     _: &[Variable],
     _: f64,

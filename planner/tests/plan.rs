@@ -1,0 +1,351 @@
+//! The planner end to end: properties of every returned gait, agreement of the two
+//! formulations, brute-force optimality on small robots, stuck limbs, connectivity.
+
+use planner::*;
+use proptest::prelude::*;
+
+/// Rewards in halves (exact in binary floating point), like the paper's table.
+fn rewards_from(model: Model, values: &[(i8, i8, i8)]) -> Rewards {
+    let mut r = Rewards::new(model);
+    let mut k = 0;
+    for a in model.states() {
+        for b in model.states() {
+            if a != b {
+                let (x, y, t) = values[k % values.len()];
+                k += 1;
+                let mean = Reward::new(x as f64 / 2.0, y as f64 / 2.0, t as f64);
+                r.set(Transition::new(a, b), ArcStats::from_mean(mean, 1))
+                    .unwrap();
+            }
+        }
+    }
+    r
+}
+
+/// A graph with some transitions removed (`keep[k]` false removes the k-th transition).
+fn graph_from(model: Model, keep: &[bool]) -> Graph {
+    let mut g = Graph::complete(model);
+    for (k, t) in g.transitions().into_iter().enumerate() {
+        if !keep[k % keep.len()] {
+            g.remove_transition(t);
+        }
+    }
+    g
+}
+
+#[derive(Debug, Clone)]
+struct Case {
+    limbs: usize,
+    values: Vec<(i8, i8, i8)>,
+    keep: Vec<bool>,
+    task: Task,
+    eps_y: (u8, u8),
+    eps_theta: (u8, u8),
+    l_max: u32,
+    start: usize,
+}
+
+fn case(limbs: std::ops::RangeInclusive<usize>, keep_p: f64) -> impl Strategy<Value = Case> {
+    (
+        limbs,
+        prop::collection::vec((-6i8..=6, -4i8..=4, -8i8..=8), 56),
+        prop::collection::vec(prop::bool::weighted(keep_p), 56),
+        prop::sample::select(Task::ALL.to_vec()),
+        (0u8..=4, 0u8..=4),
+        (0u8..=10, 0u8..=10),
+        2u32..=12,
+        0usize..64,
+    )
+        .prop_map(
+            |(limbs, values, keep, task, eps_y, eps_theta, l_max, start)| Case {
+                limbs,
+                values,
+                keep,
+                task,
+                eps_y,
+                eps_theta,
+                l_max,
+                start,
+            },
+        )
+}
+
+fn request(c: &Case, model: Model) -> PlanRequest {
+    let mut req = PlanRequest::new(c.task, c.l_max);
+    req.bounds.y = Bound::asymmetric(c.eps_y.0 as f64 / 2.0, c.eps_y.1 as f64 / 2.0);
+    req.bounds.theta = Bound::asymmetric(c.eps_theta.0 as f64, c.eps_theta.1 as f64);
+    req.start = Some(model.state(c.start % model.state_count()).unwrap());
+    req
+}
+
+/// Every property a returned plan must have.
+fn check_plan(p: &Plan, g: &Graph, r: &Rewards, req: &PlanRequest) -> Result<(), TestCaseError> {
+    let walk = p.gait.walk();
+    if p.gait.is_empty() {
+        prop_assert!(walk.is_empty());
+        prop_assert_eq!(p.length, 0);
+        prop_assert_eq!(p.objective, Reward::ZERO);
+        return Ok(());
+    }
+    prop_assert_eq!(walk.first(), walk.last(), "the walk is closed");
+    for t in p.gait.transitions() {
+        prop_assert!(g.contains(t), "only allowed transitions");
+    }
+    prop_assert_eq!(&p.gait.circulation(), &p.circulation, "multiplicities");
+    prop_assert_eq!(p.length, p.gait.len());
+    prop_assert!(p.length <= req.l_max.unwrap() as usize, "len(L) <= l_max");
+    let j = p.gait.reward(r).unwrap();
+    for c in Component::ALL {
+        prop_assert!((j.get(c) - p.objective.get(c)).abs() < 1e-9, "sums to J");
+    }
+    prop_assert!(req.bounds.contain(p.objective), "bounds {:?}", p.objective);
+    let cycle_len: u32 = p
+        .cycles
+        .iter()
+        .map(|c| c.count * c.states.len() as u32)
+        .sum();
+    prop_assert_eq!(cycle_len as usize, p.length, "cycles cover the gait");
+    // Entered at the start state, or reached from it by allowed transitions.
+    let start = req.start.unwrap();
+    if p.transit.is_empty() {
+        prop_assert_eq!(p.gait.start(), Some(start));
+    } else {
+        prop_assert_eq!(p.transit.first(), Some(&start));
+        prop_assert_eq!(p.transit.last().copied(), p.gait.start());
+        for w in p.transit.windows(2) {
+            prop_assert!(g.contains(Transition::new(w[0], w[1])));
+        }
+    }
+    Ok(())
+}
+
+/// The best value over every closed walk of at most l_max transitions (every connected
+/// circulation is one), by exhaustive search; None if only standing still is feasible.
+fn brute_force(g: &Graph, r: &Rewards, req: &PlanRequest) -> f64 {
+    let c = req.task.component();
+    let sign = if req.task.maximise() { 1.0 } else { -1.0 };
+    let mut best = 0.0f64; // standing still
+    fn go(
+        g: &Graph,
+        r: &Rewards,
+        req: &PlanRequest,
+        start: State,
+        at: State,
+        len: u32,
+        sum: Reward,
+        best: &mut f64,
+        c: Component,
+        sign: f64,
+    ) {
+        if len > 0 && at == start && req.bounds.contain(sum) {
+            *best = best.max(sign * sum.get(c));
+        }
+        if len == req.l_max.unwrap() {
+            return;
+        }
+        for next in g.successors(at) {
+            let t = Transition::new(at, next);
+            let s = sum + r.mean(t).unwrap();
+            go(g, r, req, start, next, len + 1, s, best, c, sign);
+        }
+    }
+    for s in g.states() {
+        go(g, r, req, s, s, 0, Reward::ZERO, &mut best, c, sign);
+    }
+    sign * best
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+    #[test]
+    fn every_plan_is_a_valid_gait(c in case(2..=3, 0.8)) {
+        let m = Model::sma(c.limbs).unwrap();
+        let g = graph_from(m, &c.keep);
+        let r = rewards_from(m, &c.values);
+        let req = request(&c, m);
+        match plan(&g, &r, &req) {
+            Ok(p) => {
+                prop_assert!(p.optimal);
+                check_plan(&p, &g, &r, &req)?;
+            }
+            // Standing still satisfies every bound that contains 0, and these all do.
+            Err(e) => prop_assert!(false, "no plan: {e}"),
+        }
+    }
+
+    #[test]
+    fn flow_is_optimal_among_walkable_gaits(c in case(2..=2, 0.7)) {
+        let m = Model::sma(2).unwrap();
+        let g = graph_from(m, &c.keep);
+        let r = rewards_from(m, &c.values);
+        let mut req = request(&c, m);
+        req.l_max = Some(c.l_max.min(7));
+        req.start = None; // the brute force searches from every state
+        let p = plan(&g, &r, &req).unwrap();
+        let best = brute_force(&g, &r, &req);
+        prop_assert!((p.value(req.task) - best).abs() < 1e-9,
+            "planned {} brute force {}", p.value(req.task), best);
+    }
+
+    #[test]
+    fn formulations_agree(c in case(2..=3, 0.35)) {
+        let m = Model::sma(c.limbs).unwrap();
+        let g = graph_from(m, &c.keep);
+        let r = rewards_from(m, &c.values);
+        let mut req = request(&c, m);
+        let flow = plan(&g, &r, &req).unwrap();
+        req.formulation = Formulation::Cycles;
+        req.warm_start = false; // an independent solve, not seeded by the flow's answer
+        let cyc = plan(&g, &r, &req).unwrap();
+        prop_assert!(flow.optimal && cyc.optimal);
+        prop_assert!((flow.value(req.task) - cyc.value(req.task)).abs() < 1e-9,
+            "flow {} cycles {}", flow.value(req.task), cyc.value(req.task));
+        check_plan(&cyc, &g, &r, &req)?;
+    }
+
+    #[test]
+    fn stuck_limb_never_visits_a_removed_state(c in case(3..=3, 1.0), limb in 1usize..=3) {
+        let m = Model::sma(3).unwrap();
+        let stuck = m.stuck_limb(limb, 0).unwrap();
+        let g = Graph::complete(m).with_stuck_limb(stuck);
+        let r = rewards_from(m, &c.values);
+        let mut req = request(&c, m);
+        req.start = Some(m.state(0).unwrap()); // all relaxed: always possible
+        let p = plan(&g, &r, &req).unwrap();
+        for &s in p.gait.walk().iter().chain(&p.transit) {
+            prop_assert!(stuck.allows(&m, s), "visited {}", m.format_state(s));
+        }
+        check_plan(&p, &g, &r, &req)?;
+    }
+}
+
+fn st(m: &Model, s: &str) -> State {
+    m.parse_state(s).unwrap()
+}
+
+/// Two loops, 00<->01 and 10<->11, each worth 2 in x; their y cancel only together. The best
+/// circulation takes both (x = 4) but they share no state; the best walk is 2.
+#[test]
+fn connectivity_is_enforced() {
+    let m = Model::sma(2).unwrap();
+    let mut g = Graph::without_transitions(m);
+    let mut r = Rewards::new(m);
+    for (a, b, dx, dy) in [
+        ("00", "01", 1.0, 1.0),
+        ("01", "00", 1.0, 0.0),
+        ("10", "11", 1.0, -1.0),
+        ("11", "10", 1.0, 0.0),
+        ("01", "10", 0.0, 0.0),
+        ("11", "00", 0.0, 0.0),
+    ] {
+        let t = Transition::new(st(&m, a), st(&m, b));
+        g.add_transition(t).unwrap();
+        r.set(t, ArcStats::from_mean(Reward::new(dx, dy, 0.0), 1))
+            .unwrap();
+    }
+    let mut req = PlanRequest::new(Task::PlusX, 4);
+    req.bounds.y = Bound::symmetric(0.0);
+    for formulation in [Formulation::Flow, Formulation::Cycles] {
+        req.formulation = formulation;
+        let p = plan(&g, &r, &req).unwrap();
+        assert!(p.stats.cuts > 0, "the first optimum was disconnected");
+        assert_eq!(p.stats.solves, 2);
+        assert_eq!(p.objective, Reward::new(2.0, 0.0, 0.0));
+        assert_eq!(p.circulation.components().len(), 1);
+        let names: Vec<String> = p.gait.walk().iter().map(|&s| m.format_state(s)).collect();
+        assert_eq!(names, ["00", "01", "10", "11", "00"]);
+        assert!(p.optimal);
+    }
+}
+
+#[test]
+fn infeasible_and_empty_are_told_apart() {
+    let m = Model::sma(2).unwrap();
+    let g = Graph::complete(m);
+    let r = rewards_from(m, &[(2, 0, 0)]);
+    // Every transition moves +1 in x: nothing moves the robot in -x.
+    let p = plan(&g, &r, &PlanRequest::new(Task::MinusX, 10)).unwrap();
+    assert!(p.gait.is_empty() && p.optimal && p.length == 0);
+    // x must be at least 100: no gait of 10 transitions gets there.
+    let mut req = PlanRequest::new(Task::PlusX, 10);
+    req.bounds.x = Bound {
+        lo: 100.0,
+        hi: f64::INFINITY,
+    };
+    assert_eq!(plan(&g, &r, &req), Err(PlanError::Infeasible));
+    let p = plan(&g, &r, &PlanRequest::new(Task::PlusX, 10)).unwrap();
+    assert_eq!(p.objective.dx, 10.0);
+}
+
+#[test]
+fn missing_reward_and_bad_requests_are_errors() {
+    let m = Model::sma(2).unwrap();
+    let g = Graph::complete(m);
+    let mut r = rewards_from(m, &[(1, 0, 0)]);
+    r.clear(Transition::new(st(&m, "00"), st(&m, "11")));
+    assert_eq!(
+        plan(&g, &r, &PlanRequest::new(Task::PlusX, 4))
+            .unwrap_err()
+            .to_string(),
+        "transition 00->11 has no reward: measure it or remove it from the graph"
+    );
+    let r = rewards_from(m, &[(1, 0, 0)]);
+    let mut req = PlanRequest::new(Task::PlusX, 4);
+    req.l_max = None;
+    assert!(matches!(plan(&g, &r, &req), Err(PlanError::BadRequest(_))));
+    let g2 = Graph::complete(m).with_stuck_limb(m.stuck_limb(1, 0).unwrap());
+    let mut req = PlanRequest::new(Task::PlusX, 4);
+    req.start = Some(st(&m, "11"));
+    assert!(matches!(
+        plan(&g2, &r, &req),
+        Err(PlanError::StartNotInGraph(_))
+    ));
+}
+
+#[test]
+fn time_budget_limits_the_gait() {
+    let m = Model::sma(2).unwrap();
+    let g = Graph::complete(m);
+    let r = rewards_from(m, &[(2, 0, 0)]);
+    let mut times = TransitionTimes::uniform(m, 1.0);
+    // Make leaving 00 slow.
+    for b in ["01", "10", "11"] {
+        times.set(Transition::new(st(&m, "00"), st(&m, b)), 4.0);
+    }
+    let mut req = PlanRequest::new(Task::PlusX, 100);
+    req.l_max = None;
+    req.time_budget = Some(TimeBudget { t_max: 9.5, times });
+    let p = plan(&g, &r, &req).unwrap();
+    // 9 transitions of 1 s avoiding 00.
+    assert_eq!(p.length, 9);
+    assert_eq!(p.time, Some(9.0));
+    assert!(p.gait.walk().iter().all(|&s| s != st(&m, "00")));
+}
+
+#[test]
+fn the_papers_robot() {
+    let r =
+        Rewards::from_csv_inferred(include_str!("../../examples/paper-rewards.csv"), 2).unwrap();
+    let m = r.model();
+    let g = Graph::complete(m);
+    let p = plan(&g, &r, &PlanRequest::paper(Task::PlusX)).unwrap();
+    assert!(p.optimal);
+    assert_eq!(p.objective.dx, 34.5);
+    let p = plan(&g, &r, &PlanRequest::paper(Task::MinusX)).unwrap();
+    assert_eq!(p.objective.dx, -32.0);
+    // Limb 2 fails: the paper's loss-of-limb experiment.
+    let g = g.with_stuck_limb(m.stuck_limb(2, 0).unwrap());
+    let p = plan(&g, &r, &PlanRequest::paper(Task::PlusX)).unwrap();
+    assert_eq!(p.objective.dx, 5.0);
+    let p = plan(&g, &r, &PlanRequest::paper(Task::MinusX)).unwrap();
+    assert_eq!(p.objective.dx, -6.0);
+    // Restricted to cycles of 3-4 transitions, as the paper's figures show.
+    let g = Graph::complete(m);
+    let mut req = PlanRequest::paper(Task::PlusX);
+    req.formulation = Formulation::Cycles;
+    req.cycle_bounds = CycleBounds::between(3, 4);
+    let p = plan(&g, &r, &req).unwrap();
+    assert_eq!(p.objective.dx, 31.5);
+    assert!(p.cycles.iter().all(|c| (3..=4).contains(&c.states.len())));
+}
