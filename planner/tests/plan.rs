@@ -125,6 +125,7 @@ fn brute_force(g: &Graph, r: &Rewards, req: &PlanRequest) -> f64 {
     let c = req.task.component();
     let sign = if req.task.maximise() { 1.0 } else { -1.0 };
     let mut best = 0.0f64; // standing still
+    #[allow(clippy::too_many_arguments)]
     fn go(
         g: &Graph,
         r: &Rewards,
