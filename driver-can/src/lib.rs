@@ -4,7 +4,9 @@
 //! - `bus`: a non-blocking SocketCAN bus for a real-time loop (no allocation in drain/send).
 //! - `sim`: simulated SMA driver boards, run by the `sma-sim` binary.
 
+pub mod bus;
 pub mod protocol;
+pub mod sim;
 
 pub use protocol::{
     Channel, Command, DecodeError, Duty, Emcy, EmcyCode, ErrorRegister, Faults, Frame, FrameKind,

@@ -383,7 +383,10 @@ pub enum Message {
         node: Option<NodeId>,
     },
     /// Heartbeat 0x700+node, from every board and the daemon.
-    Heartbeat { node: NodeId, state: NmtState },
+    Heartbeat {
+        node: NodeId,
+        state: NmtState,
+    },
     Command(Command),
     Status(Status),
     Emcy(Emcy),
@@ -796,6 +799,9 @@ mod tests {
             len: 15,
             data: [0; 8],
         };
-        assert_eq!(Message::decode(&over).map_err(|e| e.kind()), Err("wrong_length"));
+        assert_eq!(
+            Message::decode(&over).map_err(|e| e.kind()),
+            Err("wrong_length")
+        );
     }
 }

@@ -32,13 +32,22 @@ fn render() -> String {
         writeln!(w, " SG_ ErrorRegister : 16|8@1+ (1,0) [0|255] \"\" Daemon").unwrap();
         writeln!(w, " SG_ Channel : 24|8@1+ (1,0) [0|255] \"\" Daemon\n").unwrap();
 
-        writeln!(w, "BO_ {} Status_{n}: {LEN_STATUS} {b}", FC_STATUS + u16::from(n)).unwrap();
+        writeln!(
+            w,
+            "BO_ {} Status_{n}: {LEN_STATUS} {b}",
+            FC_STATUS + u16::from(n)
+        )
+        .unwrap();
         let max_ch = MAX_CHANNELS - 1;
         writeln!(w, " SG_ Channel : 0|8@1+ (1,0) [0|{max_ch}] \"\" Daemon").unwrap();
         writeln!(w, " SG_ SeqSeen : 8|8@1+ (1,0) [0|255] \"\" Daemon").unwrap();
         writeln!(w, " SG_ Duty : 16|8@1+ (1,0) [0|100] \"%\" Daemon").unwrap();
         writeln!(w, " SG_ Current : 24|16@1+ (1,0) [0|65535] \"mA\" Daemon").unwrap();
-        writeln!(w, " SG_ Temperature : 40|16@1- (0.1,0) [-3276.8|3276.7] \"degC\" Daemon").unwrap();
+        writeln!(
+            w,
+            " SG_ Temperature : 40|16@1- (0.1,0) [-3276.8|3276.7] \"degC\" Daemon"
+        )
+        .unwrap();
         for (bit, name) in [
             "Activated",
             "OpenCircuit",
@@ -54,30 +63,69 @@ fn render() -> String {
         }
         writeln!(w).unwrap();
 
-        writeln!(w, "BO_ {} Command_{n}: {LEN_COMMAND} Daemon", FC_COMMAND + u16::from(n)).unwrap();
+        writeln!(
+            w,
+            "BO_ {} Command_{n}: {LEN_COMMAND} Daemon",
+            FC_COMMAND + u16::from(n)
+        )
+        .unwrap();
         writeln!(w, " SG_ Seq : 0|8@1+ (1,0) [0|255] \"\" {b}").unwrap();
         for ch in 0..MAX_CHANNELS {
-            writeln!(w, " SG_ Duty{ch} : {}|8@1+ (1,0) [0|100] \"%\" {b}", 8 + 8 * ch).unwrap();
+            writeln!(
+                w,
+                " SG_ Duty{ch} : {}|8@1+ (1,0) [0|100] \"%\" {b}",
+                8 + 8 * ch
+            )
+            .unwrap();
         }
         writeln!(w).unwrap();
 
-        writeln!(w, "BO_ {} Heartbeat_{n}: {LEN_HEARTBEAT} {b}", FC_HEARTBEAT + u16::from(n)).unwrap();
+        writeln!(
+            w,
+            "BO_ {} Heartbeat_{n}: {LEN_HEARTBEAT} {b}",
+            FC_HEARTBEAT + u16::from(n)
+        )
+        .unwrap();
         writeln!(w, " SG_ State : 0|8@1+ (1,0) [0|127] \"\" Daemon\n").unwrap();
     }
     let hb_daemon = FC_HEARTBEAT + u16::from(daemon);
-    writeln!(w, "BO_ {hb_daemon} Heartbeat_Daemon: {LEN_HEARTBEAT} Daemon").unwrap();
+    writeln!(
+        w,
+        "BO_ {hb_daemon} Heartbeat_Daemon: {LEN_HEARTBEAT} Daemon"
+    )
+    .unwrap();
     writeln!(w, " SG_ State : 0|8@1+ (1,0) [0|127] \"\" {all_boards}\n").unwrap();
 
     writeln!(w, "CM_ \"softgait SMA driver protocol: see driver-can/PROTOCOL.md. CiA 301 identifiers; boards 1-16 listed, the protocol allows nodes 1-127.\";").unwrap();
-    writeln!(w, "CM_ BO_ 0 \"NMT from the daemon; Node 0 addresses every board.\";").unwrap();
+    writeln!(
+        w,
+        "CM_ BO_ 0 \"NMT from the daemon; Node 0 addresses every board.\";"
+    )
+    .unwrap();
     writeln!(w, "CM_ BO_ {hb_daemon} \"The daemon's heartbeat (node {daemon}); boards switch every output off when it stops.\";").unwrap();
     for n in BOARDS {
-        let (e, st, c) = (FC_EMCY + u16::from(n), FC_STATUS + u16::from(n), FC_COMMAND + u16::from(n));
+        let (e, st, c) = (
+            FC_EMCY + u16::from(n),
+            FC_STATUS + u16::from(n),
+            FC_COMMAND + u16::from(n),
+        );
         writeln!(w, "CM_ BO_ {e} \"Fault of board {n}; Channel 255 = board-wide. Bytes 4-7 are reserved (zero).\";").unwrap();
         writeln!(w, "CM_ BO_ {st} \"Status of one channel of board {n}, every channel every status period. Bits 62-63 reserved (zero).\";").unwrap();
-        writeln!(w, "CM_ SG_ {st} Duty \"Duty applied now (0 in the safe state).\";").unwrap();
-        writeln!(w, "CM_ SG_ {st} SeqSeen \"Seq of the last command applied.\";").unwrap();
-        writeln!(w, "CM_ BO_ {c} \"Heating duty per channel for board {n}.\";").unwrap();
+        writeln!(
+            w,
+            "CM_ SG_ {st} Duty \"Duty applied now (0 in the safe state).\";"
+        )
+        .unwrap();
+        writeln!(
+            w,
+            "CM_ SG_ {st} SeqSeen \"Seq of the last command applied.\";"
+        )
+        .unwrap();
+        writeln!(
+            w,
+            "CM_ BO_ {c} \"Heating duty per channel for board {n}.\";"
+        )
+        .unwrap();
     }
     writeln!(w).unwrap();
 
@@ -116,7 +164,13 @@ fn render() -> String {
         let e = FC_EMCY + u16::from(n);
         writeln!(w, "VAL_ {e} ErrorCode {} ;", codes.join(" ")).unwrap();
         writeln!(w, "VAL_ {e} Channel 255 \"board_wide\" ;").unwrap();
-        writeln!(w, "VAL_ {} State {} ;", FC_HEARTBEAT + u16::from(n), states.join(" ")).unwrap();
+        writeln!(
+            w,
+            "VAL_ {} State {} ;",
+            FC_HEARTBEAT + u16::from(n),
+            states.join(" ")
+        )
+        .unwrap();
     }
     writeln!(w, "VAL_ {hb_daemon} State {} ;", states.join(" ")).unwrap();
     s

@@ -11,11 +11,14 @@ fn vectors() -> Vec<Value> {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/test-vectors.json");
     let text = std::fs::read_to_string(path).expect("test-vectors.json is readable");
     let doc: Value = serde_json::from_str(&text).expect("test-vectors.json is JSON");
-    doc["vectors"].as_array().expect("a 'vectors' array").clone()
+    doc["vectors"]
+        .as_array()
+        .expect("a 'vectors' array")
+        .clone()
 }
 
 fn hex(s: &str) -> Vec<u8> {
-    assert!(s.len() % 2 == 0, "odd hex length in {s:?}");
+    assert!(s.len().is_multiple_of(2), "odd hex length in {s:?}");
     (0..s.len())
         .step_by(2)
         .map(|i| u8::from_str_radix(&s[i..i + 2], 16).expect("hex data"))
@@ -60,7 +63,12 @@ fn expected(d: &Value) -> Message {
         },
         "command" => {
             let mut duty = [Duty::OFF; 4];
-            for (i, v) in d["duty_pct"].as_array().expect("duty_pct").iter().enumerate() {
+            for (i, v) in d["duty_pct"]
+                .as_array()
+                .expect("duty_pct")
+                .iter()
+                .enumerate()
+            {
                 duty[i] = Duty::new(v.as_u64().expect("duty") as u8).expect("duty <= 100");
             }
             Message::Command(Command {
@@ -126,7 +134,11 @@ fn every_vector_decodes_as_specified_and_encodes_back() {
             let want = expected(&v["decoded"]);
             assert_eq!(got, Ok(want), "{name}");
             let f = want.encode();
-            assert_eq!((u32::from(f.id), f.payload()), (id, &data[..]), "{name}: encode");
+            assert_eq!(
+                (u32::from(f.id), f.payload()),
+                (id, &data[..]),
+                "{name}: encode"
+            );
             valid += 1;
         }
     }

@@ -1,0 +1,652 @@
+//! Simulated SMA driver boards: the behaviour behind the `sma-sim` binary.
+//!
+//! A [`Board`] is the firmware of one driver board: it obeys NMT, applies commands, watches the
+//! daemon's heartbeat, runs a thermal model per channel, detects faults and reports them, and
+//! says which frames it sends when. It does no I/O: `sma-sim` moves its frames over a real CAN
+//! interface. Times are CLOCK_MONOTONIC nanoseconds.
+
+use crate::protocol::{
+    Channel, Command, Duty, Emcy, EmcyCode, ErrorRegister, Faults, MAX_CHANNELS, Message,
+    NmtCommand, NmtState, NodeId, Status,
+};
+use std::time::Duration;
+
+/// A coil's thermal model and limits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ThermalParams {
+    pub ambient_c: f64,
+    /// Activates (austenite) when heated above this temperature...
+    pub activate_c: f64,
+    /// ...and relaxes when it cools below this one (hysteresis).
+    pub relax_c: f64,
+    /// Time from ambient to activation at full duty.
+    pub activate_time: Duration,
+    /// Time from the activation temperature down to relaxing, unpowered.
+    pub relax_time: Duration,
+    /// Above this the board switches the output off (overtemperature).
+    pub overtemp_c: f64,
+    /// PWM-averaged current at full duty.
+    pub full_current_ma: f64,
+    /// The output trips above this current.
+    pub overcurrent_ma: f64,
+}
+
+impl Default for ThermalParams {
+    /// Near a real SMA coil: about 1 s to activate at full duty, about 2.5 s to relax.
+    fn default() -> Self {
+        ThermalParams {
+            ambient_c: 25.0,
+            activate_c: 70.0,
+            relax_c: 50.0,
+            activate_time: Duration::from_millis(1000),
+            relax_time: Duration::from_millis(2500),
+            overtemp_c: 120.0,
+            full_current_ma: 1000.0,
+            overcurrent_ma: 3000.0,
+        }
+    }
+}
+
+impl ThermalParams {
+    /// First-order model dT/dt = (duty * gain - (T - ambient)) / tau, with tau and gain chosen so
+    /// that cooling from activate_c to relax_c takes relax_time and heating from ambient to
+    /// activate_c at full duty takes activate_time.
+    pub fn tau_and_gain(&self) -> Result<(f64, f64), String> {
+        let (a, on, off) = (self.ambient_c, self.activate_c, self.relax_c);
+        if !(a < off && off < on) {
+            return Err(format!(
+                "temperatures must be ambient < relax < activate, got {a} < {off} < {on}"
+            ));
+        }
+        let t_rel = self.relax_time.as_secs_f64();
+        let t_act = self.activate_time.as_secs_f64();
+        if t_rel <= 0.0 || t_act <= 0.0 {
+            return Err("activate and relax times must be positive".into());
+        }
+        let tau = t_rel / ((on - a) / (off - a)).ln();
+        let gain = (on - a) / (1.0 - (-t_act / tau).exp());
+        Ok((tau, gain))
+    }
+}
+
+/// Board-level settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoardParams {
+    pub channels: usize,
+    pub thermal: ThermalParams,
+    pub daemon_node: NodeId,
+    pub status_period: Duration,
+    pub heartbeat_period: Duration,
+    /// Outputs go off when the daemon's heartbeat is missing this long.
+    pub heartbeat_timeout: Duration,
+    /// A channel never heats continuously longer than this.
+    pub on_time_limit: Duration,
+    /// Frames per second a babbling board floods the bus with.
+    pub babble_fps: u32,
+}
+
+impl Default for BoardParams {
+    fn default() -> Self {
+        BoardParams {
+            channels: MAX_CHANNELS,
+            thermal: ThermalParams::default(),
+            daemon_node: NodeId::DAEMON_DEFAULT,
+            status_period: Duration::from_millis(20),
+            heartbeat_period: Duration::from_millis(50),
+            heartbeat_timeout: Duration::from_millis(100),
+            on_time_limit: Duration::from_secs(2),
+            babble_fps: 2000,
+        }
+    }
+}
+
+/// A fault injected into a board (or one of its channels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Injection {
+    /// The coil is disconnected: no current, no heating.
+    OpenCircuit,
+    /// The coil is shorted: the current exceeds the trip level whenever driven.
+    Overcurrent,
+    /// The board stops sending and receiving (a dead transceiver).
+    Silent,
+    /// The board floods the bus with invalid frames.
+    Babble,
+    /// Remove the injections on the board (or channel).
+    Clear,
+}
+
+impl Injection {
+    pub fn parse(s: &str) -> Option<Injection> {
+        Some(match s {
+            "open-circuit" | "open_circuit" => Injection::OpenCircuit,
+            "overcurrent" | "short" => Injection::Overcurrent,
+            "silent" => Injection::Silent,
+            "babble" | "babbling" => Injection::Babble,
+            "clear" => Injection::Clear,
+            _ => return None,
+        })
+    }
+}
+
+#[derive(Debug, Clone, Default)]
+struct ChannelState {
+    temp_c: f64,
+    activated: bool,
+    commanded: Duty,
+    applied: Duty,
+    current_ma: f64,
+    /// Continuous heating so far, ns.
+    on_ns: u64,
+    faults: Faults,
+    open_circuit: bool,
+    shorted: bool,
+}
+
+/// The firmware of one simulated board.
+#[derive(Debug, Clone)]
+pub struct Board {
+    pub node: NodeId,
+    p: BoardParams,
+    tau: f64,
+    gain: f64,
+    state: NmtState,
+    ch: Vec<ChannelState>,
+    seq_seen: u8,
+    last_daemon_hb_ns: Option<u64>,
+    timed_out: bool,
+    silent: bool,
+    babble: bool,
+    babble_sent: u64,
+    babble_since_ns: u64,
+    last_step_ns: u64,
+    next_status_ns: u64,
+    next_hb_ns: u64,
+    boot_sent: bool,
+    out: Vec<Message>,
+}
+
+impl Board {
+    pub fn new(node: NodeId, p: BoardParams, now_ns: u64) -> Result<Board, String> {
+        if p.channels == 0 || p.channels > MAX_CHANNELS {
+            return Err(format!(
+                "board {node}: {} channels, a board has 1..={MAX_CHANNELS}",
+                p.channels
+            ));
+        }
+        let (tau, gain) = p.thermal.tau_and_gain()?;
+        let ch = (0..p.channels)
+            .map(|_| ChannelState {
+                temp_c: p.thermal.ambient_c,
+                ..ChannelState::default()
+            })
+            .collect();
+        Ok(Board {
+            node,
+            p,
+            tau,
+            gain,
+            state: NmtState::BootUp,
+            ch,
+            seq_seen: 0,
+            last_daemon_hb_ns: None,
+            timed_out: false,
+            silent: false,
+            babble: false,
+            babble_sent: 0,
+            babble_since_ns: now_ns,
+            last_step_ns: now_ns,
+            next_status_ns: now_ns,
+            next_hb_ns: now_ns,
+            boot_sent: false,
+            out: Vec::new(),
+        })
+    }
+
+    pub fn nmt_state(&self) -> NmtState {
+        self.state
+    }
+
+    pub fn is_silent(&self) -> bool {
+        self.silent
+    }
+
+    pub fn is_babbling(&self) -> bool {
+        self.babble
+    }
+
+    /// Temperature, activation and applied duty of a channel (for tests and logs).
+    pub fn channel(&self, ch: usize) -> Option<(f64, bool, Duty)> {
+        self.ch.get(ch).map(|c| (c.temp_c, c.activated, c.applied))
+    }
+
+    fn emcy(&mut self, code: EmcyCode, channel: Option<usize>) {
+        let mut all = Faults::NONE;
+        for c in &self.ch {
+            all.insert(c.faults);
+        }
+        let channel = channel.and_then(|c| Channel::new(c as u8));
+        self.out.push(Message::Emcy(Emcy {
+            node: self.node,
+            code,
+            register: ErrorRegister::from_faults(all),
+            channel,
+        }));
+    }
+
+    /// Injects (or clears) a fault; `channel: None` means every channel / the board.
+    pub fn inject(&mut self, what: Injection, channel: Option<usize>) -> Result<(), String> {
+        if let Some(c) = channel
+            && c >= self.ch.len()
+        {
+            return Err(format!(
+                "board {} has no channel {c} (it has {})",
+                self.node,
+                self.ch.len()
+            ));
+        }
+        let range = match channel {
+            Some(c) => c..c + 1,
+            None => 0..self.ch.len(),
+        };
+        match what {
+            Injection::OpenCircuit => self.ch[range]
+                .iter_mut()
+                .for_each(|c| c.open_circuit = true),
+            Injection::Overcurrent => self.ch[range].iter_mut().for_each(|c| c.shorted = true),
+            Injection::Silent => self.silent = true,
+            Injection::Babble => self.babble = true,
+            Injection::Clear => {
+                for i in range {
+                    let c = &mut self.ch[i];
+                    c.shorted = false;
+                    if std::mem::take(&mut c.open_circuit)
+                        && c.faults.contains(Faults::OPEN_CIRCUIT)
+                    {
+                        c.faults.remove(Faults::OPEN_CIRCUIT);
+                        self.emcy(EmcyCode::NoError, Some(i));
+                    }
+                }
+                if channel.is_none() {
+                    self.silent = false;
+                    self.babble = false;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn all_off(&mut self, forget_commands: bool) {
+        for c in &mut self.ch {
+            c.applied = Duty::OFF;
+            if forget_commands {
+                c.commanded = Duty::OFF;
+            }
+        }
+    }
+
+    fn reset(&mut self) {
+        for c in &mut self.ch {
+            c.faults = Faults::NONE;
+            c.commanded = Duty::OFF;
+            c.applied = Duty::OFF;
+            c.on_ns = 0;
+        }
+        self.timed_out = false;
+        self.last_daemon_hb_ns = None;
+        self.state = NmtState::BootUp;
+        self.boot_sent = false;
+    }
+
+    /// A frame received from the bus (at its kernel receive time).
+    pub fn on_message(&mut self, msg: &Message, at_ns: u64) {
+        if self.silent {
+            return; // a dead transceiver hears nothing
+        }
+        match *msg {
+            Message::Nmt { command, node } if node.is_none() || node == Some(self.node) => {
+                match command {
+                    NmtCommand::Start => {
+                        if self.state != NmtState::BootUp {
+                            self.state = NmtState::Operational;
+                        }
+                    }
+                    NmtCommand::Stop => {
+                        self.state = NmtState::Stopped;
+                        self.all_off(true);
+                    }
+                    NmtCommand::EnterPreOperational => {
+                        self.state = NmtState::PreOperational;
+                        self.all_off(true);
+                    }
+                    NmtCommand::ResetNode | NmtCommand::ResetCommunication => self.reset(),
+                }
+            }
+            Message::Heartbeat { node, .. } if node == self.p.daemon_node => {
+                self.last_daemon_hb_ns = Some(at_ns);
+            }
+            Message::Command(Command { node, seq, duty }) if node == self.node => {
+                if self.state != NmtState::Operational || self.timed_out {
+                    return; // PDOs only while operational; no commands without the daemon
+                }
+                self.seq_seen = seq;
+                for (i, c) in self.ch.iter_mut().enumerate() {
+                    c.commanded = duty[i];
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn heartbeat_fresh(&self, now_ns: u64) -> bool {
+        let limit = self.p.heartbeat_timeout.as_nanos() as u64;
+        self.last_daemon_hb_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) <= limit)
+    }
+
+    /// Advances the board to `now_ns` and returns the messages it sends now.
+    pub fn step(&mut self, now_ns: u64) -> &[Message] {
+        self.out.clear();
+        let dt_ns = now_ns.saturating_sub(self.last_step_ns);
+        self.last_step_ns = now_ns;
+        let dt = dt_ns as f64 * 1e-9;
+
+        if !self.boot_sent {
+            // boot-up heartbeat once, then pre-operational (CiA 301)
+            self.boot_sent = true;
+            self.out.push(Message::Heartbeat {
+                node: self.node,
+                state: NmtState::BootUp,
+            });
+            self.state = NmtState::PreOperational;
+            self.next_hb_ns = now_ns + self.p.heartbeat_period.as_nanos() as u64;
+        }
+
+        // Consumer heartbeat: only watched while operational (outputs are off otherwise).
+        if self.state == NmtState::Operational {
+            let fresh = self.heartbeat_fresh(now_ns);
+            if !fresh && !self.timed_out {
+                self.timed_out = true;
+                self.all_off(true);
+                self.ch
+                    .iter_mut()
+                    .for_each(|c| c.faults.insert(Faults::COMMAND_TIMEOUT));
+                self.emcy(EmcyCode::CommandTimeout, None);
+            } else if fresh && self.timed_out {
+                self.timed_out = false;
+                self.ch
+                    .iter_mut()
+                    .for_each(|c| c.faults.remove(Faults::COMMAND_TIMEOUT));
+                self.emcy(EmcyCode::NoError, None);
+            }
+        } else {
+            self.all_off(false);
+        }
+
+        let th = self.p.thermal;
+        let limit_ns = self.p.on_time_limit.as_nanos() as u64;
+        let operational = self.state == NmtState::Operational && !self.timed_out;
+        let mut events: Vec<(EmcyCode, usize)> = Vec::new();
+        for (i, c) in self.ch.iter_mut().enumerate() {
+            // What the output would drive now.
+            let mut duty = if operational { c.commanded } else { Duty::OFF };
+            if c.faults.contains(Faults::OVERCURRENT) || c.faults.contains(Faults::OVERTEMPERATURE)
+            {
+                duty = Duty::OFF;
+            }
+            if c.faults.contains(Faults::ON_TIME_LIMIT) {
+                if c.commanded.is_off() {
+                    c.faults.remove(Faults::ON_TIME_LIMIT);
+                    events.push((EmcyCode::NoError, i));
+                } else {
+                    duty = Duty::OFF;
+                }
+            }
+            if !duty.is_off() {
+                c.on_ns += dt_ns;
+                if c.on_ns > limit_ns {
+                    duty = Duty::OFF;
+                    c.faults.insert(Faults::ON_TIME_LIMIT);
+                    events.push((EmcyCode::OnTimeLimit, i));
+                }
+            } else {
+                c.on_ns = 0;
+            }
+            let frac = f64::from(duty.pct()) / 100.0;
+            c.current_ma = if c.open_circuit {
+                0.0
+            } else if c.shorted {
+                frac * th.overcurrent_ma * 5.0
+            } else {
+                frac * th.full_current_ma
+            };
+            if !duty.is_off() && c.shorted && c.current_ma > th.overcurrent_ma {
+                duty = Duty::OFF;
+                c.current_ma = 0.0;
+                c.faults.insert(Faults::OVERCURRENT);
+                events.push((EmcyCode::Overcurrent, i));
+            }
+            if !duty.is_off() && c.open_circuit && !c.faults.contains(Faults::OPEN_CIRCUIT) {
+                c.faults.insert(Faults::OPEN_CIRCUIT);
+                events.push((EmcyCode::OpenCircuit, i));
+            }
+            c.applied = duty;
+            // Heating needs current through the coil.
+            let heat = if c.open_circuit || c.current_ma == 0.0 {
+                0.0
+            } else {
+                frac
+            };
+            let t_ss = th.ambient_c + heat * self.gain;
+            c.temp_c = t_ss + (c.temp_c - t_ss) * (-dt / self.tau).exp();
+            if c.temp_c >= th.activate_c {
+                c.activated = true;
+            } else if c.temp_c < th.relax_c {
+                c.activated = false;
+            }
+            if c.temp_c > th.overtemp_c && !c.faults.contains(Faults::OVERTEMPERATURE) {
+                c.faults.insert(Faults::OVERTEMPERATURE);
+                c.applied = Duty::OFF;
+                events.push((EmcyCode::Overtemperature, i));
+            } else if c.temp_c < th.relax_c && c.faults.contains(Faults::OVERTEMPERATURE) {
+                c.faults.remove(Faults::OVERTEMPERATURE);
+                events.push((EmcyCode::NoError, i));
+            }
+        }
+        for (code, ch) in events {
+            self.emcy(code, Some(ch));
+        }
+
+        if now_ns >= self.next_hb_ns {
+            self.next_hb_ns =
+                now_ns.max(self.next_hb_ns) + self.p.heartbeat_period.as_nanos() as u64;
+            if self
+                .out
+                .first()
+                .is_none_or(|m| !matches!(m, Message::Heartbeat { .. }))
+            {
+                self.out.push(Message::Heartbeat {
+                    node: self.node,
+                    state: self.state,
+                });
+            }
+        }
+        if self.state == NmtState::Operational && now_ns >= self.next_status_ns {
+            self.next_status_ns =
+                now_ns.max(self.next_status_ns) + self.p.status_period.as_nanos() as u64;
+            for (i, c) in self.ch.iter().enumerate() {
+                let Some(channel) = Channel::new(i as u8) else {
+                    continue;
+                };
+                self.out.push(Message::Status(Status {
+                    node: self.node,
+                    channel,
+                    seq_seen: self.seq_seen,
+                    duty: c.applied,
+                    current_ma: c.current_ma.round().clamp(0.0, 65535.0) as u16,
+                    temperature_dc: (c.temp_c * 10.0).round().clamp(-32768.0, 32767.0) as i16,
+                    activated: c.activated,
+                    faults: c.faults,
+                }));
+            }
+        }
+        if self.silent {
+            self.out.clear();
+        }
+        &self.out
+    }
+
+    /// How many babble frames are due by `now_ns` (0 unless babbling).
+    pub fn babble_due(&mut self, now_ns: u64) -> u64 {
+        if !self.babble || self.silent {
+            self.babble_since_ns = now_ns;
+            self.babble_sent = 0;
+            return 0;
+        }
+        let want = now_ns.saturating_sub(self.babble_since_ns) as u128
+            * u128::from(self.p.babble_fps)
+            / 1_000_000_000;
+        let due = (want as u64).saturating_sub(self.babble_sent);
+        self.babble_sent += due;
+        due
+    }
+
+    /// When the board next needs [`Board::step`] at the latest.
+    pub fn next_deadline_ns(&self) -> u64 {
+        let mut t = self.next_hb_ns;
+        if self.state == NmtState::Operational {
+            t = t.min(self.next_status_ns);
+        }
+        t
+    }
+}
+
+/// The i-th babble frame of a node: invalid frames on its own identifiers, cycling through
+/// wrong lengths, reserved bits and out-of-range values (and ids the kernel filters away).
+pub fn babble_frame(node: NodeId, i: u64) -> crate::protocol::Frame {
+    use crate::protocol::{FC_EMCY, FC_STATUS, Frame};
+    let n = u16::from(node.get());
+    let pick = (i % 5) as u8;
+    let (id, data): (u16, &[u8]) = match pick {
+        0 => (FC_STATUS + n, &[0xFF, 0xFF, 0xFF]),
+        1 => (FC_STATUS + n, &[0, 0, 0, 0, 0, 0, 0, 0xC0]),
+        2 => (FC_STATUS + n, &[9, 0, 0, 0, 0, 0, 0, 0]),
+        3 => (FC_EMCY + n, &[0x34, 0x12, 0, 0, 0, 0, 0, 0]),
+        _ => (0x280 + n, &[0xAA; 8]),
+    };
+    Frame::new(id, data).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    fn node(n: u8) -> NodeId {
+        NodeId::new(n).unwrap()
+    }
+
+    /// Runs a board at 1 ms steps with a live daemon heartbeat; returns activation time, ms.
+    fn started_board() -> Board {
+        let mut b = Board::new(node(1), BoardParams::default(), 0).unwrap();
+        b.step(0);
+        b.on_message(
+            &Message::Nmt {
+                command: NmtCommand::Start,
+                node: None,
+            },
+            0,
+        );
+        b
+    }
+
+    fn command(b: &mut Board, duty: u8, now: u64) {
+        b.on_message(
+            &Message::Heartbeat {
+                node: NodeId::DAEMON_DEFAULT,
+                state: NmtState::Operational,
+            },
+            now,
+        );
+        b.on_message(
+            &Message::Command(Command {
+                node: node(1),
+                seq: 1,
+                duty: [Duty::saturating(duty), Duty::OFF, Duty::OFF, Duty::OFF],
+            }),
+            now,
+        );
+    }
+
+    #[test]
+    fn activates_after_about_a_second_and_relaxes_after_about_two_and_a_half() {
+        let mut b = started_board();
+        let mut t = 0;
+        while !b.channel(0).unwrap().1 {
+            t += MS;
+            command(&mut b, 100, t);
+            b.step(t);
+            assert!(t < 3000 * MS, "never activated");
+        }
+        assert!(
+            (950 * MS..=1050 * MS).contains(&t),
+            "activated after {} ms",
+            t / MS
+        );
+        let start = t;
+        while b.channel(0).unwrap().1 {
+            t += MS;
+            command(&mut b, 0, t);
+            b.step(t);
+            assert!(t < start + 6000 * MS, "never relaxed");
+        }
+        let relax = (t - start) / MS;
+        assert!((2300..=2700).contains(&relax), "relaxed after {relax} ms");
+    }
+
+    #[test]
+    fn heartbeat_loss_turns_outputs_off_and_on_time_limit_holds() {
+        let mut b = started_board();
+        command(&mut b, 100, MS);
+        b.step(MS);
+        assert_eq!(b.channel(0).unwrap().2, Duty::FULL);
+        let out = b.step(150 * MS).to_vec(); // no heartbeat for 149 ms
+        assert_eq!(b.channel(0).unwrap().2, Duty::OFF);
+        assert!(
+            out.iter()
+                .any(|m| matches!(m, Message::Emcy(e) if e.code == EmcyCode::CommandTimeout))
+        );
+
+        let mut b = started_board();
+        let mut t = MS;
+        let mut limit_hit = None;
+        while t < 3000 * MS {
+            command(&mut b, 100, t);
+            let out = b.step(t).to_vec();
+            if out
+                .iter()
+                .any(|m| matches!(m, Message::Emcy(e) if e.code == EmcyCode::OnTimeLimit))
+            {
+                limit_hit = Some(t);
+            }
+            t += MS;
+        }
+        let hit = limit_hit.expect("on-time limit EMCY") / MS;
+        assert!((2000..=2005).contains(&hit), "limit at {hit} ms");
+        assert_eq!(
+            b.channel(0).unwrap().2,
+            Duty::OFF,
+            "stays off while still commanded"
+        );
+    }
+
+    #[test]
+    fn nothing_heats_before_nmt_start() {
+        let mut b = Board::new(node(1), BoardParams::default(), 0).unwrap();
+        b.step(0);
+        command(&mut b, 100, MS);
+        b.step(2 * MS);
+        assert_eq!(b.channel(0).unwrap().2, Duty::OFF);
+        assert_eq!(b.nmt_state(), NmtState::PreOperational);
+    }
+}
