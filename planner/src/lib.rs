@@ -7,12 +7,14 @@
 //! - [`cycles`]: Johnson's enumeration of simple cycles, with optional length bounds.
 //! - [`optimize`]: the gait ILP (cycle and arc-flow formulations, connectivity cuts), [`plan`].
 //! - [`gait`]: circulation -> closed walk (Eulerian circuit), simple-cycle decomposition, transit.
+//! - [`render`]: DOT and SVG of the graph with a gait, gait strips.
 
 pub mod cycles;
 pub mod gait;
 pub mod graph;
 pub mod model;
 pub mod optimize;
+pub mod render;
 pub mod rewards;
 
 pub use cycles::{CycleBounds, CycleError, count_cycles, simple_cycles};
