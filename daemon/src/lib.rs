@@ -1,5 +1,8 @@
 //! softgait daemon library (being written).
 
 pub mod config;
+pub mod executor;
 pub mod pose;
+pub mod ring;
 pub mod rt;
+pub mod slot;

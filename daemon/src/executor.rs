@@ -1,0 +1,1252 @@
+//! The gait state machine that the real-time loop steps once per tick.
+//!
+//! Split as in ros2_control: a [`Hardware`] interface (read feedback, write commands; the CAN
+//! boards in the daemon, a simulation in tests), the controller ([`Executor`], pure logic over a
+//! clock value it is given), and the loop that calls `read -> step -> write` ([`tick`]). Nothing
+//! here reads a clock, allocates, locks or blocks after construction, so it can be tested with a
+//! simulated clock and run on the real-time thread.
+//!
+//! A gait is run as a [`GaitProgram`]: the closed walk of the planner's gait plus, for every
+//! state, the shortest allowed transit path onto the walk, precomputed off the real-time thread.
+//! Per transition, each limb whose target behaviour is activated is heated (activate duty) until
+//! its feedback says activated, then held (hold duty); every other limb is cooled (duty 0). The
+//! transition is done when the feedback matches the target state; then the body settles, and
+//! the freshest valid pose captured after settling ends the transition's observation (and
+//! starts the next one's).
+
+use crate::config::{Config, MAX_LIMBS};
+use crate::pose::Pose;
+use crate::ring::Producer;
+use crate::slot::Take;
+
+/// What one limb's SMA channel is told.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Drive {
+    /// Duty 0: the coil cools and the limb relaxes.
+    #[default]
+    Cool,
+    /// Activate duty: heating towards activation.
+    Heat,
+    /// Hold duty: keeps an activated limb activated with less heat.
+    Hold,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LimbCommand {
+    pub drive: Drive,
+    /// Percent, 0..=100.
+    pub duty: u8,
+}
+
+/// The commands of one tick, limb 1 first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Commands {
+    pub limbs: [LimbCommand; MAX_LIMBS],
+    pub count: usize,
+}
+
+impl Commands {
+    pub fn all_cool(count: usize) -> Commands {
+        Commands {
+            limbs: [LimbCommand::default(); MAX_LIMBS],
+            count: count.min(MAX_LIMBS),
+        }
+    }
+
+    pub fn as_slice(&self) -> &[LimbCommand] {
+        &self.limbs[..self.count]
+    }
+
+    /// Whether every channel is at zero duty (the safe state).
+    pub fn is_safe(&self) -> bool {
+        self.as_slice().iter().all(|c| c.duty == 0)
+    }
+}
+
+/// What the hardware reports on one tick, as bit masks in state layout: limb k (1-based) of m is
+/// bit m - k, so `activated` reads like a state (limb 1 leftmost).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Feedback {
+    /// Limbs whose activation feedback says activated.
+    pub activated: u32,
+    /// Limbs whose feedback is current (a status frame was received recently).
+    pub known: u32,
+    /// Limbs with a hardware fault: EMCY, a silent board, an open or shorted coil.
+    pub faulted: u32,
+}
+
+/// The hardware interface the loop drives (ros2_control's hardware component).
+pub trait Hardware {
+    /// Takes in everything received since the last tick.
+    fn read(&mut self, now_ns: u64) -> Feedback;
+    /// Sends this tick's commands.
+    fn write(&mut self, now_ns: u64, commands: &Commands);
+}
+
+/// Bit of limb `k` (1-based) among `limbs` in a state.
+pub fn limb_bit(limbs: usize, k: usize) -> u32 {
+    1 << (limbs - k)
+}
+
+/// Everything the executor needs from the config, in nanoseconds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExecParams {
+    pub limbs: usize,
+    pub activate_duty: u8,
+    pub hold_duty: u8,
+    /// A transition whose feedback does not match its target after this long is a fault.
+    pub timeout_ns: u64,
+    /// Wait after the feedback matches before the end pose may be captured.
+    pub settle_ns: u64,
+    /// A pose older than this is stale; also how long to wait for a pose after settling.
+    pub stale_ns: u64,
+    /// Longest a limb may be heated (heat + hold) continuously.
+    pub max_on_ns: u64,
+}
+
+impl ExecParams {
+    pub fn from_config(c: &Config) -> ExecParams {
+        let ns = |s: f64| (s * 1e9) as u64;
+        ExecParams {
+            limbs: c.limbs.len(),
+            activate_duty: c.sma.activate_duty,
+            hold_duty: c.sma.hold_duty,
+            timeout_ns: ns(c.transition.timeout_s),
+            settle_ns: ns(c.transition.settle_s),
+            stale_ns: u64::from(c.pose.stale_ms) * 1_000_000,
+            max_on_ns: ns(c.sma.max_on_time_s),
+        }
+    }
+}
+
+/// Why a gait was built.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GaitKind {
+    /// A walk over every allowed arc, to learn the rewards.
+    Explore,
+    /// The optimum of the task's ILP.
+    Task,
+}
+
+/// Errors building a [`GaitProgram`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ProgramError {
+    #[error("the gait is empty: nothing to walk")]
+    Empty,
+    #[error("the gait's walk is not closed")]
+    NotClosed,
+    #[error("the gait uses {0}, which the graph does not allow")]
+    NotAllowed(String),
+    #[error("the robot has {0} limbs; the executor drives at most {MAX_LIMBS}")]
+    TooManyLimbs(usize),
+}
+
+const NONE: u16 = u16::MAX;
+
+/// A gait ready for the real-time loop: its closed walk and, for every state, how to get onto
+/// it. Built (and freed) off the real-time thread; the loop only reads it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GaitProgram {
+    pub generation: u64,
+    pub kind: GaitKind,
+    limbs: usize,
+    /// State indices, first = last.
+    walk: Vec<u16>,
+    /// For each state index: its first position on the walk, or NONE.
+    walk_pos_of: Vec<u16>,
+    /// For each state index off the walk: its transit path onto the walk (states after it, the
+    /// last one on the walk) as `transit[off .. off + len]`; len 0 = no path (or on the walk).
+    transit_off: Vec<u32>,
+    transit_len: Vec<u16>,
+    transit: Vec<u16>,
+    /// Limbs the planner treated as stuck relaxed: they are never commanded.
+    pub stuck_mask: u32,
+    /// The planned reward of one period, J(L) = sum of the arcs' learned means.
+    pub planned: [f64; 3],
+}
+
+impl GaitProgram {
+    /// Builds the program of `gait` on `graph` (the graph the gait was planned on, with any stuck
+    /// limbs removed). Transit paths are the shortest allowed ones onto the nearest walk state.
+    pub fn new(
+        generation: u64,
+        kind: GaitKind,
+        gait: &planner::gait::Gait,
+        graph: &planner::graph::Graph,
+        stuck_mask: u32,
+        planned: [f64; 3],
+    ) -> Result<GaitProgram, ProgramError> {
+        let model = graph.model();
+        let limbs = model.limbs();
+        if limbs > MAX_LIMBS {
+            return Err(ProgramError::TooManyLimbs(limbs));
+        }
+        let walk_states = gait.walk();
+        if walk_states.len() < 2 {
+            return Err(ProgramError::Empty);
+        }
+        if walk_states.first() != walk_states.last() {
+            return Err(ProgramError::NotClosed);
+        }
+        for t in gait.transitions() {
+            if !graph.contains(t) {
+                return Err(ProgramError::NotAllowed(planner::gait::transition_name(
+                    &model, t,
+                )));
+            }
+        }
+        let n = model.state_count();
+        let walk: Vec<u16> = walk_states.iter().map(|s| s.index() as u16).collect();
+        let mut walk_pos_of = vec![NONE; n];
+        for (i, &s) in walk.iter().enumerate().take(walk.len() - 1) {
+            if walk_pos_of[s as usize] == NONE {
+                walk_pos_of[s as usize] = i as u16;
+            }
+        }
+        // Multi-source BFS on the reversed graph from every walk state: next_hop[s] is the
+        // successor of s one step closer to the walk.
+        let mut preds: Vec<Vec<u16>> = vec![Vec::new(); n];
+        for t in graph.transitions() {
+            preds[t.to.index()].push(t.from.index() as u16);
+        }
+        let mut dist = vec![u32::MAX; n];
+        let mut next_hop = vec![NONE; n];
+        let mut queue = std::collections::VecDeque::new();
+        for (s, &p) in walk_pos_of.iter().enumerate() {
+            if p != NONE {
+                dist[s] = 0;
+                queue.push_back(s);
+            }
+        }
+        while let Some(v) = queue.pop_front() {
+            for &u in &preds[v] {
+                let u = u as usize;
+                if dist[u] == u32::MAX {
+                    dist[u] = dist[v] + 1;
+                    next_hop[u] = v as u16;
+                    queue.push_back(u);
+                }
+            }
+        }
+        let mut transit_off = vec![0u32; n];
+        let mut transit_len = vec![0u16; n];
+        let mut transit = Vec::new();
+        for s in 0..n {
+            if dist[s] == 0 || dist[s] == u32::MAX {
+                continue;
+            }
+            transit_off[s] = transit.len() as u32;
+            let mut x = s;
+            while dist[x] > 0 {
+                x = next_hop[x] as usize;
+                transit.push(x as u16);
+            }
+            transit_len[s] = (transit.len() as u32 - transit_off[s]) as u16;
+        }
+        Ok(GaitProgram {
+            generation,
+            kind,
+            limbs,
+            walk,
+            walk_pos_of,
+            transit_off,
+            transit_len,
+            transit,
+            stuck_mask,
+            planned,
+        })
+    }
+
+    /// The closed walk as state indices (first = last).
+    pub fn walk(&self) -> &[u16] {
+        &self.walk
+    }
+
+    /// Transitions per period.
+    pub fn period_len(&self) -> usize {
+        self.walk.len() - 1
+    }
+
+    /// The transit path from state `s` onto the walk (excluding s); empty if s is on the walk or
+    /// cannot reach it.
+    pub fn transit_from(&self, s: u16) -> &[u16] {
+        let i = s as usize;
+        match (self.transit_off.get(i), self.transit_len.get(i)) {
+            (Some(&o), Some(&l)) => &self.transit[o as usize..o as usize + l as usize],
+            _ => &[],
+        }
+    }
+
+    fn pos_on_walk(&self, s: u16) -> Option<usize> {
+        match self.walk_pos_of.get(s as usize) {
+            Some(&p) if p != NONE => Some(p as usize),
+            _ => None,
+        }
+    }
+}
+
+/// One completed transition with the poses at its start and end.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Observation {
+    /// The gait it belonged to.
+    pub generation: u64,
+    /// Its arc's index in the gait's walk, or None during a transit onto the walk.
+    pub walk_pos: Option<u16>,
+    /// The last arc of a period of the walk.
+    pub period_end: bool,
+    pub from: u16,
+    pub to: u16,
+    pub started_ns: u64,
+    /// When the feedback matched the target.
+    pub matched_ns: u64,
+    pub ended_ns: u64,
+    /// Freshest valid pose at the start, and the first captured after settling at the end;
+    /// None where vision had nothing fresh (learning skips the observation).
+    pub start: Option<Pose>,
+    pub end: Option<Pose>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultKind {
+    /// Feedback did not match the target in time; `limbs` are the ones that did not.
+    TransitionTimeout { from: u16, to: u16 },
+    /// A limb stayed heated past the on-time limit.
+    OnTimeLimit,
+    /// The hardware reported a fault (EMCY, silent board).
+    Hardware,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FaultEvent {
+    pub t_ns: u64,
+    pub kind: FaultKind,
+    /// The limbs at fault, in state layout.
+    pub limbs: u32,
+}
+
+/// What the loop tells the supervisor, through the observation ring.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LoopEvent {
+    Transition(Observation),
+    Fault(FaultEvent),
+    /// A new gait is running, entered at `state` with a transit of `transit_len` transitions.
+    Adopted {
+        generation: u64,
+        t_ns: u64,
+        state: u16,
+        transit_len: u16,
+    },
+    /// A new gait could not be entered from `state` (no allowed path); the old one goes on.
+    Refused {
+        generation: u64,
+        t_ns: u64,
+        state: u16,
+    },
+}
+
+/// Where the executor puts its events (the ring in the daemon).
+pub trait EventSink {
+    fn emit(&mut self, e: LoopEvent);
+}
+
+impl<const N: usize> EventSink for Producer<LoopEvent, N> {
+    #[inline]
+    fn emit(&mut self, e: LoopEvent) {
+        // A full ring drops the event and counts it; the loop never waits.
+        self.push(e);
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    /// No gait yet: everything cool.
+    Idle,
+    Moving {
+        from: u16,
+        to: u16,
+        started_ns: u64,
+    },
+    Settling {
+        from: u16,
+        to: u16,
+        started_ns: u64,
+        matched_ns: u64,
+    },
+    /// After a fault: everything cool until a new gait arrives.
+    Faulted,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Cursor {
+    /// At walk[pos].
+    Walk { pos: usize },
+    /// Next target is transit_from(origin)[i].
+    Transit { origin: u16, i: usize },
+}
+
+/// Counters for status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ExecStats {
+    pub transitions: u64,
+    pub periods: u64,
+    pub faults: u64,
+    pub adopted: u64,
+    pub refused: u64,
+    pub observations_without_pose: u64,
+}
+
+/// The gait state machine. Construct it (and everything it holds) before the loop starts.
+pub struct Executor {
+    p: ExecParams,
+    all_limbs: u32,
+    gait: Option<Box<GaitProgram>>,
+    /// A replaced gait the slot could not take back yet (kept, never freed here).
+    limbo: Option<Box<GaitProgram>>,
+    phase: Phase,
+    cursor: Cursor,
+    /// The last state reached (or the physical state at adoption).
+    state: u16,
+    start_pose: Option<Pose>,
+    on_since: [u64; MAX_LIMBS],
+    commands: Commands,
+    pub stats: ExecStats,
+}
+
+impl Executor {
+    pub fn new(p: ExecParams) -> Executor {
+        let limbs = p.limbs.min(MAX_LIMBS);
+        Executor {
+            p,
+            all_limbs: ((1u64 << limbs) - 1) as u32,
+            gait: None,
+            limbo: None,
+            phase: Phase::Idle,
+            cursor: Cursor::Walk { pos: 0 },
+            state: 0,
+            start_pose: None,
+            on_since: [0; MAX_LIMBS],
+            commands: Commands::all_cool(limbs),
+            stats: ExecStats::default(),
+        }
+    }
+
+    /// The generation of the running gait.
+    pub fn generation(&self) -> Option<u64> {
+        self.gait.as_ref().map(|g| g.generation)
+    }
+
+    /// The last state reached.
+    pub fn state(&self) -> u16 {
+        self.state
+    }
+
+    /// The transition under way, if any.
+    pub fn current_transition(&self) -> Option<(u16, u16)> {
+        match self.phase {
+            Phase::Moving { from, to, .. } | Phase::Settling { from, to, .. } => Some((from, to)),
+            _ => None,
+        }
+    }
+
+    pub fn is_faulted(&self) -> bool {
+        self.phase == Phase::Faulted
+    }
+
+    /// Stops everything: all channels to zero duty (the safe state) from now on.
+    pub fn stop(&mut self) -> &Commands {
+        self.phase = Phase::Idle;
+        self.commands = Commands::all_cool(self.p.limbs);
+        self.on_since = [0; MAX_LIMBS];
+        &self.commands
+    }
+
+    /// One tick: returns the commands to send.
+    pub fn step<S: EventSink>(
+        &mut self,
+        now_ns: u64,
+        fb: Feedback,
+        latest_pose: Option<&Pose>,
+        slot: &mut Take<GaitProgram>,
+        events: &mut S,
+    ) -> &Commands {
+        self.release_limbo(slot);
+        let stuck = self.gait.as_ref().map_or(0, |g| g.stuck_mask);
+        let hw_faults = fb.faulted & self.all_limbs & !stuck;
+        if hw_faults != 0 && self.phase != Phase::Faulted {
+            self.fault(now_ns, FaultKind::Hardware, hw_faults, events);
+        }
+        match self.phase {
+            Phase::Idle | Phase::Faulted => {
+                self.commands = Commands::all_cool(self.p.limbs);
+                if slot.ready() {
+                    // Enter from the physical state; unknown limbs count as relaxed.
+                    self.state = (fb.activated & fb.known & self.all_limbs) as u16;
+                    self.start_pose = self.fresh(now_ns, latest_pose);
+                    if self.adopt(now_ns, slot, events) {
+                        self.begin_next(now_ns);
+                        if let Some(to) = self.target() {
+                            self.drive_towards(to, fb);
+                        }
+                    }
+                }
+            }
+            Phase::Moving {
+                from,
+                to,
+                started_ns,
+            } => {
+                self.drive_towards(to, fb);
+                let matched = fb.known & self.all_limbs == self.all_limbs
+                    && fb.activated & self.all_limbs == u32::from(to);
+                if matched {
+                    self.phase = Phase::Settling {
+                        from,
+                        to,
+                        started_ns,
+                        matched_ns: now_ns,
+                    };
+                } else if now_ns.saturating_sub(started_ns) > self.p.timeout_ns {
+                    let wrong = ((fb.activated ^ u32::from(to)) | !fb.known) & self.all_limbs;
+                    self.fault(
+                        now_ns,
+                        FaultKind::TransitionTimeout { from, to },
+                        wrong,
+                        events,
+                    );
+                }
+            }
+            Phase::Settling {
+                from,
+                to,
+                started_ns,
+                matched_ns,
+            } => {
+                self.drive_towards(to, fb);
+                let settled_at = matched_ns + self.p.settle_ns;
+                if now_ns >= settled_at {
+                    let end = latest_pose
+                        .filter(|p| p.is_valid() && p.capture_ns >= settled_at)
+                        .copied();
+                    if end.is_some() || now_ns >= settled_at + self.p.stale_ns {
+                        self.complete(now_ns, from, to, started_ns, matched_ns, end, events);
+                        // A transition boundary: the place to adopt a new gait.
+                        if slot.ready() {
+                            self.adopt(now_ns, slot, events);
+                        }
+                        self.begin_next(now_ns);
+                        self.drive_towards(self.target().unwrap_or(to), fb);
+                    }
+                }
+            }
+        }
+        self.check_on_time(now_ns, events);
+        &self.commands
+    }
+
+    /// Newest valid pose that is not stale.
+    fn fresh(&self, now_ns: u64, p: Option<&Pose>) -> Option<Pose> {
+        p.filter(|p| p.is_valid() && now_ns.saturating_sub(p.capture_ns) <= self.p.stale_ns)
+            .copied()
+    }
+
+    fn release_limbo(&mut self, slot: &mut Take<GaitProgram>) {
+        if let Some(g) = self.limbo.take()
+            && let Err(g) = slot.retire(g)
+        {
+            self.limbo = Some(g);
+        }
+    }
+
+    /// Takes the offered gait and sets the cursor from the current state; false if refused.
+    fn adopt<S: EventSink>(
+        &mut self,
+        now_ns: u64,
+        slot: &mut Take<GaitProgram>,
+        events: &mut S,
+    ) -> bool {
+        let Some(new) = slot.take() else {
+            return false;
+        };
+        // Stuck limbs are cooled by the new gait whatever they do now, so the entry point is
+        // looked up with them relaxed.
+        let entry = self.state & !(new.stuck_mask as u16);
+        let cursor = if let Some(pos) = new.pos_on_walk(entry) {
+            Some((Cursor::Walk { pos }, 0))
+        } else {
+            let path = new.transit_from(entry);
+            (!path.is_empty()).then_some((
+                Cursor::Transit {
+                    origin: entry,
+                    i: 0,
+                },
+                path.len() as u16,
+            ))
+        };
+        let generation = new.generation;
+        match cursor {
+            Some((c, transit_len)) => {
+                self.cursor = c;
+                if let Some(old) = self.gait.replace(new) {
+                    // take() succeeded, so the retired slot is free; else keep it for later.
+                    if let Err(old) = slot.retire(old) {
+                        self.limbo = Some(old);
+                    }
+                }
+                self.stats.adopted += 1;
+                events.emit(LoopEvent::Adopted {
+                    generation,
+                    t_ns: now_ns,
+                    state: self.state,
+                    transit_len,
+                });
+                true
+            }
+            None => {
+                if let Err(new) = slot.retire(new) {
+                    self.limbo = Some(new);
+                }
+                self.stats.refused += 1;
+                events.emit(LoopEvent::Refused {
+                    generation,
+                    t_ns: now_ns,
+                    state: self.state,
+                });
+                false
+            }
+        }
+    }
+
+    /// The next state the cursor leads to.
+    fn target(&self) -> Option<u16> {
+        let g = self.gait.as_ref()?;
+        match self.cursor {
+            Cursor::Walk { pos } => g.walk.get(pos + 1).copied(),
+            Cursor::Transit { origin, i } => g.transit_from(origin).get(i).copied(),
+        }
+    }
+
+    fn begin_next(&mut self, now_ns: u64) {
+        match self.target() {
+            Some(to) => {
+                self.phase = Phase::Moving {
+                    from: self.state,
+                    to,
+                    started_ns: now_ns,
+                };
+            }
+            None => {
+                self.phase = Phase::Idle;
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn complete<S: EventSink>(
+        &mut self,
+        now_ns: u64,
+        from: u16,
+        to: u16,
+        started_ns: u64,
+        matched_ns: u64,
+        end: Option<Pose>,
+        events: &mut S,
+    ) {
+        let Some(g) = self.gait.as_ref() else {
+            return;
+        };
+        let (walk_pos, period_end, cursor) = match self.cursor {
+            Cursor::Walk { pos } => {
+                let last = g.walk.len() - 2;
+                let next = if pos >= last { 0 } else { pos + 1 };
+                (Some(pos as u16), pos >= last, Cursor::Walk { pos: next })
+            }
+            Cursor::Transit { origin, i } => {
+                let path = g.transit_from(origin);
+                let c = if i + 1 >= path.len() {
+                    Cursor::Walk {
+                        pos: g.pos_on_walk(to).unwrap_or(0),
+                    }
+                } else {
+                    Cursor::Transit { origin, i: i + 1 }
+                };
+                (None, false, c)
+            }
+        };
+        let obs = Observation {
+            generation: g.generation,
+            walk_pos,
+            period_end,
+            from,
+            to,
+            started_ns,
+            matched_ns,
+            ended_ns: now_ns,
+            start: self.start_pose,
+            end,
+        };
+        self.cursor = cursor;
+        self.state = to;
+        self.start_pose = end;
+        self.stats.transitions += 1;
+        if period_end {
+            self.stats.periods += 1;
+        }
+        if obs.start.is_none() || obs.end.is_none() {
+            self.stats.observations_without_pose += 1;
+        }
+        events.emit(LoopEvent::Transition(obs));
+    }
+
+    /// Heat limbs that must activate, hold those that are activated, cool the rest.
+    fn drive_towards(&mut self, to: u16, fb: Feedback) {
+        let m = self.p.limbs;
+        let stuck = self.gait.as_ref().map_or(0, |g| g.stuck_mask);
+        for k in 1..=m {
+            let bit = limb_bit(m, k);
+            let cmd = if u32::from(to) & bit == 0 || stuck & bit != 0 {
+                LimbCommand {
+                    drive: Drive::Cool,
+                    duty: 0,
+                }
+            } else if fb.activated & fb.known & bit != 0 {
+                LimbCommand {
+                    drive: Drive::Hold,
+                    duty: self.p.hold_duty,
+                }
+            } else {
+                LimbCommand {
+                    drive: Drive::Heat,
+                    duty: self.p.activate_duty,
+                }
+            };
+            self.commands.limbs[k - 1] = cmd;
+        }
+    }
+
+    fn check_on_time<S: EventSink>(&mut self, now_ns: u64, events: &mut S) {
+        let m = self.p.limbs;
+        let mut over = 0u32;
+        for k in 1..=m {
+            if self.commands.limbs[k - 1].duty == 0 {
+                self.on_since[k - 1] = 0;
+            } else if self.on_since[k - 1] == 0 {
+                self.on_since[k - 1] = now_ns.max(1);
+            } else if now_ns.saturating_sub(self.on_since[k - 1]) > self.p.max_on_ns {
+                over |= limb_bit(m, k);
+            }
+        }
+        if over != 0 {
+            self.fault(now_ns, FaultKind::OnTimeLimit, over, events);
+            self.on_since = [0; MAX_LIMBS];
+        }
+    }
+
+    fn fault<S: EventSink>(&mut self, now_ns: u64, kind: FaultKind, limbs: u32, events: &mut S) {
+        self.phase = Phase::Faulted;
+        self.commands = Commands::all_cool(self.p.limbs);
+        self.stats.faults += 1;
+        events.emit(LoopEvent::Fault(FaultEvent {
+            t_ns: now_ns,
+            kind,
+            limbs,
+        }));
+    }
+}
+
+/// One loop tick: read the hardware, step the executor, write its commands.
+#[inline]
+pub fn tick<H: Hardware, S: EventSink>(
+    ex: &mut Executor,
+    hw: &mut H,
+    now_ns: u64,
+    latest_pose: Option<&Pose>,
+    slot: &mut Take<GaitProgram>,
+    events: &mut S,
+) {
+    let fb = hw.read(now_ns);
+    let cmds = ex.step(now_ns, fb, latest_pose, slot, events);
+    hw.write(now_ns, cmds);
+}
+
+/// A simulator of SMA limbs and a camera, for tests and benchmarks with a simulated clock (the
+/// real-process simulator of the boards is driver-can's `sma-sim`).
+pub mod sim {
+    use super::*;
+    use crate::pose::flags;
+
+    /// Limbs that heat at full duty to activation in `heat_ns`, hold at the hold duty, relax in
+    /// `cool_ns` at zero duty; and a body that moves by the arc's true reward (robot frame) when
+    /// the limbs reach the commanded state, seen by a camera every `frame_ns`.
+    pub struct SimRobot {
+        pub limbs: usize,
+        pub heat_ns: u64,
+        pub cool_ns: u64,
+        pub hold_duty: u8,
+        /// Activation level 0..=1 per limb.
+        level: [f64; MAX_LIMBS],
+        activated: u32,
+        /// The commanded state (duty > 0) and the last state the body reached.
+        commanded: u32,
+        settled: u32,
+        last_ns: u64,
+        /// Limbs whose coil is open: they never heat.
+        pub open_coil: u32,
+        /// Limbs reported faulted by the (simulated) board.
+        pub faulted: u32,
+        /// True reward of each arc, indexed [from * n + to]: [dx, dy, dtheta degrees].
+        pub rewards: Vec<[f64; 3]>,
+        /// World pose: x, y, heading (radians).
+        pub world: [f64; 3],
+        pub frame_ns: u64,
+        last_frame_ns: u64,
+        sequence: u64,
+        /// Latest camera frame.
+        pub camera: Option<Pose>,
+        /// Commands last written.
+        pub last_commands: Commands,
+        /// How often the commanded duty of any limb changed.
+        pub writes: u64,
+    }
+
+    impl SimRobot {
+        pub fn new(limbs: usize, rewards: Vec<[f64; 3]>) -> SimRobot {
+            SimRobot {
+                limbs,
+                heat_ns: 1_000_000_000,
+                cool_ns: 2_000_000_000,
+                hold_duty: 30,
+                level: [0.0; MAX_LIMBS],
+                activated: 0,
+                commanded: 0,
+                settled: 0,
+                last_ns: 0,
+                open_coil: 0,
+                faulted: 0,
+                rewards,
+                world: [0.0; 3],
+                frame_ns: 33_000_000,
+                last_frame_ns: 0,
+                sequence: 0,
+                camera: None,
+                last_commands: Commands::all_cool(limbs),
+                writes: 0,
+            }
+        }
+
+        pub fn activated(&self) -> u32 {
+            self.activated
+        }
+
+        fn advance(&mut self, now_ns: u64) {
+            let dt = now_ns.saturating_sub(self.last_ns) as f64;
+            self.last_ns = now_ns;
+            let m = self.limbs;
+            for k in 1..=m {
+                let bit = limb_bit(m, k);
+                let duty = self.last_commands.limbs[k - 1].duty;
+                let l = &mut self.level[k - 1];
+                if duty == 0 {
+                    *l = (*l - dt / self.cool_ns as f64).max(0.0);
+                } else if duty > self.hold_duty && self.open_coil & bit == 0 {
+                    *l = (*l + dt / self.heat_ns as f64 * f64::from(duty) / 100.0).min(1.0);
+                }
+                if *l >= 1.0 {
+                    self.activated |= bit;
+                } else if *l <= 0.0 {
+                    self.activated &= !bit;
+                }
+            }
+            if self.activated == self.commanded && self.commanded != self.settled {
+                let n = 1usize << m;
+                let r = self.rewards[self.settled as usize * n + self.commanded as usize];
+                let (s, c) = self.world[2].sin_cos();
+                self.world[0] += c * r[0] - s * r[1];
+                self.world[1] += s * r[0] + c * r[1];
+                self.world[2] += r[2].to_radians();
+                self.settled = self.commanded;
+            }
+            if now_ns >= self.last_frame_ns + self.frame_ns {
+                self.last_frame_ns = now_ns;
+                self.sequence += 1;
+                self.camera = Some(Pose {
+                    capture_ns: now_ns,
+                    publish_ns: now_ns,
+                    sequence: self.sequence,
+                    x: self.world[0],
+                    y: self.world[1],
+                    theta: self.world[2],
+                    quality: 1.0,
+                    flags: flags::VALID | flags::SIMULATED,
+                    source_id: 0,
+                    reserved: 0,
+                });
+            }
+        }
+    }
+
+    impl Hardware for SimRobot {
+        fn read(&mut self, now_ns: u64) -> Feedback {
+            self.advance(now_ns);
+            let all = ((1u64 << self.limbs) - 1) as u32;
+            Feedback {
+                activated: self.activated,
+                known: all,
+                faulted: self.faulted,
+            }
+        }
+
+        fn write(&mut self, _now_ns: u64, commands: &Commands) {
+            if commands.as_slice() != self.last_commands.as_slice() {
+                self.writes += 1;
+            }
+            self.last_commands = *commands;
+            let m = self.limbs;
+            self.commanded = 0;
+            for k in 1..=m {
+                if commands.limbs[k - 1].duty > 0 {
+                    self.commanded |= limb_bit(m, k);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sim::SimRobot;
+    use super::*;
+    use crate::ring::{Consumer, ring};
+    use crate::slot::{Offer, slot};
+    use planner::gait::Gait;
+    use planner::graph::Graph;
+    use planner::model::Model;
+
+    const MS: u64 = 1_000_000;
+
+    fn params() -> ExecParams {
+        ExecParams {
+            limbs: 3,
+            activate_duty: 100,
+            hold_duty: 30,
+            timeout_ns: 5_000 * MS,
+            settle_ns: 100 * MS,
+            stale_ns: 200 * MS,
+            max_on_ns: 30_000 * MS,
+        }
+    }
+
+    fn graph() -> Graph {
+        Graph::complete(Model::sma(3).unwrap())
+    }
+
+    fn program(generation: u64, walk: &[&str], graph: &Graph, stuck: u32) -> Box<GaitProgram> {
+        let m = graph.model();
+        let states = walk.iter().map(|s| m.parse_state(s).unwrap()).collect();
+        let gait = Gait::from_walk(states, graph).unwrap();
+        Box::new(
+            GaitProgram::new(generation, GaitKind::Task, &gait, graph, stuck, [0.0; 3]).unwrap(),
+        )
+    }
+
+    fn st(s: &str) -> u16 {
+        u16::from_str_radix(s, 2).unwrap()
+    }
+
+    struct Bench {
+        ex: Executor,
+        robot: SimRobot,
+        offer: Offer<GaitProgram>,
+        take: Take<GaitProgram>,
+        tx: Producer<LoopEvent, 256>,
+        rx: Consumer<LoopEvent, 256>,
+        now: u64,
+    }
+
+    impl Bench {
+        fn new() -> Bench {
+            // Arc 000->011 moves +1 x, everything else nothing (enough to see poses flow).
+            let mut rewards = vec![[0.0; 3]; 64];
+            rewards[st("011") as usize] = [1.0, 0.0, 0.0];
+            let (offer, take) = slot();
+            let (tx, rx) = ring();
+            Bench {
+                ex: Executor::new(params()),
+                robot: SimRobot::new(3, rewards),
+                offer,
+                take,
+                tx,
+                rx,
+                now: 0,
+            }
+        }
+
+        /// Runs `ms` ticks of 1 ms, collecting the events.
+        fn run(&mut self, ms: u64) -> Vec<LoopEvent> {
+            let mut out = Vec::new();
+            for _ in 0..ms {
+                self.now += MS;
+                let pose = self.robot.camera;
+                tick(
+                    &mut self.ex,
+                    &mut self.robot,
+                    self.now,
+                    pose.as_ref(),
+                    &mut self.take,
+                    &mut self.tx,
+                );
+                while let Some(e) = self.rx.pop() {
+                    out.push(e);
+                }
+                self.offer.collect();
+            }
+            out
+        }
+    }
+
+    fn transitions(ev: &[LoopEvent]) -> Vec<Observation> {
+        ev.iter()
+            .filter_map(|e| match e {
+                LoopEvent::Transition(o) => Some(*o),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn walks_the_gait_over_and_over_with_heat_hold_cool() {
+        let mut b = Bench::new();
+        let g = graph();
+        b.offer
+            .offer(program(1, &["000", "011", "111", "000"], &g, 0));
+        let ev = b.run(1);
+        assert!(matches!(
+            ev[0],
+            LoopEvent::Adopted {
+                generation: 1,
+                state: 0,
+                transit_len: 0,
+                ..
+            }
+        ));
+        // 000 -> 011: limb 1 cool, limbs 2 and 3 heat at the activate duty.
+        let c = b.robot.last_commands;
+        assert_eq!(c.limbs[0].drive, Drive::Cool);
+        assert_eq!((c.limbs[1].drive, c.limbs[1].duty), (Drive::Heat, 100));
+        assert_eq!((c.limbs[2].drive, c.limbs[2].duty), (Drive::Heat, 100));
+        // Activation takes 1 s; then they hold, and 011 -> 111 heats limb 1 only.
+        b.run(1_200);
+        let c = b.robot.last_commands;
+        assert_eq!((c.limbs[1].drive, c.limbs[1].duty), (Drive::Hold, 30));
+        assert_eq!(c.limbs[0].drive, Drive::Heat);
+        // Three periods: 000->011 (1 s), 011->111 (1 s), 111->000 (2 s cooling), plus settling.
+        let ev = b.run(3 * 4_400);
+        let obs = transitions(&ev);
+        assert!(obs.len() >= 8, "{} transitions", obs.len());
+        let arcs: Vec<(u16, u16)> = obs.iter().map(|o| (o.from, o.to)).collect();
+        let walk = [(st("011"), st("111")), (st("111"), 0), (0, st("011"))];
+        for (i, a) in arcs.iter().enumerate() {
+            assert_eq!(*a, walk[i % 3], "transition {i}");
+        }
+        for o in &obs {
+            assert_eq!(
+                o.walk_pos,
+                Some(((o.from != 0) as u16 + (o.from == st("111")) as u16) % 3)
+            );
+            assert_eq!(o.period_end, o.to == 0);
+            // Feedback matched at the thermal delay; the end pose was captured after settling.
+            let move_ms = (o.matched_ns - o.started_ns) / MS;
+            let expect = if o.to == 0 { 2_000 } else { 1_000 };
+            assert!(
+                move_ms.abs_diff(expect) <= 2,
+                "{move_ms} ms for {:?}",
+                (o.from, o.to)
+            );
+            let end = o.end.expect("camera runs");
+            assert!(end.capture_ns >= o.matched_ns + 100 * MS);
+            assert!(o.ended_ns - o.matched_ns <= 100 * MS + 34 * MS);
+        }
+        // The pose moved +1 in x exactly on the 000 -> 011 arcs.
+        for o in &obs {
+            let dx = o.end.unwrap().x - o.start.unwrap().x;
+            let want = if (o.from, o.to) == (0, st("011")) {
+                1.0
+            } else {
+                0.0
+            };
+            assert!((dx - want).abs() < 1e-9, "{:?}: dx {dx}", (o.from, o.to));
+        }
+        assert_eq!(b.ex.stats.faults, 0);
+    }
+
+    #[test]
+    fn a_limb_that_never_activates_is_a_transition_fault_and_everything_cools() {
+        let mut b = Bench::new();
+        b.robot.open_coil = limb_bit(3, 2);
+        b.offer
+            .offer(program(1, &["000", "011", "000"], &graph(), 0));
+        let ev = b.run(5_100);
+        let faults: Vec<FaultEvent> = ev
+            .iter()
+            .filter_map(|e| match e {
+                LoopEvent::Fault(f) => Some(*f),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(faults.len(), 1);
+        assert_eq!(
+            faults[0].kind,
+            FaultKind::TransitionTimeout {
+                from: 0,
+                to: st("011")
+            }
+        );
+        assert_eq!(faults[0].limbs, limb_bit(3, 2), "only limb 2 failed");
+        assert!(b.ex.is_faulted());
+        assert!(b.robot.last_commands.is_safe());
+        // It stays safe until a new gait comes.
+        b.run(1_000);
+        assert!(b.robot.last_commands.is_safe());
+    }
+
+    #[test]
+    fn hot_swap_at_a_boundary_from_the_current_state_or_by_transit() {
+        let mut b = Bench::new();
+        let g = graph();
+        b.offer
+            .offer(program(1, &["000", "011", "111", "000"], &g, 0));
+        b.run(500); // mid-way through 000 -> 011
+        // Gait 2 contains 011: adopted at the end of 000 -> 011, entered at 011.
+        b.offer
+            .offer(program(2, &["001", "011", "101", "001"], &g, 0));
+        let ev = b.run(700);
+        let adopted: Vec<_> = ev
+            .iter()
+            .filter(|e| matches!(e, LoopEvent::Adopted { .. }))
+            .collect();
+        assert_eq!(adopted.len(), 1);
+        assert!(matches!(
+            adopted[0],
+            LoopEvent::Adopted { generation: 2, state, transit_len: 0, .. } if *state == st("011")
+        ));
+        // The transition in flight was finished under gait 1, then gait 2 runs from 011.
+        let obs = transitions(&ev);
+        assert_eq!(
+            (obs[0].generation, obs[0].from, obs[0].to),
+            (1, 0, st("011"))
+        );
+        assert_eq!(b.ex.current_transition(), Some((st("011"), st("101"))));
+        // Gait 3 avoids 101 and 011: it needs a transit onto its walk 110 -> 100 -> 110.
+        b.offer.offer(program(3, &["110", "100", "110"], &g, 0));
+        let ev = b.run(6_000);
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            LoopEvent::Adopted { generation: 3, state, transit_len: 1, .. } if *state == st("101")
+        )));
+        let obs: Vec<_> = transitions(&ev)
+            .into_iter()
+            .filter(|o| o.generation == 3)
+            .collect();
+        assert_eq!(obs[0].walk_pos, None, "the transit comes first");
+        assert!(obs[0].to == st("110") || obs[0].to == st("100"));
+        assert!(obs[1..].iter().all(|o| o.walk_pos.is_some()));
+        assert_eq!(b.ex.stats.faults, 0);
+    }
+
+    #[test]
+    fn a_hardware_fault_then_a_gait_without_that_limb() {
+        let mut b = Bench::new();
+        let g = graph();
+        b.offer.offer(program(1, &["000", "111", "000"], &g, 0));
+        b.run(500);
+        b.robot.faulted = limb_bit(3, 1);
+        let ev = b.run(1);
+        assert!(matches!(
+            ev[0],
+            LoopEvent::Fault(FaultEvent {
+                kind: FaultKind::Hardware,
+                limbs: 4,
+                ..
+            })
+        ));
+        assert!(b.robot.last_commands.is_safe());
+        b.run(3_000); // everything relaxes
+        // The re-plan keeps limb 1 relaxed (its states removed from the graph).
+        let model = g.model();
+        let stuck = model.stuck_limb(1, 0).unwrap();
+        let g2 = graph().with_stuck_limb(stuck);
+        b.offer
+            .offer(program(2, &["000", "011", "000"], &g2, limb_bit(3, 1)));
+        let ev = b.run(3_000);
+        assert!(matches!(
+            ev[0],
+            LoopEvent::Adopted {
+                generation: 2,
+                state: 0,
+                ..
+            }
+        ));
+        let obs = transitions(&ev);
+        assert!(!obs.is_empty());
+        assert!(obs.iter().all(|o| o.to & 4 == 0 && o.from & 4 == 0));
+        assert_eq!(
+            b.robot.last_commands.limbs[0].duty, 0,
+            "limb 1 never heated"
+        );
+        assert_eq!(
+            b.ex.stats.faults, 1,
+            "the stuck limb's fault is not raised again"
+        );
+    }
+
+    #[test]
+    fn on_time_limit_cools_and_faults() {
+        let mut b = Bench::new();
+        b.ex = Executor::new(ExecParams {
+            max_on_ns: 1_500 * MS,
+            ..params()
+        });
+        // 001 -> 011 -> 001 keeps limb 3 heated the whole time.
+        b.offer
+            .offer(program(1, &["001", "011", "001"], &graph(), 0));
+        let ev = b.run(2_000);
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            LoopEvent::Fault(FaultEvent {
+                kind: FaultKind::OnTimeLimit,
+                limbs: 1,
+                ..
+            })
+        )));
+        assert!(b.robot.last_commands.is_safe());
+    }
+
+    #[test]
+    fn without_poses_observations_say_so() {
+        let mut b = Bench::new();
+        b.robot.frame_ns = u64::MAX / 4; // camera effectively dead
+        b.offer
+            .offer(program(1, &["000", "011", "000"], &graph(), 0));
+        let obs = transitions(&b.run(4_000));
+        assert!(!obs.is_empty());
+        assert!(obs.iter().all(|o| o.end.is_none()));
+        // Gave up waiting for a pose after the stale limit, so the gait went on open-loop.
+        for o in &obs {
+            assert_eq!((o.ended_ns - o.matched_ns) / MS, 300);
+        }
+    }
+
+    #[test]
+    fn transit_paths_are_shortest_onto_the_walk() {
+        let g = graph();
+        let p = program(1, &["110", "100", "110"], &g, 0);
+        for s in 0..8u16 {
+            let path = p.transit_from(s);
+            if s == st("110") || s == st("100") {
+                assert!(path.is_empty());
+            } else {
+                assert_eq!(path.len(), 1, "complete graph: one step from {s:03b}");
+            }
+        }
+        assert_eq!(p.period_len(), 2);
+    }
+}

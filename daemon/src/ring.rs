@@ -1,0 +1,141 @@
+//! A wait-free single-producer single-consumer ring of `Copy` items with a fixed capacity.
+//!
+//! The real-time loop pushes observations and events; the supervisor pops them. Neither side
+//! ever waits for the other or allocates after construction: a full ring refuses the item and
+//! counts it as dropped (the loop must never block on a slow supervisor).
+
+use std::cell::UnsafeCell;
+use std::mem::MaybeUninit;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+
+struct Shared<T, const N: usize> {
+    buf: [UnsafeCell<MaybeUninit<T>>; N],
+    /// Next slot the consumer reads (only the consumer stores it).
+    head: AtomicUsize,
+    /// Next slot the producer writes (only the producer stores it).
+    tail: AtomicUsize,
+    dropped: AtomicU64,
+}
+
+// SAFETY: a slot is written only by the producer while it is outside [head, tail), and read only
+// by the consumer while inside; the Release/Acquire pairs on head and tail order those accesses.
+unsafe impl<T: Copy + Send, const N: usize> Sync for Shared<T, N> {}
+
+/// The producing end (one thread).
+pub struct Producer<T: Copy, const N: usize> {
+    shared: Arc<Shared<T, N>>,
+}
+
+/// The consuming end (one thread).
+pub struct Consumer<T: Copy, const N: usize> {
+    shared: Arc<Shared<T, N>>,
+}
+
+// SAFETY: each end is used by one thread at a time (they are not Clone, and &mut self methods).
+unsafe impl<T: Copy + Send, const N: usize> Send for Producer<T, N> {}
+unsafe impl<T: Copy + Send, const N: usize> Send for Consumer<T, N> {}
+
+/// A ring holding up to N - 1 items (one slot tells full from empty). Allocates once, here.
+pub fn ring<T: Copy + Send, const N: usize>() -> (Producer<T, N>, Consumer<T, N>) {
+    assert!(N >= 2, "a ring needs at least two slots");
+    let shared = Arc::new(Shared {
+        buf: std::array::from_fn(|_| UnsafeCell::new(MaybeUninit::uninit())),
+        head: AtomicUsize::new(0),
+        tail: AtomicUsize::new(0),
+        dropped: AtomicU64::new(0),
+    });
+    (
+        Producer {
+            shared: Arc::clone(&shared),
+        },
+        Consumer { shared },
+    )
+}
+
+impl<T: Copy, const N: usize> Producer<T, N> {
+    /// Appends `item`; when the ring is full, drops it, counts it and returns false.
+    #[inline]
+    pub fn push(&mut self, item: T) -> bool {
+        let s = &*self.shared;
+        let tail = s.tail.load(Ordering::Relaxed);
+        let next = (tail + 1) % N;
+        if next == s.head.load(Ordering::Acquire) {
+            s.dropped.fetch_add(1, Ordering::Relaxed);
+            return false;
+        }
+        // SAFETY: slot `tail` is not readable by the consumer until tail is published below.
+        unsafe { (*s.buf[tail].get()).write(item) };
+        s.tail.store(next, Ordering::Release);
+        true
+    }
+
+    /// Items refused because the ring was full.
+    pub fn dropped(&self) -> u64 {
+        self.shared.dropped.load(Ordering::Relaxed)
+    }
+}
+
+impl<T: Copy, const N: usize> Consumer<T, N> {
+    /// Takes the oldest item, if any.
+    #[inline]
+    pub fn pop(&mut self) -> Option<T> {
+        let s = &*self.shared;
+        let head = s.head.load(Ordering::Relaxed);
+        if head == s.tail.load(Ordering::Acquire) {
+            return None;
+        }
+        // SAFETY: slot `head` was initialised by the producer before it published tail past it.
+        let item = unsafe { (*s.buf[head].get()).assume_init() };
+        s.head.store((head + 1) % N, Ordering::Release);
+        Some(item)
+    }
+
+    /// Items the producer had to drop because the ring was full.
+    pub fn dropped(&self) -> u64 {
+        self.shared.dropped.load(Ordering::Relaxed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fifo_order_capacity_and_drops() {
+        let (mut p, mut c) = ring::<u32, 4>();
+        assert!(p.push(1) && p.push(2) && p.push(3));
+        assert!(!p.push(4), "capacity is N - 1");
+        assert_eq!(p.dropped(), 1);
+        assert_eq!(c.pop(), Some(1));
+        assert!(p.push(5));
+        assert_eq!(
+            (c.pop(), c.pop(), c.pop(), c.pop()),
+            (Some(2), Some(3), Some(5), None)
+        );
+    }
+
+    #[test]
+    fn two_threads_see_every_item_in_order() {
+        let (mut p, mut c) = ring::<u64, 64>();
+        const COUNT: u64 = 200_000;
+        let t = std::thread::spawn(move || {
+            let mut i = 0;
+            while i < COUNT {
+                if p.push(i) {
+                    i += 1;
+                } else {
+                    std::hint::spin_loop();
+                }
+            }
+        });
+        let mut expect = 0;
+        while expect < COUNT {
+            if let Some(v) = c.pop() {
+                assert_eq!(v, expect);
+                expect += 1;
+            }
+        }
+        t.join().unwrap();
+    }
+}
