@@ -1,0 +1,156 @@
+//! Proves the real-time loop's step allocates and frees nothing: a counting global allocator
+//! counts every allocation, reallocation and free made on the loop thread while it runs many
+//! ticks of the executor against simulated limbs, with gait swaps handed in through the slot by
+//! another thread (which builds and frees the gaits) and events drained through the ring.
+
+use softgait::executor::sim::SimRobot;
+use softgait::executor::{ExecParams, Executor, GaitKind, GaitProgram, LoopEvent, tick};
+use softgait::ring::ring;
+use softgait::slot::slot;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+static FREES: AtomicU64 = AtomicU64::new(0);
+
+fn counting() -> bool {
+    COUNTING.try_with(|c| c.get()).unwrap_or(false)
+}
+
+// SAFETY: forwards to System; the counters are plain atomics.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if counting() {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        if counting() {
+            FREES.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if counting() {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+const MS: u64 = 1_000_000;
+
+fn program(generation: u64, walk: &[&str]) -> Box<GaitProgram> {
+    let model = planner::model::Model::sma(3).unwrap();
+    let graph = planner::graph::Graph::complete(model);
+    let states = walk.iter().map(|s| model.parse_state(s).unwrap()).collect();
+    let gait = planner::gait::Gait::from_walk(states, &graph).unwrap();
+    Box::new(GaitProgram::new(generation, GaitKind::Task, &gait, &graph, 0, [0.0; 3]).unwrap())
+}
+
+#[test]
+fn loop_step_allocates_nothing_over_many_ticks_and_gait_swaps() {
+    let (mut offer, mut take) = slot::<GaitProgram>();
+    let (mut tx, mut rx) = ring::<LoopEvent, 1024>();
+    let params = ExecParams {
+        limbs: 3,
+        activate_duty: 100,
+        hold_duty: 30,
+        timeout_ns: 8_000 * MS,
+        settle_ns: 100 * MS,
+        stale_ns: 200 * MS,
+        max_on_ns: 60_000 * MS,
+    };
+    let tick_no = Arc::new(AtomicU64::new(0));
+    let done = Arc::new(AtomicBool::new(false));
+    const TICKS: u64 = 300_000; // 300 s of robot time at 1 kHz
+
+    offer.offer(program(1, &["000", "011", "111", "000"]));
+    let rt = {
+        let tick_no = Arc::clone(&tick_no);
+        let done = Arc::clone(&done);
+        std::thread::spawn(move || {
+            // Everything the loop uses is built before counting starts.
+            let mut ex = Executor::new(params);
+            let mut robot = SimRobot::new(3, vec![[0.5, 0.0, 1.0]; 64]);
+            COUNTING.with(|c| c.set(true));
+            for i in 1..=TICKS {
+                let now = i * MS;
+                let pose = robot.camera;
+                tick(&mut ex, &mut robot, now, pose.as_ref(), &mut take, &mut tx);
+                tick_no.store(i, Ordering::Release);
+                if i % 1000 == 0 {
+                    // Let the supervisor thread run on a busy machine.
+                    std::thread::yield_now();
+                }
+            }
+            COUNTING.with(|c| c.set(false));
+            done.store(true, Ordering::Release);
+            (ex.stats, robot.writes)
+        })
+    };
+
+    // The supervisor side: a new gait every 50 s of robot time, and drain the events.
+    let walks: [&[&str]; 5] = [
+        &["001", "011", "101", "001"],
+        &["110", "100", "110"],
+        &["000", "111", "000"],
+        &["010", "101", "010"],
+        &["000", "011", "111", "000"],
+    ];
+    let mut next = 0;
+    let mut adopted = Vec::new();
+    let mut transitions = 0u64;
+    while !done.load(Ordering::Acquire) {
+        let t = tick_no.load(Ordering::Acquire);
+        if next < walks.len() && t >= (next as u64 + 1) * 50_000 {
+            offer.offer(program(next as u64 + 2, walks[next]));
+            next += 1;
+        }
+        while let Some(e) = rx.pop() {
+            match e {
+                LoopEvent::Adopted { generation, .. } => adopted.push(generation),
+                LoopEvent::Transition(_) => transitions += 1,
+                _ => {}
+            }
+        }
+        offer.collect();
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    let (stats, writes) = rt.join().unwrap();
+    while let Some(e) = rx.pop() {
+        match e {
+            LoopEvent::Adopted { generation, .. } => adopted.push(generation),
+            LoopEvent::Transition(_) => transitions += 1,
+            _ => {}
+        }
+    }
+
+    assert_eq!(
+        (
+            ALLOCS.load(Ordering::Relaxed),
+            FREES.load(Ordering::Relaxed)
+        ),
+        (0, 0),
+        "allocations and frees on the loop thread"
+    );
+    // The run did what it claims: many transitions, every gait swapped in, no fault.
+    assert_eq!(adopted, vec![1, 2, 3, 4, 5, 6]);
+    assert_eq!(stats.adopted, 6);
+    assert_eq!(stats.faults, 0);
+    assert!(transitions > 60, "{transitions} transitions");
+    assert_eq!(stats.transitions, transitions);
+    assert!(writes > 100);
+    assert_eq!(rx.dropped(), 0);
+}
