@@ -2,6 +2,7 @@
 
 pub mod config;
 pub mod executor;
+pub mod learning;
 pub mod pose;
 pub mod ring;
 pub mod rt;

@@ -1,0 +1,682 @@
+//! Online learning of the transition rewards R_i = [dx, dy, dtheta] (the paper's step 3).
+//!
+//! Each completed transition with poses at both ends gives one sample: the body-frame
+//! displacement (the world delta rotated by the heading at the start, an SE(2) composition
+//! start^-1 * end) and the heading change in degrees wrapped to (-180, 180]. Each arc keeps an
+//! exponentially forgetting mean and variance (factor lambda per new sample), so the estimate
+//! follows a surface that changes; samples beyond k sigma are rejected once the arc has enough
+//! samples (a slipped marker, a bumped robot), unless they keep coming (then the surface changed
+//! and the arc restarts from the new samples).
+//!
+//! With no prior, the robot explores first: a closed walk that uses every allowed arc k times
+//! (the graph of allowed transitions is complete on its states, hence Eulerian). Learned rewards
+//! persist in the state directory with atomic writes and are reloaded at start.
+
+use crate::config::{Learning as LearningConfig, parse_state, state_string};
+use crate::executor::Observation;
+use crate::pose::Pose;
+use nalgebra::{Isometry2, Vector2};
+use planner::gait::{Circulation, Gait};
+use planner::graph::{Graph, Transition};
+use planner::model::Model;
+use planner::rewards::{ArcStats, Reward, Rewards, TransitionTimes};
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Name of the learned-state file in the state directory.
+pub const LEARNED_FILE: &str = "learned-rewards.csv";
+const HEADER: &str = "from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta,weight,seconds";
+
+/// Heading change wrapped to (-180, 180] degrees.
+pub fn wrap_degrees(d: f64) -> f64 {
+    let r = d.rem_euclid(360.0);
+    if r > 180.0 { r - 360.0 } else { r }
+}
+
+/// The reward of moving from pose `a` to pose `b`: displacement in a's body frame, and the
+/// heading change in degrees (poses carry theta in radians).
+pub fn body_frame_reward(a: &Pose, b: &Pose) -> [f64; 3] {
+    let ia = Isometry2::new(Vector2::new(a.x, a.y), a.theta);
+    let ib = Isometry2::new(Vector2::new(b.x, b.y), b.theta);
+    let d = ia.inverse() * ib;
+    [
+        d.translation.vector.x,
+        d.translation.vector.y,
+        wrap_degrees((b.theta - a.theta).to_degrees()),
+    ]
+}
+
+/// What is learned about one arc.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArcEstimate {
+    /// Effective number of samples, sum of lambda^age.
+    pub weight: f64,
+    pub mean: [f64; 3],
+    /// Weighted sum of squared deviations.
+    m2: [f64; 3],
+    /// Samples accepted.
+    pub count: u64,
+    pub rejected: u64,
+    consecutive_rejected: u32,
+    /// Mean duration of the transition (start to feedback match), seconds.
+    pub seconds: f64,
+    /// Seeded from a prior table, not yet confirmed by a sample of this robot.
+    pub prior_only: bool,
+}
+
+impl ArcEstimate {
+    fn new(sample: [f64; 3], seconds: f64) -> ArcEstimate {
+        ArcEstimate {
+            weight: 1.0,
+            mean: sample,
+            m2: [0.0; 3],
+            count: 1,
+            rejected: 0,
+            consecutive_rejected: 0,
+            seconds,
+            prior_only: false,
+        }
+    }
+
+    /// Per-component variance (0 until two samples).
+    pub fn variance(&self) -> [f64; 3] {
+        if self.weight <= 1.0 {
+            return [0.0; 3];
+        }
+        let d = self.weight - 1.0;
+        [self.m2[0] / d, self.m2[1] / d, self.m2[2] / d]
+    }
+
+    /// Adds a sample with forgetting: old weight times lambda, plus one.
+    #[allow(clippy::needless_range_loop)] // three parallel arrays, one index
+    fn add(&mut self, x: [f64; 3], seconds: f64, lambda: f64) {
+        self.weight = lambda * self.weight + 1.0;
+        for c in 0..3 {
+            let delta = x[c] - self.mean[c];
+            self.mean[c] += delta / self.weight;
+            self.m2[c] = lambda * self.m2[c] + delta * (x[c] - self.mean[c]);
+        }
+        self.seconds += (seconds - self.seconds) / self.weight;
+        self.count += 1;
+        self.consecutive_rejected = 0;
+    }
+}
+
+/// The outcome of one observation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Update {
+    /// The sample updated the arc's estimate.
+    Accepted { sample: [f64; 3] },
+    /// The sample was more than k sigma off and ignored.
+    Rejected { sample: [f64; 3], sigmas: f64 },
+    /// So many samples in a row were off that the arc restarted from the newest.
+    Restarted { sample: [f64; 3] },
+    /// No sample: a pose was missing (vision stale) or the arc is not a transition.
+    Skipped,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LearnError {
+    #[error("{path}: {message}")]
+    Io { path: String, message: String },
+    #[error("{path}:{line}: field `{field}`: {message}")]
+    Parse {
+        path: String,
+        line: usize,
+        field: &'static str,
+        message: String,
+    },
+    #[error("exploration: {0}")]
+    Explore(String),
+}
+
+/// The reward estimates of every arc of one robot.
+#[derive(Debug, Clone)]
+pub struct Learner {
+    model: Model,
+    n: usize,
+    arcs: Vec<Option<ArcEstimate>>,
+    lambda: f64,
+    outlier_sigma: f64,
+    min_samples: u32,
+    min_sigma: [f64; 3],
+}
+
+impl Learner {
+    pub fn new(model: Model, cfg: &LearningConfig) -> Learner {
+        let n = model.state_count();
+        Learner {
+            model,
+            n,
+            arcs: vec![None; n * n],
+            lambda: cfg.forgetting,
+            outlier_sigma: cfg.outlier_sigma,
+            min_samples: cfg.min_samples,
+            min_sigma: cfg.min_sigma,
+        }
+    }
+
+    pub fn model(&self) -> Model {
+        self.model
+    }
+
+    fn slot(&self, from: usize, to: usize) -> Option<usize> {
+        (from < self.n && to < self.n && from != to).then_some(from * self.n + to)
+    }
+
+    pub fn get(&self, from: usize, to: usize) -> Option<&ArcEstimate> {
+        self.slot(from, to).and_then(|i| self.arcs[i].as_ref())
+    }
+
+    /// Seeds arcs that have no estimate from a prior table (e.g. the paper's), each as one
+    /// sample, so this robot's own samples soon outweigh it.
+    pub fn seed(&mut self, prior: &Rewards, default_seconds: f64) {
+        for (t, s) in prior.iter() {
+            if let Some(i) = self.slot(t.from.index(), t.to.index())
+                && self.arcs[i].is_none()
+            {
+                let m = s.mean();
+                let mut e = ArcEstimate::new([m.dx, m.dy, m.dtheta], default_seconds);
+                e.count = 0;
+                e.prior_only = true;
+                self.arcs[i] = Some(e);
+            }
+        }
+    }
+
+    /// Learns from one observation.
+    pub fn observe(&mut self, o: &Observation) -> Update {
+        let (Some(a), Some(b)) = (o.start.as_ref(), o.end.as_ref()) else {
+            return Update::Skipped;
+        };
+        let Some(i) = self.slot(o.from as usize, o.to as usize) else {
+            return Update::Skipped;
+        };
+        let x = body_frame_reward(a, b);
+        if !x.iter().all(|v| v.is_finite()) {
+            return Update::Skipped;
+        }
+        let seconds = o.matched_ns.saturating_sub(o.started_ns) as f64 / 1e9;
+        let lambda = self.lambda;
+        let Some(e) = self.arcs[i].as_mut() else {
+            self.arcs[i] = Some(ArcEstimate::new(x, seconds));
+            return Update::Accepted { sample: x };
+        };
+        if e.prior_only {
+            // The first own sample replaces the prior.
+            *e = ArcEstimate::new(x, seconds);
+            return Update::Accepted { sample: x };
+        }
+        if e.count >= u64::from(self.min_samples) {
+            let var = e.variance();
+            let sigmas = (0..3)
+                .map(|c| (x[c] - e.mean[c]).abs() / var[c].sqrt().max(self.min_sigma[c]))
+                .fold(0.0, f64::max);
+            if sigmas > self.outlier_sigma {
+                e.rejected += 1;
+                e.consecutive_rejected += 1;
+                if e.consecutive_rejected >= self.min_samples {
+                    let rejected = e.rejected;
+                    *e = ArcEstimate::new(x, seconds);
+                    e.rejected = rejected;
+                    return Update::Restarted { sample: x };
+                }
+                return Update::Rejected { sample: x, sigmas };
+            }
+        }
+        e.add(x, seconds, lambda);
+        Update::Accepted { sample: x }
+    }
+
+    /// Forgets everything learned on `graph`'s arcs (after drift: re-explore).
+    pub fn forget(&mut self) {
+        self.arcs.iter_mut().for_each(|a| *a = None);
+    }
+
+    /// The estimates as the planner's reward table (arcs with no estimate are absent).
+    pub fn rewards(&self) -> Rewards {
+        let mut r = Rewards::new(self.model);
+        for from in 0..self.n {
+            for to in 0..self.n {
+                let Some(e) = self.get(from, to) else {
+                    continue;
+                };
+                let (Ok(f), Ok(t)) = (self.model.state(from), self.model.state(to)) else {
+                    continue;
+                };
+                let v = e.variance();
+                let stats = ArcStats::with_variance(
+                    Reward::new(e.mean[0], e.mean[1], e.mean[2]),
+                    e.count.max(1),
+                    Reward::new(v[0], v[1], v[2]),
+                );
+                // Both states come from the model, so the arc is valid.
+                let _ = r.set(Transition::new(f, t), stats);
+            }
+        }
+        r
+    }
+
+    /// Learned mean durations where known, `default_s` elsewhere (for t_max).
+    pub fn times(&self, default_s: f64) -> TransitionTimes {
+        let mut times = TransitionTimes::uniform(self.model, default_s);
+        for from in 0..self.n {
+            for to in 0..self.n {
+                if let (Some(e), Ok(f), Ok(t)) = (
+                    self.get(from, to),
+                    self.model.state(from),
+                    self.model.state(to),
+                ) && e.count > 0
+                    && e.seconds > 0.0
+                {
+                    times.set(Transition::new(f, t), e.seconds);
+                }
+            }
+        }
+        times
+    }
+
+    /// Learning progress on `graph`: arcs with at least `k` own samples, and all arcs.
+    pub fn coverage(&self, graph: &Graph, k: u64) -> (usize, usize) {
+        let arcs = graph.transitions();
+        let done = arcs
+            .iter()
+            .filter(|t| {
+                self.get(t.from.index(), t.to.index())
+                    .is_some_and(|e| !e.prior_only && e.count >= k)
+            })
+            .count();
+        (done, arcs.len())
+    }
+
+    /// Whether every arc of `graph` has an estimate (own or prior), so a plan can be made.
+    pub fn complete_on(&self, graph: &Graph) -> bool {
+        graph
+            .transitions()
+            .iter()
+            .all(|t| self.get(t.from.index(), t.to.index()).is_some())
+    }
+
+    /// Writes the estimates to `dir`/learned-rewards.csv atomically.
+    pub fn save(&self, dir: &Path) -> Result<PathBuf, LearnError> {
+        let m = self.model.limbs();
+        let mut out = String::from(HEADER);
+        out.push('\n');
+        for from in 0..self.n {
+            for to in 0..self.n {
+                if let Some(e) = self.get(from, to) {
+                    let v = e.variance();
+                    let _ = writeln!(
+                        out,
+                        "{},{},{},{},{},{},{},{},{},{},{}",
+                        state_string(from as u32, m),
+                        state_string(to as u32, m),
+                        e.mean[0],
+                        e.mean[1],
+                        e.mean[2],
+                        e.count,
+                        v[0],
+                        v[1],
+                        v[2],
+                        if e.prior_only { 0.0 } else { e.weight },
+                        e.seconds
+                    );
+                }
+            }
+        }
+        let path = dir.join(LEARNED_FILE);
+        atomic_write(&path, out.as_bytes())?;
+        Ok(path)
+    }
+
+    /// Loads `dir`/learned-rewards.csv if it exists (Ok(false) if not).
+    pub fn load(&mut self, dir: &Path) -> Result<bool, LearnError> {
+        let path = dir.join(LEARNED_FILE);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+            Err(e) => {
+                return Err(LearnError::Io {
+                    path: path.display().to_string(),
+                    message: e.to_string(),
+                });
+            }
+        };
+        let p = path.display().to_string();
+        let mut lines = text.lines().enumerate();
+        match lines.next() {
+            Some((_, h)) if h.trim() == HEADER => {}
+            _ => {
+                return Err(LearnError::Parse {
+                    path: p,
+                    line: 1,
+                    field: "header",
+                    message: format!("expected `{HEADER}`"),
+                });
+            }
+        }
+        const FIELDS: [&str; 11] = [
+            "from",
+            "to",
+            "dx",
+            "dy",
+            "dtheta",
+            "count",
+            "var_dx",
+            "var_dy",
+            "var_dtheta",
+            "weight",
+            "seconds",
+        ];
+        let mut arcs = vec![None; self.n * self.n];
+        for (i, line) in lines {
+            let line_no = i + 1;
+            if line.trim().is_empty() {
+                continue;
+            }
+            let f: Vec<&str> = line.split(',').map(str::trim).collect();
+            let err = |k: usize, message: String| LearnError::Parse {
+                path: p.clone(),
+                line: line_no,
+                field: FIELDS[k.min(FIELDS.len() - 1)],
+                message,
+            };
+            if f.len() != FIELDS.len() {
+                return Err(err(
+                    f.len().min(FIELDS.len() - 1),
+                    format!("{} fields, expected {}", f.len(), FIELDS.len()),
+                ));
+            }
+            let m = self.model.limbs();
+            let from = parse_state(f[0], m).map_err(|e| err(0, e))? as usize;
+            let to = parse_state(f[1], m).map_err(|e| err(1, e))? as usize;
+            let slot = self
+                .slot(from, to)
+                .ok_or_else(|| err(1, "an arc must change state".into()))?;
+            let mut num = [0.0f64; 11];
+            for k in 2..11 {
+                num[k] = f[k]
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite())
+                    .ok_or_else(|| err(k, format!("`{}` is not a finite number", f[k])))?;
+            }
+            let count: u64 = f[5]
+                .parse()
+                .map_err(|_| err(5, format!("`{}` is not a count", f[5])))?;
+            let weight = num[9];
+            if arcs[slot].is_some() {
+                return Err(err(1, "this arc is given twice".into()));
+            }
+            let d = (weight - 1.0).max(0.0);
+            arcs[slot] = Some(ArcEstimate {
+                weight: weight.max(1.0),
+                mean: [num[2], num[3], num[4]],
+                m2: [num[6] * d, num[7] * d, num[8] * d],
+                count,
+                rejected: 0,
+                consecutive_rejected: 0,
+                seconds: num[10],
+                prior_only: weight == 0.0,
+            });
+        }
+        self.arcs = arcs;
+        Ok(true)
+    }
+}
+
+/// The exploration gait: a closed walk over every arc of `graph` exactly `k` times, starting at
+/// `start` when it is on the graph. Every state of a complete graph has in-degree = out-degree,
+/// so the k-fold arc multiset is a connected circulation and has an Eulerian circuit.
+pub fn exploration_gait(graph: &Graph, k: u32, start: Option<usize>) -> Result<Gait, LearnError> {
+    let model = graph.model();
+    let mut c = Circulation::new();
+    for t in graph.transitions() {
+        c.add(t, k.max(1));
+    }
+    let start = start
+        .and_then(|s| model.state(s).ok())
+        .filter(|&s| graph.contains_state(s) && !graph.successors(s).is_empty());
+    Gait::from_circulation(&c, start, &model).map_err(|e| LearnError::Explore(e.to_string()))
+}
+
+/// Writes `bytes` to `path` so that a crash leaves either the old or the new file, never a
+/// torn one: write a temporary file in the same directory, fsync it, rename it over `path`,
+/// then fsync the directory so the rename itself is durable.
+pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), LearnError> {
+    let io = |e: std::io::Error, p: &Path| LearnError::Io {
+        path: p.display().to_string(),
+        message: e.to_string(),
+    };
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "state".into());
+    let tmp = dir.join(format!(".{name}.tmp.{}", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp).map_err(|e| io(e, &tmp))?;
+        f.write_all(bytes).map_err(|e| io(e, &tmp))?;
+        f.sync_all().map_err(|e| io(e, &tmp))?;
+        drop(f);
+        std::fs::rename(&tmp, path).map_err(|e| io(e, path))?;
+        let d = std::fs::File::open(dir).map_err(|e| io(e, dir))?;
+        d.sync_all().map_err(|e| io(e, dir))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pose::flags;
+
+    fn pose(x: f64, y: f64, theta_deg: f64) -> Pose {
+        Pose {
+            capture_ns: 0,
+            publish_ns: 0,
+            sequence: 0,
+            x,
+            y,
+            theta: theta_deg.to_radians(),
+            quality: 1.0,
+            flags: flags::VALID,
+            source_id: 0,
+            reserved: 0,
+        }
+    }
+
+    fn obs(from: u16, to: u16, a: Pose, b: Pose) -> Observation {
+        Observation {
+            generation: 1,
+            walk_pos: Some(0),
+            period_end: false,
+            from,
+            to,
+            started_ns: 0,
+            matched_ns: 2_000_000_000,
+            ended_ns: 2_100_000_000,
+            start: Some(a),
+            end: Some(b),
+        }
+    }
+
+    fn cfg() -> LearningConfig {
+        LearningConfig {
+            forgetting: 1.0,
+            outlier_sigma: 4.0,
+            min_samples: 5,
+            min_sigma: [0.1, 0.1, 1.0],
+            explore_repetitions: 2,
+            prior: None,
+        }
+    }
+
+    #[test]
+    fn body_frame_displacement_rotates_by_the_start_heading() {
+        // Facing +y (90 deg), moving +1 in world y is +1 forward in the body frame.
+        let r = body_frame_reward(&pose(2.0, 3.0, 90.0), &pose(2.0, 4.0, 100.0));
+        assert!((r[0] - 1.0).abs() < 1e-12 && r[1].abs() < 1e-12, "{r:?}");
+        assert!((r[2] - 10.0).abs() < 1e-9);
+        // Facing -x, a world step of -1 in y is to the robot's right: body y = +1 (left is +y
+        // when facing +x; facing -x, world -y is the robot's left).
+        let r = body_frame_reward(&pose(0.0, 0.0, 180.0), &pose(0.0, -1.0, 180.0));
+        assert!(r[0].abs() < 1e-12 && (r[1] - 1.0).abs() < 1e-12, "{r:?}");
+        // Heading change across the +-180 seam wraps.
+        let r = body_frame_reward(&pose(0.0, 0.0, 175.0), &pose(0.0, 0.0, -175.0));
+        assert!((r[2] - 10.0).abs() < 1e-9, "{r:?}");
+        assert_eq!(wrap_degrees(180.0), 180.0);
+        assert_eq!(wrap_degrees(-180.0), 180.0);
+        assert_eq!(wrap_degrees(540.5), -179.5);
+    }
+
+    #[test]
+    fn mean_variance_and_outliers() {
+        let model = Model::sma(3).unwrap();
+        let mut l = Learner::new(model, &cfg());
+        // Facing 30 deg, each sample moves 1 forward +- 0.1 noise (pattern), no turn.
+        let th = 30f64.to_radians();
+        for i in 0..10 {
+            let d = 1.0 + if i % 2 == 0 { 0.1 } else { -0.1 };
+            let b = pose(d * th.cos(), d * th.sin(), 30.0);
+            assert!(matches!(
+                l.observe(&obs(1, 7, pose(0.0, 0.0, 30.0), b)),
+                Update::Accepted { .. }
+            ));
+        }
+        let e = *l.get(1, 7).unwrap();
+        assert_eq!(e.count, 10);
+        assert!((e.mean[0] - 1.0).abs() < 1e-9 && e.mean[1].abs() < 1e-9);
+        // Sample variance of +-0.1 alternating: 10 * 0.01 / 9.
+        assert!(
+            (e.variance()[0] - 0.1 / 9.0).abs() < 1e-9,
+            "{:?}",
+            e.variance()
+        );
+        assert!((e.seconds - 2.0).abs() < 1e-9);
+        // A sample 5 forward is far beyond 4 sigma: rejected, the mean stays.
+        let far = pose(5.0 * th.cos(), 5.0 * th.sin(), 30.0);
+        assert!(matches!(
+            l.observe(&obs(1, 7, pose(0.0, 0.0, 30.0), far)),
+            Update::Rejected { .. }
+        ));
+        assert_eq!(l.get(1, 7).unwrap().count, 10);
+        // But when they keep coming, the surface changed: the arc restarts.
+        let mut last = Update::Skipped;
+        for _ in 0..4 {
+            last = l.observe(&obs(1, 7, pose(0.0, 0.0, 30.0), far));
+        }
+        assert!(matches!(last, Update::Restarted { .. }), "{last:?}");
+        assert!((l.get(1, 7).unwrap().mean[0] - 5.0).abs() < 1e-9);
+        // Missing poses are skipped.
+        let mut o = obs(1, 7, pose(0.0, 0.0, 0.0), pose(1.0, 0.0, 0.0));
+        o.end = None;
+        assert_eq!(l.observe(&o), Update::Skipped);
+    }
+
+    #[test]
+    fn forgetting_follows_a_changed_surface() {
+        let model = Model::sma(3).unwrap();
+        let mut l = Learner::new(
+            model,
+            &LearningConfig {
+                forgetting: 0.8,
+                outlier_sigma: 1e9,
+                ..cfg()
+            },
+        );
+        for _ in 0..50 {
+            l.observe(&obs(0, 3, pose(0.0, 0.0, 0.0), pose(1.0, 0.0, 0.0)));
+        }
+        for _ in 0..20 {
+            l.observe(&obs(0, 3, pose(0.0, 0.0, 0.0), pose(2.0, 0.0, 0.0)));
+        }
+        let m = l.get(0, 3).unwrap().mean[0];
+        // 0.8^20 ~ 1 %: the old surface is nearly forgotten.
+        assert!(m > 1.98 && m < 2.0, "{m}");
+    }
+
+    #[test]
+    fn exploration_covers_every_arc_k_times() {
+        let model = Model::sma(3).unwrap();
+        let graph = Graph::complete(model);
+        let g = exploration_gait(&graph, 3, Some(5)).unwrap();
+        assert_eq!(g.len(), 56 * 3);
+        assert_eq!(g.start(), model.state(5).ok());
+        let c = g.circulation();
+        for t in graph.transitions() {
+            assert_eq!(c.uses(t), 3);
+        }
+        // With limb 2 stuck: only the 4 remaining states, 12 arcs.
+        let stuck = model.stuck_limb(2, 0).unwrap();
+        let g2 =
+            exploration_gait(&Graph::complete(model).with_stuck_limb(stuck), 1, Some(2)).unwrap();
+        assert_eq!(g2.len(), 12);
+        assert!(g2.walk().iter().all(|s| s.index() & 0b010 == 0));
+    }
+
+    #[test]
+    fn persists_atomically_and_reloads() {
+        let dir = std::env::temp_dir().join(format!("softgait-learn-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let model = Model::sma(3).unwrap();
+        let mut l = Learner::new(
+            model,
+            &LearningConfig {
+                forgetting: 0.9,
+                ..cfg()
+            },
+        );
+        for i in 0..6 {
+            let x = 1.0 + 0.01 * f64::from(i);
+            l.observe(&obs(2, 5, pose(0.0, 0.0, 0.0), pose(x, 0.5, 3.0)));
+        }
+        let prior = Rewards::from_csv(
+            &std::fs::read_to_string(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../examples/paper-rewards.csv"
+            ))
+            .unwrap(),
+            model,
+        )
+        .unwrap();
+        l.seed(&prior, 3.0);
+        assert!(l.complete_on(&Graph::complete(model)));
+        assert_eq!(l.coverage(&Graph::complete(model), 1), (1, 56));
+        let path = l.save(&dir).unwrap();
+        let mut back = Learner::new(model, &cfg());
+        assert!(back.load(&dir).unwrap());
+        let (a, b) = (l.get(2, 5).unwrap(), back.get(2, 5).unwrap());
+        assert_eq!(a.count, b.count);
+        for c in 0..3 {
+            assert!((a.mean[c] - b.mean[c]).abs() < 1e-12);
+            assert!((a.variance()[c] - b.variance()[c]).abs() < 1e-12);
+        }
+        assert!(back.get(1, 7).unwrap().prior_only);
+        assert_eq!(
+            back.rewards().mean(Transition::new(
+                model.state(1).unwrap(),
+                model.state(7).unwrap()
+            )),
+            Some(Reward::new(3.5, 0.5, 0.0))
+        );
+        // No temporary file is left behind.
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 1, "{names:?}");
+        // A corrupt file is an error naming line and field, not a panic.
+        let text = std::fs::read_to_string(&path)
+            .unwrap()
+            .replacen("000,001,0,", "000,001,zz,", 1);
+        std::fs::write(&path, text).unwrap();
+        let e = back.load(&dir).unwrap_err().to_string();
+        assert!(e.contains(":2: field `dx`"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
