@@ -1,6 +1,7 @@
 //! softgait daemon library (being written).
 
 pub mod config;
+pub mod drift;
 pub mod executor;
 pub mod learning;
 pub mod pose;
