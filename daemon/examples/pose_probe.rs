@@ -84,6 +84,16 @@ enum Command {
         #[command(flatten)]
         service: ServiceArgs,
     },
+    /// Stay subscribed like the daemon: drain poses, check the publishers every interval and
+    /// print a JSON line whenever the health changes.
+    Watch {
+        #[command(flatten)]
+        service: ServiceArgs,
+        #[arg(long, default_value_t = 10_000)]
+        duration_ms: u64,
+        #[arg(long, default_value_t = 100)]
+        interval_ms: u64,
+    },
 }
 
 fn pose_json(p: &Pose) -> serde_json::Value {
@@ -242,6 +252,41 @@ fn main() -> Result<()> {
                 let next = start + period.mul_f64((i + 1) as f64);
                 if let Some(wait) = next.checked_duration_since(Instant::now()) {
                     std::thread::sleep(wait);
+                }
+            }
+        }
+        Command::Watch {
+            service,
+            duration_ms,
+            interval_ms,
+        } => {
+            let mut subscriber =
+                PoseSubscriber::new(&service.config("pose-probe"), PoseValidation::default())
+                    .context("cannot subscribe")?;
+            println!("{}", json!({"ready": true}));
+            let start = Instant::now();
+            let end = start + Duration::from_millis(duration_ms);
+            let mut last = None;
+            let mut removed = 0;
+            while Instant::now() < end {
+                subscriber.wait(Duration::from_millis(interval_ms))?;
+                subscriber.drain(monotonic_now_ns(), |_| {})?;
+                let h = subscriber.check_publishers()?;
+                removed += h.dead_nodes_removed;
+                let view = (h.alive_publishers, h.dead_publishers, removed);
+                if last != Some(view) {
+                    last = Some(view);
+                    println!(
+                        "{}",
+                        json!({
+                            "t_ms": start.elapsed().as_millis() as u64,
+                            "alive_publishers": h.alive_publishers,
+                            "dead_publishers": h.dead_publishers,
+                            "dead_nodes_removed": removed,
+                            "publishers": subscriber.publisher_count(),
+                            "received": subscriber.stats().received,
+                        })
+                    );
                 }
             }
         }

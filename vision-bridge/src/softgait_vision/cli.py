@@ -1,0 +1,375 @@
+"""`softgait-vision`: sim (synthetic camera), aruco (real camera), echo (print poses)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .pose import DEFAULT_SERVICE
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A bad option value; printed as `softgait-vision: error: ...` with exit code 2."""
+
+
+def _positive_float(name: str) -> type:
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (v > 0 and math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {text!r}")
+        return v
+
+    parse.__name__ = name
+    return parse  # type: ignore[return-value]
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v >= 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def _probability(text: str) -> float:
+    v = _nonneg_float(text)
+    if v > 1:
+        raise argparse.ArgumentTypeError(f"expected a probability in 0..1, got {text!r}")
+    return v
+
+
+def _add_service_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--service",
+        default=DEFAULT_SERVICE,
+        help=f"iceoryx2 service name (default {DEFAULT_SERVICE})",
+    )
+    p.add_argument(
+        "--iceoryx2-config",
+        type=Path,
+        metavar="FILE",
+        help="iceoryx2 config file; pass the daemon's, or both sides may never meet",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="softgait-vision",
+        description="Robot poses for the softgait daemon over iceoryx2 shared memory.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    sim = sub.add_parser(
+        "sim",
+        help="synthetic camera: watch the SMA boards on CAN, publish the simulated pose",
+        description="A simulator standing in for a camera: it decodes the boards' status frames, "
+        "integrates the robot's pose from a ground-truth reward table and publishes it.",
+    )
+    _add_service_options(sim)
+    sim.add_argument(
+        "--rewards",
+        type=Path,
+        required=True,
+        metavar="CSV",
+        help="ground-truth reward table (from,to,dx,dy,dtheta; dtheta in degrees)",
+    )
+    sim.add_argument(
+        "--can-interface",
+        default="socketcan",
+        help="python-can interface: socketcan (default) or virtual (tests)",
+    )
+    sim.add_argument("--can-channel", default="vcan0", help="CAN channel (default vcan0)")
+    limbs = sim.add_mutually_exclusive_group()
+    limbs.add_argument(
+        "--limb",
+        action="append",
+        metavar="NODE:CHANNEL",
+        help="limb 1, 2, ... in order (repeat); default 1:0 1:1 1:2",
+    )
+    limbs.add_argument(
+        "--robot-config",
+        type=Path,
+        metavar="TOML",
+        help="take the limbs from a softgaitd config's [[limb]] entries",
+    )
+    sim.add_argument(
+        "--rate",
+        type=float,
+        default=60.0,
+        metavar="HZ",
+        help="camera frame rate, 30..120 Hz (default 60)",
+    )
+    sim.add_argument(
+        "--noise-xy",
+        type=_nonneg_float,
+        default=0.0,
+        metavar="SIGMA",
+        help="standard deviation of x and y noise, table units",
+    )
+    sim.add_argument(
+        "--noise-theta",
+        type=_nonneg_float,
+        default=0.0,
+        metavar="DEG",
+        help="standard deviation of theta noise, degrees",
+    )
+    sim.add_argument(
+        "--latency-ms", type=_nonneg_float, default=0.0, help="capture-to-publish delay"
+    )
+    sim.add_argument(
+        "--dropout", type=_probability, default=0.0, metavar="P", help="probability a frame is lost"
+    )
+    sim.add_argument(
+        "--outliers",
+        type=_probability,
+        default=0.0,
+        metavar="P",
+        help="probability a frame shows a wrong pose",
+    )
+    sim.add_argument(
+        "--outlier-distance",
+        type=_nonneg_float,
+        default=10.0,
+        help="how far an outlier is off, table units (default 10)",
+    )
+    sim.add_argument(
+        "--surface-change",
+        action="append",
+        default=[],
+        metavar="SECONDS=CSV",
+        help="from SECONDS after start, use this reward table (repeatable)",
+    )
+    sim.add_argument(
+        "--coincidence-ms",
+        type=_nonneg_float,
+        default=25.0,
+        help="limb changes this close together are one transition (default 25)",
+    )
+    sim.add_argument(
+        "--start",
+        type=float,
+        nargs=3,
+        default=[0.0, 0.0, 0.0],
+        metavar=("X", "Y", "THETA_DEG"),
+        help="the robot's initial pose",
+    )
+    sim.add_argument(
+        "--truth-csv",
+        type=Path,
+        metavar="FILE",
+        help="write the ground-truth trajectory (transitions and frames)",
+    )
+    sim.add_argument(
+        "--duration",
+        type=_positive_float("--duration"),
+        metavar="SECONDS",
+        help="stop after this long (default: until SIGTERM/SIGINT)",
+    )
+    sim.add_argument("--seed", type=int, help="random seed for noise, dropouts and outliers")
+    sim.add_argument("--source-id", type=int, default=1, help="Pose.source_id (default 1)")
+
+    aruco = sub.add_parser(
+        "aruco",
+        help="real camera: track an ArUco marker on the robot and publish its pose",
+        description="Detects the robot's ArUco marker in a V4L2 camera or a video file and "
+        "publishes its planar pose on the table, from a homography fixed by four reference "
+        "markers at known table positions.",
+    )
+    _add_service_options(aruco)
+    aruco.add_argument(
+        "--source", required=True, help="camera index (0), device (/dev/video0) or video file"
+    )
+    aruco.add_argument("--dictionary", default="DICT_4X4_50", help="ArUco dictionary")
+    aruco.add_argument("--robot-id", type=int, default=0, help="the robot's marker id")
+    aruco.add_argument(
+        "--reference",
+        action="append",
+        required=True,
+        metavar="ID:X:Y",
+        help="a reference marker's id and the table position of its centre (four or more)",
+    )
+    aruco.add_argument(
+        "--heading-offset",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="angle from the marker's x axis to the robot's forward axis",
+    )
+    aruco.add_argument("--source-id", type=int, default=2, help="Pose.source_id (default 2)")
+    aruco.add_argument("--max-frames", type=int, help="stop after this many frames")
+    aruco.add_argument(
+        "--print", dest="print_poses", action="store_true", help="also print each pose"
+    )
+
+    echo = sub.add_parser("echo", help="print the poses on the service, their rate and latency")
+    _add_service_options(echo)
+    echo.add_argument("--count", type=int, help="stop after this many poses")
+    echo.add_argument("--duration", type=_positive_float("--duration"), metavar="SECONDS")
+    echo.add_argument(
+        "--every",
+        type=_positive_float("--every"),
+        default=1.0,
+        metavar="SECONDS",
+        help="print rate and latency this often (default 1 s)",
+    )
+    echo.add_argument("--json", action="store_true", help="one JSON object per pose")
+    return parser
+
+
+def _run_sim(args: argparse.Namespace) -> int:
+    import can
+
+    from .rewards import Pose2, RewardTable
+    from .sim import (
+        DEFAULT_LIMBS,
+        CameraModel,
+        GroundTruth,
+        SurfaceChange,
+        SyntheticCamera,
+        TruthWriter,
+        limbs_from_robot_config,
+        parse_limb,
+        publisher_sink,
+    )
+    from .transport import PosePublisher, Shutdown
+
+    table = RewardTable.from_csv(args.rewards)
+    if args.robot_config:
+        limbs = limbs_from_robot_config(args.robot_config)
+    elif args.limb:
+        limbs = [parse_limb(t) for t in args.limb]
+    else:
+        limbs = DEFAULT_LIMBS
+    changes = []
+    for spec in args.surface_change:
+        at, sep, path = spec.partition("=")
+        try:
+            at_s = float(at)
+        except ValueError:
+            at_s = -1.0
+        if not sep or not path or not (at_s >= 0 and math.isfinite(at_s)):
+            raise UsageError(f"--surface-change {spec!r}: expected SECONDS=CSV, e.g. 60=ice.csv")
+        changes.append(SurfaceChange(at_s, RewardTable.from_csv(path)))
+    x, y, theta_deg = args.start
+    truth = GroundTruth(
+        table, limbs, start=Pose2(x, y, math.radians(theta_deg)), coincidence_ms=args.coincidence_ms
+    )
+    for change in changes:
+        GroundTruth(change.table, limbs)  # the same limb count, checked before starting
+    camera = CameraModel(
+        rate_hz=args.rate, noise_xy=args.noise_xy, noise_theta_deg=args.noise_theta,
+        latency_ms=args.latency_ms, dropout=args.dropout, outlier_rate=args.outliers,
+        outlier_distance=args.outlier_distance, seed=args.seed,
+    )  # fmt: skip
+    try:
+        bus = can.Bus(
+            interface=args.can_interface, channel=args.can_channel,
+            can_filters=[{"can_id": 0x180, "can_mask": 0x780, "extended": False}],
+        )  # fmt: skip
+    except (can.CanError, OSError, ValueError, ImportError) as e:
+        raise UsageError(
+            f"cannot open CAN {args.can_interface} channel {args.can_channel!r}: {e}"
+        ) from None
+    truth_file = open(args.truth_csv, "w", newline="") if args.truth_csv else None
+    try:
+        with PosePublisher(
+            args.service,
+            args.iceoryx2_config,
+            node_name="softgait-vision-sim",
+            source_id=args.source_id,
+        ) as publisher:
+            cam = SyntheticCamera(
+                bus, truth, camera, publisher_sink(publisher), surface_changes=changes,
+                truth_writer=TruthWriter(truth_file) if truth_file else None,
+                log=lambda m: print(f"softgait-vision sim: {m}", file=sys.stderr),
+            )  # fmt: skip
+            print(
+                f"softgait-vision sim: {len(limbs)} limbs on {args.can_interface}:"
+                f"{args.can_channel}, {args.rate:g} Hz, publishing on {args.service!r}",
+                file=sys.stderr,
+            )
+            try:
+                cam.run(args.duration)
+            except (KeyboardInterrupt, Shutdown):
+                pass  # SIGINT / SIGTERM: report and leave the `with`, which removes the node
+            print(
+                f"softgait-vision sim: {len(truth.transitions)} transitions, "
+                f"{cam.frames_published} poses published, state {truth.state}, pose "
+                f"({truth.pose.x:.3f}, {truth.pose.y:.3f}, "
+                f"{math.degrees(truth.pose.theta):.2f} deg)",
+                file=sys.stderr,
+            )
+    finally:
+        bus.shutdown()
+        if truth_file:
+            truth_file.close()
+    return 0
+
+
+def _run_aruco(args: argparse.Namespace) -> int:
+    from .aruco import ArucoTracker, parse_reference, run_tracker
+
+    refs = [parse_reference(r) for r in args.reference]
+    tracker = ArucoTracker(
+        args.dictionary, args.robot_id, refs, heading_offset_deg=args.heading_offset
+    )
+    return run_tracker(
+        tracker,
+        args.source,
+        args.service,
+        args.iceoryx2_config,
+        source_id=args.source_id,
+        max_frames=args.max_frames,
+        print_poses=args.print_poses,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from .rewards import RewardTableError
+    from .sim import SimConfigError
+    from .transport import PoseTransportError, Shutdown, install_termination_handler
+
+    install_termination_handler()
+    try:
+        if args.command == "sim":
+            return _run_sim(args)
+        if args.command == "aruco":
+            return _run_aruco(args)
+        if args.command == "echo":
+            from .echo import run_echo
+
+            if args.count is not None and args.count <= 0:
+                raise UsageError(f"--count must be > 0, got {args.count}")
+            return run_echo(
+                args.service,
+                args.iceoryx2_config,
+                count=args.count,
+                duration_s=args.duration,
+                every=args.every,
+                as_json=args.json,
+            )
+    except (UsageError, RewardTableError, SimConfigError, PoseTransportError, ValueError) as e:
+        print(f"softgait-vision {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except Shutdown:
+        return 0
+    except KeyboardInterrupt:
+        return 0
+    parser.error(f"unknown command {args.command!r}")
+    return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,114 @@
+"""The ground-truth reward table and SE(2) composition.
+
+A reward R = (dx, dy, dtheta) is the displacement one transition produces, in the robot's own
+frame at the start of the transition (dtheta in degrees, as in the paper's table). Applying it to
+a table pose (x, y, theta) composes in SE(2): the robot-frame step is rotated by theta first.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+
+class RewardTableError(ValueError):
+    """A reward table file is malformed; the message names the file, line and field."""
+
+
+@dataclass(frozen=True)
+class Reward:
+    dx: float
+    dy: float
+    dtheta_deg: float
+
+
+@dataclass(frozen=True)
+class Pose2:
+    """A planar pose on the table; theta in radians."""
+
+    x: float = 0.0
+    y: float = 0.0
+    theta: float = 0.0
+
+    def compose(self, r: Reward) -> Pose2:
+        """This pose moved by a robot-frame reward."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return Pose2(
+            self.x + c * r.dx - s * r.dy,
+            self.y + s * r.dx + c * r.dy,
+            wrap_angle(self.theta + math.radians(r.dtheta_deg)),
+        )
+
+
+def wrap_angle(theta: float) -> float:
+    """theta in (-pi, pi]."""
+    wrapped = math.remainder(theta, math.tau)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+class RewardTable:
+    """Rewards per arc (from-state, to-state); states are digit strings, limb 1 leftmost."""
+
+    def __init__(self, limbs: int, arcs: dict[tuple[str, str], Reward], source: str) -> None:
+        self.limbs = limbs
+        self.arcs = arcs
+        self.source = source
+
+    def reward(self, from_state: str, to_state: str) -> Reward | None:
+        return self.arcs.get((from_state, to_state))
+
+    @classmethod
+    def from_csv(cls, path: str | Path) -> RewardTable:
+        """Reads `from,to,dx,dy,dtheta` (the format of examples/paper-rewards.csv)."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as e:
+            raise RewardTableError(f"cannot read reward table {path}: {e.strerror}") from None
+        rows = csv.reader(text.splitlines())
+        header = next(rows, None)
+        expected = ["from", "to", "dx", "dy", "dtheta"]
+        if header is None or [h.strip() for h in header] != expected:
+            raise RewardTableError(
+                f"{path}:1: header must be {','.join(expected)}, got {','.join(header or [])!r}"
+            )
+        arcs: dict[tuple[str, str], Reward] = {}
+        limbs: int | None = None
+        for line_no, row in enumerate(rows, start=2):
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(row) != 5:
+                raise RewardTableError(f"{path}:{line_no}: expected 5 fields, got {len(row)}")
+            a, b = row[0].strip(), row[1].strip()
+            for name, state in (("from", a), ("to", b)):
+                if not state or any(ch not in "01" for ch in state):
+                    raise RewardTableError(
+                        f"{path}:{line_no}: field {name!r}: state {state!r} must be digits 0/1"
+                    )
+            if limbs is None:
+                limbs = len(a)
+            if len(a) != limbs or len(b) != limbs:
+                raise RewardTableError(
+                    f"{path}:{line_no}: states must have {limbs} limbs, got {a!r} -> {b!r}"
+                )
+            if a == b:
+                raise RewardTableError(f"{path}:{line_no}: arc {a} -> {b} is a self-loop")
+            values = []
+            for name, cell in zip(("dx", "dy", "dtheta"), row[2:], strict=True):
+                try:
+                    v = float(cell)
+                except ValueError:
+                    raise RewardTableError(
+                        f"{path}:{line_no}: field {name!r}: {cell.strip()!r} is not a number"
+                    ) from None
+                if not math.isfinite(v):
+                    raise RewardTableError(f"{path}:{line_no}: field {name!r} is not finite")
+                values.append(v)
+            if (a, b) in arcs:
+                raise RewardTableError(f"{path}:{line_no}: arc {a} -> {b} appears twice")
+            arcs[(a, b)] = Reward(*values)
+        if limbs is None:
+            raise RewardTableError(f"{path}: no arcs")
+        return cls(limbs, arcs, str(path))

@@ -1,0 +1,382 @@
+"""The synthetic camera: a simulator that stands in for a camera watching the robot.
+
+It listens on the CAN bus to the SMA boards' status frames, learns each limb's actual behaviour
+from the activation feedback (status flags bit 0), integrates the robot's true pose from a
+ground-truth reward table and publishes what a camera would see: the true pose at the camera rate,
+with noise, latency, dropouts and outliers, all optional.
+
+Ground truth, precisely (what happens when limbs do not switch together):
+
+* The robot's actual state is the vector of the limbs' activation feedback bits, limb 1 leftmost,
+  as the boards last reported them; before any report every limb is relaxed (0), which is what a
+  board that has not started yet drives.
+* A change of the actual state opens a coincidence window (`coincidence_ms`, default 25 ms, a
+  little more than one status period): changes reported within it belong to the same transition,
+  because one board reports its channels in consecutive frames and limbs switched together should
+  count as one arc. When the window closes, the arc from the previous state to the state then
+  reported is applied, all at once, at the moment of the first change (a step; the paper's rewards
+  are net displacements between rest states). A flicker that returns to the old state within the
+  window applies nothing.
+* Limbs that switch further apart than the window are separate transitions: commanded 000 -> 011
+  with limb 3 activating 0.3 s before limb 2 gives the arcs 000 -> 001 and 001 -> 011, each with its
+  own reward from the table, even though the daemon never commanded 001. Every pair of states is an
+  arc of the complete graph, so every observed change has a reward; an arc missing from a sparse
+  table moves the robot by nothing and is counted in `unknown_arcs`.
+* A surface change swaps the reward table at its time; arcs committed from then on use the new one.
+"""
+
+from __future__ import annotations
+
+import csv
+import heapq
+import math
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from .pose import FLAG_SIMULATED
+from .protocol import FrameError, Status, decode_status, is_status_id
+from .rewards import Pose2, Reward, RewardTable, wrap_angle
+
+DEFAULT_LIMBS: list[tuple[int, int]] = [(1, 0), (1, 1), (1, 2)]
+"""The paper's three-limb robot: one board (node 1), channels 0..2 (examples/paper-robot.toml)."""
+
+
+class SimConfigError(ValueError):
+    """A synthetic camera option is wrong; the message names it."""
+
+
+def parse_limb(text: str) -> tuple[int, int]:
+    """'NODE:CHANNEL' -> (node, channel), e.g. '1:2'."""
+    parts = text.split(":")
+    if len(parts) != 2:
+        raise SimConfigError(f"limb {text!r}: expected NODE:CHANNEL, e.g. 1:0")
+    try:
+        node, channel = int(parts[0]), int(parts[1])
+    except ValueError:
+        raise SimConfigError(f"limb {text!r}: node and channel must be integers") from None
+    if not 1 <= node <= 127:
+        raise SimConfigError(f"limb {text!r}: node {node} is outside 1..127")
+    if not 0 <= channel <= 3:
+        raise SimConfigError(f"limb {text!r}: channel {channel} is outside 0..3")
+    return node, channel
+
+
+def limbs_from_robot_config(path: str | Path) -> list[tuple[int, int]]:
+    """The [[limb]] node/channel list of a softgaitd config file (examples/paper-robot.toml)."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise SimConfigError(f"cannot read robot config {path}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SimConfigError(f"robot config {path}: {e}") from None
+    entries = doc.get("limb")
+    if not isinstance(entries, list) or not entries:
+        raise SimConfigError(f"robot config {path} has no [[limb]] entries")
+    limbs = []
+    for i, entry in enumerate(entries, start=1):
+        if not isinstance(entry, dict) or "node" not in entry or "channel" not in entry:
+            raise SimConfigError(f"robot config {path}: limb {i} needs node and channel")
+        limbs.append(parse_limb(f"{entry['node']}:{entry['channel']}"))
+    return limbs
+
+
+def check_limbs(limbs: list[tuple[int, int]], table: RewardTable) -> None:
+    if len(set(limbs)) != len(limbs):
+        raise SimConfigError(f"two limbs share a (node, channel): {limbs}")
+    if len(limbs) != table.limbs:
+        raise SimConfigError(
+            f"{len(limbs)} limbs mapped but reward table {table.source} "
+            f"has {table.limbs}-limb states"
+        )
+
+
+@dataclass(frozen=True)
+class Transition:
+    t_ns: int
+    from_state: str
+    to_state: str
+    reward: Reward | None
+    pose: Pose2
+    """The pose after the transition."""
+
+
+class GroundTruth:
+    """The robot's true state and pose, driven by status reports (see the module doc)."""
+
+    def __init__(
+        self,
+        table: RewardTable,
+        limbs: list[tuple[int, int]],
+        *,
+        start: Pose2 | None = None,
+        coincidence_ms: float = 25.0,
+    ) -> None:
+        check_limbs(limbs, table)
+        if not (coincidence_ms >= 0 and math.isfinite(coincidence_ms)):
+            raise SimConfigError(f"coincidence window must be >= 0 ms, got {coincidence_ms}")
+        self.table = table
+        self.limb_index = {limb: i for i, limb in enumerate(limbs)}
+        self.actual = ["0"] * len(limbs)
+        self.state = "0" * len(limbs)
+        self.pose = start or Pose2()
+        self.window_ns = round(coincidence_ms * 1e6)
+        self.pending_since: int | None = None
+        self.transitions: list[Transition] = []
+        self.unknown_arcs = 0
+
+    def on_status(self, status: Status, t_ns: int) -> list[Transition]:
+        """Takes one status report at t_ns; returns the transitions it completed."""
+        done = self.advance(t_ns)
+        i = self.limb_index.get((status.node, status.channel))
+        if i is None:
+            return done
+        self.actual[i] = "1" if status.activated else "0"
+        if self.pending_since is None and "".join(self.actual) != self.state:
+            self.pending_since = t_ns
+        done += self.advance(t_ns)
+        return done
+
+    def advance(self, t_ns: int) -> list[Transition]:
+        """Closes a coincidence window that has elapsed by t_ns."""
+        if self.pending_since is None or t_ns - self.pending_since < self.window_ns:
+            return []
+        t0, self.pending_since = self.pending_since, None
+        new = "".join(self.actual)
+        if new == self.state:
+            return []
+        reward = self.table.reward(self.state, new)
+        if reward is None:
+            self.unknown_arcs += 1
+        else:
+            self.pose = self.pose.compose(reward)
+        transition = Transition(t0, self.state, new, reward, self.pose)
+        self.state = new
+        self.transitions.append(transition)
+        return [transition]
+
+    @property
+    def deadline_ns(self) -> int | None:
+        """When the open coincidence window closes, if one is open."""
+        return None if self.pending_since is None else self.pending_since + self.window_ns
+
+
+@dataclass
+class CameraModel:
+    """What the camera adds to the truth. Lengths in table units, angles in degrees."""
+
+    rate_hz: float = 60.0
+    noise_xy: float = 0.0
+    noise_theta_deg: float = 0.0
+    latency_ms: float = 0.0
+    dropout: float = 0.0
+    outlier_rate: float = 0.0
+    outlier_distance: float = 10.0
+    seed: int | None = None
+    rng: np.random.Generator = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not 30.0 <= self.rate_hz <= 120.0:
+            raise SimConfigError(f"camera rate must be 30..120 Hz, got {self.rate_hz}")
+        for name in ("noise_xy", "noise_theta_deg", "latency_ms", "outlier_distance"):
+            v = getattr(self, name)
+            if not (v >= 0 and math.isfinite(v)):
+                raise SimConfigError(f"{name.replace('_', '-')} must be >= 0, got {v}")
+        for name in ("dropout", "outlier_rate"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise SimConfigError(f"{name.replace('_', '-')} must be in 0..1, got {v}")
+        self.rng = np.random.default_rng(self.seed)
+
+    def observe(self, truth: Pose2) -> tuple[Pose2, bool] | None:
+        """What one frame shows: None for a dropped frame, else (pose, is_outlier)."""
+        if self.dropout and self.rng.random() < self.dropout:
+            return None
+        x, y, theta = truth.x, truth.y, truth.theta
+        if self.noise_xy:
+            x += self.rng.normal(0.0, self.noise_xy)
+            y += self.rng.normal(0.0, self.noise_xy)
+        if self.noise_theta_deg:
+            theta += math.radians(self.rng.normal(0.0, self.noise_theta_deg))
+        outlier = bool(self.outlier_rate and self.rng.random() < self.outlier_rate)
+        if outlier:
+            direction = self.rng.uniform(0.0, math.tau)
+            x += self.outlier_distance * math.cos(direction)
+            y += self.outlier_distance * math.sin(direction)
+            theta += self.rng.uniform(-math.pi, math.pi)
+        return Pose2(x, y, wrap_angle(theta)), outlier
+
+
+TRUTH_COLUMNS = [
+    "kind", "t_ns", "state", "from", "to", "x", "y", "theta_deg",
+    "seq", "published", "seen_x", "seen_y", "seen_theta_deg", "outlier",
+]  # fmt: skip
+
+
+class TruthWriter:
+    """Ground truth as CSV: one row per transition and one per camera frame."""
+
+    def __init__(self, stream: IO[str]) -> None:
+        self.stream = stream
+        self.writer = csv.writer(stream)
+        self.writer.writerow(TRUTH_COLUMNS)
+
+    def transition(self, t: Transition) -> None:
+        self.writer.writerow(
+            ["transition", t.t_ns, t.to_state, t.from_state, t.to_state,
+             f"{t.pose.x:.6f}", f"{t.pose.y:.6f}", f"{math.degrees(t.pose.theta):.6f}",
+             "", "", "", "", "", ""]
+        )  # fmt: skip
+
+    def frame(
+        self, t_ns: int, state: str, truth: Pose2, seq: int, seen: tuple[Pose2, bool] | None
+    ) -> None:
+        row: list[Any] = [
+            "frame",
+            t_ns,
+            state,
+            "",
+            "",
+            f"{truth.x:.6f}",
+            f"{truth.y:.6f}",
+            f"{math.degrees(truth.theta):.6f}",
+            seq,
+        ]
+        if seen is None:
+            row += [0, "", "", "", ""]
+        else:
+            p, outlier = seen
+            row += [1, f"{p.x:.6f}", f"{p.y:.6f}", f"{math.degrees(p.theta):.6f}", int(outlier)]
+        self.writer.writerow(row)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+Publish = Callable[[Pose2, int, int], None]
+"""publish(pose, capture_ns, sequence)"""
+
+
+@dataclass
+class SurfaceChange:
+    at_s: float
+    table: RewardTable
+
+
+class SyntheticCamera:
+    """Runs the camera: CAN in, poses out, until stopped or `duration_s` passes."""
+
+    def __init__(
+        self,
+        bus: Any,
+        truth: GroundTruth,
+        camera: CameraModel,
+        publish: Publish,
+        *,
+        surface_changes: list[SurfaceChange] | None = None,
+        truth_writer: TruthWriter | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        self.bus = bus
+        self.truth = truth
+        self.camera = camera
+        self.publish = publish
+        self.surface_changes = sorted(surface_changes or [], key=lambda s: s.at_s)
+        self.truth_writer = truth_writer
+        self.log = log or (lambda _msg: None)
+        self.sequence = 0
+        self.frames_published = 0
+        self.bad_frames = 0
+        self.stopped = False
+        self._queue: list[tuple[int, int, int, Pose2]] = []  # (publish_at, seq, capture, pose)
+
+    def stop(self) -> None:
+        self.stopped = True
+
+    def _on_transitions(self, done: list[Transition]) -> None:
+        for t in done:
+            if t.reward is None:
+                self.log(f"no reward for arc {t.from_state} -> {t.to_state}; robot not moved")
+            if self.truth_writer:
+                self.truth_writer.transition(t)
+
+    def _capture(self, now: int) -> None:
+        self._on_transitions(self.truth.advance(now))
+        seen = self.camera.observe(self.truth.pose)
+        if self.truth_writer:
+            self.truth_writer.frame(now, self.truth.state, self.truth.pose, self.sequence, seen)
+        if seen is not None:
+            publish_at = now + round(self.camera.latency_ms * 1e6)
+            heapq.heappush(self._queue, (publish_at, self.sequence, now, seen[0]))
+        self.sequence += 1
+
+    def _receive(self, timeout_s: float) -> None:
+        msg = self.bus.recv(timeout=timeout_s)
+        if msg is None:
+            return
+        now = time.monotonic_ns()
+        if msg.is_error_frame or not is_status_id(msg.arbitration_id) or msg.is_extended_id:
+            return
+        try:
+            status = decode_status(msg.arbitration_id, bytes(msg.data), remote=msg.is_remote_frame)
+        except FrameError as e:
+            self.bad_frames += 1
+            self.log(f"ignoring bad status frame: {e}")
+            return
+        self._on_transitions(self.truth.on_status(status, now))
+
+    def run(self, duration_s: float | None = None) -> None:
+        period_ns = round(1e9 / self.camera.rate_hz)
+        start = time.monotonic_ns()
+        end = None if duration_s is None else start + round(duration_s * 1e9)
+        next_frame = start
+        changes = list(self.surface_changes)
+        while not self.stopped:
+            now = time.monotonic_ns()
+            if end is not None and now >= end:
+                break
+            while changes and now >= start + changes[0].at_s * 1e9:
+                change = changes.pop(0)
+                check_limbs(list(self.truth.limb_index), change.table)
+                self.truth.table = change.table
+                self.log(f"surface change: rewards from {change.table.source}")
+            if now >= next_frame:
+                self._capture(now)
+                next_frame += period_ns
+                if next_frame <= now:  # fell behind (a stall): skip frames, keep the phase
+                    missed = (now - next_frame) // period_ns + 1
+                    next_frame += missed * period_ns
+            while self._queue and self._queue[0][0] <= now:
+                _, seq, capture, pose = heapq.heappop(self._queue)
+                self.publish(pose, capture, seq)
+                self.frames_published += 1
+            wake = [next_frame]
+            if self._queue:
+                wake.append(self._queue[0][0])
+            if self.truth.deadline_ns is not None:
+                wake.append(self.truth.deadline_ns)
+            if end is not None:
+                wake.append(end)
+            timeout = max(0, min(wake) - time.monotonic_ns()) / 1e9
+            # Short waits keep SIGTERM/SIGINT handling prompt.
+            self._receive(min(timeout, 0.05))
+        if self.truth_writer:
+            self.truth_writer.flush()
+
+
+def publisher_sink(publisher: Any) -> Publish:
+    """Adapts a PosePublisher to the camera's publish callback."""
+
+    def publish(pose: Pose2, capture_ns: int, sequence: int) -> None:
+        publisher.publish(
+            pose.x, pose.y, pose.theta, quality=1.0, capture_ns=capture_ns,
+            flags=FLAG_SIMULATED, sequence=sequence,
+        )  # fmt: skip
+
+    return publish

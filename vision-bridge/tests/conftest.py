@@ -1,0 +1,84 @@
+"""Shared fixtures: unique service names and the Rust pose_probe binary."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+PYTHON = sys.executable
+
+
+@pytest.fixture
+def service() -> str:
+    """A service name no other test (or a running daemon) uses."""
+    return f"softgait/test/{uuid.uuid4().hex[:12]}"
+
+
+def _target_dir() -> Path:
+    return Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
+
+
+@pytest.fixture(scope="session")
+def pose_probe() -> Path:
+    """Builds (if needed) and returns daemon/examples/pose_probe, the Rust end of the tests."""
+    subprocess.run(
+        ["cargo", "build", "--quiet", "-p", "softgait", "--example", "pose_probe"],
+        cwd=REPO,
+        check=True,
+    )
+    path = _target_dir() / "debug" / "examples" / "pose_probe"
+    assert path.is_file(), f"cargo built no {path}"
+    return path
+
+
+def run_json_lines(cmd: list[str | Path], timeout: float = 30) -> list[dict]:
+    """Runs a command that prints JSON lines; fails the test with its stderr if it fails."""
+    done = subprocess.run(
+        [str(c) for c in cmd], capture_output=True, text=True, timeout=timeout, check=False
+    )
+    assert done.returncode == 0, f"{cmd} failed ({done.returncode}):\n{done.stderr}"
+    return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
+
+
+class Probe:
+    """A pose_probe process started in the background."""
+
+    def __init__(self, cmd: list[str | Path]) -> None:
+        self.proc = subprocess.Popen(
+            [str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        assert self.proc.stdout is not None
+        first = self.proc.stdout.readline()
+        if not first:
+            _, err = self.proc.communicate(timeout=10)
+            raise AssertionError(f"{cmd} exited before it was ready:\n{err}")
+        assert json.loads(first) == {"ready": True}, first
+
+    def finish(self, timeout: float = 30) -> list[dict]:
+        out, err = self.proc.communicate(timeout=timeout)
+        assert self.proc.returncode == 0, f"probe failed ({self.proc.returncode}):\n{err}"
+        return [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+
+
+@pytest.fixture
+def start_probe() -> Iterator:
+    started: list[Probe] = []
+
+    def start(cmd: list[str | Path]) -> Probe:
+        probe = Probe(cmd)
+        started.append(probe)
+        return probe
+
+    yield start
+    for probe in started:
+        if probe.proc.poll() is None:
+            probe.proc.kill()
+            probe.proc.wait()

@@ -1,0 +1,217 @@
+"""The command line: clear errors for bad arguments, clean exits on SIGTERM/SIGINT, dead nodes."""
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from conftest import run_json_lines
+from test_ground_truth import PAPER
+
+from softgait_vision import PoseSubscriber
+
+VENV_BIN = Path(sys.executable).parent
+
+
+def cli(*args, timeout=30):
+    return subprocess.run(
+        [sys.executable, "-m", "softgait_vision.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def test_console_script_is_installed():
+    assert (VENV_BIN / "softgait-vision").is_file()
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["sim", "--rewards", "/nonexistent.csv"], "cannot read reward table /nonexistent.csv"),
+        (["sim", "--rewards", PAPER, "--rate", "500", "--can-interface", "virtual"], "30..120 Hz"),
+        (["sim", "--rewards", PAPER, "--limb", "1:9"], "channel 9 is outside 0..3"),
+        (["sim", "--rewards", PAPER, "--limb", "1:0", "--limb", "1:1"], "2 limbs mapped"),
+        (["sim", "--rewards", PAPER, "--surface-change", "soon"], "expected SECONDS=CSV"),
+        (["sim", "--rewards", PAPER, "--dropout", "2"], "probability in 0..1"),
+        (
+            [
+                "sim",
+                "--rewards",
+                PAPER,
+                "--can-interface",
+                "socketcan",
+                "--can-channel",
+                "nosuchcan0",
+            ],
+            "cannot open CAN socketcan channel 'nosuchcan0'",
+        ),
+        (
+            ["sim", "--rewards", PAPER, "--can-interface", "virtual", "--service", ""],
+            "invalid pose service name",
+        ),
+        (["echo", "--iceoryx2-config", "/nonexistent.toml"], "no such file"),
+        (["echo", "--count", "0"], "--count must be > 0"),
+        (["aruco", "--source", "x", "--reference", "1:0:0"], "at least 4 reference markers"),
+        (["aruco", "--source", "x", "--reference", "1:0"], "expected ID:X:Y"),
+        (
+            [
+                "aruco",
+                "--source",
+                "/nonexistent.avi",
+                "--reference",
+                "1:0:0",
+                "--reference",
+                "2:1:0",
+                "--reference",
+                "3:1:1",
+                "--reference",
+                "4:0:1",
+            ],
+            "no such camera or video file",
+        ),
+        (
+            [
+                "aruco",
+                "--source",
+                "0",
+                "--dictionary",
+                "DICT_NOPE",
+                "--reference",
+                "1:0:0",
+                "--reference",
+                "2:1:0",
+                "--reference",
+                "3:1:1",
+                "--reference",
+                "4:0:1",
+            ],
+            "unknown ArUco dictionary",
+        ),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_bad_arguments_give_clear_errors(args, message):
+    done = cli(*args)
+    assert done.returncode == 2, done.stderr
+    assert message in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def start_sim(service, *extra):
+    return subprocess.Popen(
+        [
+            VENV_BIN / "softgait-vision",
+            "sim",
+            "--rewards",
+            PAPER,
+            "--can-interface",
+            "virtual",
+            "--can-channel",
+            "sigtest",
+            "--service",
+            service,
+            "--rate",
+            "60",
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def wait_for_poses(service, n=3):
+    with PoseSubscriber(service) as sub:
+        got = []
+        deadline = time.monotonic() + 15
+        while len(got) < n and time.monotonic() < deadline:
+            got += sub.receive(0.2)
+    assert len(got) >= n, "the simulator published nothing"
+    return got
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signals_exit_cleanly_without_a_dead_node(service, pose_probe, sig):
+    proc = start_sim(service)
+    try:
+        wait_for_poses(service)
+        proc.send_signal(sig)
+        _out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "poses published" in err
+    (health,) = run_json_lines([pose_probe, "health", "--service", service])
+    assert health["dead_publishers"] == 0 and health["dead_nodes_removed"] == 0
+    assert health["publishers_before"] == 0
+
+
+def test_a_killed_publisher_is_found_dead_and_cleaned(service, pose_probe, start_probe):
+    """The daemon's situation: subscribed while the camera is SIGKILLed and restarted."""
+    watch = start_probe(
+        [pose_probe, "watch", "--service", service, "--duration-ms", "60000", "--interval-ms", "50"]
+    )
+    lines = queue.Queue()
+    threading.Thread(
+        target=lambda: [lines.put(json.loads(x)) for x in watch.proc.stdout], daemon=True
+    ).start()
+
+    def until(predicate, what):
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            try:
+                h = lines.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if predicate(h):
+                return h
+        raise AssertionError(f"the watcher never saw {what}")
+
+    proc = start_sim(service)
+    try:
+        until(lambda h: h["alive_publishers"] == 1 and h["received"] > 0, "the live camera")
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        h = until(lambda h: h["dead_nodes_removed"] >= 1, "the dead camera cleaned up")
+        assert h["alive_publishers"] == 0 and h["publishers"] == 0
+        # A restarted camera is seen again by the same subscriber.
+        proc = start_sim(service)
+        until(lambda h: h["alive_publishers"] == 1, "the restarted camera")
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=10)
+        watch.proc.kill()
+
+
+def test_echo_prints_poses(service):
+    proc = start_sim(service)
+    try:
+        wait_for_poses(service, 1)
+        done = subprocess.run(
+            [VENV_BIN / "softgait-vision", "echo", "--service", service, "--count", "5", "--json"],
+            capture_output=True,
+            text=True,
+            timeout=20,
+            check=False,
+        )
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    assert done.returncode == 0, done.stderr
+    poses = [json.loads(line) for line in done.stdout.splitlines()]
+    assert len(poses) == 5
+    assert [p["sequence"] for p in poses] == list(
+        range(poses[0]["sequence"], poses[0]["sequence"] + 5)
+    )
+    assert all(p["receive_ns"] >= p["publish_ns"] >= p["capture_ns"] for p in poses)

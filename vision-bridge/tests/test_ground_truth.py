@@ -1,0 +1,132 @@
+"""Ground truth: rewards composed in SE(2), one arc per observed state change."""
+
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from softgait_vision.protocol import Status
+from softgait_vision.rewards import Pose2, RewardTable, RewardTableError
+from softgait_vision.sim import DEFAULT_LIMBS, GroundTruth, SimConfigError
+
+PAPER = Path(__file__).resolve().parents[2] / "examples" / "paper-rewards.csv"
+MS = 1_000_000
+
+
+def se2(x, y, theta_deg):
+    t = math.radians(theta_deg)
+    return np.array([[math.cos(t), -math.sin(t), x], [math.sin(t), math.cos(t), y], [0, 0, 1]])
+
+
+def expected_pose(table, states, start=(0.0, 0.0, 0.0)):
+    """Independent check: multiply homogeneous SE(2) matrices of the table's rewards."""
+    m = se2(*start)
+    for a, b in itertools.pairwise(states):
+        r = table.reward(a, b)
+        m = m @ se2(r.dx, r.dy, r.dtheta_deg)
+    return m[0, 2], m[1, 2], math.degrees(math.atan2(m[1, 0], m[0, 0]))
+
+
+def status(channel, activated, node=1):
+    return Status(node, channel, 0, 100 if activated else 0, 0, 25.0, activated, ())
+
+
+def feed(gt, t_ms, channel, activated):
+    return gt.on_status(status(channel, activated), t_ms * MS)
+
+
+@pytest.fixture
+def table():
+    return RewardTable.from_csv(PAPER)
+
+
+def test_paper_table_loads(table):
+    assert table.limbs == 3 and len(table.arcs) == 56
+    r = table.reward("001", "111")
+    assert (r.dx, r.dy, r.dtheta_deg) == (3.5, 0.5, 0.0)
+
+
+def test_a_gait_composes_in_se2(table):
+    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    states = ["000", "100", "110", "010", "011", "111", "000", "010", "100"]
+    t = 0
+    for a, b in itertools.pairwise(states):
+        t += 100
+        for ch in range(3):
+            if a[ch] != b[ch]:
+                feed(gt, t + ch, ch, b[ch] == "1")  # one status frame per channel
+    gt.advance((t + 100) * MS)
+    assert [(tr.from_state, tr.to_state) for tr in gt.transitions] == list(
+        itertools.pairwise(states)
+    )
+    x, y, th = expected_pose(table, states)
+    assert gt.pose.x == pytest.approx(x) and gt.pose.y == pytest.approx(y)
+    assert math.degrees(gt.pose.theta) == pytest.approx(th)
+    # Rotation matters: 010 -> 100 turns 30 deg, so the following steps are not plain sums.
+    assert abs(gt.pose.y - sum(table.reward(a, b).dy for a, b in itertools.pairwise(states))) > 0.1
+
+
+def test_limbs_switching_together_are_one_arc(table):
+    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    feed(gt, 0, 1, True)
+    feed(gt, 5, 2, True)  # within the window: 000 -> 011 is one arc
+    assert gt.transitions == []
+    gt.advance(30 * MS)
+    assert [(t.from_state, t.to_state, t.t_ns) for t in gt.transitions] == [("000", "011", 0)]
+    x, y, _th = expected_pose(table, ["000", "011"])
+    assert (gt.pose.x, gt.pose.y) == pytest.approx((x, y))
+
+
+def test_staggered_switching_passes_through_the_uncommanded_state(table):
+    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    feed(gt, 0, 2, True)
+    feed(gt, 300, 1, True)  # 300 ms later: 000 -> 001, then 001 -> 011
+    gt.advance(400 * MS)
+    assert [(t.from_state, t.to_state) for t in gt.transitions] == [("000", "001"), ("001", "011")]
+    x, y, th = expected_pose(table, ["000", "001", "011"])
+    assert (gt.pose.x, gt.pose.y) == pytest.approx((x, y))
+    assert math.degrees(gt.pose.theta) == pytest.approx(th)
+
+
+def test_a_flicker_inside_the_window_moves_nothing(table):
+    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    feed(gt, 0, 0, True)
+    feed(gt, 10, 0, False)
+    gt.advance(50 * MS)
+    assert gt.transitions == [] and gt.pose == Pose2()
+
+
+def test_unmapped_channels_are_ignored(table):
+    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=0)
+    gt.on_status(status(3, True), 0)
+    gt.on_status(status(0, True, node=2), 0)
+    assert gt.state == "000" and gt.transitions == []
+
+
+def test_limb_count_must_match_the_table(table):
+    with pytest.raises(SimConfigError, match="2 limbs mapped but reward table"):
+        GroundTruth(table, [(1, 0), (1, 1)])
+    with pytest.raises(SimConfigError, match="share"):
+        GroundTruth(table, [(1, 0), (1, 0), (1, 1)])
+
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("a,b\n", "header must be"),
+        ("from,to,dx,dy,dtheta\n000,001,1,2\n", ":2: expected 5 fields"),
+        ("from,to,dx,dy,dtheta\n000,0a1,1,2,3\n", "field 'to'"),
+        ("from,to,dx,dy,dtheta\n000,001,1,x,3\n", "field 'dy': 'x' is not a number"),
+        ("from,to,dx,dy,dtheta\n000,000,1,1,3\n", "self-loop"),
+        ("from,to,dx,dy,dtheta\n000,01,1,1,3\n", "must have 3 limbs"),
+        ("from,to,dx,dy,dtheta\n000,001,1,1,nan\n", "not finite"),
+        ("from,to,dx,dy,dtheta\n", "no arcs"),
+    ],
+)
+def test_bad_reward_tables_name_the_problem(tmp_path, text, message):
+    p = tmp_path / "r.csv"
+    p.write_text(text)
+    with pytest.raises(RewardTableError, match=message):
+        RewardTable.from_csv(p)

@@ -1,0 +1,179 @@
+"""The synthetic camera end to end on python-can's virtual bus, with real iceoryx2 publishing."""
+
+import csv
+import itertools
+import math
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import can
+import pytest
+from test_ground_truth import PAPER, expected_pose
+
+from softgait_vision import FLAG_SIMULATED, PosePublisher, PoseSubscriber
+from softgait_vision.protocol import Status, encode_status
+from softgait_vision.rewards import RewardTable
+from softgait_vision.sim import (
+    DEFAULT_LIMBS,
+    CameraModel,
+    GroundTruth,
+    SimConfigError,
+    SurfaceChange,
+    SyntheticCamera,
+    TruthWriter,
+    limbs_from_robot_config,
+    publisher_sink,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def send_state(bus, state, node=1):
+    """What a board reports every status period: one frame per channel."""
+    for ch, bit in enumerate(state):
+        can_id, data = encode_status(Status(node, ch, 0, 0, 0, 25.0, bit == "1", ()))
+        bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+
+def start_camera(cam):
+    thread = threading.Thread(target=cam.run, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_status_frames_on_the_virtual_bus_move_the_published_pose(service, tmp_path):
+    channel = f"vcan-{uuid.uuid4().hex[:8]}"
+    table = RewardTable.from_csv(PAPER)
+    board = can.Bus(interface="virtual", channel=channel)
+    camera_bus = can.Bus(interface="virtual", channel=channel)
+    truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    truth_csv = tmp_path / "truth.csv"
+    with (
+        PoseSubscriber(service) as sub,
+        PosePublisher(service) as pub,
+        open(truth_csv, "w", newline="") as f,
+    ):
+        cam = SyntheticCamera(
+            camera_bus,
+            truth,
+            CameraModel(rate_hz=100.0),
+            publisher_sink(pub),
+            truth_writer=TruthWriter(f),
+        )
+        thread = start_camera(cam)
+        # A gait with a staggered change: 011 -> 000 reported limb 2 first, then limb 3 0.2 s later.
+        script = ["000", "100", "110", "111", "011", "001", "000"]
+        for state in script:
+            for _ in range(5):  # a status period of 20 ms, 100 ms per state
+                send_state(board, state)
+                time.sleep(0.02)
+        time.sleep(0.1)
+        cam.stop()
+        thread.join(5)
+        poses = sub.drain()
+    board.shutdown()
+    camera_bus.shutdown()
+    assert [(t.from_state, t.to_state) for t in truth.transitions] == list(
+        itertools.pairwise(script)
+    )
+    x, y, th = expected_pose(table, script)
+    assert (truth.pose.x, truth.pose.y) == pytest.approx((x, y))
+    assert math.degrees(truth.pose.theta) == pytest.approx(th)
+    # The camera (no noise) shows the truth; the newest published pose is the final one.
+    last = poses[-1].pose
+    assert (last.x, last.y, math.degrees(last.theta)) == pytest.approx((x, y, th))
+    assert last.flags & FLAG_SIMULATED and last.valid
+    rows = list(csv.DictReader(truth_csv.open()))
+    assert [r["to"] for r in rows if r["kind"] == "transition"] == script[1:]
+    frames = [r for r in rows if r["kind"] == "frame"]
+    assert len(frames) > 50 and all(r["published"] == "1" for r in frames)
+    # Frames advance at ~100 Hz with consecutive sequence numbers.
+    seqs = [int(r["seq"]) for r in frames]
+    assert seqs == list(range(len(seqs)))
+
+
+def test_noise_dropouts_outliers_latency_and_surface_change(service):
+    channel = f"vcan-{uuid.uuid4().hex[:8]}"
+    table = RewardTable.from_csv(PAPER)
+    ice = RewardTable(
+        3, {k: type(v)(v.dx * 0.5, v.dy, v.dtheta_deg) for k, v in table.arcs.items()}, "half-dx"
+    )
+    board = can.Bus(interface="virtual", channel=channel)
+    camera_bus = can.Bus(interface="virtual", channel=channel)
+    truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    model = CameraModel(
+        rate_hz=120.0,
+        noise_xy=0.01,
+        noise_theta_deg=0.1,
+        latency_ms=30.0,
+        dropout=0.2,
+        outlier_rate=0.05,
+        outlier_distance=50.0,
+        seed=7,
+    )
+    with PoseSubscriber(service) as sub, PosePublisher(service) as pub:
+        cam = SyntheticCamera(
+            camera_bus, truth, model, publisher_sink(pub), surface_changes=[SurfaceChange(0.3, ice)]
+        )
+        thread = start_camera(cam)
+        received = []
+        send_state(board, "001")
+        t_end = time.monotonic() + 0.6
+        while time.monotonic() < t_end:
+            received += sub.receive(0.05)
+            if time.monotonic() > t_end - 0.25:
+                send_state(board, "111")  # after the surface change
+        cam.stop()
+        thread.join(5)
+        received += sub.drain()
+    board.shutdown()
+    camera_bus.shutdown()
+    assert truth.transitions[0].reward == table.reward("000", "001")
+    assert truth.transitions[1].reward == ice.reward("001", "111")
+    ages = sorted(r.age_ns for r in received)
+    assert ages[len(ages) // 2] >= 30_000_000, "the latency was not applied"
+    seqs = [r.pose.sequence for r in received]
+    gaps = sum(b - a - 1 for a, b in itertools.pairwise(seqs))
+    assert 0.05 < gaps / (seqs[-1] + 1) < 0.4, "about 20 % of the frames should be dropped"
+    far = [
+        r
+        for r in received
+        if math.hypot(r.pose.x - truth.pose.x, r.pose.y - truth.pose.y) > 20
+        and r.pose.sequence > seqs[-1] - 10
+    ]
+    assert len(far) <= 3
+
+
+@pytest.mark.parametrize(
+    "kwargs,message",
+    [
+        ({"rate_hz": 10.0}, "30..120 Hz"),
+        ({"rate_hz": 200.0}, "30..120 Hz"),
+        ({"dropout": 1.5}, "dropout must be in 0..1"),
+        ({"noise_xy": -1.0}, "noise-xy must be >= 0"),
+    ],
+)
+def test_bad_camera_options(kwargs, message):
+    with pytest.raises(SimConfigError, match=message):
+        CameraModel(**kwargs)
+
+
+def test_limbs_from_the_daemon_config(tmp_path):
+    config = tmp_path / "robot.toml"
+    config.write_text(
+        "[bus]\ninterface = 'vcan0'\n"
+        "[[limb]]\nname = 'a'\nnode = 2\nchannel = 3\n"
+        "[[limb]]\nname = 'b'\nnode = 1\nchannel = 0\n"
+    )
+    assert limbs_from_robot_config(config) == [(2, 3), (1, 0)]
+    config.write_text("[[limb]]\nnode = 200\nchannel = 0\n")
+    with pytest.raises(SimConfigError, match=r"node 200 is outside 1\.\.127"):
+        limbs_from_robot_config(config)
+    config.write_text("[bus]\n")
+    with pytest.raises(SimConfigError, match="no \\[\\[limb\\]\\] entries"):
+        limbs_from_robot_config(config)
+    paper = REPO / "examples" / "paper-robot.toml"
+    if paper.is_file():
+        assert limbs_from_robot_config(paper) == DEFAULT_LIMBS
