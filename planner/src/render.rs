@@ -121,8 +121,8 @@ pub fn svg(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{width:.0}\" height=\"{height:.0}\" viewBox=\"0 0 {width:.0} {height:.0}\" font-family=\"monospace\">"
     );
     out.push_str(
-        "<defs><marker id=\"arrow\" viewBox=\"0 0 10 10\" refX=\"9\" refY=\"5\" markerWidth=\"6\" markerHeight=\"6\" orient=\"auto-start-reverse\"><path d=\"M0,0 L10,5 L0,10 z\" fill=\"#999\"/></marker>\
-<marker id=\"arrow-gait\" viewBox=\"0 0 10 10\" refX=\"9\" refY=\"5\" markerWidth=\"5\" markerHeight=\"5\" orient=\"auto-start-reverse\"><path d=\"M0,0 L10,5 L0,10 z\" fill=\"#c0392b\"/></marker></defs>\n",
+        "<defs><marker id=\"arrow\" viewBox=\"0 0 10 10\" refX=\"9\" refY=\"5\" markerUnits=\"userSpaceOnUse\" markerWidth=\"8\" markerHeight=\"8\" orient=\"auto-start-reverse\"><path d=\"M0,0 L10,5 L0,10 z\" fill=\"#999\"/></marker>\
+<marker id=\"arrow-gait\" viewBox=\"0 0 10 10\" refX=\"9\" refY=\"5\" markerUnits=\"userSpaceOnUse\" markerWidth=\"14\" markerHeight=\"14\" orient=\"auto-start-reverse\"><path d=\"M0,0 L10,5 L0,10 z\" fill=\"#c0392b\"/></marker></defs>\n",
     );
     let _ = writeln!(
         out,
@@ -140,9 +140,11 @@ pub fn svg(
         let (ex, ey) = (x2 - ux * node_r, y2 - uy * node_r);
         let bend = 0.12 * len;
         let (cx, cy) = ((sx + ex) / 2.0 - uy * bend, (sy + ey) / 2.0 + ux * bend);
+        // The curve's midpoint, where its label goes.
+        let (mx, my) = ((sx + 2.0 * cx + ex) / 4.0, (sy + 2.0 * cy + ey) / 4.0);
         (
             format!("M{sx:.1},{sy:.1} Q{cx:.1},{cy:.1} {ex:.1},{ey:.1}"),
-            (cx, cy),
+            (mx, my),
         )
     };
     if n <= 16 {
@@ -169,7 +171,7 @@ pub fn svg(
             .unwrap_or_default();
         let _ = writeln!(
             out,
-            "<text x=\"{cx:.1}\" y=\"{cy:.1}\" font-size=\"10\" fill=\"#c0392b\" text-anchor=\"middle\">x{k}{}</text>",
+            "<text x=\"{cx:.1}\" y=\"{cy:.1}\" font-size=\"10\" fill=\"#c0392b\" stroke=\"white\" stroke-width=\"3\" paint-order=\"stroke\" text-anchor=\"middle\">x{k}{}</text>",
             xml_escape(&r)
         );
     }
@@ -211,7 +213,7 @@ pub fn strip_svg(model: &Model, gait: &Gait, stuck: Option<StuckLimb>) -> String
     )
 }
 
-/// (width, height, elements) of a strip drawn at (x0, y0), wrapped every 12 states.
+/// (width, height, elements) of a strip drawn at (x0, y0), wrapped to fit.
 fn strip_svg_body(
     model: &Model,
     gait: &Gait,
@@ -233,7 +235,8 @@ fn strip_svg_body(
     let cell_w = (limbs as f64 * (bar + 4.0) + 12.0).max(40.0);
     let arrow_w = 22.0;
     let cell_h = 46.0;
-    let per_row = 12usize;
+    // As many states per row as fit in 620 pixels.
+    let per_row = ((620.0 / (cell_w + arrow_w)) as usize).max(2);
     let walk = gait.walk();
     let b_max = (model.behaviours() - 1).max(1) as f64;
     let mut max_x = 0.0f64;
@@ -242,7 +245,7 @@ fn strip_svg_body(
         let col = i % per_row;
         let x = x0 + col as f64 * (cell_w + arrow_w);
         let y = y0 + row as f64 * (cell_h + 24.0);
-        max_x = max_x.max(x + cell_w);
+        max_x = max_x.max(x + cell_w + arrow_w);
         let _ = writeln!(
             out,
             "<rect x=\"{x:.1}\" y=\"{y:.1}\" width=\"{cell_w:.1}\" height=\"{cell_h:.1}\" rx=\"6\" fill=\"#fafafa\" stroke=\"#555\"/>"

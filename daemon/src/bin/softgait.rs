@@ -1,4 +1,450 @@
-fn main() {
-    eprintln!("softgait: no subcommands yet");
-    std::process::exit(2);
+//! `softgait`, the command line. `softgait plan` plans a gait offline from a reward table;
+//! later subcommands talk to the running daemon.
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Args, Parser, Subcommand};
+use planner::render;
+use planner::{
+    Backend, Bound, CycleBounds, Formulation, Graph, Model, Plan, PlanError, PlanRequest, Rewards,
+    Task, TimeBudget, TransitionTimes,
+};
+use serde_json::json;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(
+    name = "softgait",
+    version,
+    about = "Plan and control soft-robot gaits"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Plan an optimal gait from a reward table (the paper's ILP), offline.
+    Plan(PlanArgs),
+}
+
+#[derive(Args)]
+struct PlanArgs {
+    /// Reward table, CSV with the header from,to,dx,dy,dtheta.
+    #[arg(long, value_name = "FILE")]
+    rewards: PathBuf,
+    /// +x, -x, +y, -y, +theta or -theta.
+    #[arg(long, allow_hyphen_values = true)]
+    task: String,
+    /// Most transitions in one period of the gait, len(L) <= l_max.
+    #[arg(long, value_name = "N")]
+    l_max: Option<u32>,
+    /// Bound on J^x: E for [-E, E], or LO..HI.
+    #[arg(long, value_name = "E", allow_hyphen_values = true)]
+    eps_x: Option<String>,
+    /// Bound on J^y: E for [-E, E], or LO..HI.
+    #[arg(long, value_name = "E", allow_hyphen_values = true)]
+    eps_y: Option<String>,
+    /// Bound on J^theta: E for [-E, E], or LO..HI.
+    #[arg(long, value_name = "E", allow_hyphen_values = true)]
+    eps_theta: Option<String>,
+    /// Limb K (1 = leftmost digit) is stuck relaxed (0): its other states are removed.
+    #[arg(long, value_name = "K")]
+    fail_limb: Option<usize>,
+    /// Use only simple cycles of MIN..MAX transitions (implies --formulation cycles).
+    #[arg(long, value_name = "MIN..MAX")]
+    cycle_len: Option<String>,
+    /// flow (integer flow per arc, the default) or cycles (the paper's, per simple cycle).
+    #[arg(long)]
+    formulation: Option<String>,
+    /// Most seconds in one period, t(L) <= t_max, with per-transition times from --times.
+    #[arg(long, value_name = "T", requires = "times")]
+    t_max: Option<f64>,
+    /// Transition times, CSV with the header from,to,seconds.
+    #[arg(long, value_name = "FILE", requires = "t_max")]
+    times: Option<PathBuf>,
+    /// The state the robot is in: the walk starts there (or a transit path leads to the gait).
+    #[arg(long, value_name = "STATE")]
+    from: Option<String>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+    /// Write the state graph with the gait highlighted, and the gait strip, as SVG.
+    #[arg(long, value_name = "FILE")]
+    svg: Option<PathBuf>,
+    /// Write the state graph with the gait highlighted as Graphviz DOT.
+    #[arg(long, value_name = "FILE")]
+    dot: Option<PathBuf>,
+    /// Behaviours per limb (2 for SMA limbs: relaxed 0, activated 1).
+    #[arg(long, default_value_t = 2, value_name = "B")]
+    behaviours: usize,
+    /// The paper's pruning: drop transitions whose |dx|, |dy|, |dtheta| are all below this.
+    #[arg(long, value_name = "THRESHOLD")]
+    prune: Option<f64>,
+    /// Time limit for each ILP solve, in seconds.
+    #[arg(long, default_value_t = 10.0, value_name = "SECONDS")]
+    time_limit: f64,
+    /// microlp (pure Rust, the default) or highs (needs the planner's `highs` feature).
+    #[arg(long, default_value = "microlp")]
+    solver: String,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Plan(args) => plan_command(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("softgait: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// `E` is [-E, E]; `LO..HI` is [LO, HI].
+fn parse_bound(name: &str, text: &str) -> Result<Bound> {
+    let num = |s: &str| -> Result<f64> {
+        let v: f64 = s
+            .trim()
+            .parse()
+            .map_err(|_| anyhow!("--{name}: `{s}` is not a number"))?;
+        if v.is_nan() {
+            bail!("--{name}: NaN is not a bound");
+        }
+        Ok(v)
+    };
+    if let Some((lo, hi)) = text.split_once("..") {
+        let (lo, hi) = (num(lo)?, num(hi)?);
+        if lo > hi {
+            bail!("--{name}: the interval {lo}..{hi} is empty");
+        }
+        Ok(Bound { lo, hi })
+    } else {
+        let e = num(text)?;
+        if e < 0.0 {
+            bail!("--{name}: a tolerance must not be negative (use LO..HI for an interval)");
+        }
+        Ok(Bound::symmetric(e))
+    }
+}
+
+fn parse_cycle_len(text: &str) -> Result<CycleBounds> {
+    let bad = || anyhow!("--cycle-len: expected MIN..MAX such as 3..4, not `{text}`");
+    let (lo, hi) = text.split_once("..").ok_or_else(bad)?;
+    let lo: usize = lo.trim().parse().map_err(|_| bad())?;
+    let hi: usize = hi.trim().parse().map_err(|_| bad())?;
+    if lo < 2 || lo > hi {
+        bail!(
+            "--cycle-len: need 2 <= MIN <= MAX, not {lo}..{hi} (a cycle has at least 2 transitions)"
+        );
+    }
+    Ok(CycleBounds::between(lo, hi))
+}
+
+fn read(path: &PathBuf, what: &str) -> Result<String> {
+    std::fs::read_to_string(path).with_context(|| format!("cannot read {what} {}", path.display()))
+}
+
+fn plan_command(a: PlanArgs) -> Result<ExitCode> {
+    let task: Task = a.task.parse().map_err(|e| anyhow!("--task: {e}"))?;
+    let text = read(&a.rewards, "the reward table")?;
+    let rewards = Rewards::from_csv_inferred(&text, a.behaviours)
+        .map_err(|e| anyhow!("{}: {e}", a.rewards.display()))?;
+    let model = rewards.model();
+    let mut graph = Graph::complete(model);
+    let mut stuck = None;
+    if let Some(k) = a.fail_limb {
+        let s = model
+            .stuck_limb(k, 0)
+            .map_err(|e| anyhow!("--fail-limb: {e}"))?;
+        graph.apply_stuck_limb(s);
+        stuck = Some(s);
+    }
+    if let Some(th) = a.prune {
+        if !(th.is_finite() && th >= 0.0) {
+            bail!("--prune: the threshold must be a non-negative number");
+        }
+        graph.prune_below(&rewards, th);
+    }
+
+    let mut req = PlanRequest::new(task, 0);
+    req.l_max = a.l_max;
+    if a.l_max.is_none() && a.t_max.is_none() {
+        bail!("give --l-max N (most transitions) or --t-max T with --times FILE");
+    }
+    for (name, arg, slot) in [
+        ("eps-x", &a.eps_x, &mut req.bounds.x),
+        ("eps-y", &a.eps_y, &mut req.bounds.y),
+        ("eps-theta", &a.eps_theta, &mut req.bounds.theta),
+    ] {
+        if let Some(t) = arg {
+            *slot = parse_bound(name, t)?;
+        }
+    }
+    req.formulation = match &a.formulation {
+        Some(f) => f.parse().map_err(|e| anyhow!("--formulation: {e}"))?,
+        None if a.cycle_len.is_some() => Formulation::Cycles,
+        None => Formulation::Flow,
+    };
+    if let Some(cl) = &a.cycle_len {
+        if req.formulation == Formulation::Flow {
+            bail!("--cycle-len restricts the simple cycles: it needs --formulation cycles");
+        }
+        req.cycle_bounds = parse_cycle_len(cl)?;
+    }
+    if let (Some(t_max), Some(path)) = (a.t_max, &a.times) {
+        if !(t_max.is_finite() && t_max > 0.0) {
+            bail!("--t-max: must be a positive number of seconds");
+        }
+        let text = read(path, "the transition times")?;
+        let times = TransitionTimes::from_csv(&text, model)
+            .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        req.time_budget = Some(TimeBudget { t_max, times });
+    }
+    if let Some(s) = &a.from {
+        let state = model.parse_state(s).map_err(|e| anyhow!("--from: {e}"))?;
+        if !graph.contains_state(state) {
+            bail!(
+                "--from: state {s} is impossible with limb {} stuck",
+                a.fail_limb.unwrap_or(0)
+            );
+        }
+        req.start = Some(state);
+    }
+    if !(a.time_limit.is_finite() && a.time_limit > 0.0) {
+        bail!("--time-limit: must be a positive number of seconds");
+    }
+    req.time_limit_s = a.time_limit;
+    req.backend = match a.solver.as_str() {
+        "microlp" => Backend::MicroLp,
+        "highs" => Backend::Highs,
+        other => bail!("--solver: unknown solver `{other}`: expected microlp or highs"),
+    };
+
+    let t0 = Instant::now();
+    let result = planner::plan(&graph, &rewards, &req);
+    let solve_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let p = match result {
+        Ok(p) => p,
+        Err(PlanError::Infeasible) => {
+            bail!(
+                "infeasible: no gait satisfies the bounds within the budget (task {}, {})",
+                task.name(),
+                describe_budget(&req)
+            )
+        }
+        Err(e) => return Err(e.into()),
+    };
+
+    let title = format!(
+        "task {}: J = ({}, {}, {}), {} transitions{}",
+        task.name(),
+        num(p.objective.dx),
+        num(p.objective.dy),
+        num(p.objective.dtheta),
+        p.length,
+        if p.optimal { ", optimal" } else { "" }
+    );
+    if let Some(path) = &a.svg {
+        let svg = render::svg(&graph, Some(&rewards), &p.gait, stuck, &title);
+        std::fs::write(path, svg).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some(path) = &a.dot {
+        let dot = render::dot(&graph, Some(&rewards), Some(&p.gait));
+        std::fs::write(path, dot).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if a.json {
+        println!("{}", to_json(&model, &graph, &rewards, &req, &p, solve_ms));
+    } else {
+        print_human(&a, &model, &graph, &rewards, &req, &p, solve_ms);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn describe_budget(req: &PlanRequest) -> String {
+    let mut parts = Vec::new();
+    if let Some(l) = req.l_max {
+        parts.push(format!("l_max {l}"));
+    }
+    if let Some(t) = &req.time_budget {
+        parts.push(format!("t_max {} s", t.t_max));
+    }
+    parts.join(", ")
+}
+
+/// A number without float noise: 34.5, not 34.50000000001.
+fn num(v: f64) -> String {
+    let r = (v * 1e6).round() / 1e6;
+    if r == 0.0 { "0".into() } else { format!("{r}") }
+}
+
+fn names(model: &Model, states: &[planner::State]) -> Vec<String> {
+    states.iter().map(|&s| model.format_state(s)).collect()
+}
+
+fn formulation_name(f: Formulation) -> &'static str {
+    match f {
+        Formulation::Flow => "flow",
+        Formulation::Cycles => "cycles",
+    }
+}
+
+fn to_json(
+    model: &Model,
+    graph: &Graph,
+    rewards: &Rewards,
+    req: &PlanRequest,
+    p: &Plan,
+    solve_ms: f64,
+) -> serde_json::Value {
+    let cycles: Vec<_> = p
+        .cycles
+        .iter()
+        .map(|c| {
+            let mut states = names(model, &c.states);
+            if let Some(first) = states.first().cloned() {
+                states.push(first);
+            }
+            json!({"states": states, "count": c.count})
+        })
+        .collect();
+    let arcs: Vec<_> = p
+        .circulation
+        .iter()
+        .map(|(t, k)| {
+            let r = rewards.mean(t).unwrap_or_default();
+            json!({
+                "from": model.format_state(t.from),
+                "to": model.format_state(t.to),
+                "count": k,
+                "reward": {"x": r.dx, "y": r.dy, "theta": r.dtheta},
+            })
+        })
+        .collect();
+    json!({
+        "task": req.task.name(),
+        "objective": {"x": p.objective.dx, "y": p.objective.dy, "theta": p.objective.dtheta},
+        "length": p.length,
+        "time_s": p.time,
+        "walk": names(model, p.gait.walk()),
+        "empty": p.gait.is_empty(),
+        "transit": names(model, &p.transit),
+        "cycles": cycles,
+        "arcs": arcs,
+        "optimal": p.optimal,
+        "gap": p.gap,
+        "solve_ms": solve_ms,
+        "formulation": formulation_name(req.formulation),
+        "solves": p.stats.solves,
+        "cuts": p.stats.cuts,
+        "simple_cycles": p.stats.simple_cycles,
+        "limbs": model.limbs(),
+        "states": graph.state_count(),
+        "transitions": graph.transition_count(),
+    })
+}
+
+fn print_human(
+    a: &PlanArgs,
+    model: &Model,
+    graph: &Graph,
+    rewards: &Rewards,
+    req: &PlanRequest,
+    p: &Plan,
+    solve_ms: f64,
+) {
+    let mut robot = format!(
+        "{} limbs, {} of {} states, {} transitions",
+        model.limbs(),
+        graph.state_count(),
+        model.state_count(),
+        graph.transition_count()
+    );
+    if let Some(k) = a.fail_limb {
+        robot.push_str(&format!(", limb {k} stuck relaxed"));
+    }
+    println!(
+        "task       {} ({}; {})",
+        req.task.name(),
+        robot,
+        describe_budget(req)
+    );
+    let bounds: Vec<String> = planner::Component::ALL
+        .into_iter()
+        .filter_map(|c| {
+            let b = req.bounds.get(c);
+            (b.lo.is_finite() || b.hi.is_finite())
+                .then(|| format!("{} in [{}, {}]", c.name(), num(b.lo), num(b.hi)))
+        })
+        .collect();
+    if !bounds.is_empty() {
+        println!("bounds     {}", bounds.join(", "));
+    }
+    if p.gait.is_empty() {
+        println!(
+            "empty gait: nothing moves. Standing still is the best gait for {} within the bounds.",
+            req.task.name()
+        );
+    }
+    println!(
+        "objective  x = {}  y = {}  theta = {}",
+        num(p.objective.dx),
+        num(p.objective.dy),
+        num(p.objective.dtheta)
+    );
+    let mut len = format!("{} transitions", p.length);
+    if let Some(t) = p.time {
+        len.push_str(&format!(", {} s", num(t)));
+    }
+    println!("length     {len}");
+    if !p.transit.is_empty() {
+        println!("transit    {}", names(model, &p.transit).join(" -> "));
+    }
+    println!("walk       {}", render::strip_text(model, &p.gait));
+    for (i, c) in p.cycles.iter().enumerate() {
+        let mut states = names(model, &c.states);
+        if let Some(first) = states.first().cloned() {
+            states.push(first);
+        }
+        let sum = c
+            .states
+            .iter()
+            .zip(c.states.iter().cycle().skip(1))
+            .filter_map(|(&f, &t)| rewards.mean(planner::Transition::new(f, t)))
+            .fold(planner::Reward::ZERO, |acc, r| acc + r);
+        println!(
+            "{} {} x {}   J_i = ({}, {}, {})",
+            if i == 0 { "cycles    " } else { "          " },
+            c.count,
+            states.join(" -> "),
+            num(sum.dx),
+            num(sum.dy),
+            num(sum.dtheta)
+        );
+    }
+    let proof = if p.optimal {
+        "proven optimal".to_string()
+    } else {
+        match p.gap {
+            Some(g) => format!("NOT proven optimal (time limit; gap {:.2}%)", g * 100.0),
+            None => "NOT proven optimal (time limit)".to_string(),
+        }
+    };
+    let mut how = format!(
+        "{} formulation, {} solve{}",
+        formulation_name(req.formulation),
+        p.stats.solves,
+        if p.stats.solves == 1 { "" } else { "s" }
+    );
+    if p.stats.cuts > 0 {
+        how.push_str(&format!(", {} connectivity cuts", p.stats.cuts));
+    }
+    if let Some(k) = p.stats.simple_cycles {
+        how.push_str(&format!(", {k} simple cycles"));
+    }
+    println!("solve      {solve_ms:.2} ms, {proof} ({how})");
 }

@@ -1,0 +1,334 @@
+//! `softgait plan` as users and tools call it: the real binary, real files.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn paper() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-rewards.csv")
+}
+
+fn softgait(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_softgait"))
+        .args(args)
+        .output()
+        .expect("softgait runs")
+}
+
+fn plan(extra: &[&str]) -> Output {
+    let rewards = paper();
+    let mut args = vec![
+        "plan",
+        "--rewards",
+        rewards.to_str().unwrap(),
+        "--l-max",
+        "15",
+        "--eps-y",
+        "1",
+        "--eps-theta",
+        "5",
+    ];
+    args.extend_from_slice(extra);
+    softgait(&args)
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn json(o: &Output) -> serde_json::Value {
+    let (out, err) = text(o);
+    assert!(o.status.success(), "stdout {out}\nstderr {err}");
+    serde_json::from_str(&out).unwrap_or_else(|e| panic!("not JSON ({e}): {out}"))
+}
+
+fn tmp(name: &str, contents: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("softgait-plan-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, contents).unwrap();
+    p
+}
+
+#[test]
+fn the_documented_form_works_with_json() {
+    let v = json(&plan(&["--task", "+x", "--json"]));
+    assert_eq!(v["objective"]["x"], 34.5);
+    assert!(v["objective"]["y"].as_f64().unwrap().abs() <= 1.0);
+    assert!(v["objective"]["theta"].as_f64().unwrap().abs() <= 5.0);
+    assert_eq!(v["length"], 15);
+    assert_eq!(v["optimal"], true);
+    assert!(v["solve_ms"].as_f64().unwrap() > 0.0);
+    let walk: Vec<&str> = v["walk"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
+    assert_eq!(walk.len(), 16);
+    assert_eq!(walk.first(), walk.last());
+    let cycles = v["cycles"].as_array().unwrap();
+    let covered: u64 = cycles
+        .iter()
+        .map(|c| c["count"].as_u64().unwrap() * (c["states"].as_array().unwrap().len() as u64 - 1))
+        .sum();
+    assert_eq!(covered, 15);
+    for c in cycles {
+        let s = c["states"].as_array().unwrap();
+        assert_eq!(s.first(), s.last(), "a cycle's states close");
+    }
+}
+
+#[test]
+fn human_output_names_everything() {
+    let o = plan(&["--task", "-x"]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        out.contains("objective  x = -32  y = -1  theta = 4"),
+        "{out}"
+    );
+    assert!(out.contains("length     15 transitions"), "{out}");
+    assert!(out.contains("walk       "), "{out}");
+    assert!(out.contains("6 x 100 -> 110 -> 100"), "{out}");
+    assert!(out.contains("proven optimal"), "{out}");
+}
+
+#[test]
+fn failed_limb_start_state_and_svg() {
+    let svg = std::env::temp_dir().join(format!("softgait-test-{}.svg", std::process::id()));
+    let v = json(&plan(&[
+        "--task",
+        "+x",
+        "--fail-limb",
+        "2",
+        "--from",
+        "101",
+        "--json",
+        "--svg",
+        svg.to_str().unwrap(),
+    ]));
+    assert_eq!(v["objective"]["x"], 5.0);
+    let walk = v["walk"].as_array().unwrap();
+    assert_eq!(walk[0], "101");
+    for s in walk {
+        assert_eq!(
+            &s.as_str().unwrap()[1..2],
+            "0",
+            "limb 2 never activates: {s}"
+        );
+    }
+    let picture = std::fs::read_to_string(&svg).unwrap();
+    assert!(picture.starts_with("<svg"));
+    assert_eq!(
+        picture.matches("stroke-dasharray").count(),
+        4,
+        "4 removed states"
+    );
+    let _ = std::fs::remove_file(svg);
+}
+
+#[test]
+fn cycle_lengths_imply_the_cycle_formulation() {
+    let v = json(&plan(&["--task", "+x", "--cycle-len", "3..4", "--json"]));
+    assert_eq!(v["formulation"], "cycles");
+    assert_eq!(v["objective"]["x"], 31.5);
+    for c in v["cycles"].as_array().unwrap() {
+        let n = c["states"].as_array().unwrap().len() - 1;
+        assert!((3..=4).contains(&n), "cycle of {n}");
+    }
+    let o = plan(&[
+        "--task",
+        "+x",
+        "--cycle-len",
+        "3..4",
+        "--formulation",
+        "flow",
+    ]);
+    assert!(!o.status.success());
+    let o = plan(&["--task", "+x", "--cycle-len", "4..3"]);
+    assert!(text(&o).1.contains("--cycle-len"));
+}
+
+#[test]
+fn time_budget_with_times_file() {
+    let mut times = String::from("from,to,seconds\n");
+    for a in 0..8 {
+        for b in 0..8 {
+            if a != b {
+                // Activating limb 1 is slow.
+                let slow = (b & 4) != 0 && (a & 4) == 0;
+                times.push_str(&format!(
+                    "{a:03b},{b:03b},{}\n",
+                    if slow { 3.0 } else { 1.0 }
+                ));
+            }
+        }
+    }
+    let times = tmp("times.csv", &times);
+    let rewards = paper();
+    let o = softgait(&[
+        "plan",
+        "--rewards",
+        rewards.to_str().unwrap(),
+        "--task",
+        "+x",
+        "--eps-y",
+        "1",
+        "--eps-theta",
+        "5",
+        "--t-max",
+        "12",
+        "--times",
+        times.to_str().unwrap(),
+        "--json",
+    ]);
+    let v = json(&o);
+    assert!(v["time_s"].as_f64().unwrap() <= 12.0 + 1e-9);
+    assert!(v["objective"]["x"].as_f64().unwrap() > 0.0);
+    // --t-max without --times is a usage error.
+    let o = plan(&["--task", "+x", "--t-max", "3"]);
+    assert!(!o.status.success());
+}
+
+#[test]
+fn bad_csv_names_line_and_field() {
+    let good = std::fs::read_to_string(paper()).unwrap();
+    let cases = [
+        (
+            "000,010,0,0,0",
+            "000,010,zero,0,0",
+            "line 3, field `dx`: `zero` is not a number",
+        ),
+        (
+            "000,010,0,0,0",
+            "000,010,0,NaN,0",
+            "line 3, field `dy`: `NaN` is not a finite number",
+        ),
+        (
+            "000,010,0,0,0",
+            "000,0010,0,0,0",
+            "line 3, field `to`: state `0010` has 4 digits",
+        ),
+        (
+            "000,010,0,0,0",
+            "000,012,0,0,0",
+            "line 3, field `to`: state `012`: limb 3 has `2`",
+        ),
+        (
+            "000,010,0,0,0",
+            "000,001,0,0,0",
+            "line 3: duplicate arc 000->001",
+        ),
+        ("000,010,0,0,0\n", "", "missing arc 000->010"),
+    ];
+    for (i, (from, to, want)) in cases.iter().enumerate() {
+        let bad = good.replacen(from, to, 1);
+        assert_ne!(bad, good);
+        let f = tmp(&format!("bad{i}.csv"), &bad);
+        let o = softgait(&[
+            "plan",
+            "--rewards",
+            f.to_str().unwrap(),
+            "--task",
+            "+x",
+            "--l-max",
+            "15",
+        ]);
+        let (out, err) = text(&o);
+        assert_eq!(o.status.code(), Some(1), "{want}: {out} {err}");
+        assert!(err.contains(want), "want `{want}` in `{err}`");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
+
+#[test]
+fn infeasible_and_empty_are_reported() {
+    let o = plan(&["--task", "+x", "--eps-x=100..200"]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(err.contains("infeasible"), "{err}");
+    // Every transition moves +1 in x: nothing moves the robot in -x.
+    let mut t = String::from("from,to,dx,dy,dtheta\n");
+    for a in 0..4 {
+        for b in 0..4 {
+            if a != b {
+                t.push_str(&format!("{a:02b},{b:02b},1,0,0\n"));
+            }
+        }
+    }
+    let f = tmp("forward.csv", &t);
+    let args = [
+        "plan",
+        "--rewards",
+        f.to_str().unwrap(),
+        "--task",
+        "-x",
+        "--l-max",
+        "6",
+    ];
+    let o = softgait(&args);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(out.contains("empty gait: nothing moves"), "{out}");
+    let mut with_json = args.to_vec();
+    with_json.push("--json");
+    let v = json(&softgait(&with_json));
+    assert_eq!(v["empty"], true);
+    assert_eq!(v["length"], 0);
+    assert_eq!(v["walk"].as_array().unwrap().len(), 0);
+}
+
+#[test]
+fn usage_errors_are_clear() {
+    for (args, want) in [
+        (vec!["--task", "forward"], "unknown task `forward`"),
+        (
+            vec!["--task", "+x", "--fail-limb", "4"],
+            "--fail-limb: limb 4 does not exist",
+        ),
+        (
+            vec!["--task", "+x", "--from", "0101"],
+            "--from: state `0101` has 4 digits",
+        ),
+        (
+            vec!["--task", "+x", "--fail-limb", "2", "--from", "010"],
+            "impossible",
+        ),
+        (vec!["--task", "+x", "--eps-y=-1"], "--eps-y"),
+        (
+            vec!["--task", "+x", "--formulation", "magic"],
+            "unknown formulation",
+        ),
+    ] {
+        let o = plan(&args);
+        let (_, err) = text(&o);
+        assert!(!o.status.success(), "{args:?}");
+        assert!(err.contains(want), "want `{want}` in `{err}`");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let o = softgait(&[
+        "plan",
+        "--rewards",
+        "/nonexistent/r.csv",
+        "--task",
+        "+x",
+        "--l-max",
+        "3",
+    ]);
+    assert!(
+        text(&o)
+            .1
+            .contains("cannot read the reward table /nonexistent/r.csv")
+    );
+    let o = softgait(&[
+        "plan",
+        "--rewards",
+        paper().to_str().unwrap(),
+        "--task",
+        "+x",
+    ]);
+    assert!(text(&o).1.contains("--l-max"));
+}
