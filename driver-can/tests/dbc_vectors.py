@@ -49,7 +49,10 @@ def main() -> int:
         fid, data = int(v["id"], 16), bytes.fromhex(v["data"])
         if fid not in ids:
             continue
-        got = {k: (str(x) if hasattr(x, "name") else x) for k, x in db.decode_message(fid, data).items()}
+        got = {
+            k: (str(x) if hasattr(x, "name") else x)
+            for k, x in db.decode_message(fid, data).items()
+        }
         want = expected_signals(v["decoded"])
         for key, val in want.items():
             g = got.get(key)
@@ -62,7 +65,9 @@ def main() -> int:
         checked += 1
     for f in failures:
         print("FAIL", f)
-    print(f"sma.dbc: {len(db.messages)} messages, {checked} vectors checked, {len(failures)} failures")
+    print(
+        f"sma.dbc: {len(db.messages)} messages, {checked} vectors checked, {len(failures)} failures"
+    )
     return 1 if failures or checked < 20 else 0
 
 
