@@ -250,6 +250,8 @@ pub struct Bus {
     sock: Option<CanSocket>,
     /// Pending `Reopened` report (set by a successful reopen).
     reopened: bool,
+    /// Pending `Down` report, when a send noticed the interface is gone.
+    down_errno: Option<i32>,
     last_attempt_ns: u64,
     stats: BusStats,
 }
@@ -289,6 +291,7 @@ impl Bus {
             name,
             sock: None,
             reopened: false,
+            down_errno: None,
             last_attempt_ns: monotonic_ns(),
             stats: BusStats::default(),
         };
@@ -409,6 +412,10 @@ impl Bus {
             self.try_reopen(mono);
         }
         let mut n = 0;
+        if let Some(errno) = self.down_errno.take() {
+            on_event(BusEvent::Down { errno });
+            n += 1;
+        }
         if std::mem::take(&mut self.reopened) {
             on_event(BusEvent::Reopened);
             n += 1;
@@ -511,7 +518,7 @@ impl Bus {
                     libc::ENOBUFS | libc::EAGAIN => Err(SendError::QueueFull),
                     e if is_gone(e) => {
                         let _ = self.went_down(e);
-                        self.reopened = false;
+                        self.down_errno = Some(e); // reported by the next drain
                         Err(SendError::Down)
                     }
                     e => Err(SendError::Io(e)),
