@@ -114,6 +114,8 @@ fn percentile(sorted: &[u64], q: f64) -> u64 {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
+    // "No config file was loaded" and the like would drown the JSON; IOX2_LOG_LEVEL overrides.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     match cli.command {
         Command::Layout => {
             let fields: Vec<_> = pose_layout()
@@ -159,7 +161,8 @@ fn main() -> Result<()> {
             let deadline = Instant::now() + Duration::from_millis(timeout_ms);
             let mut latencies = Vec::with_capacity(count as usize);
             let mut seen = 0u64;
-            while seen < count && Instant::now() < deadline {
+            // Lost frames (sequence gaps) count too: the publisher sent `count` in all.
+            while seen + subscriber.stats().frames_lost < count && Instant::now() < deadline {
                 if !spin {
                     subscriber
                         .wait(Duration::from_millis(50))
@@ -211,7 +214,7 @@ fn main() -> Result<()> {
                     },
                 })
             );
-            if seen < count {
+            if seen + subscriber.stats().frames_lost < count {
                 bail!("received {seen} of {count} samples within {timeout_ms} ms");
             }
         }

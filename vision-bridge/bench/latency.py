@@ -59,6 +59,8 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="per run (default 10)")
     args = parser.parse_args()
     probe = probe_path()
+    load = Path("/proc/loadavg").read_text().split()[:3]
+    print(f"# {os.cpu_count()} CPUs, load average {' '.join(load)} (other work skews the tails)")
     print(f"{'rate':>7} {'mode':>5} {'samples':>8} {'lost':>5} {'median':>9} {'p99':>9} "
           f"{'p99.9':>9} {'max':>9}  (microseconds)")  # fmt: skip
     for rate in (100.0, 1000.0):

@@ -342,6 +342,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .transport import PoseTransportError, Shutdown, install_termination_handler
 
     install_termination_handler()
+    import iceoryx2
+
+    # iceoryx2's warnings (e.g. "No config file was loaded") are noise here; IOX2_LOG_LEVEL wins.
+    iceoryx2.set_log_level_from_env_or(iceoryx2.LogLevel.Error)
     try:
         if args.command == "sim":
             return _run_sim(args)
