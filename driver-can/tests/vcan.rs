@@ -634,10 +634,11 @@ fn the_test_vectors_cross_vcan() {
                     "{name}: decoded, but the vector says error"
                 );
                 assert_eq!(Ok(msg), protocol::decode(u32::from(id), &data), "{name}");
-                assert!(
-                    at.mono_ns > 0 && at.mono_ns <= monotonic_ns(),
-                    "{name}: timestamp {at:?}"
-                );
+                // The kernel's receive time, on CLOCK_MONOTONIC: just before we read it.
+                let now = monotonic_ns();
+                assert!(at.mono_ns <= now, "{name}: timestamp {at:?} in the future");
+                let age = now - at.mono_ns;
+                assert!(age < 500_000_000, "{name}: timestamp {age} ns old");
                 checked += 1;
             }
             Some(BusEvent::Invalid { error, .. }) => {
@@ -798,4 +799,36 @@ fn sma_sim_stops_cleanly_on_sigterm() {
     std::thread::sleep(ms(200.0));
     let st = sim.stop();
     assert!(st.success(), "sma-sim exit status {st:?}");
+}
+
+/// A frame that waited in the socket is stamped with its arrival, not with when it was read.
+#[test]
+#[ignore = "needs vcan: run through tests/vm/vcan-run (tests/run does)"]
+fn receive_timestamps_are_the_kernels_arrival_times() {
+    let _g = serial();
+    let mut tx = Bus::open(BusConfig::new(&iface(), Filters::ALL)).unwrap();
+    let mut rx = Bus::open(BusConfig::new(&iface(), Filters::ALL)).unwrap();
+    let hb = Message::Heartbeat {
+        node: node(8),
+        state: NmtState::Stopped,
+    };
+    let sent = monotonic_ns();
+    tx.send(&hb).unwrap();
+    std::thread::sleep(ms(100.0));
+    let mut at = None;
+    let read = monotonic_ns();
+    rx.drain(|e| {
+        if let BusEvent::Message { msg, at: t } = e
+            && msg == hb
+        {
+            at = Some(t.mono_ns);
+        }
+    });
+    let at = at.expect("the heartbeat arrived");
+    assert!(at >= sent, "stamped {} ns before it was sent", sent - at);
+    assert!(
+        at + 80_000_000 <= read,
+        "stamped {} ns before the read: not the arrival",
+        read - at
+    );
 }
