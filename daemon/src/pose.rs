@@ -477,7 +477,9 @@ impl PoseSubscriber {
 
     /// Takes every pending sample without blocking and calls `on_pose` for each, in order, with
     /// the pose or the reason it was rejected. `now_ns` is the caller's CLOCK_MONOTONIC time
-    /// (the loop's tick time). No allocation per sample.
+    /// (the loop's tick time). No allocation per sample; the one exception is the first drain
+    /// after a new publisher appears, in which iceoryx2 maps its data segment (daemon/tests/
+    /// pose_alloc.rs measured 37 allocations once, then none).
     pub fn drain<F: FnMut(Result<Pose, PoseRejection>)>(
         &mut self,
         now_ns: u64,
