@@ -88,6 +88,8 @@ pub struct Rt {
     pub cpu: Option<usize>,
     /// mlockall(MCL_CURRENT | MCL_FUTURE) before the loop starts.
     pub lock_memory: bool,
+    /// Hold /dev/cpu_dma_latency at 0 (no deep CPU idle states) while the daemon runs.
+    pub no_deep_idle: bool,
 }
 
 /// How long transitions take, and when they have failed.
@@ -323,6 +325,7 @@ impl Default for Rt {
             priority: None,
             cpu: None,
             lock_memory: true,
+            no_deep_idle: true,
         }
     }
 }

@@ -53,6 +53,27 @@ pub struct RtSettings {
     pub cpu: Option<usize>,
     /// mlockall(MCL_CURRENT | MCL_FUTURE) and pre-fault the stack.
     pub lock_memory: bool,
+    /// Hold /dev/cpu_dma_latency at 0 for the life of the process, keeping CPUs out of deep
+    /// idle states whose exit latency would delay the wake-up (as cyclictest does by default).
+    pub no_deep_idle: bool,
+}
+
+/// The open /dev/cpu_dma_latency request; the kernel drops it when the file is closed.
+static DMA_LATENCY: std::sync::OnceLock<std::fs::File> = std::sync::OnceLock::new();
+
+fn hold_cpu_dma_latency_zero() -> Result<(), String> {
+    use std::io::Write;
+    if DMA_LATENCY.get().is_some() {
+        return Ok(());
+    }
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .map_err(|e| format!("cannot open /dev/cpu_dma_latency ({e})"))?;
+    f.write_all(&0i32.to_ne_bytes())
+        .map_err(|e| format!("cannot write /dev/cpu_dma_latency ({e})"))?;
+    let _ = DMA_LATENCY.set(f);
+    Ok(())
 }
 
 /// What [`RtSettings::apply`] achieved. Each failure is a warning, not an error: a robot on a
@@ -62,14 +83,32 @@ pub struct RtOutcome {
     pub fifo: bool,
     pub pinned: bool,
     pub locked: bool,
+    pub no_deep_idle: bool,
     /// One line per thing that could not be done, to be logged once.
     pub warnings: Vec<String>,
 }
 
 impl RtSettings {
+    pub fn from_config(c: &crate::config::Config) -> RtSettings {
+        RtSettings {
+            priority: c.rt.priority,
+            cpu: c.rt.cpu,
+            lock_memory: c.rt.lock_memory,
+            no_deep_idle: c.rt.no_deep_idle,
+        }
+    }
+
     /// Applies the settings to the calling thread. Call it on the real-time thread before the loop.
     pub fn apply(&self) -> RtOutcome {
         let mut out = RtOutcome::default();
+        if self.no_deep_idle {
+            match hold_cpu_dma_latency_zero() {
+                Ok(()) => out.no_deep_idle = true,
+                Err(e) => out
+                    .warnings
+                    .push(format!("{e}: deep CPU idle states may delay wake-ups")),
+            }
+        }
         if self.lock_memory {
             // SAFETY: plain syscall.
             let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
@@ -345,6 +384,7 @@ pub struct BenchReport {
     pub fifo: bool,
     pub pinned: bool,
     pub locked: bool,
+    pub no_deep_idle: bool,
     /// Process CPU time (user + system) over wall time, percent of one CPU.
     pub cpu_percent: f64,
     /// Resident set size at the end, KiB.
@@ -411,6 +451,7 @@ pub fn bench_loop(seconds: f64, rate_hz: u32, settings: RtSettings) -> BenchRepo
                 fifo: false,
                 pinned: false,
                 locked: false,
+                no_deep_idle: false,
                 cpu_percent: 0.0,
                 rss_kib: 0,
                 max_rss_kib: 0,
@@ -432,6 +473,7 @@ pub fn bench_loop(seconds: f64, rate_hz: u32, settings: RtSettings) -> BenchRepo
         fifo: outcome.fifo,
         pinned: outcome.pinned,
         locked: outcome.locked,
+        no_deep_idle: outcome.no_deep_idle,
         cpu_percent: if wall > 0.0 {
             100.0 * cpu_s / wall
         } else {

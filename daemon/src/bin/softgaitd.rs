@@ -37,6 +37,11 @@ struct Args {
     #[arg(long, value_name = "C", requires = "bench_loop")]
     cpu: Option<usize>,
 
+    /// Let CPUs enter deep idle states during --bench-loop (by default /dev/cpu_dma_latency is
+    /// held at 0, as cyclictest does).
+    #[arg(long, requires = "bench_loop")]
+    deep_idle: bool,
+
     /// Print --bench-loop figures as one JSON object.
     #[arg(long, requires = "bench_loop")]
     json: bool,
@@ -80,6 +85,7 @@ fn main() -> ExitCode {
             priority: args.priority,
             cpu: args.cpu,
             lock_memory: true,
+            no_deep_idle: !args.deep_idle,
         };
         let r = bench_loop(seconds, args.rate, settings);
         for w in &r.warnings {
