@@ -12,8 +12,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use serde_json::json;
 use softgait::pose::{
-    POSE_TYPE_NAME, Pose, PosePublisher, PoseServiceConfig, PoseSubscriber, PoseValidation,
-    ServiceSettings, flags, monotonic_now_ns, pose_layout,
+    POSE_TYPE_NAME, Pose, PoseMonitor, PosePublisher, PoseServiceConfig, PoseSubscriber,
+    PoseValidation, ServiceSettings, flags, monotonic_now_ns, pose_layout,
 };
 
 #[derive(Parser)]
@@ -266,6 +266,9 @@ fn main() -> Result<()> {
             let mut subscriber =
                 PoseSubscriber::new(&service.config("pose-probe"), PoseValidation::default())
                     .context("cannot subscribe")?;
+            // As in the daemon: the subscriber drains, a separate monitor checks the publishers.
+            let monitor =
+                PoseMonitor::new(&service.config("pose-monitor")).context("cannot monitor")?;
             println!("{}", json!({"ready": true}));
             let start = Instant::now();
             let end = start + Duration::from_millis(duration_ms);
@@ -274,7 +277,7 @@ fn main() -> Result<()> {
             while Instant::now() < end {
                 subscriber.wait(Duration::from_millis(interval_ms))?;
                 subscriber.drain(monotonic_now_ns(), |_| {})?;
-                let h = subscriber.check_publishers()?;
+                let h = monitor.check_publishers()?;
                 removed += h.dead_nodes_removed;
                 let view = (h.alive_publishers, h.dead_publishers, removed);
                 if last != Some(view) {
@@ -294,11 +297,10 @@ fn main() -> Result<()> {
             }
         }
         Command::Health { service } => {
-            let mut subscriber =
-                PoseSubscriber::new(&service.config("pose-probe"), PoseValidation::default())
-                    .context("cannot subscribe")?;
-            let before = subscriber.publisher_count();
-            let h = subscriber
+            let monitor = PoseMonitor::new(&service.config("pose-probe"))
+                .context("cannot open the service")?;
+            let before = monitor.publisher_count();
+            let h = monitor
                 .check_publishers()
                 .context("cannot check publishers")?;
             println!(
@@ -309,7 +311,7 @@ fn main() -> Result<()> {
                     "dead_publishers": h.dead_publishers,
                     "dead_nodes_removed": h.dead_nodes_removed,
                     "failed_cleanups": h.failed_cleanups,
-                    "publishers_after": subscriber.publisher_count(),
+                    "publishers_after": monitor.publisher_count(),
                 })
             );
         }

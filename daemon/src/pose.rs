@@ -6,8 +6,9 @@
 //! can wake. The daemon's real-time loop calls [`PoseSubscriber::drain`] once per tick: it takes
 //! every pending sample without blocking or allocating, validates it (NaN, out-of-order, stale,
 //! teleporting) and hands each one to a callback. iceoryx2 does not report a publisher that died,
-//! so [`PoseSubscriber::check_publishers`] (call it from a slower thread, it lists files) finds
-//! dead nodes on the service and removes their stale resources.
+//! so [`PoseMonitor::check_publishers`] (on a normal-priority thread: it lists files) finds dead
+//! nodes on the service and removes their stale resources; a restarted publisher then reconnects
+//! by itself.
 //!
 //! The layout of [`Pose`] is the contract with Python (`vision-bridge/src/softgait_vision/pose.py`
 //! mirrors it as a `ctypes.Structure`); iceoryx2 refuses to connect the two sides when the type
@@ -381,6 +382,63 @@ fn load_iceoryx2_config(path: &Path) -> Result<Config, PoseError> {
 }
 
 impl PoseService {
+    fn check_publishers(&self) -> Result<PublisherHealth, PoseError> {
+        let mut health = PublisherHealth::default();
+        let dynamic = self.pubsub.dynamic_config();
+        let publishers_of = |node_id: &UniqueNodeId| {
+            let mut count = 0;
+            dynamic.list_publishers(|details| {
+                if details.node_id == *node_id {
+                    count += 1;
+                }
+                CallbackProgression::Continue
+            });
+            count
+        };
+        let service = &self.service;
+        let mut node_error = None;
+        self.pubsub
+            .nodes(|state| {
+                match state {
+                    NodeState::Alive(view) => {
+                        health.alive_publishers += publishers_of(view.id());
+                    }
+                    NodeState::Dead(view) => {
+                        health.dead_publishers += publishers_of(view.id());
+                    }
+                    NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+                }
+                CallbackProgression::Continue
+            })
+            .map_err(|e| node_error = Some(iox_error("list the nodes", service, e)))
+            .ok();
+        if let Some(e) = node_error {
+            return Err(e);
+        }
+        if health.dead_publishers > 0 || self.has_dead_nodes()? {
+            let cleanup = self.pubsub.try_cleanup_dead_nodes();
+            let event_cleanup = self.event.try_cleanup_dead_nodes();
+            health.dead_nodes_removed = cleanup.cleanups + event_cleanup.cleanups;
+            health.failed_cleanups = cleanup.failed_cleanups + event_cleanup.failed_cleanups;
+        }
+        Ok(health)
+    }
+
+    fn has_dead_nodes(&self) -> Result<bool, PoseError> {
+        let mut dead = false;
+        self.pubsub
+            .nodes(|state| {
+                if matches!(state, NodeState::Dead(_)) {
+                    dead = true;
+                    CallbackProgression::Stop
+                } else {
+                    CallbackProgression::Continue
+                }
+            })
+            .map_err(|e| iox_error("list the nodes", &self.service, e))?;
+        Ok(dead)
+    }
+
     fn open(config: &PoseServiceConfig) -> Result<Self, PoseError> {
         let settings = ServiceSettings::DEFAULT;
         let service = config.service.as_str();
@@ -620,63 +678,9 @@ impl PoseSubscriber {
     /// just stop). Lists files under /dev/shm and /tmp/iceoryx2: call it from a normal-priority
     /// thread or every second or so, not from the real-time tick.
     pub fn check_publishers(&mut self) -> Result<PublisherHealth, PoseError> {
-        let mut health = PublisherHealth::default();
-        let dynamic = self.service.pubsub.dynamic_config();
-        let publishers_of = |node_id: &UniqueNodeId| {
-            let mut count = 0;
-            dynamic.list_publishers(|details| {
-                if details.node_id == *node_id {
-                    count += 1;
-                }
-                CallbackProgression::Continue
-            });
-            count
-        };
-        let service = &self.service.service;
-        let mut node_error = None;
-        self.service
-            .pubsub
-            .nodes(|state| {
-                match state {
-                    NodeState::Alive(view) => {
-                        health.alive_publishers += publishers_of(view.id());
-                    }
-                    NodeState::Dead(view) => {
-                        health.dead_publishers += publishers_of(view.id());
-                    }
-                    NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
-                }
-                CallbackProgression::Continue
-            })
-            .map_err(|e| node_error = Some(iox_error("list the nodes", service, e)))
-            .ok();
-        if let Some(e) = node_error {
-            return Err(e);
-        }
-        if health.dead_publishers > 0 || self.has_dead_nodes()? {
-            let cleanup = self.service.pubsub.try_cleanup_dead_nodes();
-            let event_cleanup = self.service.event.try_cleanup_dead_nodes();
-            health.dead_nodes_removed = cleanup.cleanups + event_cleanup.cleanups;
-            health.failed_cleanups = cleanup.failed_cleanups + event_cleanup.failed_cleanups;
-            self.stats.dead_nodes_removed += health.dead_nodes_removed;
-        }
+        let health = self.service.check_publishers()?;
+        self.stats.dead_nodes_removed += health.dead_nodes_removed;
         Ok(health)
-    }
-
-    fn has_dead_nodes(&self) -> Result<bool, PoseError> {
-        let mut dead = false;
-        self.service
-            .pubsub
-            .nodes(|state| {
-                if matches!(state, NodeState::Dead(_)) {
-                    dead = true;
-                    CallbackProgression::Stop
-                } else {
-                    CallbackProgression::Continue
-                }
-            })
-            .map_err(|e| iox_error("list the nodes", &self.service.service, e))?;
-        Ok(dead)
     }
 
     /// Publishers connected right now, as iceoryx2 counts them (dead ones included until cleaned).
@@ -687,6 +691,33 @@ impl PoseSubscriber {
     /// The iceoryx2 node (for its id or config).
     pub fn node(&self) -> &Node<ipc::Service> {
         &self.service.node
+    }
+}
+
+/// Watches the pose service's publishers from a thread other than the real-time one: iceoryx2
+/// never reports a publisher that was killed (its samples just stop), so this finds dead nodes
+/// and removes their stale resources. It has no subscriber port, so it takes no samples.
+pub struct PoseMonitor {
+    service: PoseService,
+}
+
+impl PoseMonitor {
+    /// Opens (or creates) the service with its own node.
+    pub fn new(config: &PoseServiceConfig) -> Result<Self, PoseError> {
+        Ok(Self {
+            service: PoseService::open(config)?,
+        })
+    }
+
+    /// See [`PoseSubscriber::check_publishers`]. Lists files under /dev/shm and /tmp/iceoryx2:
+    /// call it every second or so from a normal-priority thread.
+    pub fn check_publishers(&self) -> Result<PublisherHealth, PoseError> {
+        self.service.check_publishers()
+    }
+
+    /// Publishers connected right now, as iceoryx2 counts them (dead ones included until cleaned).
+    pub fn publisher_count(&self) -> usize {
+        self.service.pubsub.dynamic_config().number_of_publishers()
     }
 }
 
@@ -873,6 +904,9 @@ mod tests {
         );
         let health = subscriber.check_publishers().unwrap();
         assert_eq!((health.alive_publishers, health.dead_publishers), (1, 0));
+        let monitor = PoseMonitor::new(&config).unwrap();
+        assert_eq!(monitor.check_publishers().unwrap(), health);
+        assert_eq!(monitor.publisher_count(), 1);
         // Rejected samples are still frames: none was lost.
         assert_eq!((stats.frames_lost, stats.publisher_restarts), (0, 0));
     }
