@@ -280,6 +280,7 @@ def _run_sim(args: argparse.Namespace) -> int:
         raise UsageError(
             f"cannot open CAN {args.can_interface} channel {args.can_channel!r}: {e}"
         ) from None
+    status = 0
     truth_file = open(args.truth_csv, "w", newline="") if args.truth_csv else None
     try:
         with PosePublisher(
@@ -302,6 +303,9 @@ def _run_sim(args: argparse.Namespace) -> int:
                 cam.run(args.duration)
             except (KeyboardInterrupt, Shutdown):
                 pass  # SIGINT / SIGTERM: report and leave the `with`, which removes the node
+            except (can.CanError, OSError) as e:
+                print(f"softgait-vision sim: error: CAN {args.can_channel}: {e}", file=sys.stderr)
+                status = 1
             print(
                 f"softgait-vision sim: {len(truth.transitions)} transitions, "
                 f"{cam.frames_published} poses published, state {truth.state}, pose "
@@ -313,7 +317,7 @@ def _run_sim(args: argparse.Namespace) -> int:
         bus.shutdown()
         if truth_file:
             truth_file.close()
-    return 0
+    return status
 
 
 def _run_aruco(args: argparse.Namespace) -> int:

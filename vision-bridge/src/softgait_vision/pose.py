@@ -66,7 +66,7 @@ class Pose(ctypes.Structure):
         return Pose.from_buffer_copy(self)
 
     def as_dict(self) -> dict[str, int | float]:
-        return {name: getattr(self, name) for name, _ in self._fields_}
+        return {name: getattr(self, name) for name, *_ in self._fields_}
 
     def __repr__(self) -> str:
         return (
@@ -78,7 +78,7 @@ class Pose(ctypes.Structure):
 def pose_layout() -> list[tuple[str, int, int]]:
     """(field, offset, size) of every field, for the layout test."""
     return [
-        (name, getattr(Pose, name).offset, getattr(Pose, name).size) for name, _ in Pose._fields_
+        (name, getattr(Pose, name).offset, getattr(Pose, name).size) for name, *_ in Pose._fields_
     ]
 
 

@@ -22,7 +22,7 @@ import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType, TracebackType
-from typing import Any
+from typing import Any, Self
 
 import iceoryx2 as iox2
 
@@ -173,7 +173,7 @@ class _Port:
         if self._node is None:
             raise PoseTransportError(f"the pose port on {self.service!r} is closed")
 
-    def __enter__(self) -> _Port:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(
