@@ -215,3 +215,27 @@ def test_echo_prints_poses(service):
         range(poses[0]["sequence"], poses[0]["sequence"] + 5)
     )
     assert all(p["receive_ns"] >= p["publish_ns"] >= p["capture_ns"] for p in poses)
+
+
+def test_a_users_own_publisher_unwinds_on_sigterm(service, pose_probe):
+    """The three-line API in someone's script: SIGTERM removes the node (exit status 128+15)."""
+    script = (
+        "import time\n"
+        "from softgait_vision import PosePublisher\n"
+        f"publisher = PosePublisher({service!r})\n"
+        "while True:\n"
+        "    publisher.publish(1.0, 2.0, 0.5)\n"
+        "    time.sleep(0.01)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_poses(service)
+        proc.terminate()
+        _, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "Traceback" not in err
+    (health,) = run_json_lines([pose_probe, "health", "--service", service])
+    assert health["publishers_before"] == 0 and health["dead_nodes_removed"] == 0
