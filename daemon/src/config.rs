@@ -134,9 +134,11 @@ pub struct Sma {
     pub activate_duty: u8,
     /// Duty (percent) that keeps an activated limb activated.
     pub hold_duty: u8,
-    /// Longest a limb may stay heated (heat + hold) before the daemon cools it and calls it a
-    /// fault; the boards enforce their own limit too.
-    pub max_on_time_s: f64,
+    /// Longest a limb may be heated continuously at the activate duty (it should activate well
+    /// before): past it the daemon cools everything and calls the limb faulty. Holding at the
+    /// hold duty is the sustainable steady state and is not limited here (gaits such as the
+    /// paper's +x keep a limb activated for the whole period).
+    pub max_heat_s: f64,
 }
 
 /// The gait task: the paper's ILP objective and constraints.
@@ -347,7 +349,7 @@ impl Default for Sma {
         Sma {
             activate_duty: 100,
             hold_duty: 30,
-            max_on_time_s: 20.0,
+            max_heat_s: 3.0,
         }
     }
 }
@@ -794,7 +796,7 @@ impl Validator<'_> {
                 "must not exceed sma.activate_duty (holding needs less heat than activating)",
             ));
         }
-        positive(self, "sma.max_on_time_s", s.max_on_time_s)?;
+        positive(self, "sma.max_heat_s", s.max_heat_s)?;
 
         let task = &c.task;
         for (key, b) in [

@@ -100,8 +100,8 @@ pub struct ExecParams {
     pub settle_ns: u64,
     /// A pose older than this is stale; also how long to wait for a pose after settling.
     pub stale_ns: u64,
-    /// Longest a limb may be heated (heat + hold) continuously.
-    pub max_on_ns: u64,
+    /// Longest a limb may be heated at the activate duty continuously (holding is not limited).
+    pub max_heat_ns: u64,
 }
 
 impl ExecParams {
@@ -114,7 +114,7 @@ impl ExecParams {
             timeout_ns: ns(c.transition.timeout_s),
             settle_ns: ns(c.transition.settle_s),
             stale_ns: u64::from(c.pose.stale_ms) * 1_000_000,
-            max_on_ns: ns(c.sma.max_on_time_s),
+            max_heat_ns: ns(c.sma.max_heat_s),
         }
     }
 }
@@ -310,7 +310,7 @@ pub struct Observation {
 pub enum FaultKind {
     /// Feedback did not match the target in time; `limbs` are the ones that did not.
     TransitionTimeout { from: u16, to: u16 },
-    /// A limb stayed heated past the on-time limit.
+    /// A limb was heated at the activate duty past the limit without activating.
     OnTimeLimit,
     /// The hardware reported a fault (EMCY, silent board).
     Hardware,
@@ -727,11 +727,11 @@ impl Executor {
         let m = self.p.limbs;
         let mut over = 0u32;
         for k in 1..=m {
-            if self.commands.limbs[k - 1].duty == 0 {
+            if self.commands.limbs[k - 1].drive != Drive::Heat {
                 self.on_since[k - 1] = 0;
             } else if self.on_since[k - 1] == 0 {
                 self.on_since[k - 1] = now_ns.max(1);
-            } else if now_ns.saturating_sub(self.on_since[k - 1]) > self.p.max_on_ns {
+            } else if now_ns.saturating_sub(self.on_since[k - 1]) > self.p.max_heat_ns {
                 over |= limb_bit(m, k);
             }
         }
@@ -931,7 +931,8 @@ mod tests {
             timeout_ns: 5_000 * MS,
             settle_ns: 100 * MS,
             stale_ns: 200 * MS,
-            max_on_ns: 30_000 * MS,
+            // Past the 5 s timeout, so that a limb that never activates is a timeout here.
+            max_heat_ns: 6_000 * MS,
         }
     }
 
@@ -1202,10 +1203,12 @@ mod tests {
     fn on_time_limit_cools_and_faults() {
         let mut b = Bench::new();
         b.ex = Executor::new(ExecParams {
-            max_on_ns: 1_500 * MS,
+            max_heat_ns: 1_500 * MS,
             ..params()
         });
-        // 001 -> 011 -> 001 keeps limb 3 heated the whole time.
+        // Limb 3's coil is too weak to activate it: heated at full duty past the limit, long
+        // before the 5 s transition timeout.
+        b.robot.open_coil = limb_bit(3, 3);
         b.offer
             .offer(program(1, &["001", "011", "001"], &graph(), 0));
         let ev = b.run(2_000);

@@ -300,6 +300,11 @@ impl Learner {
 
     /// Writes the estimates to `dir`/learned-rewards.csv atomically.
     pub fn save(&self, dir: &Path) -> Result<PathBuf, LearnError> {
+        self.save_as(dir, LEARNED_FILE)
+    }
+
+    /// Writes the estimates to `dir`/`name` atomically (same format as [`Learner::save`]).
+    pub fn save_as(&self, dir: &Path, name: &str) -> Result<PathBuf, LearnError> {
         let m = self.model.limbs();
         let mut out = String::from(HEADER);
         out.push('\n');
@@ -325,7 +330,11 @@ impl Learner {
                 }
             }
         }
-        let path = dir.join(LEARNED_FILE);
+        std::fs::create_dir_all(dir).map_err(|e| LearnError::Io {
+            path: dir.display().to_string(),
+            message: e.to_string(),
+        })?;
+        let path = dir.join(name);
         atomic_write(&path, out.as_bytes())?;
         Ok(path)
     }

@@ -8,3 +8,4 @@ pub mod pose;
 pub mod ring;
 pub mod rt;
 pub mod slot;
+pub mod supervisor;

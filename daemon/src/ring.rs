@@ -10,7 +10,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 struct Shared<T, const N: usize> {
-    buf: [UnsafeCell<MaybeUninit<T>>; N],
+    /// N slots, on the heap (built in place: a large ring would not fit on a stack).
+    buf: Box<[UnsafeCell<MaybeUninit<T>>]>,
     /// Next slot the consumer reads (only the consumer stores it).
     head: AtomicUsize,
     /// Next slot the producer writes (only the producer stores it).
@@ -40,7 +41,9 @@ unsafe impl<T: Copy + Send, const N: usize> Send for Consumer<T, N> {}
 pub fn ring<T: Copy + Send, const N: usize>() -> (Producer<T, N>, Consumer<T, N>) {
     assert!(N >= 2, "a ring needs at least two slots");
     let shared = Arc::new(Shared {
-        buf: std::array::from_fn(|_| UnsafeCell::new(MaybeUninit::uninit())),
+        buf: (0..N)
+            .map(|_| UnsafeCell::new(MaybeUninit::uninit()))
+            .collect(),
         head: AtomicUsize::new(0),
         tail: AtomicUsize::new(0),
         dropped: AtomicU64::new(0),

@@ -70,7 +70,7 @@ fn loop_step_allocates_nothing_over_many_ticks_and_gait_swaps() {
         timeout_ns: 8_000 * MS,
         settle_ns: 100 * MS,
         stale_ns: 200 * MS,
-        max_on_ns: 60_000 * MS,
+        max_heat_ns: 3_000 * MS,
     };
     let tick_no = Arc::new(AtomicU64::new(0));
     let done = Arc::new(AtomicBool::new(false));

@@ -1,0 +1,577 @@
+//! The supervisor: the normal-priority side of the daemon (ros2_control's controller manager).
+//!
+//! It takes the loop's events from the ring and decides what the robot does next:
+//! observations -> learning -> (exploring: is every arc covered k times? then plan) or
+//! (walking: one more period for the drift test; drift -> forget and re-explore); faults ->
+//! the limb is stuck relaxed, re-plan on the reduced graph without re-learning; a cleared fault ->
+//! re-plan on the full graph. Every plan becomes a [`GaitProgram`] (transit paths precomputed
+//! here) handed to the loop through the wait-free slot; gaits the loop retired are freed here.
+//! Learned rewards are saved atomically after exploration, on every re-plan, and at most every
+//! `save_interval_ns` while they change.
+//!
+//! It has no clock and no thread of its own: [`Supervisor::poll`] is given the time, so tests
+//! drive it with a simulated clock; the daemon calls it from its supervisor thread.
+
+use crate::config::{Bound as CfgBound, Config, Timing};
+use crate::drift::{DriftDetector, PeriodAccumulator, PeriodReport};
+use crate::executor::{FaultEvent, FaultKind, GaitKind, GaitProgram, LoopEvent, limb_bit};
+use crate::learning::{Learner, Update, exploration_gait};
+use crate::ring::Consumer;
+use crate::slot::Offer;
+use planner::gait::Gait;
+use planner::graph::{Graph, Transition};
+use planner::model::Model;
+use planner::optimize::{Bound, Bounds, PlanRequest, Task, TimeBudget, plan};
+use planner::rewards::{Rewards, TransitionTimes};
+use std::path::PathBuf;
+use tracing::{info, warn};
+
+/// Where the rewards learned before a drift are kept when re-exploring starts over.
+pub const BEFORE_DRIFT_FILE: &str = "learned-rewards.before-drift.csv";
+
+/// What the robot is doing, for the status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Walking every allowed arc to learn the rewards.
+    Exploring,
+    /// Walking the task's optimal gait.
+    Walking,
+    /// No gait can be run (planning failed, or nothing moves); everything is cool.
+    Stopped,
+}
+
+/// A plan the supervisor made, for the status and the log.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PlanSummary {
+    pub generation: u64,
+    pub kind: &'static str,
+    /// The walk as digit strings, first = last.
+    pub walk: Vec<String>,
+    /// Planned J(L) of one period: [x, y, theta].
+    pub planned: [f64; 3],
+    /// Standard deviation of a period's reward from the learned variances.
+    pub sigma: [f64; 3],
+    pub optimal: bool,
+    pub solve_ms: f64,
+    /// Limbs (1-based) treated as stuck relaxed.
+    pub stuck_limbs: Vec<usize>,
+}
+
+/// The supervisor's view, for `softgait status`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Status {
+    pub mode: Mode,
+    pub plan: Option<PlanSummary>,
+    /// The generation the loop runs (None until it adopted one).
+    pub running_generation: Option<u64>,
+    /// Arcs with at least k own samples, of all allowed arcs.
+    pub coverage: (usize, usize),
+    pub observations: u64,
+    pub accepted: u64,
+    pub rejected: u64,
+    pub without_pose: u64,
+    pub last_period: Option<PeriodSummary>,
+    pub drifts: u64,
+    pub faulty_limbs: Vec<usize>,
+    pub last_fault: Option<String>,
+    pub last_error: Option<String>,
+    /// Events the loop had to drop because the ring was full.
+    pub dropped_events: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PeriodSummary {
+    pub period: u32,
+    pub observed: [f64; 3],
+    pub planned: [f64; 3],
+    pub z: [f64; 3],
+    pub cusum_pos: [f64; 3],
+    pub cusum_neg: [f64; 3],
+    pub drift: Option<String>,
+}
+
+impl From<&PeriodReport> for PeriodSummary {
+    fn from(r: &PeriodReport) -> Self {
+        PeriodSummary {
+            period: r.period,
+            observed: r.observed,
+            planned: r.planned,
+            z: r.z,
+            cusum_pos: r.s_pos,
+            cusum_neg: r.s_neg,
+            drift: r.drift.map(|d| d.to_string()),
+        }
+    }
+}
+
+/// Errors the supervisor cannot work around.
+#[derive(Debug, thiserror::Error)]
+pub enum SupervisorError {
+    #[error("the robot model: {0}")]
+    Model(String),
+    #[error("the task: {0}")]
+    Task(String),
+    #[error("{0}")]
+    Learn(#[from] crate::learning::LearnError),
+    #[error("prior rewards {path}: {message}")]
+    Prior { path: String, message: String },
+}
+
+/// The supervisor. Build it before the loop starts (it may read the state directory and the
+/// prior CSV), then call [`Supervisor::start`] and [`Supervisor::poll`].
+pub struct Supervisor {
+    cfg: Config,
+    model: Model,
+    learner: Learner,
+    drift: DriftDetector,
+    periods: PeriodAccumulator,
+    /// Faulty limbs, state layout.
+    stuck: u32,
+    mode: Mode,
+    next_generation: u64,
+    /// The latest plan offered and its per-period sigma.
+    plan: Option<PlanSummary>,
+    running: Option<u64>,
+    /// Last state the loop reached (where a new gait starts).
+    last_state: u16,
+    dirty: bool,
+    last_save_ns: u64,
+    pub save_interval_ns: u64,
+    status: Status,
+    state_dir: PathBuf,
+}
+
+impl Supervisor {
+    /// Loads the learned rewards from the state directory, else seeds from the prior CSV if the
+    /// config names one.
+    pub fn new(cfg: Config) -> Result<Supervisor, SupervisorError> {
+        let model =
+            Model::sma(cfg.limbs.len()).map_err(|e| SupervisorError::Model(e.to_string()))?;
+        task_of(&cfg)?;
+        let mut learner = Learner::new(model, &cfg.learning);
+        let state_dir = cfg.state.dir.clone();
+        let loaded = learner.load(&state_dir)?;
+        if loaded {
+            info!(dir = %state_dir.display(), "learned rewards reloaded");
+        } else if let Some(prior) = &cfg.learning.prior {
+            let text = std::fs::read_to_string(prior).map_err(|e| SupervisorError::Prior {
+                path: prior.display().to_string(),
+                message: e.to_string(),
+            })?;
+            let rewards = Rewards::from_csv(&text, model).map_err(|e| SupervisorError::Prior {
+                path: prior.display().to_string(),
+                message: e.to_string(),
+            })?;
+            learner.seed(&rewards, cfg.transition.default_s);
+            info!(prior = %prior.display(), "rewards seeded from the prior table");
+        }
+        let drift = DriftDetector::new(&cfg.drift);
+        Ok(Supervisor {
+            model,
+            learner,
+            drift,
+            periods: PeriodAccumulator::default(),
+            stuck: 0,
+            mode: Mode::Stopped,
+            next_generation: 1,
+            plan: None,
+            running: None,
+            last_state: 0,
+            dirty: false,
+            last_save_ns: 0,
+            save_interval_ns: 10_000_000_000,
+            status: Status {
+                mode: Mode::Stopped,
+                plan: None,
+                running_generation: None,
+                coverage: (0, 0),
+                observations: 0,
+                accepted: 0,
+                rejected: 0,
+                without_pose: 0,
+                last_period: None,
+                drifts: 0,
+                faulty_limbs: Vec::new(),
+                last_fault: None,
+                last_error: None,
+                dropped_events: 0,
+            },
+            state_dir,
+            cfg,
+        })
+    }
+
+    pub fn learner(&self) -> &Learner {
+        &self.learner
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn status(&self) -> &Status {
+        &self.status
+    }
+
+    /// The graph of allowed transitions: complete, minus the states where a faulty limb differs
+    /// from relaxed.
+    pub fn graph(&self) -> Graph {
+        let mut g = Graph::complete(self.model);
+        let m = self.model.limbs();
+        for k in 1..=m {
+            if self.stuck & limb_bit(m, k) != 0
+                && let Ok(s) = self.model.stuck_limb(k, 0)
+            {
+                g.apply_stuck_limb(s);
+            }
+        }
+        g
+    }
+
+    /// Chooses the first gait: the task's if every arc has an estimate, else exploration.
+    pub fn start(&mut self, offer: &mut Offer<GaitProgram>) {
+        if self.learner.complete_on(&self.graph()) {
+            self.replan(offer, "start: rewards known");
+        } else {
+            self.explore(offer, "start: no rewards yet");
+        }
+    }
+
+    /// Handles every pending loop event; frees retired gaits; saves rewards when due.
+    pub fn poll<const N: usize>(
+        &mut self,
+        now_ns: u64,
+        events: &mut Consumer<LoopEvent, N>,
+        offer: &mut Offer<GaitProgram>,
+    ) {
+        offer.collect();
+        while let Some(e) = events.pop() {
+            self.handle(e, offer);
+        }
+        self.status.dropped_events = events.dropped();
+        if self.dirty && now_ns.saturating_sub(self.last_save_ns) >= self.save_interval_ns {
+            self.save(now_ns);
+        }
+    }
+
+    /// Writes the learned rewards now.
+    pub fn save(&mut self, now_ns: u64) {
+        match self.learner.save(&self.state_dir) {
+            Ok(_) => {
+                self.dirty = false;
+                self.last_save_ns = now_ns;
+            }
+            Err(e) => {
+                warn!(error = %e, "cannot save learned rewards");
+                self.status.last_error = Some(e.to_string());
+            }
+        }
+    }
+
+    /// The operator says limb `k` (1-based) works again: re-plan on the full graph.
+    pub fn clear_fault(&mut self, k: usize, offer: &mut Offer<GaitProgram>) {
+        let m = self.model.limbs();
+        if (1..=m).contains(&k) {
+            self.stuck &= !limb_bit(m, k);
+            self.update_faulty();
+            self.replan(offer, "fault cleared");
+        }
+    }
+
+    /// The operator marks limb `k` faulty: stuck relaxed, re-plan without it.
+    pub fn set_fault(&mut self, k: usize, offer: &mut Offer<GaitProgram>) {
+        let m = self.model.limbs();
+        if (1..=m).contains(&k) {
+            self.stuck |= limb_bit(m, k);
+            self.update_faulty();
+            self.replan(offer, "fault set by the operator");
+        }
+    }
+
+    fn update_faulty(&mut self) {
+        let m = self.model.limbs();
+        self.status.faulty_limbs = (1..=m)
+            .filter(|&k| self.stuck & limb_bit(m, k) != 0)
+            .collect();
+    }
+
+    fn handle(&mut self, e: LoopEvent, offer: &mut Offer<GaitProgram>) {
+        match e {
+            LoopEvent::Transition(o) => {
+                self.last_state = o.to;
+                self.status.observations += 1;
+                let update = self.learner.observe(&o);
+                let sample = match update {
+                    Update::Accepted { sample } | Update::Restarted { sample } => {
+                        self.status.accepted += 1;
+                        self.dirty = true;
+                        Some(sample)
+                    }
+                    Update::Rejected { sample, .. } => {
+                        self.status.rejected += 1;
+                        Some(sample)
+                    }
+                    Update::Skipped => {
+                        self.status.without_pose += 1;
+                        None
+                    }
+                };
+                let graph = self.graph();
+                let k = u64::from(self.cfg.learning.explore_repetitions);
+                self.status.coverage = self.learner.coverage(&graph, k);
+                match self.mode {
+                    Mode::Exploring => {
+                        let (done, all) = self.status.coverage;
+                        if done == all {
+                            self.save(o.ended_ns);
+                            self.replan(offer, "exploration complete");
+                        }
+                    }
+                    Mode::Walking => {
+                        let Some(running) = self.running else { return };
+                        if let Some(observed) = self.periods.push(running, &o, sample)
+                            && let Some(p) = &self.plan
+                            && p.generation == running
+                        {
+                            let report = self.drift.observe_period(observed, p.planned, p.sigma);
+                            self.status.last_period = Some(PeriodSummary::from(&report));
+                            if let Some(d) = report.drift {
+                                self.status.drifts += 1;
+                                warn!(evidence = %d, "drift: the surface changed; re-exploring");
+                                // The old surface's rewards are kept, not lost: saved aside.
+                                if let Err(e) =
+                                    self.learner.save_as(&self.state_dir, BEFORE_DRIFT_FILE)
+                                {
+                                    warn!(error = %e, "cannot keep the pre-drift rewards");
+                                }
+                                self.learner.forget();
+                                self.dirty = true;
+                                self.explore(offer, "drift");
+                            }
+                        }
+                    }
+                    Mode::Stopped => {}
+                }
+            }
+            LoopEvent::Fault(f) => self.on_fault(f, offer),
+            LoopEvent::Adopted {
+                generation, state, ..
+            } => {
+                self.running = Some(generation);
+                self.status.running_generation = Some(generation);
+                self.last_state = state;
+                self.drift.reset();
+                self.periods = PeriodAccumulator::default();
+                info!(generation, "the loop adopted a new gait");
+            }
+            LoopEvent::Refused {
+                generation, state, ..
+            } => {
+                warn!(
+                    generation,
+                    state = %crate::config::state_string(u32::from(state), self.model.limbs()),
+                    "the loop could not enter the new gait; re-planning from its state"
+                );
+                self.last_state = state;
+                self.replan(offer, "refused");
+            }
+        }
+    }
+
+    fn on_fault(&mut self, f: FaultEvent, offer: &mut Offer<GaitProgram>) {
+        let m = self.model.limbs();
+        let limbs: Vec<usize> = (1..=m).filter(|&k| f.limbs & limb_bit(m, k) != 0).collect();
+        let what = match f.kind {
+            FaultKind::TransitionTimeout { from, to } => format!(
+                "transition {}->{} timed out",
+                crate::config::state_string(u32::from(from), m),
+                crate::config::state_string(u32::from(to), m)
+            ),
+            FaultKind::OnTimeLimit => "on-time limit exceeded".to_string(),
+            FaultKind::Hardware => "hardware fault".to_string(),
+        };
+        let text = format!("{what}: limbs {limbs:?}");
+        warn!(fault = %text, "limb fault: re-planning without those limbs");
+        self.status.last_fault = Some(text);
+        self.stuck |= f.limbs & ((1u32 << m) - 1);
+        self.update_faulty();
+        // The loop cools everything and waits; it enters the new gait from the relaxed state.
+        self.last_state = 0;
+        match self.mode {
+            Mode::Exploring => self.explore(offer, "fault while exploring"),
+            _ => self.replan(offer, "limb fault"),
+        }
+    }
+
+    fn explore(&mut self, offer: &mut Offer<GaitProgram>, why: &str) {
+        let graph = self.graph();
+        let start = self
+            .model
+            .state(self.last_state as usize)
+            .ok()
+            .filter(|s| graph.contains_state(*s))
+            .map(|s| s.index());
+        match exploration_gait(&graph, self.cfg.learning.explore_repetitions, start) {
+            Ok(gait) => {
+                self.mode = Mode::Exploring;
+                self.offer_gait(offer, GaitKind::Explore, &gait, &graph, [0.0; 3], true, 0.0);
+                info!(why, arcs = graph.transition_count(), "exploring");
+            }
+            Err(e) => self.stop(format!("cannot explore: {e}")),
+        }
+    }
+
+    /// Plans the task on the current graph with the current estimates and offers the gait.
+    fn replan(&mut self, offer: &mut Offer<GaitProgram>, why: &str) {
+        let graph = self.graph();
+        let rewards = self.learner.rewards();
+        let req = match self.request(&graph) {
+            Ok(r) => r,
+            Err(e) => return self.stop(e),
+        };
+        let t0 = std::time::Instant::now();
+        match plan(&graph, &rewards, &req) {
+            Ok(p) if p.gait.is_empty() => {
+                self.stop("the best gait for the task is standing still".into());
+            }
+            Ok(p) => {
+                let ms = t0.elapsed().as_secs_f64() * 1e3;
+                let planned = [p.objective.dx, p.objective.dy, p.objective.dtheta];
+                self.mode = Mode::Walking;
+                self.offer_gait(
+                    offer,
+                    GaitKind::Task,
+                    &p.gait,
+                    &graph,
+                    planned,
+                    p.optimal,
+                    ms,
+                );
+                info!(why, solve_ms = ms, objective = ?planned, "re-planned");
+            }
+            Err(e) => self.stop(format!("planning failed: {e}")),
+        }
+    }
+
+    fn request(&self, graph: &Graph) -> Result<PlanRequest, String> {
+        let t = &self.cfg.task;
+        let task = task_of(&self.cfg).map_err(|e| e.to_string())?;
+        let mut req = PlanRequest::new(task, t.l_max.unwrap_or(u32::MAX));
+        req.l_max = t.l_max;
+        let b = |x: Option<CfgBound>| x.map_or(Bound::FREE, |b| Bound { lo: b.lo, hi: b.hi });
+        req.bounds = Bounds {
+            x: b(t.eps_x),
+            y: b(t.eps_y),
+            theta: b(t.eps_theta),
+        };
+        if let Some(t_max) = t.t_max {
+            req.time_budget = Some(TimeBudget {
+                t_max,
+                times: self.times(),
+            });
+        }
+        // Plan only over states reachable from where the robot is.
+        req.start = self
+            .model
+            .state(self.last_state as usize)
+            .ok()
+            .filter(|s| graph.contains_state(*s));
+        Ok(req)
+    }
+
+    fn times(&self) -> TransitionTimes {
+        let tr = &self.cfg.transition;
+        let mut times = match tr.timing {
+            Timing::Learned => self.learner.times(tr.default_s),
+            Timing::Fixed => TransitionTimes::uniform(self.model, tr.default_s),
+        };
+        for a in &tr.arcs {
+            if let (Ok(f), Ok(t)) = (
+                self.model.parse_state(&a.from),
+                self.model.parse_state(&a.to),
+            ) {
+                times.set(Transition::new(f, t), a.time_s);
+            }
+        }
+        times
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn offer_gait(
+        &mut self,
+        offer: &mut Offer<GaitProgram>,
+        kind: GaitKind,
+        gait: &Gait,
+        graph: &Graph,
+        planned: [f64; 3],
+        optimal: bool,
+        solve_ms: f64,
+    ) {
+        let generation = self.next_generation;
+        self.next_generation += 1;
+        let sigma = self.period_sigma(gait);
+        match GaitProgram::new(generation, kind, gait, graph, self.stuck, planned) {
+            Ok(program) => {
+                offer.offer(Box::new(program));
+                let m = self.model.limbs();
+                let summary = PlanSummary {
+                    generation,
+                    kind: match kind {
+                        GaitKind::Explore => "explore",
+                        GaitKind::Task => "task",
+                    },
+                    walk: gait
+                        .walk()
+                        .iter()
+                        .map(|s| self.model.format_state(*s))
+                        .collect(),
+                    planned,
+                    sigma,
+                    optimal,
+                    solve_ms,
+                    stuck_limbs: (1..=m)
+                        .filter(|&k| self.stuck & limb_bit(m, k) != 0)
+                        .collect(),
+                };
+                self.plan = Some(summary.clone());
+                self.status.plan = Some(summary);
+                self.status.mode = self.mode;
+            }
+            Err(e) => self.stop(format!("the gait cannot be run: {e}")),
+        }
+    }
+
+    /// Standard deviation of one period's reward: sqrt of the sum of the arcs' variances, each
+    /// floored by learning.min_sigma^2.
+    fn period_sigma(&self, gait: &Gait) -> [f64; 3] {
+        let floor = self.cfg.learning.min_sigma;
+        let mut var = [0.0; 3];
+        for t in gait.transitions() {
+            let v = self
+                .learner
+                .get(t.from.index(), t.to.index())
+                .map_or([0.0; 3], |e| e.variance());
+            for c in 0..3 {
+                var[c] += v[c].max(floor[c] * floor[c]);
+            }
+        }
+        var.map(f64::sqrt)
+    }
+
+    fn stop(&mut self, why: String) {
+        warn!(reason = %why, "no gait to run");
+        self.mode = Mode::Stopped;
+        self.status.mode = Mode::Stopped;
+        self.status.last_error = Some(why);
+    }
+}
+
+/// The config's objective as the planner's task.
+fn task_of(cfg: &Config) -> Result<Task, SupervisorError> {
+    cfg.task
+        .objective
+        .to_string()
+        .parse::<Task>()
+        .map_err(|e| SupervisorError::Task(e.to_string()))
+}

@@ -1,0 +1,316 @@
+//! The supervisor and the loop together, on simulated limbs and a simulated camera with a
+//! simulated clock (1 ms ticks), planning with the real ILP (the planner crate, microlp):
+//! learn the paper's table from scratch and walk +x; notice a changed surface and re-learn;
+//! lose a limb and walk without it; come back up from the state directory.
+
+use softgait::config::Config;
+use softgait::executor::sim::SimRobot;
+use softgait::executor::{ExecParams, Executor, GaitProgram, LoopEvent, tick};
+use softgait::learning::LEARNED_FILE;
+use softgait::ring::{Consumer, Producer, ring};
+use softgait::slot::{Offer, Take, slot};
+use softgait::supervisor::{BEFORE_DRIFT_FILE, Mode, Supervisor};
+use std::path::{Path, PathBuf};
+
+const MS: u64 = 1_000_000;
+
+fn paper_csv() -> String {
+    std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../examples/paper-rewards.csv"
+    ))
+    .unwrap()
+}
+
+/// The paper's table as the simulator's true rewards.
+fn paper_truth() -> Vec<[f64; 3]> {
+    let mut r = vec![[0.0; 3]; 64];
+    for line in paper_csv().lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let from = usize::from_str_radix(f[0], 2).unwrap();
+        let to = usize::from_str_radix(f[1], 2).unwrap();
+        r[from * 8 + to] = [
+            f[2].parse().unwrap(),
+            f[3].parse().unwrap(),
+            f[4].parse().unwrap(),
+        ];
+    }
+    r
+}
+
+fn config(state_dir: &Path, prior: bool) -> Config {
+    let prior_line = if prior {
+        format!(
+            "prior = \"{}/../examples/paper-rewards.csv\"",
+            env!("CARGO_MANIFEST_DIR")
+        )
+    } else {
+        String::new()
+    };
+    let text = format!(
+        r#"
+[bus]
+interface = "vcan0"
+[[limb]]
+name = "front"
+node = 1
+channel = 0
+[[limb]]
+name = "left"
+node = 1
+channel = 1
+[[limb]]
+name = "right"
+node = 1
+channel = 2
+[transition]
+timeout_s = 2.0
+settle_s = 0.05
+[task]
+objective = "+x"
+eps_y = 1
+eps_theta = 5
+l_max = 15
+[learning]
+forgetting = 0.9
+explore_repetitions = 1
+{prior_line}
+[drift]
+slack_sigma = 0.5
+threshold_sigma = 5.0
+min_periods = 2
+[state]
+dir = "{}"
+"#,
+        state_dir.display()
+    );
+    Config::parse(&text, "test.toml", Path::new("/")).unwrap()
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("softgait-sup-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+struct World {
+    sup: Supervisor,
+    ex: Executor,
+    robot: SimRobot,
+    offer: Offer<GaitProgram>,
+    take: Take<GaitProgram>,
+    tx: Producer<LoopEvent, 4096>,
+    rx: Consumer<LoopEvent, 4096>,
+    now: u64,
+}
+
+impl World {
+    fn new(cfg: Config) -> World {
+        let mut params = ExecParams::from_config(&cfg);
+        params.stale_ns = 100 * MS;
+        let mut robot = SimRobot::new(3, paper_truth());
+        // Fast coils so that a test walks for minutes of robot time in a second.
+        robot.heat_ns = 200 * MS;
+        robot.cool_ns = 400 * MS;
+        robot.frame_ns = 10 * MS;
+        let (offer, take) = slot();
+        let (tx, rx) = ring();
+        let mut w = World {
+            sup: Supervisor::new(cfg).unwrap(),
+            ex: Executor::new(params),
+            robot,
+            offer,
+            take,
+            tx,
+            rx,
+            now: 0,
+        };
+        w.sup.start(&mut w.offer);
+        w
+    }
+
+    /// Runs the loop at 1 kHz and the supervisor every 10 ms for `seconds` of robot time, or
+    /// until `until` holds.
+    fn run_until(&mut self, seconds: f64, mut until: impl FnMut(&Supervisor) -> bool) -> bool {
+        let ticks = (seconds * 1000.0) as u64;
+        for i in 0..ticks {
+            self.now += MS;
+            let pose = self.robot.camera;
+            tick(
+                &mut self.ex,
+                &mut self.robot,
+                self.now,
+                pose.as_ref(),
+                &mut self.take,
+                &mut self.tx,
+            );
+            if i % 10 == 0 {
+                self.sup.poll(self.now, &mut self.rx, &mut self.offer);
+                if until(&self.sup) {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+}
+
+fn mean_x(sup: &Supervisor, from: usize, to: usize) -> f64 {
+    sup.learner().get(from, to).unwrap().mean[0]
+}
+
+#[test]
+fn learns_the_paper_table_from_scratch_then_walks_plus_x() {
+    let dir = temp_dir("learn");
+    let mut w = World::new(config(&dir, false));
+    assert_eq!(w.sup.mode(), Mode::Exploring);
+    // 56 arcs once each, about 0.5 s per transition.
+    assert!(
+        w.run_until(120.0, |s| s.mode() == Mode::Walking),
+        "exploration did not finish: {:?}",
+        w.sup.status()
+    );
+    let st = w.sup.status().clone();
+    assert_eq!(st.coverage, (56, 56));
+    // Every arc learned its true reward (noise-free camera): e.g. 011 -> 100 is [4, 0.5, 15].
+    let truth = paper_truth();
+    for from in 0..8 {
+        for to in 0..8 {
+            if from != to {
+                let e = w.sup.learner().get(from, to).unwrap();
+                for c in 0..3 {
+                    assert!(
+                        (e.mean[c] - truth[from * 8 + to][c]).abs() < 1e-6,
+                        "{from:03b}->{to:03b}: {:?} vs {:?}",
+                        e.mean,
+                        truth[from * 8 + to]
+                    );
+                }
+            }
+        }
+    }
+    // The plan is the paper table's +x optimum, as `softgait plan` computes it.
+    let plan = st.plan.clone().unwrap();
+    let model = planner::model::Model::sma(3).unwrap();
+    let rewards = planner::rewards::Rewards::from_csv(&paper_csv(), model).unwrap();
+    let graph = planner::graph::Graph::complete(model);
+    let mut req = planner::optimize::PlanRequest::paper(planner::optimize::Task::PlusX);
+    req.start = model.state(w.ex.state() as usize).ok();
+    let want = planner::optimize::plan(&graph, &rewards, &req).unwrap();
+    assert!(
+        (plan.planned[0] - want.objective.dx).abs() < 1e-6,
+        "{plan:?}"
+    );
+    assert!(plan.planned[0] > 10.0);
+    assert!(plan.planned[1].abs() <= 1.0 + 1e-9 && plan.planned[2].abs() <= 5.0 + 1e-9);
+    // Learned rewards were saved atomically.
+    assert!(dir.join(LEARNED_FILE).exists());
+
+    // Walk: the robot moves +x by about the planned amount per period; no drift.
+    let (x0, y0) = (w.robot.world[0], w.robot.world[1]);
+    let periods0 = w.ex.stats.periods;
+    w.run_until(60.0, |_| false);
+    let periods = (w.ex.stats.periods - periods0) as f64;
+    assert!(periods >= 3.0, "{periods} periods");
+    let st = w.sup.status();
+    assert_eq!(st.drifts, 0);
+    let p = st.last_period.clone().unwrap();
+    assert!((p.observed[0] - p.planned[0]).abs() < 1e-6, "{p:?}");
+    // And the body really went that far on the table (heading drifts by <= 5 deg a period).
+    let moved = (w.robot.world[0] - x0).hypot(w.robot.world[1] - y0);
+    assert!(
+        moved > 0.5 * periods * plan.planned[0],
+        "moved {moved} in {periods} periods"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_changed_surface_is_detected_and_relearned() {
+    let dir = temp_dir("drift");
+    // Start from the paper's prior: walking at once, then the surface turns out different.
+    let mut w = World::new(config(&dir, true));
+    assert_eq!(w.sup.mode(), Mode::Walking);
+    w.run_until(20.0, |_| false);
+    assert_eq!(w.sup.status().drifts, 0, "{:?}", w.sup.status().last_period);
+    // Slippery surface: every transition moves the robot half as far.
+    for r in w.robot.rewards.iter_mut() {
+        r[0] *= 0.5;
+        r[1] *= 0.5;
+    }
+    assert!(
+        w.run_until(60.0, |s| s.status().drifts > 0),
+        "drift not detected: {:?}",
+        w.sup.status()
+    );
+    let p = w.sup.status().last_period.clone().unwrap();
+    assert!(
+        p.drift.as_deref().unwrap().contains("lower than planned"),
+        "{p:?}"
+    );
+    assert_eq!(w.sup.mode(), Mode::Exploring);
+    assert!(dir.join(BEFORE_DRIFT_FILE).exists(), "old rewards kept");
+    // Re-exploration learns the new surface and re-plans.
+    assert!(w.run_until(120.0, |s| s.mode() == Mode::Walking));
+    assert!((mean_x(&w.sup, 0b011, 0b100) - 2.0).abs() < 1e-6);
+    let plan = w.sup.status().plan.clone().unwrap();
+    assert_eq!(plan.kind, "task");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_failed_limb_is_walked_around_and_comes_back() {
+    let dir = temp_dir("fault");
+    let mut w = World::new(config(&dir, true));
+    w.run_until(5.0, |_| false);
+    // Limb 2's coil opens: its next activation times out.
+    w.robot.open_coil = 0b010;
+    assert!(
+        w.run_until(30.0, |s| !s.status().faulty_limbs.is_empty()),
+        "no fault noticed"
+    );
+    assert_eq!(w.sup.status().faulty_limbs, vec![2]);
+    assert!(
+        w.sup
+            .status()
+            .last_fault
+            .as_deref()
+            .unwrap()
+            .contains("timed out")
+    );
+    let plan = w.sup.status().plan.clone().unwrap();
+    assert_eq!(plan.stuck_limbs, vec![2]);
+    assert!(
+        plan.walk.iter().all(|s| s.as_bytes()[1] == b'0'),
+        "{plan:?}"
+    );
+    // The robot walks on without limb 2, learning nothing new about the graph (no exploration).
+    let t0 = w.ex.stats.transitions;
+    w.run_until(30.0, |_| false);
+    assert!(w.ex.stats.transitions > t0 + 10);
+    assert_eq!(w.sup.mode(), Mode::Walking);
+    assert_eq!(w.ex.stats.faults, 1);
+    // Repaired: the operator clears the fault and the full graph is used again.
+    w.robot.open_coil = 0;
+    w.sup.clear_fault(2, &mut w.offer);
+    assert!(w.sup.status().faulty_limbs.is_empty());
+    assert!(w.sup.status().plan.clone().unwrap().stuck_limbs.is_empty());
+    w.run_until(30.0, |_| false);
+    assert_eq!(w.ex.stats.faults, 1, "{:?}", w.sup.status());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn learned_rewards_survive_a_restart() {
+    let dir = temp_dir("restart");
+    let mut w = World::new(config(&dir, false));
+    assert!(w.run_until(120.0, |s| s.mode() == Mode::Walking));
+    w.sup.save(w.now);
+    let before = mean_x(&w.sup, 0b001, 0b111);
+    // A new daemon on the same state directory walks at once, with the same estimates.
+    let w2 = World::new(config(&dir, false));
+    assert_eq!(w2.sup.mode(), Mode::Walking);
+    assert_eq!(mean_x(&w2.sup, 0b001, 0b111), before);
+    assert!((before - 3.5).abs() < 1e-9, "{before}");
+    std::fs::remove_dir_all(&dir).ok();
+}
