@@ -158,6 +158,39 @@ pub struct Task {
     pub t_max: Option<f64>,
 }
 
+impl Task {
+    /// Checks the bounds and the length limit; on error gives the key within `task` (empty for
+    /// the table itself) and what is wrong. Used for the config and for task changes at runtime.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        for (key, b) in [
+            ("eps_x", self.eps_x),
+            ("eps_y", self.eps_y),
+            ("eps_theta", self.eps_theta),
+        ] {
+            if let Some(b) = b {
+                if !(b.lo.is_finite() && b.hi.is_finite()) {
+                    return Err((key, "bounds must be finite numbers".into()));
+                }
+                if b.lo > b.hi {
+                    return Err((
+                        key,
+                        format!("lower bound {} is above upper bound {}", b.lo, b.hi),
+                    ));
+                }
+            }
+        }
+        match (self.l_max, self.t_max) {
+            (None, None) => Err(("", "give task.l_max or task.t_max".into())),
+            (Some(_), Some(_)) => Err(("t_max", "give task.l_max or task.t_max, not both".into())),
+            (Some(0), None) => Err(("l_max", "must be at least 1".into())),
+            (None, Some(t)) if !(t.is_finite() && t > 0.0) => {
+                Err(("t_max", format!("must be a positive number, not {t}")))
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
 /// Which component of J(L) the gait maximises.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Objective {
@@ -798,34 +831,11 @@ impl Validator<'_> {
         }
         positive(self, "sma.max_heat_s", s.max_heat_s)?;
 
-        let task = &c.task;
-        for (key, b) in [
-            ("task.eps_x", task.eps_x),
-            ("task.eps_y", task.eps_y),
-            ("task.eps_theta", task.eps_theta),
-        ] {
-            if let Some(b) = b {
-                if !(b.lo.is_finite() && b.hi.is_finite()) {
-                    return Err(self.err(key, "bounds must be finite numbers"));
-                }
-                if b.lo > b.hi {
-                    return Err(self.err(
-                        key,
-                        format!("lower bound {} is above upper bound {}", b.lo, b.hi),
-                    ));
-                }
-            }
-        }
-        match (task.l_max, task.t_max) {
-            (None, None) => {
-                return Err(self.err("task", "give task.l_max or task.t_max"));
-            }
-            (Some(_), Some(_)) => {
-                return Err(self.err("task.t_max", "give task.l_max or task.t_max, not both"));
-            }
-            (Some(0), None) => return Err(self.err("task.l_max", "must be at least 1")),
-            (None, Some(t)) => positive(self, "task.t_max", t)?,
-            _ => {}
+        if let Err((key, msg)) = c.task.validate() {
+            return Err(self.err(
+                &format!("task{}{key}", if key.is_empty() { "" } else { "." }),
+                msg,
+            ));
         }
 
         let l = &c.learning;

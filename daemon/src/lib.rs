@@ -1,6 +1,7 @@
 //! softgait daemon library (being written).
 
 pub mod config;
+pub mod control;
 pub mod drift;
 pub mod executor;
 pub mod learning;

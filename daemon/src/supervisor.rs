@@ -132,6 +132,8 @@ pub struct Supervisor {
     next_generation: u64,
     /// The latest plan offered and its per-period sigma.
     plan: Option<PlanSummary>,
+    /// The latest gait offered, and the graph it was planned on (for rendering).
+    gait: Option<(Gait, Graph)>,
     running: Option<u64>,
     /// Last state the loop reached (where a new gait starts).
     last_state: u16,
@@ -176,6 +178,7 @@ impl Supervisor {
             mode: Mode::Stopped,
             next_generation: 1,
             plan: None,
+            gait: None,
             running: None,
             last_state: 0,
             dirty: false,
@@ -287,6 +290,65 @@ impl Supervisor {
             self.update_faulty();
             self.replan(offer, "fault set by the operator");
         }
+    }
+
+    /// Changes the task (from the control socket): validated, planned, and swapped in the same
+    /// way as any re-plan. While exploring, the new task is used when exploration completes.
+    pub fn set_task(
+        &mut self,
+        task: crate::config::Task,
+        offer: &mut Offer<GaitProgram>,
+    ) -> Result<(), String> {
+        task.validate()
+            .map_err(|(k, m)| if k.is_empty() { m } else { format!("{k}: {m}") })?;
+        let old = std::mem::replace(&mut self.cfg.task, task);
+        if self.mode == Mode::Exploring {
+            return Ok(());
+        }
+        self.replan(offer, "task changed");
+        if self.mode == Mode::Stopped {
+            // Keep walking the old task rather than standing still on a bad request.
+            let why = self.status.last_error.clone().unwrap_or_default();
+            self.cfg.task = old;
+            self.replan(offer, "task change failed; back to the previous task");
+            return Err(why);
+        }
+        Ok(())
+    }
+
+    pub fn task(&self) -> &crate::config::Task {
+        &self.cfg.task
+    }
+
+    /// The learned rewards as CSV (`from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta`, the
+    /// planner's format, readable by `softgait plan --rewards`).
+    pub fn rewards_csv(&self) -> String {
+        self.learner.rewards().to_csv_with_stats()
+    }
+
+    /// The current gait as a text strip of states (like the paper's figures).
+    pub fn gait_strip(&self) -> Option<String> {
+        self.gait
+            .as_ref()
+            .map(|(g, _)| planner::render::strip_text(&self.model, g))
+    }
+
+    /// The graph with the current gait highlighted, as SVG.
+    pub fn graph_svg(&self) -> Option<String> {
+        let (gait, graph) = self.gait.as_ref()?;
+        let rewards = self.learner.rewards();
+        let m = self.model.limbs();
+        let stuck = (1..=m)
+            .find(|&k| self.stuck & limb_bit(m, k) != 0)
+            .and_then(|k| self.model.stuck_limb(k, 0).ok());
+        let title = format!("softgait: {} ({:?})", self.cfg.task.objective, self.mode);
+        Some(planner::render::svg(
+            graph,
+            Some(&rewards),
+            gait,
+            stuck,
+            &title,
+        ))
     }
 
     fn update_faulty(&mut self) {
@@ -514,6 +576,7 @@ impl Supervisor {
         match GaitProgram::new(generation, kind, gait, graph, self.stuck, planned) {
             Ok(program) => {
                 offer.offer(Box::new(program));
+                self.gait = Some((gait.clone(), graph.clone()));
                 let m = self.model.limbs();
                 let summary = PlanSummary {
                     generation,

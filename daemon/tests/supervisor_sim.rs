@@ -314,3 +314,99 @@ fn learned_rewards_survive_a_restart() {
     assert!((before - 3.5).abs() < 1e-9, "{before}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_control_socket_drives_the_supervisor() {
+    use serde_json::{Value, json};
+    use softgait::control::{ControlServer, dispatch};
+    use std::io::{BufRead, BufReader, Write};
+    use std::os::unix::net::UnixStream;
+
+    let dir = temp_dir("control");
+    let mut w = World::new(config(&dir, true));
+    w.run_until(3.0, |_| false);
+    let path = dir.join("control.sock");
+    let mut server = ControlServer::bind(&path).unwrap();
+    let client = UnixStream::connect(&path).unwrap();
+    client
+        .set_read_timeout(Some(std::time::Duration::from_millis(5)))
+        .unwrap();
+    let mut reader = BufReader::new(client.try_clone().unwrap());
+    let mut writer = client;
+    let mut ask = |w: &mut World, req: &str| -> Value {
+        writer.write_all(req.as_bytes()).unwrap();
+        writer.write_all(b"\n").unwrap();
+        for _ in 0..1000 {
+            server.poll(|line| dispatch(line, &mut w.sup, &mut w.offer, &json!({"ticks": 1})));
+            let mut s = String::new();
+            if reader.read_line(&mut s).is_ok() && !s.is_empty() {
+                return serde_json::from_str(&s).unwrap();
+            }
+        }
+        panic!("no reply to {req}");
+    };
+
+    let st = ask(&mut w, r#"{"cmd":"status"}"#);
+    assert_eq!(st["ok"], json!(true));
+    assert_eq!(st["status"]["mode"], json!("walking"));
+    assert_eq!(st["loop"]["ticks"], json!(1));
+    let x_plus = st["status"]["plan"]["planned"][0].as_f64().unwrap();
+    assert!(x_plus > 10.0);
+
+    // A task change goes through the planner and the slot like any re-plan.
+    let r = ask(
+        &mut w,
+        r#"{"cmd":"task","task":{"objective":"-x","eps_y":1,"eps_theta":5,"l_max":15}}"#,
+    );
+    assert_eq!(r["ok"], json!(true), "{r}");
+    assert!(r["plan"]["planned"][0].as_f64().unwrap() < -10.0, "{r}");
+    w.run_until(10.0, |_| false);
+    let gen_now = w.sup.status().running_generation.unwrap();
+    assert_eq!(
+        Some(gen_now),
+        w.sup.status().plan.as_ref().map(|p| p.generation)
+    );
+
+    // A bad task is refused with a reason, and the robot keeps its task.
+    let r = ask(
+        &mut w,
+        r#"{"cmd":"task","task":{"objective":"-x","l_max":15,"t_max":3}}"#,
+    );
+    assert_eq!(r["ok"], json!(false));
+    assert!(r["error"].as_str().unwrap().contains("not both"), "{r}");
+    assert_eq!(w.sup.task().objective.to_string(), "-x");
+
+    // The operator fails limb 3, then clears it.
+    let r = ask(&mut w, r#"{"cmd":"fault","action":"set","limb":3}"#);
+    assert_eq!(r["faulty_limbs"], json!([3]));
+    assert!(
+        r["plan"]["walk"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|s| s.as_str().unwrap().ends_with('0'))
+    );
+    let r = ask(&mut w, r#"{"cmd":"fault","action":"clear","limb":3}"#);
+    assert_eq!(r["faulty_limbs"], json!([]));
+    let r = ask(&mut w, r#"{"cmd":"fault","action":"set","limb":9}"#);
+    assert_eq!(r["ok"], json!(false));
+
+    // Exports: the CSV reads back with the planner; the strip and the SVG are there.
+    let r = ask(&mut w, r#"{"cmd":"rewards"}"#);
+    let csv = r["csv"].as_str().unwrap();
+    let model = planner::model::Model::sma(3).unwrap();
+    assert!(planner::rewards::Rewards::from_csv(csv, model).is_ok());
+    let r = ask(&mut w, r#"{"cmd":"gait"}"#);
+    assert!(r["strip"].as_str().unwrap().len() > 10);
+    let r = ask(&mut w, r#"{"cmd":"graph"}"#);
+    assert!(r["svg"].as_str().unwrap().starts_with("<svg"));
+
+    // Garbage gets an error and the connection still works.
+    let r = ask(&mut w, r#"{"cmd":"status","extra":1}"#);
+    assert_eq!(r["ok"], json!(false));
+    let r = ask(&mut w, "]]]");
+    assert_eq!(r["ok"], json!(false));
+    assert_eq!(ask(&mut w, r#"{"cmd":"status"}"#)["ok"], json!(true));
+    drop(server);
+    std::fs::remove_dir_all(&dir).ok();
+}
