@@ -384,7 +384,7 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
 
     // The cycle formulation starts from the flow formulation's gait, split into its simple
     // cycles (when they are all allowed): a strong incumbent from a much smaller model.
-    let hint = match (&cycles, &cycle_arcs) {
+    let mut hint = match (&cycles, &cycle_arcs) {
         (Some(cs), Some(ca)) if req.warm_start => {
             let mut flow_req = req.clone();
             flow_req.formulation = Formulation::Flow;
@@ -395,6 +395,15 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
         }
         _ => None,
     };
+    // Standing still is feasible whenever every bound admits 0: as a starting incumbent it
+    // guarantees an answer (with its gap) even when the time limit stops the search early.
+    if hint.is_none() && req.bounds.contain(Reward::ZERO) {
+        let k = cycles.as_ref().map_or(arcs.list.len(), Vec::len);
+        hint = Some(Hint {
+            decision: vec![0; k],
+            flows: vec![0; arcs.list.len()],
+        });
+    }
     let mut cuts: Vec<Cut> = Vec::new();
     let mut stats = PlanStats {
         simple_cycles: cycles.as_ref().map(Vec::len),
@@ -418,6 +427,16 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
             let before = cuts.len();
             add_cuts(&arcs, &parts, &mut cuts);
             stats.cuts += cuts.len() - before;
+            // The best part that is feasible on its own is a connected gait: the next round's
+            // incumbent (flow formulation; the cycle formulation keeps its flow-based hint).
+            if cycles.is_none()
+                && let Some(h) = best_part(&arcs, &out.flows, &parts, req)
+                && hint
+                    .as_ref()
+                    .is_none_or(|old| better(req, &arcs, &h.flows, &old.flows))
+            {
+                hint = Some(h);
+            }
             continue;
         }
         return finish(
@@ -431,6 +450,63 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
             stats,
         );
     }
+}
+
+/// J(L), len(L) and t(L) of arc flows.
+fn measure(arcs: &Arcs, flows: &[u32]) -> (Reward, f64, f64) {
+    let mut j = Reward::ZERO;
+    let (mut len, mut time) = (0.0, 0.0);
+    for (a, &f) in flows.iter().enumerate() {
+        if f > 0 {
+            j += arcs.reward[a] * f as f64;
+            len += f as f64;
+            time += arcs.time.get(a).copied().unwrap_or(0.0) * f as f64;
+        }
+    }
+    (j, len, time)
+}
+
+fn feasible(req: &PlanRequest, arcs: &Arcs, flows: &[u32]) -> bool {
+    let (j, len, time) = measure(arcs, flows);
+    req.bounds.contain(j)
+        && req.l_max.is_none_or(|l| len <= l as f64)
+        && req
+            .time_budget
+            .as_ref()
+            .is_none_or(|t| time <= t.t_max + TOLERANCE)
+}
+
+fn score(req: &PlanRequest, arcs: &Arcs, flows: &[u32]) -> f64 {
+    let v = measure(arcs, flows).0.get(req.task.component());
+    if req.task.maximise() { v } else { -v }
+}
+
+fn better(req: &PlanRequest, arcs: &Arcs, a: &[u32], b: &[u32]) -> bool {
+    score(req, arcs, a) > score(req, arcs, b)
+}
+
+/// The best connected part of a disconnected flow that satisfies every bound by itself.
+fn best_part(arcs: &Arcs, flows: &[u32], parts: &[Vec<State>], req: &PlanRequest) -> Option<Hint> {
+    let mut best: Option<Vec<u32>> = None;
+    for part in parts {
+        let f: Vec<u32> = (0..flows.len())
+            .map(|a| {
+                let from = arcs.states[arcs.ends[a].0];
+                if part.binary_search(&from).is_ok() {
+                    flows[a]
+                } else {
+                    0
+                }
+            })
+            .collect();
+        if feasible(req, arcs, &f) && best.as_ref().is_none_or(|b| better(req, arcs, &f, b)) {
+            best = Some(f);
+        }
+    }
+    best.map(|f| Hint {
+        decision: f.clone(),
+        flows: f,
+    })
 }
 
 /// `graph` without the states that cannot be reached from `start`.
@@ -669,48 +745,51 @@ fn solve_round(
         constraints.push(t.leq(tb.t_max));
     }
     if !cuts.is_empty() {
-        // y_a = [f_a > 0], z_v = [v visited]; the cuts are stated on them.
-        let y: Vec<Variable> = (0..na).map(|_| vars.add(variable().binary())).collect();
-        let z: Vec<Variable> = (0..arcs.states.len())
-            .map(|_| vars.add(variable().binary()))
-            .collect();
+        // z_v = 1 whenever state v is left at all (f_a <= ub_a z_v for its outgoing arcs), only
+        // for the states the cuts name. A cut then reads: if u and w are both visited, at least
+        // one transition leaves S (flows are integers, so a used arc carries at least 1).
+        let mut z: Vec<Option<Variable>> = vec![None; arcs.states.len()];
+        for cut in cuts {
+            for v in [cut.u, cut.w] {
+                if z[v].is_none() {
+                    z[v] = Some(vars.add(variable().binary()));
+                }
+            }
+        }
+        let mut visited = vec![false; arcs.states.len()];
         if let Some(h) = hint {
-            let mut visited = vec![false; arcs.states.len()];
             for a in 0..na {
-                let used = h.flows[a] > 0;
-                initial.push((y[a], used as u8 as f64));
-                if used {
+                if h.flows[a] > 0 {
                     visited[arcs.ends[a].0] = true;
                 }
             }
-            for (v, &on) in visited.iter().enumerate() {
-                initial.push((z[v], on as u8 as f64));
+        }
+        for a in 0..na {
+            let (u, _) = arcs.ends[a];
+            if let Some(zu) = z[u] {
+                let ub = if arcs.ub[a].is_finite() {
+                    arcs.ub[a]
+                } else {
+                    1e6
+                };
+                constraints.push(flow[a].clone().leq(zu * ub));
             }
         }
-        let mut out_y = vec![Expression::with_capacity(4); arcs.states.len()];
-        for a in 0..na {
-            let ub = if arcs.ub[a].is_finite() {
-                arcs.ub[a]
-            } else {
-                1e6
-            };
-            constraints.push(Expression::from(y[a]).leq(flow[a].clone()));
-            constraints.push(flow[a].clone().leq(y[a] * ub));
-            let (u, _) = arcs.ends[a];
-            constraints.push(Expression::from(y[a]).leq(z[u]));
-            out_y[u].add_mul(1.0, y[a]);
-        }
-        for (v, e) in out_y.into_iter().enumerate() {
-            constraints.push(Expression::from(z[v]).leq(e));
+        for (v, zv) in z.iter().enumerate() {
+            if let (Some(zv), Some(_)) = (zv, hint) {
+                initial.push((*zv, visited[v] as u8 as f64));
+            }
         }
         for cut in cuts {
             let mut leaving = Expression::with_capacity(na);
             for (a, &(u, w)) in arcs.ends.iter().enumerate() {
                 if cut.inside[u] && !cut.inside[w] {
-                    leaving.add_mul(1.0, y[a]);
+                    leaving += flow[a].clone();
                 }
             }
-            constraints.push(leaving.geq(z[cut.u] + z[cut.w] - 1.0));
+            if let (Some(zu), Some(zw)) = (z[cut.u], z[cut.w]) {
+                constraints.push(leaving.geq(zu + zw - 1.0));
+            }
         }
     }
     if let Some(h) = hint {
