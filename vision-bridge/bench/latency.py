@@ -55,6 +55,9 @@ def run(probe: Path, rate_hz: float, seconds: float, spin: bool) -> dict:
 
 
 def main() -> None:
+    import iceoryx2
+
+    iceoryx2.set_log_level_from_env_or(iceoryx2.LogLevel.Error)
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seconds", type=float, default=10.0, help="per run (default 10)")
     args = parser.parse_args()
