@@ -14,7 +14,7 @@ import pytest
 from conftest import run_json_lines
 from test_ground_truth import PAPER
 
-from softgait_vision import PoseSubscriber
+from softgait_vision import PosePublisher, PoseSubscriber
 
 VENV_BIN = Path(sys.executable).parent
 
@@ -239,3 +239,25 @@ def test_a_users_own_publisher_unwinds_on_sigterm(service, pose_probe):
     assert "Traceback" not in err
     (health,) = run_json_lines([pose_probe, "health", "--service", service])
     assert health["publishers_before"] == 0 and health["dead_nodes_removed"] == 0
+
+
+def test_a_new_publisher_cleans_up_after_a_killed_one(service):
+    script = (
+        "import time\n"
+        "from softgait_vision import PosePublisher\n"
+        f"publisher = PosePublisher({service!r})\n"
+        "while True:\n"
+        "    publisher.publish(1.0, 2.0, 0.5)\n"
+        "    time.sleep(0.01)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script])
+    try:
+        wait_for_poses(service)
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    # A new node finds the dead one on the service and removes it (iceoryx2 does when the service
+    # is opened; PosePublisher also cleans dead nodes first): only the new publisher is counted.
+    with PosePublisher(service):
+        with PoseSubscriber(service) as sub:
+            assert sub.publisher_count() == 1, "the dead publisher is still registered"
