@@ -395,8 +395,7 @@ impl PoseService {
             });
             count
         };
-        let service = &self.service;
-        let mut node_error = None;
+        let mut dead_nodes = 0;
         self.pubsub
             .nodes(|state| {
                 match state {
@@ -404,39 +403,21 @@ impl PoseService {
                         health.alive_publishers += publishers_of(view.id());
                     }
                     NodeState::Dead(view) => {
+                        dead_nodes += 1;
                         health.dead_publishers += publishers_of(view.id());
                     }
                     NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
                 }
                 CallbackProgression::Continue
             })
-            .map_err(|e| node_error = Some(iox_error("list the nodes", service, e)))
-            .ok();
-        if let Some(e) = node_error {
-            return Err(e);
-        }
-        if health.dead_publishers > 0 || self.has_dead_nodes()? {
+            .map_err(|e| iox_error("list the nodes", &self.service, e))?;
+        if dead_nodes > 0 {
             let cleanup = self.pubsub.try_cleanup_dead_nodes();
             let event_cleanup = self.event.try_cleanup_dead_nodes();
             health.dead_nodes_removed = cleanup.cleanups + event_cleanup.cleanups;
             health.failed_cleanups = cleanup.failed_cleanups + event_cleanup.failed_cleanups;
         }
         Ok(health)
-    }
-
-    fn has_dead_nodes(&self) -> Result<bool, PoseError> {
-        let mut dead = false;
-        self.pubsub
-            .nodes(|state| {
-                if matches!(state, NodeState::Dead(_)) {
-                    dead = true;
-                    CallbackProgression::Stop
-                } else {
-                    CallbackProgression::Continue
-                }
-            })
-            .map_err(|e| iox_error("list the nodes", &self.service, e))?;
-        Ok(dead)
     }
 
     fn open(config: &PoseServiceConfig) -> Result<Self, PoseError> {
