@@ -753,6 +753,12 @@ impl Executor {
     }
 }
 
+/// Where the loop gets poses: the freshest valid sample received so far (drained each tick).
+/// The daemon's implementation drains the iceoryx2 subscriber; it must not block or allocate.
+pub trait PoseSource {
+    fn latest_pose(&mut self, now_ns: u64) -> Option<Pose>;
+}
+
 /// One loop tick: read the hardware, step the executor, write its commands.
 #[inline]
 pub fn tick<H: Hardware, S: EventSink>(
@@ -881,6 +887,12 @@ pub mod sim {
                     reserved: 0,
                 });
             }
+        }
+    }
+
+    impl PoseSource for SimRobot {
+        fn latest_pose(&mut self, _now_ns: u64) -> Option<Pose> {
+            self.camera
         }
     }
 

@@ -371,6 +371,53 @@ impl RateLimiter {
     }
 }
 
+/// What the real-time loop owns; everything is built before the loop starts.
+pub struct LoopParts<IO, const N: usize> {
+    pub executor: crate::executor::Executor,
+    /// The hardware and pose side (CAN bus + pose subscriber in the daemon, a simulator in tests).
+    pub io: IO,
+    pub gaits: crate::slot::Take<crate::executor::GaitProgram>,
+    pub events: crate::ring::Producer<crate::executor::LoopEvent, N>,
+}
+
+/// The real-time loop of the daemon: at every absolute deadline, read the hardware, take the
+/// freshest pose, step the executor (which adopts offered gaits at transition boundaries), write
+/// the commands, publish the statistics. Runs until `stop` is set, then writes the safe state
+/// (every channel at zero duty) once and returns the parts. Nothing in the loop allocates, locks
+/// or blocks except the sleep to the next deadline.
+pub fn run_loop<IO, const N: usize>(
+    settings: RtSettings,
+    period_ns: u64,
+    mut parts: LoopParts<IO, N>,
+    stats: &LoopStats,
+    stop: &std::sync::atomic::AtomicBool,
+) -> (LoopParts<IO, N>, RtOutcome, Box<LatencyHistogram>)
+where
+    IO: crate::executor::Hardware + crate::executor::PoseSource,
+{
+    let outcome = settings.apply();
+    let mut hist = Box::new(LatencyHistogram::new());
+    let mut ticker = Ticker::new(period_ns, monotonic_ns());
+    while !stop.load(Ordering::Acquire) {
+        let w = ticker.wait();
+        let pose = parts.io.latest_pose(w.now_ns);
+        crate::executor::tick(
+            &mut parts.executor,
+            &mut parts.io,
+            w.now_ns,
+            pose.as_ref(),
+            &mut parts.gaits,
+            &mut parts.events,
+        );
+        hist.record(w.late_ns);
+        stats.publish(&ticker, w.late_ns);
+    }
+    let now = monotonic_ns();
+    let safe = *parts.executor.stop();
+    parts.io.write(now, &safe);
+    (parts, outcome, hist)
+}
+
 /// The bare loop's figures, as printed by `softgaitd --bench-loop --json`.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct BenchReport {

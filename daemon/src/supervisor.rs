@@ -638,3 +638,46 @@ fn task_of(cfg: &Config) -> Result<Task, SupervisorError> {
         .parse::<Task>()
         .map_err(|e| SupervisorError::Task(e.to_string()))
 }
+
+/// The supervisor thread's body: polls the loop's events, the control socket and the loop
+/// statistics (overrun warnings, rate-limited) every `poll_ms` until `stop`, then saves the
+/// learned rewards and returns the supervisor.
+pub fn run_thread<const N: usize>(
+    mut sup: Supervisor,
+    mut events: Consumer<LoopEvent, N>,
+    mut offer: Offer<GaitProgram>,
+    mut control: Option<crate::control::ControlServer>,
+    stats: std::sync::Arc<crate::rt::LoopStats>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    poll_ms: u64,
+) -> Supervisor {
+    use std::sync::atomic::Ordering;
+    let mut warn_limit = crate::rt::RateLimiter::new(5_000_000_000);
+    let mut overruns_seen = 0u64;
+    sup.start(&mut offer);
+    while !stop.load(Ordering::Acquire) {
+        let now = crate::rt::monotonic_ns();
+        sup.poll(now, &mut events, &mut offer);
+        let overruns = stats.overruns.load(Ordering::Relaxed);
+        if overruns > overruns_seen
+            && let Some(suppressed) = warn_limit.allow(now)
+        {
+            warn!(overruns, suppressed, "the real-time loop missed deadlines");
+            overruns_seen = overruns;
+        }
+        if let Some(ctl) = control.as_mut() {
+            let loop_status = serde_json::json!({
+                "ticks": stats.ticks.load(Ordering::Relaxed),
+                "overruns": overruns,
+                "last_late_us": stats.last_late_ns.load(Ordering::Relaxed) as f64 / 1e3,
+                "max_late_us": stats.max_late_ns.load(Ordering::Relaxed) as f64 / 1e3,
+            });
+            ctl.poll(|line| crate::control::dispatch(line, &mut sup, &mut offer, &loop_status));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(poll_ms.max(1)));
+    }
+    // Whatever the loop reported last still counts.
+    sup.poll(crate::rt::monotonic_ns(), &mut events, &mut offer);
+    sup.save(crate::rt::monotonic_ns());
+    sup
+}

@@ -1,0 +1,167 @@
+//! The daemon's two threads on the real clock: the real-time loop (`rt::run_loop`, 1 kHz) and
+//! the supervisor (`supervisor::run_thread`) with its control socket, around simulated limbs and
+//! camera (fast coils, so a second of wall time is many transitions). Talks to the daemon over
+//! the real Unix socket; stops it and checks the safe state and the saved rewards.
+
+use serde_json::{Value, json};
+use softgait::config::Config;
+use softgait::control::ControlServer;
+use softgait::executor::sim::SimRobot;
+use softgait::executor::{ExecParams, Executor};
+use softgait::learning::LEARNED_FILE;
+use softgait::ring::ring;
+use softgait::rt::{LoopParts, LoopStats, RtSettings, run_loop};
+use softgait::slot::slot;
+use softgait::supervisor::{Supervisor, run_thread};
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+const MS: u64 = 1_000_000;
+
+fn config(state_dir: &Path) -> Config {
+    let text = format!(
+        r#"
+[bus]
+interface = "vcan0"
+[[limb]]
+name = "front"
+node = 1
+channel = 0
+[[limb]]
+name = "left"
+node = 1
+channel = 1
+[[limb]]
+name = "right"
+node = 1
+channel = 2
+[transition]
+timeout_s = 2.0
+settle_s = 0.02
+[task]
+objective = "+x"
+eps_y = 1
+eps_theta = 5
+l_max = 15
+[learning]
+prior = "{}/../examples/paper-rewards.csv"
+[state]
+dir = "{}"
+"#,
+        env!("CARGO_MANIFEST_DIR"),
+        state_dir.display()
+    );
+    Config::parse(&text, "test.toml", Path::new("/")).unwrap()
+}
+
+fn paper_truth() -> Vec<[f64; 3]> {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../examples/paper-rewards.csv"
+    ))
+    .unwrap();
+    let mut r = vec![[0.0; 3]; 64];
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let (from, to) = (
+            usize::from_str_radix(f[0], 2).unwrap(),
+            usize::from_str_radix(f[1], 2).unwrap(),
+        );
+        r[from * 8 + to] = [
+            f[2].parse().unwrap(),
+            f[3].parse().unwrap(),
+            f[4].parse().unwrap(),
+        ];
+    }
+    r
+}
+
+fn ask(path: &Path, req: &str) -> Value {
+    let mut s = UnixStream::connect(path).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    s.write_all(req.as_bytes()).unwrap();
+    s.write_all(b"\n").unwrap();
+    let mut line = String::new();
+    BufReader::new(s).read_line(&mut line).unwrap();
+    serde_json::from_str(&line).unwrap()
+}
+
+#[test]
+fn two_threads_walk_take_a_fault_over_the_socket_and_stop_safe() {
+    let dir = std::env::temp_dir().join(format!("softgait-threads-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = config(&dir);
+    // The surface is the paper's (as the prior says), so no drift interferes.
+    let mut robot = SimRobot::new(3, paper_truth());
+    robot.heat_ns = 30 * MS;
+    robot.cool_ns = 60 * MS;
+    robot.frame_ns = 5 * MS;
+    let (offer, take) = slot();
+    let (tx, rx) = ring::<_, 4096>();
+    let parts = LoopParts {
+        executor: Executor::new(ExecParams::from_config(&cfg)),
+        io: robot,
+        gaits: take,
+        events: tx,
+    };
+    let stats = Arc::new(LoopStats::default());
+    let stop_loop = Arc::new(AtomicBool::new(false));
+    let stop_sup = Arc::new(AtomicBool::new(false));
+    let sock = dir.join("control.sock");
+    let control = ControlServer::bind(&sock).unwrap();
+    let sup = Supervisor::new(cfg.clone()).unwrap();
+
+    let rt = {
+        let (stats, stop) = (Arc::clone(&stats), Arc::clone(&stop_loop));
+        std::thread::spawn(move || run_loop(RtSettings::default(), MS, parts, &stats, &stop))
+    };
+    let sv = {
+        let (stats, stop) = (Arc::clone(&stats), Arc::clone(&stop_sup));
+        std::thread::spawn(move || run_thread(sup, rx, offer, Some(control), stats, stop, 2))
+    };
+
+    // Waits (up to 20 s, for a loaded machine) until the status satisfies `cond`.
+    let wait_for = |what: &str, cond: &dyn Fn(&Value) -> bool| -> Value {
+        let mut st = json!(null);
+        for _ in 0..200 {
+            st = ask(&sock, r#"{"cmd":"status"}"#);
+            if cond(&st) {
+                return st;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        panic!("{what}: {st}");
+    };
+    let st = wait_for("walking", &|st| {
+        st["status"]["mode"] == json!("walking")
+            && st["loop"]["ticks"].as_u64().unwrap_or(0) > 1000
+            && st["status"]["observations"].as_u64().unwrap_or(0) > 5
+    });
+    let first = st["status"]["observations"].as_u64().unwrap();
+
+    let r = ask(&sock, r#"{"cmd":"fault","action":"set","limb":2}"#);
+    assert_eq!(r["faulty_limbs"], json!([2]), "{r}");
+    let generation = r["plan"]["generation"].as_u64().unwrap();
+    // The loop adopts the re-plan at a transition boundary and walks on without limb 2.
+    wait_for("the loop adopted the re-plan", &|st| {
+        st["status"]["running_generation"].as_u64() == Some(generation)
+            && st["status"]["observations"].as_u64().unwrap_or(0) > first + 5
+    });
+
+    // Stop: the loop writes the safe state, the supervisor saves.
+    stop_loop.store(true, Ordering::Release);
+    let (parts, _outcome, hist) = rt.join().unwrap();
+    stop_sup.store(true, Ordering::Release);
+    let sup = sv.join().unwrap();
+    assert!(parts.io.last_commands.is_safe());
+    assert!(hist.count() > 1000);
+    assert_eq!(sup.status().faulty_limbs, vec![2]);
+    assert_eq!(sup.status().drifts, 0);
+    assert!(dir.join(LEARNED_FILE).exists());
+    assert!(!sock.exists(), "the socket is removed on exit");
+    std::fs::remove_dir_all(&dir).ok();
+}
