@@ -261,3 +261,30 @@ def test_a_new_publisher_cleans_up_after_a_killed_one(service):
     with PosePublisher(service):
         with PoseSubscriber(service) as sub:
             assert sub.publisher_count() == 1, "the dead publisher is still registered"
+
+
+def test_sim_takes_limbs_service_and_iceoryx2_config_from_the_daemon_config(
+    service, tmp_path, pose_probe, start_probe
+):
+    (tmp_path / "iox.toml").write_text('[global]\nprefix = "sgrobot_"\n')
+    limbs = "".join(f"[[limb]]\nnode = 1\nchannel = {c}\n" for c in range(3))
+    robot = tmp_path / "robot.toml"
+    robot.write_text(f'{limbs}[pose]\nservice = "{service}"\niceoryx2_config = "iox.toml"\n')
+    probe = start_probe(
+        [pose_probe, "receive", "--service", service, "--iceoryx2-config",
+         tmp_path / "iox.toml", "--count", "3"]
+    )  # fmt: skip
+    sim = subprocess.Popen(
+        [VENV_BIN / "softgait-vision", "sim", "--rewards", PAPER, "--robot-config", robot,
+         "--can-interface", "virtual", "--duration", "20"],
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        lines = probe.finish(timeout=30)
+    finally:
+        sim.terminate()
+        sim.communicate(timeout=10)
+    assert sum(1 for line in lines if line.get("ok")) == 3
+    (tmp_path / "iox.toml").unlink()
+    done = cli("sim", "--rewards", PAPER, "--robot-config", robot, "--can-interface", "virtual")
+    assert done.returncode == 2 and "iox.toml: no such file" in done.stderr, done.stderr

@@ -51,7 +51,6 @@ def _probability(text: str) -> float:
 def _add_service_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--service",
-        default=DEFAULT_SERVICE,
         help=f"iceoryx2 service name (default {DEFAULT_SERVICE})",
     )
     p.add_argument(
@@ -100,7 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--robot-config",
         type=Path,
         metavar="TOML",
-        help="take the limbs from a softgaitd config's [[limb]] entries",
+        help="take the limbs from a softgaitd config's [[limb]] entries, and its [pose] "
+        "service and iceoryx2_config unless given here",
     )
     sim.add_argument(
         "--rate",
@@ -239,6 +239,7 @@ def _run_sim(args: argparse.Namespace) -> int:
         TruthWriter,
         limbs_from_robot_config,
         parse_limb,
+        pose_service_from_robot_config,
         publisher_sink,
     )
     from .transport import PosePublisher, Shutdown
@@ -246,10 +247,17 @@ def _run_sim(args: argparse.Namespace) -> int:
     table = RewardTable.from_csv(args.rewards)
     if args.robot_config:
         limbs = limbs_from_robot_config(args.robot_config)
+        service, iox_config = pose_service_from_robot_config(args.robot_config)
+        if args.service is None and service is not None:
+            args.service = service
+        if args.iceoryx2_config is None:
+            args.iceoryx2_config = iox_config
     elif args.limb:
         limbs = [parse_limb(t) for t in args.limb]
     else:
         limbs = DEFAULT_LIMBS
+    if args.service is None:
+        args.service = DEFAULT_SERVICE
     changes = []
     for spec in args.surface_change:
         at, sep, path = spec.partition("=")
@@ -346,6 +354,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .transport import PoseTransportError, Shutdown, install_termination_handler
 
     install_termination_handler()
+    if args.command != "sim" and args.service is None:
+        args.service = DEFAULT_SERVICE  # sim may take it from --robot-config first
     import iceoryx2
 
     # iceoryx2's warnings (e.g. "No config file was loaded") are noise here; IOX2_LOG_LEVEL wins.

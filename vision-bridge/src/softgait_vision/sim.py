@@ -87,6 +87,27 @@ def limbs_from_robot_config(path: str | Path) -> list[tuple[int, int]]:
     return limbs
 
 
+def pose_service_from_robot_config(path: str | Path) -> tuple[str | None, Path | None]:
+    """The [pose] service and iceoryx2_config of a softgaitd config (relative to its folder)."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise SimConfigError(f"cannot read robot config {path}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SimConfigError(f"robot config {path}: {e}") from None
+    pose = doc.get("pose", {})
+    if not isinstance(pose, dict):
+        raise SimConfigError(f"robot config {path}: [pose] must be a table")
+    service = pose.get("service")
+    config = pose.get("iceoryx2_config")
+    if service is not None and not isinstance(service, str):
+        raise SimConfigError(f"robot config {path}: pose.service must be a string")
+    if config is not None and not isinstance(config, str):
+        raise SimConfigError(f"robot config {path}: pose.iceoryx2_config must be a string")
+    return service, (path.parent / config) if config is not None else None
+
+
 def check_limbs(limbs: list[tuple[int, int]], table: RewardTable) -> None:
     if len(set(limbs)) != len(limbs):
         raise SimConfigError(f"two limbs share a (node, channel): {limbs}")
