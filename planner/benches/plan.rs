@@ -88,8 +88,17 @@ fn quick() -> bool {
     std::env::var_os("SOFTGAIT_BENCH_QUICK").is_some()
 }
 
+/// `cargo bench -p planner -- random cycles`: only the named sections (paper, random, cycles,
+/// anchor); all of them without names.
+fn wanted(section: &str) -> bool {
+    let names: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    names.is_empty() || names.iter().any(|n| n == section)
+}
+
 fn main() {
-    // `cargo bench` passes --bench; any other argument filters nothing here.
     let runs = if quick() { 21 } else { 201 };
     println!("# planner benchmark (microlp; {} CPUs)", num_cpus());
     let rewards = Rewards::from_csv_inferred(PAPER, 2).expect("the paper's table");
@@ -97,237 +106,250 @@ fn main() {
     let intact = Graph::complete(m);
     let failed = Graph::complete(m).with_stuck_limb(m.stuck_limb(2, 0).expect("limb 2"));
 
-    println!(
-        "\n## The paper's robot (3 limbs, 8 states, 56 transitions), l_max 15, |y| <= 1, |theta| <= 5"
-    );
-    println!(
-        "{:<28} {:>8} {:>10} {:>10} {:>8} {:>8}",
-        "case", "J^x", "median ms", "max ms", "optimal", "solves"
-    );
     let mut rust_flow_paper = Vec::new();
-    for (name, g) in [("intact", &intact), ("limb 2 failed", &failed)] {
-        for task in [Task::PlusX, Task::MinusX] {
-            let req = PlanRequest::paper(task);
-            let (med, max, p) = time_plan(g, &rewards, &req, runs);
-            if name == "intact" {
-                rust_flow_paper.push((task, med));
-            }
-            println!(
-                "{:<28} {:>8} {:>10.3} {:>10.3} {:>8} {:>8}",
-                format!("flow {} {name}", task.name()),
-                p.objective.dx,
-                med,
-                max,
-                p.optimal,
-                p.stats.solves
-            );
-        }
-    }
     let mut rust_cycles_paper = Vec::new();
-    for (name, g, bounds, n) in [
-        ("limb 2 failed", &failed, CycleBounds::default(), runs),
-        (
-            "intact, cycles 3..4",
-            &intact,
-            CycleBounds::between(3, 4),
-            runs / 4,
-        ),
-        ("intact, all cycles", &intact, CycleBounds::default(), 3),
-    ] {
-        for task in [Task::PlusX, Task::MinusX] {
-            let mut req = PlanRequest::paper(task);
-            req.formulation = Formulation::Cycles;
-            req.cycle_bounds = bounds;
-            req.time_limit_s = 60.0;
-            let (med, max, p) = time_plan(g, &rewards, &req, n.max(1));
-            if name == "intact, all cycles" {
-                rust_cycles_paper.push((task, med));
+    if wanted("paper") {
+        println!(
+            "\n## The paper's robot (3 limbs, 8 states, 56 transitions), l_max 15, |y| <= 1, |theta| <= 5"
+        );
+        println!(
+            "{:<28} {:>8} {:>10} {:>10} {:>8} {:>8}",
+            "case", "J^x", "median ms", "max ms", "optimal", "solves"
+        );
+        for (name, g) in [("intact", &intact), ("limb 2 failed", &failed)] {
+            for task in [Task::PlusX, Task::MinusX] {
+                let req = PlanRequest::paper(task);
+                let (med, max, p) = time_plan(g, &rewards, &req, runs);
+                if name == "intact" {
+                    rust_flow_paper.push((task, med));
+                }
+                println!(
+                    "{:<28} {:>8} {:>10.3} {:>10.3} {:>8} {:>8}",
+                    format!("flow {} {name}", task.name()),
+                    p.objective.dx,
+                    med,
+                    max,
+                    p.optimal,
+                    p.stats.solves
+                );
             }
+        }
+        for (name, g, bounds, n) in [
+            ("limb 2 failed", &failed, CycleBounds::default(), runs),
+            (
+                "intact, cycles 3..4",
+                &intact,
+                CycleBounds::between(3, 4),
+                runs / 4,
+            ),
+            ("intact, all cycles", &intact, CycleBounds::default(), 3),
+        ] {
+            for task in [Task::PlusX, Task::MinusX] {
+                let mut req = PlanRequest::paper(task);
+                req.formulation = Formulation::Cycles;
+                req.cycle_bounds = bounds;
+                req.time_limit_s = 60.0;
+                let (med, max, p) = time_plan(g, &rewards, &req, n.max(1));
+                if name == "intact, all cycles" {
+                    rust_cycles_paper.push((task, med));
+                }
+                println!(
+                    "{:<28} {:>8} {:>10.3} {:>10.3} {:>8} {:>8}",
+                    format!("cycles {} {name}", task.name()),
+                    p.objective.dx,
+                    med,
+                    max,
+                    p.optimal,
+                    p.stats.solves
+                );
+            }
+        }
+    }
+
+    if wanted("random") {
+        println!(
+            "\n## Random rewards, flow formulation, +x, l_max 15, |y| <= 1, |theta| <= 5; limit per solve 2 s (m <= 4), 0.25 s (m >= 5)"
+        );
+        println!(
+            "{:<6} {:>7} {:>9} {:>10} {:>10} {:>10} {:>9} {:>8}",
+            "limbs", "states", "arcs", "median ms", "p90 ms", "max ms", "optimal", "max gap"
+        );
+        for limbs in 3..=6usize {
+            let model = Model::sma(limbs).expect("a small robot");
+            let g = Graph::complete(model);
+            let instances = if quick() { 3 } else { 10 };
+            let per = match limbs {
+                3 => runs / 4,
+                4 => 11,
+                5 => 5,
+                _ => 3,
+            }
+            .max(1);
+            // m = 5, 6: a quarter second per solve, so that two rounds fit the 500 ms target.
+            let limit = if limbs <= 4 { 2.0 } else { 0.25 };
+            let mut all = Vec::new();
+            let mut optimal = 0;
+            let mut gap: f64 = 0.0;
+            for seed in 0..instances {
+                let r = random_rewards(model, seed as u64 + 1);
+                let mut req = PlanRequest::paper(Task::PlusX);
+                req.time_limit_s = limit;
+                let p = plan(&g, &r, &req).expect("feasible: standing still always is");
+                for _ in 0..per {
+                    let t0 = Instant::now();
+                    let _ = plan(&g, &r, &req);
+                    all.push(ms(t0.elapsed()));
+                }
+                if p.optimal {
+                    optimal += 1;
+                } else {
+                    gap = gap.max(p.gap.unwrap_or(f64::NAN));
+                }
+            }
+            let max = all.iter().copied().fold(0.0, f64::max);
+            let mut sorted = all.clone();
+            sorted.sort_by(f64::total_cmp);
+            let p90 = sorted[(sorted.len() * 9 / 10).min(sorted.len() - 1)];
             println!(
-                "{:<28} {:>8} {:>10.3} {:>10.3} {:>8} {:>8}",
-                format!("cycles {} {name}", task.name()),
-                p.objective.dx,
-                med,
+                "{:<6} {:>7} {:>9} {:>10.3} {:>10.3} {:>10.3} {:>9} {:>8}",
+                limbs,
+                model.state_count(),
+                g.transition_count(),
+                median(all),
+                p90,
                 max,
-                p.optimal,
-                p.stats.solves
+                format!("{optimal}/{instances}"),
+                if optimal == instances {
+                    "-".to_string()
+                } else {
+                    format!("{:.1}%", gap * 100.0)
+                }
             );
         }
     }
 
-    println!(
-        "\n## Random rewards, flow formulation, +x, l_max 15, |y| <= 1, |theta| <= 5; limit per solve 2 s (m <= 4), 0.25 s (m >= 5)"
-    );
-    println!(
-        "{:<6} {:>7} {:>9} {:>10} {:>10} {:>10} {:>9} {:>8}",
-        "limbs", "states", "arcs", "median ms", "p90 ms", "max ms", "optimal", "max gap"
-    );
-    for limbs in 3..=6usize {
-        let model = Model::sma(limbs).expect("a small robot");
-        let g = Graph::complete(model);
-        let instances = if quick() { 3 } else { 10 };
-        let per = match limbs {
-            3 => runs / 4,
-            4 => 11,
-            5 => 5,
-            _ => 3,
-        }
-        .max(1);
-        // m = 5, 6: a quarter second per solve, so that two rounds fit the 500 ms target.
-        let limit = if limbs <= 4 { 2.0 } else { 0.25 };
-        let mut all = Vec::new();
-        let mut optimal = 0;
-        let mut gap: f64 = 0.0;
-        for seed in 0..instances {
-            let r = random_rewards(model, seed as u64 + 1);
-            let mut req = PlanRequest::paper(Task::PlusX);
-            req.time_limit_s = limit;
-            let p = plan(&g, &r, &req).expect("feasible: standing still always is");
-            for _ in 0..per {
+    if wanted("cycles") {
+        println!(
+            "\n## Simple cycles of the complete state graph (Johnson; bounded lengths: depth-limited)"
+        );
+        println!(
+            "{:<6} {:>7} {:>12} {:>14} {:>12}",
+            "limbs", "states", "lengths", "cycles", "enum ms"
+        );
+        for (limbs, bounds) in [
+            (2, CycleBounds::default()),
+            (3, CycleBounds::default()),
+            (3, CycleBounds::between(3, 4)),
+            (4, CycleBounds::between(2, 4)),
+            (4, CycleBounds::between(2, 5)),
+            (5, CycleBounds::between(2, 4)),
+        ] {
+            let g = Graph::complete(Model::sma(limbs).expect("a small robot"));
+            let n = if quick() { 1 } else { 3 };
+            let mut t = Vec::new();
+            let mut count = 0;
+            for _ in 0..n {
                 let t0 = Instant::now();
-                let _ = plan(&g, &r, &req);
-                all.push(ms(t0.elapsed()));
+                count = count_cycles(&g, bounds);
+                t.push(ms(t0.elapsed()));
             }
-            if p.optimal {
-                optimal += 1;
-            } else {
-                gap = gap.max(p.gap.unwrap_or(f64::NAN));
-            }
-        }
-        let max = all.iter().copied().fold(0.0, f64::max);
-        let mut sorted = all.clone();
-        sorted.sort_by(f64::total_cmp);
-        let p90 = sorted[(sorted.len() * 9 / 10).min(sorted.len() - 1)];
-        println!(
-            "{:<6} {:>7} {:>9} {:>10.3} {:>10.3} {:>10.3} {:>9} {:>8}",
-            limbs,
-            model.state_count(),
-            g.transition_count(),
-            median(all),
-            p90,
-            max,
-            format!("{optimal}/{instances}"),
-            if optimal == instances {
-                "-".to_string()
-            } else {
-                format!("{:.1}%", gap * 100.0)
-            }
-        );
-    }
-
-    println!(
-        "\n## Simple cycles of the complete state graph (Johnson; bounded lengths: depth-limited)"
-    );
-    println!(
-        "{:<6} {:>7} {:>12} {:>14} {:>12}",
-        "limbs", "states", "lengths", "cycles", "enum ms"
-    );
-    for (limbs, bounds) in [
-        (2, CycleBounds::default()),
-        (3, CycleBounds::default()),
-        (3, CycleBounds::between(3, 4)),
-        (4, CycleBounds::between(2, 4)),
-        (4, CycleBounds::between(2, 5)),
-        (5, CycleBounds::between(2, 4)),
-    ] {
-        let g = Graph::complete(Model::sma(limbs).expect("a small robot"));
-        let n = if quick() { 1 } else { 3 };
-        let mut t = Vec::new();
-        let mut count = 0;
-        for _ in 0..n {
-            let t0 = Instant::now();
-            count = count_cycles(&g, bounds);
-            t.push(ms(t0.elapsed()));
-        }
-        let lengths = match bounds.max_len {
-            None => "all".to_string(),
-            Some(h) => format!("{}..{h}", bounds.min_len),
-        };
-        println!(
-            "{:<6} {:>7} {:>12} {:>14} {:>12.3}",
-            limbs,
-            1usize << limbs,
-            lengths,
-            count,
-            median(t)
-        );
-    }
-    println!(
-        "(complete 16-state graph, all lengths: sum_k C(16,k)(k-1)! = {:.3e} cycles: not enumerable)",
-        complete_cycle_count(16)
-    );
-
-    if std::env::var_os("SOFTGAIT_BENCH_NO_ANCHOR").is_some() {
-        return;
-    }
-    println!(
-        "\n## Anchor: the paper's pipeline in Python (NetworkX simple_cycles + ILP over cycles, HiGHS)"
-    );
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    let python = std::env::var_os("SOFTGAIT_BENCH_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root.join(".venv/bin/python"));
-    let out = Command::new(&python)
-        .arg(root.join("planner/bench/anchor.py"))
-        .arg(root.join("examples/paper-rewards.csv"))
-        .args(["--runs", if quick() { "1" } else { "3" }])
-        .output();
-    let out = match out {
-        Ok(o) if o.status.success() => o,
-        Ok(o) => {
+            let lengths = match bounds.max_len {
+                None => "all".to_string(),
+                Some(h) => format!("{}..{h}", bounds.min_len),
+            };
             println!(
-                "anchor failed: {}\n(run planner/bench/run, which installs networkx and highspy)",
-                String::from_utf8_lossy(&o.stderr).trim()
+                "{:<6} {:>7} {:>12} {:>14} {:>12.3}",
+                limbs,
+                1usize << limbs,
+                lengths,
+                count,
+                median(t)
             );
+        }
+        println!(
+            "(complete 16-state graph, all lengths: sum_k C(16,k)(k-1)! = {:.3e} cycles: not enumerable)",
+            complete_cycle_count(16)
+        );
+    }
+    if wanted("anchor") {
+        if std::env::var_os("SOFTGAIT_BENCH_NO_ANCHOR").is_some() {
             return;
         }
-        Err(e) => {
-            println!(
-                "anchor: cannot run {}: {e} (run tests/setup first)",
-                python.display()
-            );
-            return;
-        }
-    };
-    println!(
-        "{:<6} {:>8} {:>14} {:>16} {:>16} {:>12} {:>12}",
-        "task", "J^x", "python ms", "rust flow ms", "rust cycles ms", "flow ratio", "cycles ratio"
-    );
-    for line in String::from_utf8_lossy(&out.stdout).lines() {
-        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
-            continue;
+        println!(
+            "\n## Anchor: the paper's pipeline in Python (NetworkX simple_cycles + ILP over cycles, HiGHS)"
+        );
+        let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+        let python = std::env::var_os("SOFTGAIT_BENCH_PYTHON")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| root.join(".venv/bin/python"));
+        let out = Command::new(&python)
+            .arg(root.join("planner/bench/anchor.py"))
+            .arg(root.join("examples/paper-rewards.csv"))
+            .args(["--runs", if quick() { "1" } else { "3" }])
+            .output();
+        let out = match out {
+            Ok(o) if o.status.success() => o,
+            Ok(o) => {
+                println!(
+                    "anchor failed: {}\n(run planner/bench/run, which installs networkx and highspy)",
+                    String::from_utf8_lossy(&o.stderr).trim()
+                );
+                return;
+            }
+            Err(e) => {
+                println!(
+                    "anchor: cannot run {}: {e} (run tests/setup first)",
+                    python.display()
+                );
+                return;
+            }
         };
-        let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-        let task = v["task"].as_str().unwrap_or("?");
-        let py = num("median_ms");
-        let flow = rust_flow_paper
-            .iter()
-            .find(|(t, _)| t.name() == task)
-            .map(|x| x.1)
-            .unwrap_or(f64::NAN);
-        let cyc = rust_cycles_paper
-            .iter()
-            .find(|(t, _)| t.name() == task)
-            .map(|x| x.1)
-            .unwrap_or(f64::NAN);
         println!(
-            "{:<6} {:>8} {:>14.1} {:>16.3} {:>16.1} {:>11.0}x {:>11.2}x",
-            task,
-            num("objective_x"),
-            py,
-            flow,
-            cyc,
-            py / flow,
-            py / cyc
+            "{:<6} {:>8} {:>14} {:>16} {:>16} {:>12} {:>12}",
+            "task",
+            "J^x",
+            "python ms",
+            "rust flow ms",
+            "rust cycles ms",
+            "flow ratio",
+            "cycles ratio"
         );
-        println!(
-            "       (python: {} cycles enumerated in {:.1} ms, ILP {:.1} ms; networkx {}, highspy {})",
-            num("simple_cycles"),
-            num("enumerate_median_ms"),
-            num("ilp_median_ms"),
-            v["networkx"].as_str().unwrap_or("?"),
-            v["highspy"].as_str().unwrap_or("?")
-        );
+        for line in String::from_utf8_lossy(&out.stdout).lines() {
+            let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
+                continue;
+            };
+            let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+            let task = v["task"].as_str().unwrap_or("?");
+            let py = num("median_ms");
+            let flow = rust_flow_paper
+                .iter()
+                .find(|(t, _)| t.name() == task)
+                .map(|x| x.1)
+                .unwrap_or(f64::NAN);
+            let cyc = rust_cycles_paper
+                .iter()
+                .find(|(t, _)| t.name() == task)
+                .map(|x| x.1)
+                .unwrap_or(f64::NAN);
+            println!(
+                "{:<6} {:>8} {:>14.1} {:>16.3} {:>16.1} {:>11.0}x {:>11.2}x",
+                task,
+                num("objective_x"),
+                py,
+                flow,
+                cyc,
+                py / flow,
+                py / cyc
+            );
+            println!(
+                "       (python: {} cycles enumerated in {:.1} ms, ILP {:.1} ms; networkx {}, highspy {})",
+                num("simple_cycles"),
+                num("enumerate_median_ms"),
+                num("ilp_median_ms"),
+                v["networkx"].as_str().unwrap_or("?"),
+                v["highspy"].as_str().unwrap_or("?")
+            );
+        }
     }
 }
 

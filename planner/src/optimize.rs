@@ -294,7 +294,11 @@ pub struct Plan {
     pub cycles: Vec<CycleCount>,
     /// Whether the solver proved the gait optimal (false when a time limit cut it short).
     pub optimal: bool,
-    /// The relative optimality gap the solver reports, when it reports one.
+    /// The best bound the solver proved on the optimised component (an upper bound when
+    /// maximising), when it reports one.
+    pub bound: Option<f64>,
+    /// The optimality gap |bound - value| / max(|bound|, 1): 0 when proven optimal, None when
+    /// the solver gave no bound.
     pub gap: Option<f64>,
     pub stats: PlanStats,
 }
@@ -395,6 +399,15 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
         }
         _ => None,
     };
+    // The flow formulation starts from the best gait made of one or two short cycles repeated
+    // (cheap to find, often close): the search then prunes from the start, and a time limit
+    // still leaves a gait that moves.
+    if hint.is_none() && cycles.is_none() {
+        hint = short_cycle_gait(graph, &arcs, req).map(|f| Hint {
+            decision: f.clone(),
+            flows: f,
+        });
+    }
     // Standing still is feasible whenever every bound admits 0: as a starting incumbent it
     // guarantees an answer (with its gap) even when the time limit stops the search early.
     if hint.is_none() && req.bounds.contain(Reward::ZERO) {
@@ -450,6 +463,105 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
             stats,
         );
     }
+}
+
+/// A feasible gait of one short (2-3 transition) simple cycle repeated, or two such cycles
+/// sharing a state, each repeated: the best found, as arc flows. None if none is feasible.
+fn short_cycle_gait(graph: &Graph, arcs: &Arcs, req: &PlanRequest) -> Option<Vec<u32>> {
+    struct Short {
+        arcs: Vec<usize>,
+        states: Vec<State>,
+        j: Reward,
+        len: f64,
+        time: f64,
+    }
+    let mut found: Vec<Short> = Vec::new();
+    crate::cycles::for_each_cycle(graph, CycleBounds::between(2, 3), |c| {
+        let mut s = Short {
+            arcs: Vec::with_capacity(c.len()),
+            states: c.to_vec(),
+            j: Reward::ZERO,
+            len: c.len() as f64,
+            time: 0.0,
+        };
+        for i in 0..c.len() {
+            let t = Transition::new(c[i], c[(i + 1) % c.len()]);
+            if let Ok(a) = arcs.list.binary_search(&t) {
+                s.j += arcs.reward[a];
+                s.time += arcs.time.get(a).copied().unwrap_or(0.0);
+                s.arcs.push(a);
+            }
+        }
+        found.push(s);
+        // Bounded work on big robots: the first 200,000 cycles are plenty for an incumbent.
+        found.len() < 200_000
+    });
+    let comp = req.task.component();
+    let sign = if req.task.maximise() { 1.0 } else { -1.0 };
+    let fits = |j: Reward, len: f64, time: f64| {
+        req.bounds.contain(j)
+            && req.l_max.is_none_or(|l| len <= l as f64)
+            && req
+                .time_budget
+                .as_ref()
+                .is_none_or(|t| time <= t.t_max + TOLERANCE)
+    };
+    let max_k = |c: &Short| -> u32 {
+        let mut k = req.l_max.map_or(u32::MAX, |l| (l as f64 / c.len) as u32);
+        if let Some(t) = &req.time_budget {
+            k = k.min((t.t_max / c.time + 1e-9) as u32);
+        }
+        k.min(64)
+    };
+    // (value, cycle a, times a, cycle b, times b)
+    let mut best: Option<(f64, usize, u32, usize, u32)> = None;
+    let mut consider = |v: f64, a: usize, ka: u32, b: usize, kb: u32| {
+        if best.is_none_or(|x| v > x.0) {
+            best = Some((v, a, ka, b, kb));
+        }
+    };
+    for (i, c) in found.iter().enumerate() {
+        for k in 1..=max_k(c) {
+            let kf = k as f64;
+            if fits(c.j * kf, c.len * kf, c.time * kf) {
+                consider(sign * c.j.get(comp) * kf, i, k, i, 0);
+            }
+        }
+    }
+    // Pairs among the most promising cycles (value per transition, bounds ignored).
+    let mut order: Vec<usize> = (0..found.len()).collect();
+    order.sort_by(|&a, &b| {
+        let va = sign * found[a].j.get(comp) / found[a].len;
+        let vb = sign * found[b].j.get(comp) / found[b].len;
+        vb.total_cmp(&va)
+    });
+    order.truncate(48);
+    for (x, &a) in order.iter().enumerate() {
+        for &b in &order[x + 1..] {
+            let (ca, cb) = (&found[a], &found[b]);
+            if !ca.states.iter().any(|s| cb.states.contains(s)) {
+                continue;
+            }
+            for ka in 1..=max_k(ca) {
+                for kb in 1..=max_k(cb) {
+                    let (fa, fb) = (ka as f64, kb as f64);
+                    let j = ca.j * fa + cb.j * fb;
+                    if fits(j, ca.len * fa + cb.len * fb, ca.time * fa + cb.time * fb) {
+                        consider(sign * j.get(comp), a, ka, b, kb);
+                    }
+                }
+            }
+        }
+    }
+    let (_, a, ka, b, kb) = best?;
+    let mut flows = vec![0u32; arcs.list.len()];
+    for &x in &found[a].arcs {
+        flows[x] += ka;
+    }
+    for &x in &found[b].arcs {
+        flows[x] += kb;
+    }
+    Some(flows)
 }
 
 /// J(L), len(L) and t(L) of arc flows.
@@ -646,7 +758,7 @@ struct RoundOut {
     flows: Vec<u32>,
     cycle_counts: Vec<u32>,
     optimal: bool,
-    gap: Option<f64>,
+    bound: Option<f64>,
     variables: usize,
 }
 
@@ -807,7 +919,8 @@ fn solve_round(
     } else {
         vars.minimise(objective)
     };
-    let (values, optimal, gap) = run_solver(problem, constraints, initial, &flow, &decision, req)?;
+    let (values, optimal, bound) =
+        run_solver(problem, constraints, initial, &flow, &decision, req)?;
     let (flow_values, decision_values) = values;
     let flows = flow_values.iter().map(|&v| to_count(v)).collect();
     let cycle_counts = if cycle_arcs.is_some() {
@@ -819,7 +932,7 @@ fn solve_round(
         flows,
         cycle_counts,
         optimal,
-        gap,
+        bound,
         variables: decision.len(),
     })
 }
@@ -867,8 +980,8 @@ fn run_solver(
                 .map_err(|e| map_error(e, limit))?;
             let optimal = matches!(sol.status(), SolutionStatus::Optimal);
             let values = values_of(&sol, flow, decision);
-            let gap = sol.into_inner().gap();
-            Ok((values, optimal, if optimal { Some(0.0) } else { gap }))
+            let bound = sol.into_inner().stats().best_bound;
+            Ok((values, optimal, bound))
         }
         Backend::Highs => run_highs(problem, constraints, initial, flow, decision, limit),
     }
@@ -895,11 +1008,7 @@ fn run_highs(
         .solve()
         .map_err(|e| map_error(e, limit))?;
     let optimal = matches!(sol.status(), SolutionStatus::Optimal);
-    Ok((
-        values_of(&sol, flow, decision),
-        optimal,
-        optimal.then_some(0.0),
-    ))
+    Ok((values_of(&sol, flow, decision), optimal, None))
 }
 
 #[cfg(not(feature = "highs"))]
@@ -998,7 +1107,16 @@ fn finish(
             .collect(),
         None => gait.cycles(),
     };
+    let value = objective.get(req.task.component());
+    let gap = if out.optimal {
+        Some(0.0)
+    } else {
+        out.bound
+            .map(|b| ((b - value).abs() / b.abs().max(1.0)).max(0.0))
+    };
     Ok(Plan {
+        bound: out.bound,
+        gap,
         length: circ.len(),
         gait,
         transit,
@@ -1007,7 +1125,6 @@ fn finish(
         time,
         cycles,
         optimal: out.optimal,
-        gap: out.gap,
         stats,
     })
 }

@@ -337,6 +337,7 @@ fn to_json(
         "arcs": arcs,
         "optimal": p.optimal,
         "gap": p.gap,
+        "bound": p.bound,
         "solve_ms": solve_ms,
         "formulation": formulation_name(req.formulation),
         "solves": p.stats.solves,
