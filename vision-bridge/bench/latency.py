@@ -27,13 +27,15 @@ def probe_path() -> Path:
     return target / "release" / "examples" / "pose_probe"
 
 
-def run(probe: Path, rate_hz: float, seconds: float, spin: bool) -> dict:
+def run(probe: Path, rate_hz: float, seconds: float, spin: bool, rt: bool) -> dict:
     service = f"softgait/bench/{uuid.uuid4().hex[:8]}"
     count = int(rate_hz * seconds)
     cmd = [str(probe), "receive", "--service", service, "--count", str(count), "--quiet",
            "--timeout-ms", str(int(seconds * 1000 + 20_000))]  # fmt: skip
     if spin:
         cmd.append("--spin")
+    if rt:  # the subscriber at SCHED_FIFO 50, as the daemon's loop runs; needs CAP_SYS_NICE
+        cmd = ["chrt", "-f", "50", *cmd]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     assert json.loads(proc.stdout.readline()) == {"ready": True}
@@ -60,15 +62,19 @@ def main() -> None:
     iceoryx2.set_log_level_from_env_or(iceoryx2.LogLevel.Error)
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seconds", type=float, default=10.0, help="per run (default 10)")
+    parser.add_argument("--rt", action="store_true", help="run the Rust subscriber SCHED_FIFO")
     args = parser.parse_args()
     probe = probe_path()
     load = Path("/proc/loadavg").read_text().split()[:3]
-    print(f"# {os.cpu_count()} CPUs, load average {' '.join(load)} (other work skews the tails)")
+    print(
+        f"# {os.cpu_count()} CPUs, load average {' '.join(load)} (other work skews the tails); "
+        f"subscriber {'SCHED_FIFO 50' if args.rt else 'normal priority'}"
+    )
     print(f"{'rate':>7} {'mode':>5} {'samples':>8} {'lost':>5} {'median':>9} {'p99':>9} "
           f"{'p99.9':>9} {'max':>9}  (microseconds)")  # fmt: skip
     for rate in (100.0, 1000.0):
         for spin in (True, False):
-            r = run(probe, rate, args.seconds, spin)
+            r = run(probe, rate, args.seconds, spin, args.rt)
             lat, st = r["latency_ns"], r["stats"]
             print(
                 f"{rate:>5.0f}Hz {r['mode']:>5} {lat['count']:>8} {st['frames_lost']:>5} "
