@@ -268,6 +268,8 @@ pub struct PoseStats {
     pub publisher_restarts: u64,
     /// Dead nodes removed from the service by [`PoseSubscriber::check_publishers`].
     pub dead_nodes_removed: u64,
+    /// iceoryx2 receive failures swallowed by [`PoseSubscriber::latest`].
+    pub receive_errors: u64,
 }
 
 /// What one [`PoseSubscriber::drain`] call did.
@@ -545,6 +547,19 @@ impl PoseSubscriber {
         // "a new pose since the last drain".
         let _ = self.listener.try_wait(|_| {});
         Ok(summary)
+    }
+
+    /// The real-time loop's one call per tick: drains every pending sample (see [`Self::drain`];
+    /// rejections are counted in [`Self::stats`]) and returns the newest accepted pose if it is
+    /// not older than [`PoseValidation::max_age`] at `now_ns`, so a camera that went quiet yields
+    /// `None` (vision lost) instead of an old pose. A receive error is counted, not returned.
+    pub fn latest(&mut self, now_ns: u64) -> Option<Pose> {
+        if self.drain(now_ns, |_| {}).is_err() {
+            self.stats.receive_errors += 1;
+        }
+        let pose = self.last_accepted?;
+        let age_ns = now_ns.saturating_sub(pose.capture_ns);
+        (age_ns <= duration_ns(self.validation.max_age)).then_some(pose)
     }
 
     /// Blocks until a publisher signals a new pose or `timeout` passes; true when woken.
@@ -890,6 +905,32 @@ mod tests {
         assert_eq!(monitor.publisher_count(), 1);
         // Rejected samples are still frames: none was lost.
         assert_eq!((stats.frames_lost, stats.publisher_restarts), (0, 0));
+    }
+
+    #[test]
+    fn latest_gives_the_newest_fresh_pose_then_none_when_the_camera_is_quiet() {
+        let config = unique_service("latest");
+        let validation = PoseValidation {
+            max_age: Duration::from_millis(100),
+            ..PoseValidation::default()
+        };
+        let mut subscriber = PoseSubscriber::new(&config, validation).unwrap();
+        let mut publisher = PosePublisher::new(&config).unwrap();
+        let t = monotonic_now_ns();
+        assert_eq!(subscriber.latest(t), None);
+        for i in 0..3 {
+            publisher
+                .publish(t + i, i as f64, 0.0, 0.0, 1.0, flags::VALID, 0)
+                .unwrap();
+        }
+        publisher
+            .publish(t + 3, f64::NAN, 0.0, 0.0, 1.0, flags::VALID, 0)
+            .unwrap();
+        assert_eq!(subscriber.latest(t + 10).map(|p| p.x), Some(2.0));
+        // Nothing new: the same pose while it is fresh, then None.
+        assert_eq!(subscriber.latest(t + 50_000_000).map(|p| p.x), Some(2.0));
+        assert_eq!(subscriber.latest(t + 200_000_000), None);
+        assert_eq!(subscriber.stats().malformed, 1);
     }
 
     #[test]
