@@ -58,6 +58,7 @@ def test_console_script_is_installed():
             ["sim", "--rewards", PAPER, "--can-interface", "virtual", "--service", ""],
             "invalid pose service name",
         ),
+        (["sim", "--rewards", PAPER, "--start", "0", "nan", "0"], "initial pose must be finite"),
         (["echo", "--iceoryx2-config", "/nonexistent.toml"], "no such file"),
         (["echo", "--count", "0"], "--count must be > 0"),
         (["aruco", "--source", "x", "--reference", "1:0:0"], "at least 4 reference markers"),

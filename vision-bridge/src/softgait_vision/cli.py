@@ -269,6 +269,8 @@ def _run_sim(args: argparse.Namespace) -> int:
             raise UsageError(f"--surface-change {spec!r}: expected SECONDS=CSV, e.g. 60=ice.csv")
         changes.append(SurfaceChange(at_s, RewardTable.from_csv(path)))
     x, y, theta_deg = args.start
+    if not all(math.isfinite(v) for v in args.start):
+        raise UsageError(f"--start {x} {y} {theta_deg}: the initial pose must be finite")
     truth = GroundTruth(
         table, limbs, start=Pose2(x, y, math.radians(theta_deg)), coincidence_ms=args.coincidence_ms
     )
