@@ -1,6 +1,7 @@
 //! Plan latency: graph -> connected optimal gait -> walk, as figures (not a timed test).
 //!
-//! `cargo bench -p planner` (or `planner/bench/run`, which also prepares the Python anchor).
+//! `cargo bench -p planner` (or `planner/bench/run`, which also prepares the Python anchor);
+//! `cargo bench -p planner --features highs` adds HiGHS rows to the random-rewards table.
 //! Sections: the paper's robot (both formulations), random rewards at m = 3..6 limbs, simple
 //! cycle counts and enumeration time, and the paper's own Python pipeline as the anchor.
 //! Environment: SOFTGAIT_BENCH_QUICK=1 for fewer runs; SOFTGAIT_BENCH_PYTHON to pick the Python
@@ -100,7 +101,11 @@ fn wanted(section: &str) -> bool {
 
 fn main() {
     let runs = if quick() { 21 } else { 201 };
-    println!("# planner benchmark (microlp; {} CPUs)", num_cpus());
+    println!(
+        "# planner benchmark ({:?}; {} CPUs)",
+        backends(),
+        num_cpus()
+    );
     let rewards = Rewards::from_csv_inferred(PAPER, 2).expect("the paper's table");
     let m = rewards.model();
     let intact = Graph::complete(m);
@@ -171,10 +176,22 @@ fn main() {
             "\n## Random rewards, flow formulation, +x, l_max 15, |y| <= 1, |theta| <= 5; limit per solve 2 s (m <= 4), 0.25 s (m >= 5)"
         );
         println!(
-            "{:<6} {:>7} {:>9} {:>10} {:>10} {:>10} {:>9} {:>8}",
-            "limbs", "states", "arcs", "median ms", "p90 ms", "max ms", "optimal", "max gap"
+            "{:<8} {:<6} {:>7} {:>9} {:>10} {:>10} {:>10} {:>9} {:>8} {:>6}",
+            "solver",
+            "limbs",
+            "states",
+            "arcs",
+            "median ms",
+            "p90 ms",
+            "max ms",
+            "optimal",
+            "max gap",
+            "cuts"
         );
-        for limbs in 3..=6usize {
+        for (backend, limbs) in backends()
+            .into_iter()
+            .flat_map(|b| (3..=6usize).map(move |l| (b, l)))
+        {
             let model = Model::sma(limbs).expect("a small robot");
             let g = Graph::complete(model);
             let instances = if quick() { 3 } else { 10 };
@@ -190,15 +207,20 @@ fn main() {
             let mut all = Vec::new();
             let mut optimal = 0;
             let mut gap: f64 = 0.0;
+            let mut with_cuts = 0;
             for seed in 0..instances {
                 let r = random_rewards(model, seed as u64 + 1);
                 let mut req = PlanRequest::paper(Task::PlusX);
                 req.time_limit_s = limit;
+                req.backend = backend;
                 let p = plan(&g, &r, &req).expect("feasible: standing still always is");
                 for _ in 0..per {
                     let t0 = Instant::now();
                     let _ = plan(&g, &r, &req);
                     all.push(ms(t0.elapsed()));
+                }
+                if p.stats.solves > 1 {
+                    with_cuts += 1;
                 }
                 if p.optimal {
                     optimal += 1;
@@ -211,7 +233,8 @@ fn main() {
             sorted.sort_by(f64::total_cmp);
             let p90 = sorted[(sorted.len() * 9 / 10).min(sorted.len() - 1)];
             println!(
-                "{:<6} {:>7} {:>9} {:>10.3} {:>10.3} {:>10.3} {:>9} {:>8}",
+                "{:<8} {:<6} {:>7} {:>9} {:>10.3} {:>10.3} {:>10.3} {:>9} {:>8} {:>6}",
+                format!("{backend:?}"),
                 limbs,
                 model.state_count(),
                 g.transition_count(),
@@ -221,9 +244,12 @@ fn main() {
                 format!("{optimal}/{instances}"),
                 if optimal == instances {
                     "-".to_string()
+                } else if gap.is_nan() {
+                    "?".to_string()
                 } else {
                     format!("{:.1}%", gap * 100.0)
-                }
+                },
+                format!("{with_cuts}/{instances}")
             );
         }
     }
@@ -364,6 +390,15 @@ fn complete_cycle_count(n: u32) -> f64 {
         total += c * f;
     }
     total
+}
+
+/// microlp, and HiGHS when built with `--features highs`.
+fn backends() -> Vec<Backend> {
+    let mut v = vec![Backend::MicroLp];
+    if cfg!(feature = "highs") {
+        v.push(Backend::Highs);
+    }
+    v
 }
 
 fn num_cpus() -> usize {

@@ -996,9 +996,12 @@ fn run_highs(
     decision: &[Variable],
     limit: f64,
 ) -> Result<(Values, bool, Option<f64>), PlanError> {
+    // Exact optimality, as with microlp (HiGHS stops at a 0.01% relative gap by default).
     let mut model = problem
         .using(good_lp::highs)
         .set_threads(1)
+        .set_mip_rel_gap(0.0)
+        .map_err(|e| PlanError::Solver(e.to_string()))?
         .with_time_limit(limit);
     if !initial.is_empty() {
         model = model.with_initial_solution(initial);
@@ -1007,7 +1010,12 @@ fn run_highs(
         .with_all(constraints)
         .solve()
         .map_err(|e| map_error(e, limit))?;
-    let optimal = matches!(sol.status(), SolutionStatus::Optimal);
+    // good_lp calls HiGHS's "optimal" GapLimit when any gap remains; with the relative gap set
+    // to 0 that is only HiGHS's absolute tolerance (1e-6).
+    let optimal = matches!(
+        sol.status(),
+        SolutionStatus::Optimal | SolutionStatus::GapLimit
+    );
     Ok((values_of(&sol, flow, decision), optimal, None))
 }
 
