@@ -38,18 +38,18 @@ def test_buffer_keeps_the_newest_sixteen(service):
 
 
 def test_python_to_rust(service, pose_probe, start_probe):
-    probe = start_probe([pose_probe, "receive", "--service", service, "--count", "20"])
+    probe = start_probe([pose_probe, "receive", "--service", service, "--count", "12"])
     with PosePublisher(service, source_id=9) as pub:
         assert pub.wait_for_subscriber(5.0)
         sent = []
-        for i in range(20):
+        for i in range(12):  # fewer than the 16-sample buffer: none can be overwritten
             sent.append(pub.publish(i * 0.25, i * -0.5, math.pi / 20 * i, quality=0.5))
             time.sleep(0.002)
         lines = probe.finish()
     received = [line["pose"] for line in lines if line.get("ok")]
     assert received == [p.as_dict() for p in sent]
     stats = lines[-1]["stats"]
-    assert stats["accepted"] == 20 and stats["frames_lost"] == 0
+    assert stats["accepted"] == 12 and stats["frames_lost"] == 0
 
 
 def test_rust_validation_of_python_poses(service, pose_probe, start_probe):

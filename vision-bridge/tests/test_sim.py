@@ -1,6 +1,7 @@
 """The synthetic camera end to end on python-can's virtual bus, with real iceoryx2 publishing."""
 
 import csv
+import io
 import itertools
 import math
 import threading
@@ -48,7 +49,8 @@ def test_status_frames_on_the_virtual_bus_move_the_published_pose(service, tmp_p
     table = RewardTable.from_csv(PAPER)
     board = can.Bus(interface="virtual", channel=channel)
     camera_bus = can.Bus(interface="virtual", channel=channel)
-    truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    # A wide window: a loaded machine may delay the camera thread between two frames of a burst.
+    truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=60)
     truth_csv = tmp_path / "truth.csv"
     with (
         PoseSubscriber(service) as sub,
@@ -66,7 +68,7 @@ def test_status_frames_on_the_virtual_bus_move_the_published_pose(service, tmp_p
         # A gait with a staggered change: 011 -> 000 reported limb 2 first, then limb 3 0.2 s later.
         script = ["000", "100", "110", "111", "011", "001", "000"]
         for state in script:
-            for _ in range(5):  # a status period of 20 ms, 100 ms per state
+            for _ in range(10):  # a status period of 20 ms, 200 ms per state
                 send_state(board, state)
                 time.sleep(0.02)
         time.sleep(0.1)
@@ -113,18 +115,24 @@ def test_noise_dropouts_outliers_latency_and_surface_change(service):
         outlier_distance=50.0,
         seed=7,
     )
+    log = io.StringIO()
     with PoseSubscriber(service) as sub, PosePublisher(service) as pub:
         cam = SyntheticCamera(
-            camera_bus, truth, model, publisher_sink(pub), surface_changes=[SurfaceChange(0.3, ice)]
+            camera_bus,
+            truth,
+            model,
+            publisher_sink(pub),
+            surface_changes=[SurfaceChange(0.2, ice)],
+            truth_writer=TruthWriter(log),
         )
         thread = start_camera(cam)
         received = []
         send_state(board, "001")
-        t_end = time.monotonic() + 0.6
+        t_end = time.monotonic() + 0.8
         while time.monotonic() < t_end:
             received += sub.receive(0.05)
-            if time.monotonic() > t_end - 0.25:
-                send_state(board, "111")  # after the surface change
+            if time.monotonic() > t_end - 0.4:
+                send_state(board, "111")  # well after the surface change
         cam.stop()
         thread.join(5)
         received += sub.drain()
@@ -133,17 +141,23 @@ def test_noise_dropouts_outliers_latency_and_surface_change(service):
     assert truth.transitions[0].reward == table.reward("000", "001")
     assert truth.transitions[1].reward == ice.reward("001", "111")
     ages = sorted(r.age_ns for r in received)
-    assert ages[len(ages) // 2] >= 30_000_000, "the latency was not applied"
-    seqs = [r.pose.sequence for r in received]
-    gaps = sum(b - a - 1 for a, b in itertools.pairwise(seqs))
-    assert 0.05 < gaps / (seqs[-1] + 1) < 0.4, "about 20 % of the frames should be dropped"
-    far = [
-        r
-        for r in received
-        if math.hypot(r.pose.x - truth.pose.x, r.pose.y - truth.pose.y) > 20
-        and r.pose.sequence > seqs[-1] - 10
-    ]
-    assert len(far) <= 3
+    assert ages[0] >= 30_000_000, "the latency was not applied"
+    # What the camera did per frame (truth CSV) against what arrived.
+    rows = csv.DictReader(io.StringIO(log.getvalue()))
+    frames = {int(r["seq"]): r for r in rows if r["kind"] == "frame"}
+    dropped = [f for f in frames.values() if f["published"] == "0"]
+    assert 0.08 < len(dropped) / len(frames) < 0.35, "about 20 % of the frames should be dropped"
+    outliers = 0
+    for r in received:
+        f = frames[r.pose.sequence]
+        assert f["published"] == "1", "a dropped frame arrived"
+        off = math.hypot(r.pose.x - float(f["x"]), r.pose.y - float(f["y"]))
+        if f["outlier"] == "1":
+            outliers += 1
+            assert off > 20
+        else:
+            assert off < 0.1, f"noise of sigma 0.01 gave an error of {off}"
+    assert outliers >= 1, "no outlier among the received frames (5 % of about 90)"
 
 
 @pytest.mark.parametrize(
