@@ -420,8 +420,11 @@ impl Bus {
             on_event(BusEvent::Reopened);
             n += 1;
         }
-        // Kernel timestamps are CLOCK_REALTIME; shift them by the clocks' current offset.
-        let offset = clock_ns(libc::CLOCK_REALTIME) as i128 - mono as i128;
+        // Kernel timestamps are CLOCK_REALTIME; shift them by the clocks' current offset, read
+        // between two monotonic reads (the error is half the gap: microseconds at worst).
+        let real = clock_ns(libc::CLOCK_REALTIME) as i128;
+        let mono2 = monotonic_ns();
+        let offset = real - (i128::from(mono) + i128::from(mono2)) / 2;
         let mut frames = 0;
         while frames < self.cfg.max_frames_per_drain {
             let Some(sock) = self.sock.as_ref() else {

@@ -11,6 +11,11 @@ use crate::protocol::{
 };
 use std::time::Duration;
 
+/// A heating channel switches off when less than this is left of its on-time limit: the
+/// simulator steps at least every few milliseconds and wakes at the limit, so this keeps it
+/// from ever heating past the limit.
+const ON_TIME_MARGIN_NS: u64 = 1_000_000;
+
 /// A coil's thermal model and limits.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ThermalParams {
@@ -135,6 +140,8 @@ struct ChannelState {
     commanded: Duty,
     applied: Duty,
     current_ma: f64,
+    /// Heating power fraction driven since the last step (0 without current through the coil).
+    heat: f64,
     /// Continuous heating so far, ns.
     on_ns: u64,
     faults: Faults,
@@ -350,6 +357,23 @@ impl Board {
         self.last_step_ns = now_ns;
         let dt = dt_ns as f64 * 1e-9;
 
+        // The interval since the last step ran with the outputs as they were set then.
+        let th = self.p.thermal;
+        for c in &mut self.ch {
+            let t_ss = th.ambient_c + c.heat * self.gain;
+            c.temp_c = t_ss + (c.temp_c - t_ss) * (-dt / self.tau).exp();
+            if c.temp_c >= th.activate_c {
+                c.activated = true;
+            } else if c.temp_c < th.relax_c {
+                c.activated = false;
+            }
+            if c.applied.is_off() {
+                c.on_ns = 0;
+            } else {
+                c.on_ns += dt_ns;
+            }
+        }
+
         if !self.boot_sent {
             // boot-up heartbeat once, then pre-operational (CiA 301)
             self.boot_sent = true;
@@ -382,15 +406,25 @@ impl Board {
             self.all_off(false);
         }
 
-        let th = self.p.thermal;
+        // The outputs for the next interval.
         let limit_ns = self.p.on_time_limit.as_nanos() as u64;
         let operational = self.state == NmtState::Operational && !self.timed_out;
         let mut events: Vec<(EmcyCode, usize)> = Vec::new();
         for (i, c) in self.ch.iter_mut().enumerate() {
-            // What the output would drive now.
             let mut duty = if operational { c.commanded } else { Duty::OFF };
-            if c.faults.contains(Faults::OVERCURRENT) || c.faults.contains(Faults::OVERTEMPERATURE)
-            {
+            if c.faults.contains(Faults::OVERCURRENT) {
+                duty = Duty::OFF; // latched until reset
+            }
+            if c.faults.contains(Faults::OVERTEMPERATURE) {
+                if c.temp_c < th.relax_c {
+                    c.faults.remove(Faults::OVERTEMPERATURE);
+                    events.push((EmcyCode::NoError, i));
+                } else {
+                    duty = Duty::OFF;
+                }
+            } else if c.temp_c > th.overtemp_c {
+                c.faults.insert(Faults::OVERTEMPERATURE);
+                events.push((EmcyCode::Overtemperature, i));
                 duty = Duty::OFF;
             }
             if c.faults.contains(Faults::ON_TIME_LIMIT) {
@@ -400,16 +434,11 @@ impl Board {
                 } else {
                     duty = Duty::OFF;
                 }
-            }
-            if !duty.is_off() {
-                c.on_ns += dt_ns;
-                if c.on_ns > limit_ns {
-                    duty = Duty::OFF;
-                    c.faults.insert(Faults::ON_TIME_LIMIT);
-                    events.push((EmcyCode::OnTimeLimit, i));
-                }
-            } else {
-                c.on_ns = 0;
+            } else if !duty.is_off() && c.on_ns + ON_TIME_MARGIN_NS >= limit_ns {
+                // Off at the limit (within one step's margin), never after it.
+                duty = Duty::OFF;
+                c.faults.insert(Faults::ON_TIME_LIMIT);
+                events.push((EmcyCode::OnTimeLimit, i));
             }
             let frac = f64::from(duty.pct()) / 100.0;
             c.current_ma = if c.open_circuit {
@@ -419,8 +448,8 @@ impl Board {
             } else {
                 frac * th.full_current_ma
             };
-            if !duty.is_off() && c.shorted && c.current_ma > th.overcurrent_ma {
-                duty = Duty::OFF;
+            if !duty.is_off() && c.current_ma > th.overcurrent_ma {
+                duty = Duty::OFF; // the driver trips at once
                 c.current_ma = 0.0;
                 c.faults.insert(Faults::OVERCURRENT);
                 events.push((EmcyCode::Overcurrent, i));
@@ -431,26 +460,11 @@ impl Board {
             }
             c.applied = duty;
             // Heating needs current through the coil.
-            let heat = if c.open_circuit || c.current_ma == 0.0 {
+            c.heat = if duty.is_off() || c.current_ma == 0.0 {
                 0.0
             } else {
-                frac
+                f64::from(duty.pct()) / 100.0
             };
-            let t_ss = th.ambient_c + heat * self.gain;
-            c.temp_c = t_ss + (c.temp_c - t_ss) * (-dt / self.tau).exp();
-            if c.temp_c >= th.activate_c {
-                c.activated = true;
-            } else if c.temp_c < th.relax_c {
-                c.activated = false;
-            }
-            if c.temp_c > th.overtemp_c && !c.faults.contains(Faults::OVERTEMPERATURE) {
-                c.faults.insert(Faults::OVERTEMPERATURE);
-                c.applied = Duty::OFF;
-                events.push((EmcyCode::Overtemperature, i));
-            } else if c.temp_c < th.relax_c && c.faults.contains(Faults::OVERTEMPERATURE) {
-                c.faults.remove(Faults::OVERTEMPERATURE);
-                events.push((EmcyCode::NoError, i));
-            }
         }
         for (code, ch) in events {
             self.emcy(code, Some(ch));
@@ -515,6 +529,11 @@ impl Board {
         let mut t = self.next_hb_ns;
         if self.state == NmtState::Operational {
             t = t.min(self.next_status_ns);
+        }
+        let limit_ns = self.p.on_time_limit.as_nanos() as u64;
+        for c in self.ch.iter().filter(|c| !c.applied.is_off()) {
+            let left = limit_ns.saturating_sub(c.on_ns + ON_TIME_MARGIN_NS);
+            t = t.min(self.last_step_ns + left);
         }
         t
     }

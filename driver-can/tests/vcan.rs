@@ -825,10 +825,83 @@ fn receive_timestamps_are_the_kernels_arrival_times() {
         }
     });
     let at = at.expect("the heartbeat arrived");
-    assert!(at >= sent, "stamped {} ns before it was sent", sent - at);
+    // Realtime -> monotonic conversion is good to microseconds, not nanoseconds.
+    let slack = 1_000_000;
+    assert!(
+        at + slack >= sent,
+        "stamped {} ns before it was sent",
+        sent - at
+    );
     assert!(
         at + 80_000_000 <= read,
         "stamped {} ns before the read: not the arrival",
         read - at
     );
+}
+
+/// A channel commanded to heat for longer than its on-time limit is switched off at the limit
+/// and stays off while the command lasts; commanding duty 0 clears it.
+#[test]
+#[ignore = "needs vcan: run through tests/vm/vcan-run (tests/run does)"]
+fn a_channel_never_heats_past_its_on_time_limit() {
+    let _g = serial();
+    let s = slow();
+    let _sim = Sim::spawn(&[
+        "--board",
+        "18:1",
+        "--daemon-node",
+        "125",
+        "--on-time-limit-ms",
+        "300",
+        "--activate-ms",
+        "5000",
+        "--heartbeat-timeout-ms",
+        &format!("{}", (200.0 * s) as u64),
+    ]);
+    let mut d = Daemon::new(125);
+    start(&mut d, 18);
+    let sent = monotonic_ns();
+    d.command(18, 1, [100, 0, 0, 0]);
+    let mut at = None;
+    d.until(ms(1500.0 * s), |e| {
+        if let (Some(x), BusEvent::Message { at: t, .. }) = (emcy_of(e, 18), e)
+            && x.code == EmcyCode::OnTimeLimit
+        {
+            assert_eq!(x.channel, Channel::new(0));
+            at = Some(t.mono_ns);
+            return true;
+        }
+        false
+    })
+    .expect("EMCY on-time limit");
+    let after = Duration::from_nanos(at.unwrap() - sent);
+    // At the limit: the board switches off up to 1 ms early, never late (the slack is the
+    // EMCY's way to us through a loaded or emulated machine).
+    assert!(
+        after >= ms(290.0),
+        "switched off after {after:?}, well before the 300 ms limit"
+    );
+    assert!(
+        after <= ms(300.0 + 40.0 * s),
+        "switched off only after {after:?}"
+    );
+    // Still commanded to 100 %: it must stay off.
+    let mut heated = 0;
+    let mut seen = 0;
+    d.run_for(ms(400.0), |e| {
+        if let Some(x) = status_of(e, 18, 0) {
+            seen += 1;
+            assert!(x.faults.contains(Faults::ON_TIME_LIMIT), "{x:?}");
+            heated += usize::from(!x.duty.is_off());
+        }
+    });
+    assert!(
+        seen > 0 && heated == 0,
+        "{heated} of {seen} status frames show heating past the limit"
+    );
+    d.command(18, 2, [0, 0, 0, 0]);
+    d.until(ms(1000.0 * s), |e| {
+        emcy_of(e, 18).is_some_and(|x| x.code == EmcyCode::NoError && x.channel == Channel::new(0))
+    })
+    .expect("EMCY no_error after duty 0");
 }
