@@ -210,28 +210,45 @@ fn main() -> Result<()> {
         on_time_limit: ms(args.on_time_limit_ms),
         babble_fps: args.babble_fps,
     };
+    // Every argument is checked before any socket opens.
     let start = monotonic_ns();
-    let mut sim = Sim { boards: Vec::new() };
+    let mut layout: Vec<(NodeId, usize)> = Vec::new();
     for s in &args.boards {
         let (node, channels) = parse_board(s)?;
-        if sim.boards.iter().any(|(b, _)| b.node == node) {
+        if layout.iter().any(|(n, _)| *n == node) {
             bail!("--board {s:?}: node {node} given twice");
         }
-        let board = Board::new(node, BoardParams { channels, ..params }, start)
-            .map_err(anyhow::Error::msg)?;
-        let bus = Bus::open(BusConfig::new(&args.iface, Filters::BOARD))
-            .with_context(|| format!("board {node}"))?;
-        sim.boards.push((board, bus));
+        layout.push((node, channels));
     }
     let mut timed: Vec<Fault> = args
         .faults
         .iter()
         .map(|f| parse_fault(f, start))
         .collect::<Result<_>>()?;
-    for f in &timed {
-        if !sim.boards.iter().any(|(b, _)| b.node == f.node) {
-            bail!("--fault: no board {} (boards: {:?})", f.node, args.boards);
+    for (f, text) in timed.iter().zip(&args.faults) {
+        let Some((_, channels)) = layout.iter().find(|(n, _)| *n == f.node) else {
+            bail!(
+                "--fault {text:?}: no board {} (boards: {:?})",
+                f.node,
+                args.boards
+            );
+        };
+        if let Some(c) = f.channel
+            && c >= *channels
+        {
+            bail!(
+                "--fault {text:?}: board {} has no channel {c} (it has {channels})",
+                f.node
+            );
         }
+    }
+    let mut sim = Sim { boards: Vec::new() };
+    for (node, channels) in layout {
+        let board = Board::new(node, BoardParams { channels, ..params }, start)
+            .map_err(anyhow::Error::msg)?;
+        let bus = Bus::open(BusConfig::new(&args.iface, Filters::BOARD))
+            .with_context(|| format!("board {node}"))?;
+        sim.boards.push((board, bus));
     }
     timed.sort_by_key(|f| f.at_ns);
     let mut control = args.control.clone().map(|path| {
@@ -288,6 +305,10 @@ fn main() -> Result<()> {
             });
             let now = monotonic_ns();
             for m in board.step(now) {
+                if let driver_can::Message::Emcy(e) = m {
+                    let ch = e.channel.map_or("board".into(), |c| format!("channel {c}"));
+                    eprintln!("sma-sim: board {} {ch}: EMCY {}", e.node, e.code.name());
+                }
                 if bus.send(m).is_err() {
                     dropped += 1;
                 }
