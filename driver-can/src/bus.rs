@@ -225,9 +225,9 @@ pub enum SendError {
 pub enum OpenError {
     #[error("CAN interface name {0:?} is not valid")]
     BadName(String),
-    #[error("no CAN interface {iface:?}: {source}")]
+    #[error("no CAN interface {iface:?}")]
     NoInterface { iface: String, source: io::Error },
-    #[error("cannot open a CAN socket on {iface:?}: {source}")]
+    #[error("cannot open a CAN socket on {iface:?}")]
     Socket { iface: String, source: io::Error },
 }
 
