@@ -5,6 +5,7 @@
 //! - `sim`: simulated SMA driver boards, run by the `sma-sim` binary.
 
 pub mod bus;
+pub mod monitor;
 pub mod protocol;
 pub mod sim;
 

@@ -2,6 +2,7 @@
 //! Needs SOFTGAIT_VCAN (tests/vm/vcan-run provides it; tests/run runs this with --ignored).
 
 use driver_can::bus::{Bus, BusConfig, BusEvent, Filters};
+use driver_can::monitor::BoardMonitor;
 use driver_can::{Channel, Command, Duty, Faults, Message, NmtState, NodeId, Status};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -58,6 +59,7 @@ fn a_drain_and_send_cycle_allocates_nothing() {
         })
     };
     let (mut to_daemon, mut to_boards, mut sent) = (0u64, 0u64, 0u64);
+    let mut monitor = BoardMonitor::new(); // the daemon's view of the boards, updated per event
     let mut cycle = |daemon: &mut Bus, boards: &mut Bus, seq: u8| {
         // The boards' side: four status frames and a heartbeat.
         for ch in 0..4 {
@@ -68,7 +70,10 @@ fn a_drain_and_send_cycle_allocates_nothing() {
             state: NmtState::Operational,
         });
         // The daemon's tick: drain everything, then commands and the heartbeat.
-        daemon.drain(|e| to_daemon += u64::from(matches!(e, BusEvent::Message { .. })));
+        daemon.drain(|e| {
+            monitor.observe(&e);
+            to_daemon += u64::from(matches!(e, BusEvent::Message { .. }));
+        });
         let cmd = Command {
             node,
             seq,
@@ -95,6 +100,7 @@ fn a_drain_and_send_cycle_allocates_nothing() {
         "allocations: {allocs} in {cycles} drain-and-send cycles ({to_daemon} frames to the daemon, {to_boards} to the boards)"
     );
     assert_eq!(allocs, 0, "the real-time path allocated");
+    assert!(monitor.status(node, Channel::new(3).unwrap()).is_some());
     assert!(
         to_daemon >= u64::from(cycles) * 5 * 9 / 10,
         "frames got lost: {to_daemon}"

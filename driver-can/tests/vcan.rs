@@ -7,6 +7,7 @@
 //! happens too early) stay exact.
 
 use driver_can::bus::{Bus, BusConfig, BusEvent, Filters, monotonic_ns};
+use driver_can::monitor::BoardMonitor;
 use driver_can::protocol::{self, FC_STATUS};
 use driver_can::{
     Channel, Command, Duty, EmcyCode, Faults, Frame, Message, NmtCommand, NmtState, NodeId,
@@ -455,45 +456,40 @@ fn a_silent_board_is_noticed_while_the_others_keep_heartbeating() {
         "1.0:14:silent",
     ]);
     let mut d = Daemon::new(123);
-    let mut last = [0u64; 2];
-    let mut seen = [0u32; 2];
-    // Watch for (1 s + boot) plus long enough to call node 14 lost: 3 heartbeat periods.
-    let watch = ms(2500.0 * s);
+    let mut mon = BoardMonitor::new();
+    let mut seen_14 = 0;
+    let lost_after = ms(150.0 * s).as_nanos() as u64;
+    let mut lost_at = None;
+    // Watch (1 s + boot) plus long enough to call node 14 lost: 3 heartbeat periods.
     let t0 = monotonic_ns();
-    d.run_for(watch, |e| {
-        if let BusEvent::Message {
-            msg: Message::Heartbeat { node: n, .. },
-            at,
-        } = e
-        {
-            for (i, b) in [13u8, 14].iter().enumerate() {
-                if *n == node(*b) {
-                    last[i] = at.mono_ns;
-                    seen[i] += 1;
-                }
-            }
+    d.run_for(ms(2500.0 * s), |e| {
+        mon.observe(e);
+        seen_14 += usize::from(heartbeat_of(e, 14).is_some());
+        let now = monotonic_ns();
+        if seen_14 > 0 && lost_at.is_none() && mon.is_silent(node(14), now, lost_after) {
+            lost_at = Some(now - t0);
         }
+        assert!(
+            now - t0 < ms(500.0 * s).as_nanos() as u64 || !mon.is_silent(node(13), now, lost_after),
+            "node 13 must keep heartbeating"
+        );
     });
     let now = monotonic_ns();
     assert!(
-        seen[1] >= 3,
-        "node 14 heartbeated before going silent ({} seen)",
-        seen[1]
+        seen_14 >= 3,
+        "node 14 heartbeated before going silent ({seen_14} seen)"
     );
-    let silent_for = Duration::from_nanos(now - last[1]);
-    let lost_after = ms(150.0 * s);
+    let lost_at = Duration::from_nanos(lost_at.expect("node 14 noticed as silent"));
     assert!(
-        silent_for > lost_after,
-        "node 14 still heard {silent_for:?} ago"
+        lost_at >= ms(1000.0),
+        "node 14 called silent at {lost_at:?}, before it went silent"
     );
+    assert!(mon.is_silent(node(14), now, lost_after));
     assert!(
-        last[1] - t0 < ms(1600.0 * s).as_nanos() as u64,
-        "node 14 went silent late"
-    );
-    assert!(
-        Duration::from_nanos(now - last[0]) < lost_after,
+        !mon.is_silent(node(13), now, lost_after),
         "node 13 must keep heartbeating"
     );
+    assert_eq!(mon.board(node(13)).state, Some(NmtState::PreOperational));
 }
 
 #[test]
