@@ -208,6 +208,7 @@ fn main() {
             let mut optimal = 0;
             let mut gap: f64 = 0.0;
             let mut with_cuts = 0;
+            let mut gap_unknown = false;
             for seed in 0..instances {
                 let r = random_rewards(model, seed as u64 + 1);
                 let mut req = PlanRequest::paper(Task::PlusX);
@@ -225,7 +226,10 @@ fn main() {
                 if p.optimal {
                     optimal += 1;
                 } else {
-                    gap = gap.max(p.gap.unwrap_or(f64::NAN));
+                    match p.gap {
+                        Some(g) => gap = gap.max(g),
+                        None => gap_unknown = true,
+                    }
                 }
             }
             let max = all.iter().copied().fold(0.0, f64::max);
@@ -244,7 +248,7 @@ fn main() {
                 format!("{optimal}/{instances}"),
                 if optimal == instances {
                     "-".to_string()
-                } else if gap.is_nan() {
+                } else if gap_unknown {
                     "?".to_string()
                 } else {
                     format!("{:.1}%", gap * 100.0)

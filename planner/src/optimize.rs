@@ -857,7 +857,7 @@ fn solve_round(
         constraints.push(t.leq(tb.t_max));
     }
     if !cuts.is_empty() {
-        // z_v = 1 whenever state v is left at all (f_a <= ub_a z_v for its outgoing arcs), only
+        // z_v = 1 whenever state v is left at all (its outgoing flow <= U z_v), only
         // for the states the cuts name. A cut then reads: if u and w are both visited, at least
         // one transition leaves S (flows are integers, so a used arc carries at least 1).
         let mut z: Vec<Option<Variable>> = vec![None; arcs.states.len()];
@@ -876,15 +876,25 @@ fn solve_round(
                 }
             }
         }
+        // A state is left at most l_max / 2 times (each visit takes two transitions or more),
+        // so sum_{a out of v} f_a <= U z_v: tighter than one such row per arc.
+        let mut out_flow = vec![Expression::with_capacity(8); arcs.states.len()];
+        let mut out_ub = vec![0.0f64; arcs.states.len()];
         for a in 0..na {
             let (u, _) = arcs.ends[a];
-            if let Some(zu) = z[u] {
-                let ub = if arcs.ub[a].is_finite() {
+            if z[u].is_some() {
+                out_flow[u] += flow[a].clone();
+                out_ub[u] += if arcs.ub[a].is_finite() {
                     arcs.ub[a]
                 } else {
                     1e6
                 };
-                constraints.push(flow[a].clone().leq(zu * ub));
+            }
+        }
+        let node_ub = req.l_max.map_or(f64::INFINITY, |l| (l / 2) as f64);
+        for (v, e) in out_flow.into_iter().enumerate() {
+            if let Some(zv) = z[v] {
+                constraints.push(e.leq(zv * out_ub[v].min(node_ub)));
             }
         }
         for (v, zv) in z.iter().enumerate() {
