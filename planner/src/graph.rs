@@ -218,6 +218,29 @@ mod tests {
     }
 
     #[test]
+    fn pruning_drops_transitions_that_hardly_move() {
+        use crate::rewards::{ArcStats, Reward};
+        let m = Model::sma(2).unwrap();
+        let mut g = Graph::complete(m);
+        let mut r = Rewards::new(m);
+        for (k, t) in g.transitions().into_iter().enumerate() {
+            // Transition k moves k/10 in theta only; one transition has no reward at all.
+            if k != 3 {
+                let mean = Reward::new(0.0, 0.0, k as f64 / 10.0);
+                r.set(t, ArcStats::from_mean(mean, 1)).unwrap();
+            }
+        }
+        // 0.0 .. 0.4 are below 0.45 (k = 0, 1, 2, 4), plus the unmeasured k = 3.
+        assert_eq!(g.prune_below(&r, 0.45), 5);
+        assert_eq!(g.transition_count(), 7);
+        assert!(
+            g.transitions()
+                .iter()
+                .all(|&t| r.mean(t).unwrap().dtheta >= 0.45)
+        );
+    }
+
+    #[test]
     fn add_and_remove() {
         let m = Model::sma(2).unwrap();
         let mut g = Graph::without_transitions(m);

@@ -6,9 +6,9 @@
 
 use thiserror::Error;
 
-/// The largest number of states a model may have. 4096 states is 2^12 (twelve SMA limbs); the
-/// complete graph then has about 16.8 million transitions, beyond which nothing here is useful.
-pub const MAX_STATES: usize = 4096;
+/// The largest number of states a model may have: 1024 is 2^10 (ten SMA limbs). The reward
+/// matrix is n x n, and the complete graph already has about a million transitions.
+pub const MAX_STATES: usize = 1024;
 
 /// Errors building a model or reading a state.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
@@ -307,7 +307,8 @@ mod tests {
         assert!(m.parse_state("").is_err());
         assert!(m.stuck_limb(4, 0).is_err());
         assert!(m.stuck_limb(1, 2).is_err());
-        assert!(Model::new(13, 2).is_err());
+        assert!(Model::new(11, 2).is_err());
+        assert!(Model::new(10, 2).is_ok());
         assert!(Model::new(0, 2).is_err());
         assert!(Model::new(2, 11).is_err());
     }
