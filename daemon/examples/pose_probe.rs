@@ -279,7 +279,8 @@ fn main() -> Result<()> {
                 subscriber.drain(monotonic_now_ns(), |_| {})?;
                 let h = monitor.check_publishers()?;
                 removed += h.dead_nodes_removed;
-                let view = (h.alive_publishers, h.dead_publishers, removed);
+                let receiving = subscriber.stats().received > 0;
+                let view = (h.alive_publishers, h.dead_publishers, removed, receiving);
                 if last != Some(view) {
                     last = Some(view);
                     println!(
