@@ -176,8 +176,9 @@ fn prefault_stack() {
     std::hint::black_box(&buf);
 }
 
-/// Fixed-bucket histogram of wake-up latency: 1 us buckets to 2 ms, 100 us buckets to 102 ms,
-/// then one overflow bucket. No allocation after construction; about 24 KiB.
+/// Fixed-bucket histogram of wake-up latency: 1 us buckets to 20 ms (as cyclictest -h 20000),
+/// 1 ms buckets to 1 s, then one overflow bucket. No allocation after construction; 168 KiB,
+/// so keep it boxed.
 #[derive(Clone)]
 pub struct LatencyHistogram {
     buckets: [u64; Self::BUCKETS],
@@ -192,8 +193,9 @@ impl Default for LatencyHistogram {
 }
 
 impl LatencyHistogram {
-    const FINE: usize = 2000;
-    const COARSE: usize = 1000;
+    const FINE: usize = 20_000;
+    const COARSE_STEP: usize = 1000;
+    const COARSE: usize = 980;
     const BUCKETS: usize = Self::FINE + Self::COARSE + 1;
 
     pub const fn new() -> Self {
@@ -210,7 +212,7 @@ impl LatencyHistogram {
         let i = if us < Self::FINE {
             us
         } else {
-            (Self::FINE + (us - Self::FINE) / 100).min(Self::BUCKETS - 1)
+            (Self::FINE + (us - Self::FINE) / Self::COARSE_STEP).min(Self::BUCKETS - 1)
         };
         self.buckets[i] += 1;
         self.count += 1;
@@ -241,7 +243,7 @@ impl LatencyHistogram {
                 let upper_us = if i < Self::FINE {
                     (i + 1) as f64
                 } else if i < Self::BUCKETS - 1 {
-                    (Self::FINE + (i - Self::FINE + 1) * 100) as f64
+                    (Self::FINE + (i - Self::FINE + 1) * Self::COARSE_STEP) as f64
                 } else {
                     f64::INFINITY
                 };
@@ -249,6 +251,31 @@ impl LatencyHistogram {
             }
         }
         self.max_ns as f64 / 1000.0
+    }
+
+    /// The histogram in cyclictest's `--histfile` format: one `USEC COUNT` line per non-empty
+    /// bucket (a coarse bucket at its lower edge), then `# Max Latencies` and
+    /// `# Histogram Overflows`, so both tools' runs can be merged and summarised alike.
+    pub fn to_cyclictest_text(&self) -> String {
+        use std::fmt::Write;
+        let mut out = String::new();
+        for (i, &c) in self.buckets.iter().enumerate().take(Self::BUCKETS - 1) {
+            if c > 0 {
+                let us = if i < Self::FINE {
+                    i
+                } else {
+                    Self::FINE + (i - Self::FINE) * Self::COARSE_STEP
+                };
+                let _ = writeln!(out, "{us:06} {c:06}");
+            }
+        }
+        let _ = writeln!(out, "# Max Latencies: {:05}", self.max_ns / 1000);
+        let _ = writeln!(
+            out,
+            "# Histogram Overflows: {:05}",
+            self.buckets[Self::BUCKETS - 1]
+        );
+        out
     }
 }
 
@@ -439,6 +466,9 @@ pub struct BenchReport {
     /// Peak resident set size, KiB.
     pub max_rss_kib: u64,
     pub warnings: Vec<String>,
+    /// The whole histogram in cyclictest's format (not serialised; see --histfile).
+    #[serde(skip)]
+    pub histogram: String,
 }
 
 /// Runs the bare loop (sleep to the deadline, measure, count) for `seconds` at `rate_hz` on a
@@ -503,6 +533,7 @@ pub fn bench_loop(seconds: f64, rate_hz: u32, settings: RtSettings) -> BenchRepo
                 rss_kib: 0,
                 max_rss_kib: 0,
                 warnings: vec!["the loop thread could not run".into()],
+                histogram: String::new(),
             };
         }
     };
@@ -529,6 +560,7 @@ pub fn bench_loop(seconds: f64, rate_hz: u32, settings: RtSettings) -> BenchRepo
         rss_kib: current_rss_kib(),
         max_rss_kib: usage1.1,
         warnings: outcome.warnings,
+        histogram: hist.to_cyclictest_text(),
     }
 }
 
@@ -570,6 +602,12 @@ mod tests {
         h.record(50_000_000); // 50 ms lands in a coarse bucket
         assert_eq!(h.max_ns(), 50_000_000);
         assert_eq!(h.quantile_us(1.0), 50_000.0);
+        let text = h.to_cyclictest_text();
+        assert!(text.starts_with("000000 000001\n000001 000001\n"), "{text}");
+        assert!(
+            text.contains("\n050000 000001\n# Max Latencies: 50000\n"),
+            "{text}"
+        );
         h.record(10_000_000_000); // 10 s: overflow, quantile capped at the exact max
         assert_eq!(h.quantile_us(1.0), 10_000_000.0);
     }

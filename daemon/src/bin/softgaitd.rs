@@ -42,6 +42,10 @@ struct Args {
     #[arg(long, requires = "bench_loop")]
     deep_idle: bool,
 
+    /// Also write the --bench-loop latency histogram here, in cyclictest's --histfile format.
+    #[arg(long, value_name = "PATH", requires = "bench_loop")]
+    histfile: Option<PathBuf>,
+
     /// Print --bench-loop figures as one JSON object.
     #[arg(long, requires = "bench_loop")]
     json: bool,
@@ -90,6 +94,12 @@ fn main() -> ExitCode {
         let r = bench_loop(seconds, args.rate, settings);
         for w in &r.warnings {
             eprintln!("softgaitd: warning: {w}");
+        }
+        if let Some(path) = &args.histfile
+            && let Err(e) = std::fs::write(path, &r.histogram)
+        {
+            eprintln!("softgaitd: {}: {e}", path.display());
+            return ExitCode::from(1);
         }
         if args.json {
             match serde_json::to_string(&r) {
