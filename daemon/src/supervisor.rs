@@ -75,6 +75,10 @@ pub struct Status {
     pub drifts: u64,
     pub faulty_limbs: Vec<usize>,
     pub last_fault: Option<String>,
+    /// When the loop saw the last fault, and when it adopted the running gait (CLOCK_MONOTONIC
+    /// ns, stamped by the loop): their difference is the fault-to-new-gait latency.
+    pub last_fault_ns: Option<u64>,
+    pub adopted_ns: Option<u64>,
     pub last_error: Option<String>,
     /// Events the loop had to drop because the ring was full.
     pub dropped_events: u64,
@@ -197,6 +201,8 @@ impl Supervisor {
                 drifts: 0,
                 faulty_limbs: Vec::new(),
                 last_fault: None,
+                last_fault_ns: None,
+                adopted_ns: None,
                 last_error: None,
                 dropped_events: 0,
             },
@@ -418,8 +424,12 @@ impl Supervisor {
             }
             LoopEvent::Fault(f) => self.on_fault(f, offer),
             LoopEvent::Adopted {
-                generation, state, ..
+                generation,
+                state,
+                t_ns,
+                ..
             } => {
+                self.status.adopted_ns = Some(t_ns);
                 self.running = Some(generation);
                 self.status.running_generation = Some(generation);
                 self.last_state = state;
@@ -456,6 +466,7 @@ impl Supervisor {
         let text = format!("{what}: limbs {limbs:?}");
         warn!(fault = %text, "limb fault: re-planning without those limbs");
         self.status.last_fault = Some(text);
+        self.status.last_fault_ns = Some(f.t_ns);
         self.stuck |= f.limbs & ((1u32 << m) - 1);
         self.update_faulty();
         // The loop cools everything and waits; it enters the new gait from the relaxed state.
