@@ -342,6 +342,11 @@ pub enum LoopEvent {
         t_ns: u64,
         state: u16,
     },
+    /// The hardware stopped reporting a fault on `limbs` (the board recovered).
+    HardwareRecovered {
+        t_ns: u64,
+        limbs: u32,
+    },
 }
 
 /// Where the executor puts its events (the ring in the daemon).
@@ -408,6 +413,8 @@ pub struct Executor {
     state: u16,
     start_pose: Option<Pose>,
     on_since: [u64; MAX_LIMBS],
+    /// Hardware fault bits of the previous tick, to see them clear.
+    last_hw_faults: u32,
     commands: Commands,
     pub stats: ExecStats,
 }
@@ -425,6 +432,7 @@ impl Executor {
             state: 0,
             start_pose: None,
             on_since: [0; MAX_LIMBS],
+            last_hw_faults: 0,
             commands: Commands::all_cool(limbs),
             stats: ExecStats::default(),
         }
@@ -471,7 +479,16 @@ impl Executor {
     ) -> &Commands {
         self.release_limbo(slot);
         let stuck = self.gait.as_ref().map_or(0, |g| g.stuck_mask);
-        let hw_faults = fb.faulted & self.all_limbs & !stuck;
+        let reported = fb.faulted & self.all_limbs;
+        let recovered = self.last_hw_faults & !reported;
+        if recovered != 0 {
+            events.emit(LoopEvent::HardwareRecovered {
+                t_ns: now_ns,
+                limbs: recovered,
+            });
+        }
+        self.last_hw_faults = reported;
+        let hw_faults = reported & !stuck;
         if hw_faults != 0 && self.phase != Phase::Faulted {
             self.fault(now_ns, FaultKind::Hardware, hw_faults, events);
         }
@@ -1209,6 +1226,14 @@ mod tests {
             b.ex.stats.faults, 1,
             "the stuck limb's fault is not raised again"
         );
+        // The board recovers: the loop says so (once).
+        b.robot.faulted = 0;
+        let ev = b.run(10);
+        let rec: Vec<_> = ev
+            .iter()
+            .filter(|e| matches!(e, LoopEvent::HardwareRecovered { limbs: 4, .. }))
+            .collect();
+        assert_eq!(rec.len(), 1);
     }
 
     #[test]

@@ -75,6 +75,9 @@ pub struct Status {
     pub drifts: u64,
     pub faulty_limbs: Vec<usize>,
     pub last_fault: Option<String>,
+    /// Whether the last transition had poses at both ends (false: walking open-loop, learning
+    /// paused).
+    pub vision_fresh: bool,
     /// When the loop saw the last fault, and when it adopted the running gait (CLOCK_MONOTONIC
     /// ns, stamped by the loop): their difference is the fault-to-new-gait latency.
     pub last_fault_ns: Option<u64>,
@@ -132,6 +135,8 @@ pub struct Supervisor {
     periods: PeriodAccumulator,
     /// Faulty limbs, state layout.
     stuck: u32,
+    /// Of those, the ones the hardware reported (they return when the hardware recovers).
+    hw_stuck: u32,
     mode: Mode,
     next_generation: u64,
     /// The latest plan offered and its per-period sigma.
@@ -179,6 +184,7 @@ impl Supervisor {
             drift,
             periods: PeriodAccumulator::default(),
             stuck: 0,
+            hw_stuck: 0,
             mode: Mode::Stopped,
             next_generation: 1,
             plan: None,
@@ -201,6 +207,7 @@ impl Supervisor {
                 drifts: 0,
                 faulty_limbs: Vec::new(),
                 last_fault: None,
+                vision_fresh: false,
                 last_fault_ns: None,
                 adopted_ns: None,
                 last_error: None,
@@ -283,6 +290,7 @@ impl Supervisor {
         let m = self.model.limbs();
         if (1..=m).contains(&k) {
             self.stuck &= !limb_bit(m, k);
+            self.hw_stuck &= !limb_bit(m, k);
             self.update_faulty();
             self.replan(offer, "fault cleared");
         }
@@ -370,6 +378,15 @@ impl Supervisor {
                 self.last_state = o.to;
                 self.status.observations += 1;
                 let update = self.learner.observe(&o);
+                let fresh = o.start.is_some() && o.end.is_some();
+                if fresh != self.status.vision_fresh {
+                    if fresh {
+                        info!("poses are back: learning resumes");
+                    } else {
+                        warn!("no fresh pose: walking open-loop, learning paused");
+                    }
+                    self.status.vision_fresh = fresh;
+                }
                 let sample = match update {
                     Update::Accepted { sample } | Update::Restarted { sample } => {
                         self.status.accepted += 1;
@@ -437,6 +454,23 @@ impl Supervisor {
                 self.periods = PeriodAccumulator::default();
                 info!(generation, "the loop adopted a new gait");
             }
+            LoopEvent::HardwareRecovered { limbs, .. } => {
+                let back = limbs & self.hw_stuck;
+                if back != 0 {
+                    info!(
+                        limbs = back,
+                        "the hardware recovered: re-planning on the full graph"
+                    );
+                    self.hw_stuck &= !back;
+                    self.stuck &= !back;
+                    self.update_faulty();
+                    if self.mode == Mode::Exploring {
+                        self.explore(offer, "hardware recovered");
+                    } else {
+                        self.replan(offer, "hardware recovered");
+                    }
+                }
+            }
             LoopEvent::Refused {
                 generation, state, ..
             } => {
@@ -468,6 +502,9 @@ impl Supervisor {
         self.status.last_fault = Some(text);
         self.status.last_fault_ns = Some(f.t_ns);
         self.stuck |= f.limbs & ((1u32 << m) - 1);
+        if f.kind == FaultKind::Hardware {
+            self.hw_stuck |= f.limbs & ((1u32 << m) - 1);
+        }
         self.update_faulty();
         // The loop cools everything and waits; it enters the new gait from the relaxed state.
         self.last_state = 0;

@@ -410,3 +410,39 @@ fn the_control_socket_drives_the_supervisor() {
     drop(server);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_board_fault_that_clears_brings_the_limb_back() {
+    let dir = temp_dir("hwfault");
+    let mut w = World::new(config(&dir, true));
+    w.run_until(3.0, |_| false);
+    assert!(w.sup.status().vision_fresh);
+    // The board reports limb 3 faulty (an EMCY), then recovers.
+    w.robot.faulted = 0b001;
+    assert!(w.run_until(1.0, |s| s.status().faulty_limbs == vec![3]));
+    assert!(
+        w.sup
+            .status()
+            .last_fault
+            .as_deref()
+            .unwrap()
+            .contains("hardware")
+    );
+    w.run_until(3.0, |_| false);
+    w.robot.faulted = 0;
+    assert!(
+        w.run_until(1.0, |s| s.status().faulty_limbs.is_empty()),
+        "{:?}",
+        w.sup.status()
+    );
+    let plan = w.sup.status().plan.clone().unwrap();
+    assert!(plan.stuck_limbs.is_empty());
+    // The camera dies: the gait goes on open-loop and the status says so.
+    w.robot.frame_ns = u64::MAX / 4;
+    let t0 = w.ex.stats.transitions;
+    w.run_until(5.0, |_| false);
+    assert!(!w.sup.status().vision_fresh);
+    assert!(w.ex.stats.transitions > t0 + 3);
+    assert_eq!(w.sup.mode(), Mode::Walking);
+    std::fs::remove_dir_all(&dir).ok();
+}
