@@ -420,8 +420,10 @@ pub struct Executor {
 }
 
 impl Executor {
-    pub fn new(p: ExecParams) -> Executor {
-        let limbs = p.limbs.min(MAX_LIMBS);
+    pub fn new(mut p: ExecParams) -> Executor {
+        // The config allows at most MAX_LIMBS; a larger count here would index past the arrays.
+        p.limbs = p.limbs.min(MAX_LIMBS);
+        let limbs = p.limbs;
         Executor {
             p,
             all_limbs: ((1u64 << limbs) - 1) as u32,

@@ -39,7 +39,7 @@ unsafe impl<T: Copy + Send, const N: usize> Send for Consumer<T, N> {}
 
 /// A ring holding up to N - 1 items (one slot tells full from empty). Allocates once, here.
 pub fn ring<T: Copy + Send, const N: usize>() -> (Producer<T, N>, Consumer<T, N>) {
-    assert!(N >= 2, "a ring needs at least two slots");
+    const { assert!(N >= 2, "a ring needs at least two slots") };
     let shared = Arc::new(Shared {
         buf: (0..N)
             .map(|_| UnsafeCell::new(MaybeUninit::uninit()))
