@@ -104,7 +104,8 @@ pub fn svg(
     let m = graph.model();
     let n = m.state_count();
     let circ = gait.circulation();
-    let size = 640.0f64;
+    // Room for every state on the circle: about 14 px of circumference per state.
+    let size = 640.0f64.max(n as f64 * 14.0);
     let radius = size * 0.38;
     let centre = size / 2.0;
     let node_r = if n <= 16 { 24.0 } else { 12.0 };
