@@ -1,13 +1,20 @@
 """Real iceoryx2 shared memory: Python to Python, Python to Rust, Rust to Python."""
 
 import ctypes
+import dataclasses
 import math
 import time
 
 import iceoryx2 as iox2
 import pytest
 
-from softgait_vision import FLAG_VALID, PosePublisher, PoseSubscriber, PoseTransportError
+from softgait_vision import (
+    FLAG_VALID,
+    SERVICE_SETTINGS,
+    PosePublisher,
+    PoseSubscriber,
+    PoseTransportError,
+)
 
 
 def test_python_to_python(service):
@@ -153,3 +160,26 @@ def test_config_file_separates_the_two_sides(service, tmp_path, pose_probe, star
         pub.publish(7.0, 8.0, 0.0)
         lines = probe.finish()
     assert lines[0]["pose"]["x"] == 7.0
+
+
+def test_a_service_created_by_rust_has_the_python_settings(service, pose_probe, start_probe):
+    """The Rust side creates the service; what iceoryx2 stored is what Python asks for."""
+    probe = start_probe([pose_probe, "receive", "--service", service, "--count", "1"])
+    with PosePublisher(service) as pub:
+        ps = pub._pubsub.static_config
+        ev = pub._event.static_config
+        got = {
+            "subscriber_max_buffer_size": ps.subscriber_max_buffer_size,
+            "history_size": ps.history_size,
+            "max_publishers": ps.max_publishers,
+            "max_subscribers": ps.max_subscribers,
+            "max_nodes": ps.max_nodes,
+            "max_notifiers": ev.max_notifiers,
+            "max_listeners": ev.max_listeners,
+        }
+        assert got == dataclasses.asdict(SERVICE_SETTINGS)
+        assert ev.max_nodes == SERVICE_SETTINGS.max_nodes
+        assert ps.has_safe_overflow  # a slow subscriber loses the oldest, never blocks the camera
+        assert pub.wait_for_subscriber(5.0)
+        pub.publish(1.0, 2.0, 3.0)
+        probe.finish()
