@@ -538,7 +538,9 @@ struct Row {
 
 impl Table {
     fn parse(text: &str, header: &[&str], optional: &[&str]) -> Result<Table, CsvError> {
+        // A byte-order mark (spreadsheets write one) is not part of the header.
         let mut lines = text
+            .trim_start_matches('\u{feff}')
             .lines()
             .enumerate()
             .map(|(i, l)| (i + 1, l.trim()))
@@ -663,6 +665,9 @@ mod tests {
         // Round trip through both CSV forms.
         assert_eq!(Rewards::from_csv(&r.to_csv(), m).unwrap(), r);
         assert_eq!(Rewards::from_csv(&r.to_csv_with_stats(), m).unwrap(), r);
+        // Windows line ends and a byte-order mark read the same.
+        let crlf = format!("\u{feff}{}", PAPER.replace('\n', "\r\n"));
+        assert_eq!(Rewards::from_csv(&crlf, m).unwrap(), r);
     }
 
     fn replace_line(line: usize, new: &str) -> String {
