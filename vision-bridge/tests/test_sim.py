@@ -191,3 +191,35 @@ def test_limbs_from_the_daemon_config(tmp_path):
     paper = REPO / "examples" / "paper-robot.toml"
     if paper.is_file():
         assert limbs_from_robot_config(paper) == DEFAULT_LIMBS
+
+
+def test_garbage_on_the_bus_is_counted_and_ignored(service):
+    channel = f"vcan-{uuid.uuid4().hex[:8]}"
+    table = RewardTable.from_csv(PAPER)
+    board = can.Bus(interface="virtual", channel=channel)
+    camera_bus = can.Bus(interface="virtual", channel=channel)
+    truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    logs = []
+    with PosePublisher(service) as pub:
+        cam = SyntheticCamera(
+            camera_bus, truth, CameraModel(), publisher_sink(pub), log=logs.append
+        )
+        thread = start_camera(cam)
+        bad = [
+            bytes.fromhex("000764e803cb02"),  # one byte short
+            bytes.fromhex("000764e803cb0281"),  # reserved flag bit
+            bytes.fromhex("040764e803cb0201"),  # channel 4
+        ]
+        for _ in range(10):
+            for data in bad:
+                board.send(can.Message(arbitration_id=0x181, data=data, is_extended_id=False))
+        board.send(can.Message(arbitration_id=0x7FF, data=b"\x01", is_extended_id=False))
+        send_state(board, "100")
+        time.sleep(0.2)
+        cam.stop()
+        thread.join(5)
+    board.shutdown()
+    camera_bus.shutdown()
+    assert cam.bad_frames == 30
+    assert len(logs) == 5, "the log must not repeat every bad frame"
+    assert [(t.from_state, t.to_state) for t in truth.transitions] == [("000", "100")]

@@ -318,7 +318,8 @@ def _run_sim(args: argparse.Namespace) -> int:
                 status = 1
             print(
                 f"softgait-vision sim: {len(truth.transitions)} transitions, "
-                f"{cam.frames_published} poses published, state {truth.state}, pose "
+                f"{cam.frames_published} poses published, {cam.bad_frames} bad status frames, "
+                f"state {truth.state}, pose "
                 f"({truth.pose.x:.3f}, {truth.pose.y:.3f}, "
                 f"{math.degrees(truth.pose.theta):.2f} deg)",
                 file=sys.stderr,

@@ -348,7 +348,9 @@ class SyntheticCamera:
             status = decode_status(msg.arbitration_id, bytes(msg.data), remote=msg.is_remote_frame)
         except FrameError as e:
             self.bad_frames += 1
-            self.log(f"ignoring bad status frame: {e}")
+            # A flood of garbage must not become a flood of log lines.
+            if self.bad_frames <= 5 or self.bad_frames % 1000 == 0:
+                self.log(f"ignoring bad status frame ({self.bad_frames} so far): {e}")
             return
         self._on_transitions(self.truth.on_status(status, now))
 
