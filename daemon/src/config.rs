@@ -19,8 +19,8 @@ use toml::de::{DeTable, DeValue};
 /// can be re-planned online.
 pub const MAX_LIMBS: usize = 8;
 /// Highest SMA channel index on a board: driver-can's protocol gives a board four channels
-/// (driver_can::protocol::MAX_CHANNELS, one duty byte each in the command frame).
-pub const MAX_CHANNEL: u8 = 3;
+/// (one duty byte each in the command frame).
+pub const MAX_CHANNEL: u8 = (driver_can::MAX_CHANNELS - 1) as u8;
 
 /// The whole configuration, validated.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -64,6 +64,9 @@ pub struct Bus {
     /// A board whose status has not been seen for this long is declared silent (a limb fault).
     #[serde(default = "default_board_timeout_ms")]
     pub board_timeout_ms: u32,
+    /// A board's command frame is refreshed this often (and sent at once when a duty changes).
+    #[serde(default = "default_command_ms")]
+    pub command_ms: u32,
 }
 
 /// One limb: which SMA channel of which board drives it.
@@ -139,6 +142,13 @@ pub struct Sma {
     /// hold duty is the sustainable steady state and is not limited here (gaits such as the
     /// paper's +x keep a limb activated for the whole period).
     pub max_heat_s: f64,
+    /// The boards' hold ceiling (driver-can PROTOCOL.md): above this duty a channel's continuous
+    /// on-time is limited to `board_on_time_limit_s`; at or below it only the thermal model's
+    /// overtemperature guards it. Holding must stay at or below it.
+    pub hold_ceiling_duty: u8,
+    /// The boards' on-time limit above the hold ceiling; the daemon's own heat limit
+    /// (`max_heat_s`) must be shorter, so that the daemon, not the board, decides.
+    pub board_on_time_limit_s: f64,
 }
 
 /// The gait task: the paper's ILP objective and constraints.
@@ -326,6 +336,9 @@ pub struct Pose {
     pub iceoryx2_config: Option<PathBuf>,
     /// A pose older than this is stale: learning pauses, the gait goes on open-loop.
     pub stale_ms: u32,
+    /// A pose implying a speed above this (pose length units per second) since the last accepted
+    /// one is a teleport (a tracking outlier) and is rejected.
+    pub max_speed: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -344,7 +357,10 @@ pub struct Control {
 
 /// driver-can's NodeId::DAEMON_DEFAULT.
 fn default_daemon_node() -> u8 {
-    127
+    driver_can::NodeId::DAEMON_DEFAULT.get()
+}
+fn default_command_ms() -> u32 {
+    10
 }
 fn default_heartbeat_ms() -> u32 {
     20
@@ -382,7 +398,9 @@ impl Default for Sma {
         Sma {
             activate_duty: 100,
             hold_duty: 30,
-            max_heat_s: 3.0,
+            max_heat_s: 1.8,
+            hold_ceiling_duty: driver_can::sim::DEFAULT_HOLD_CEILING_PCT,
+            board_on_time_limit_s: 2.0,
         }
     }
 }
@@ -416,6 +434,7 @@ impl Default for Pose {
             service: "softgait/pose".into(),
             iceoryx2_config: None,
             stale_ms: 200,
+            max_speed: 1000.0,
         }
     }
 }
@@ -830,6 +849,30 @@ impl Validator<'_> {
             ));
         }
         positive(self, "sma.max_heat_s", s.max_heat_s)?;
+        if s.hold_duty > s.hold_ceiling_duty {
+            return Err(self.err(
+                "sma.hold_duty",
+                format!(
+                    "{} % is above the boards' hold ceiling sma.hold_ceiling_duty = {} %: the \
+                     boards would cut a held limb after their on-time limit",
+                    s.hold_duty, s.hold_ceiling_duty
+                ),
+            ));
+        }
+        if s.hold_ceiling_duty > 100 {
+            return Err(self.err("sma.hold_ceiling_duty", "a duty is 0..=100 percent"));
+        }
+        positive(self, "sma.board_on_time_limit_s", s.board_on_time_limit_s)?;
+        if s.max_heat_s >= s.board_on_time_limit_s {
+            return Err(self.err(
+                "sma.max_heat_s",
+                format!(
+                    "{} s must be shorter than the boards' on-time limit \
+                     sma.board_on_time_limit_s = {} s (the daemon must decide first)",
+                    s.max_heat_s, s.board_on_time_limit_s
+                ),
+            ));
+        }
 
         if let Err((key, msg)) = c.task.validate() {
             return Err(self.err(
@@ -869,6 +912,10 @@ impl Validator<'_> {
         }
         if c.pose.stale_ms == 0 {
             return Err(self.err("pose.stale_ms", "must be at least 1"));
+        }
+        positive(self, "pose.max_speed", c.pose.max_speed)?;
+        if c.bus.command_ms == 0 {
+            return Err(self.err("bus.command_ms", "must be at least 1"));
         }
         if c.state.dir.as_os_str().is_empty() {
             return Err(self.err("state.dir", "must not be empty"));

@@ -287,6 +287,8 @@ pub struct LoopStats {
     pub overruns: AtomicU64,
     pub last_late_ns: AtomicU64,
     pub max_late_ns: AtomicU64,
+    /// The bus and pose counters, published by the loop's IO (`io::RobotIo`).
+    pub io: crate::io::IoStats,
 }
 
 impl LoopStats {

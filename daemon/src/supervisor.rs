@@ -330,6 +330,16 @@ impl Supervisor {
         Ok(())
     }
 
+    /// The loop's configured tick rate.
+    pub fn rate_hz(&self) -> u32 {
+        self.cfg.rt.rate_hz
+    }
+
+    /// The config the supervisor runs (for the process and the status).
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
     pub fn task(&self) -> &crate::config::Task {
         &self.cfg.task
     }
@@ -719,6 +729,8 @@ pub fn run_thread<const N: usize>(
                 "overruns": overruns,
                 "last_late_us": stats.last_late_ns.load(Ordering::Relaxed) as f64 / 1e3,
                 "max_late_us": stats.max_late_ns.load(Ordering::Relaxed) as f64 / 1e3,
+                "rate_hz": sup.rate_hz(),
+                "io": stats.io.to_json(now),
             });
             ctl.poll(|line| crate::control::dispatch(line, &mut sup, &mut offer, &loop_status));
         }

@@ -66,6 +66,10 @@ channel = 2
 [transition]
 timeout_s = 2.0
 settle_s = 0.05
+[sma]
+# Longer than the transition timeout, so that an open coil is a transition timeout.
+max_heat_s = 2.5
+board_on_time_limit_s = 3.0
 [task]
 objective = "+x"
 eps_y = 1

@@ -16,6 +16,12 @@ use std::time::Duration;
 /// from ever heating past the limit.
 const ON_TIME_MARGIN_NS: u64 = 1_000_000;
 
+/// Default hold ceiling, percent: the on-time limit counts continuous time above this duty.
+/// With the default thermal model a coil held at 40 % settles near 111 degC (activated, below
+/// the 120 degC overtemperature), so holding at or below it is sustainable and guarded by the
+/// overtemperature check alone; heating above it is what the on-time limit bounds.
+pub const DEFAULT_HOLD_CEILING_PCT: u8 = 40;
+
 /// A coil's thermal model and limits.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ThermalParams {
@@ -84,8 +90,10 @@ pub struct BoardParams {
     pub heartbeat_period: Duration,
     /// Outputs go off when the daemon's heartbeat is missing this long.
     pub heartbeat_timeout: Duration,
-    /// A channel never heats continuously longer than this.
+    /// A channel is never driven above `hold_ceiling` continuously longer than this.
     pub on_time_limit: Duration,
+    /// Duties at or below this are holding: not limited in time (overtemperature guards them).
+    pub hold_ceiling: Duty,
     /// Frames per second a babbling board floods the bus with.
     pub babble_fps: u32,
 }
@@ -100,6 +108,7 @@ impl Default for BoardParams {
             heartbeat_period: Duration::from_millis(50),
             heartbeat_timeout: Duration::from_millis(100),
             on_time_limit: Duration::from_secs(2),
+            hold_ceiling: Duty::saturating(DEFAULT_HOLD_CEILING_PCT),
             babble_fps: 2000,
         }
     }
@@ -367,7 +376,8 @@ impl Board {
             } else if c.temp_c < th.relax_c {
                 c.activated = false;
             }
-            if c.applied.is_off() {
+            // Only heating above the hold ceiling counts towards the on-time limit.
+            if c.applied <= self.p.hold_ceiling {
                 c.on_ns = 0;
             } else {
                 c.on_ns += dt_ns;
@@ -434,7 +444,7 @@ impl Board {
                 } else {
                     duty = Duty::OFF;
                 }
-            } else if !duty.is_off() && c.on_ns + ON_TIME_MARGIN_NS >= limit_ns {
+            } else if duty > self.p.hold_ceiling && c.on_ns + ON_TIME_MARGIN_NS >= limit_ns {
                 // Off at the limit (within one step's margin), never after it.
                 duty = Duty::OFF;
                 c.faults.insert(Faults::ON_TIME_LIMIT);
@@ -531,7 +541,7 @@ impl Board {
             t = t.min(self.next_status_ns);
         }
         let limit_ns = self.p.on_time_limit.as_nanos() as u64;
-        for c in self.ch.iter().filter(|c| !c.applied.is_off()) {
+        for c in self.ch.iter().filter(|c| c.applied > self.p.hold_ceiling) {
             let left = limit_ns.saturating_sub(c.on_ns + ON_TIME_MARGIN_NS);
             t = t.min(self.last_step_ns + left);
         }
@@ -657,6 +667,55 @@ mod tests {
             Duty::OFF,
             "stays off while still commanded"
         );
+    }
+
+    /// The paper's +x optimum holds a limb activated for a whole period: at the hold duty the
+    /// on-time limit does not cut it, it stays activated, and it never overheats; heating above
+    /// the ceiling is still cut at the limit.
+    #[test]
+    fn holding_at_or_below_the_ceiling_is_not_time_limited() {
+        let mut b = started_board();
+        let mut t = MS;
+        let mut emcys = Vec::new();
+        while t < 12_000 * MS {
+            // Heat at full duty for 1.2 s (activates after ~1 s), then hold at 30 %.
+            command(&mut b, if t < 1200 * MS { 100 } else { 30 }, t);
+            for m in b.step(t) {
+                if let Message::Emcy(e) = m {
+                    emcys.push((t / MS, e.code));
+                }
+            }
+            t += MS;
+        }
+        assert!(emcys.is_empty(), "{emcys:?}");
+        let (temp_c, activated, duty) = b.channel(0).unwrap();
+        assert!(temp_c < 120.0, "held at {temp_c} degC");
+        assert!(activated, "held limb relaxed");
+        assert_eq!(duty.pct(), 30);
+
+        // Exactly at the ceiling for as long: still no EMCY; just above it: cut at the limit.
+        for (pct, cut) in [
+            (DEFAULT_HOLD_CEILING_PCT, false),
+            (DEFAULT_HOLD_CEILING_PCT + 1, true),
+        ] {
+            let mut b = started_board();
+            let mut t = MS;
+            let mut hit = None;
+            while t < 4000 * MS {
+                command(&mut b, pct, t);
+                if b.step(t)
+                    .iter()
+                    .any(|m| matches!(m, Message::Emcy(e) if e.code == EmcyCode::OnTimeLimit))
+                {
+                    hit = Some(t / MS);
+                }
+                t += MS;
+            }
+            assert_eq!(hit.is_some(), cut, "{pct} %: on-time limit at {hit:?} ms");
+            if let Some(ms) = hit {
+                assert!((2000..=2005).contains(&ms), "{pct} %: limit at {ms} ms");
+            }
+        }
     }
 
     #[test]

@@ -1,7 +1,9 @@
 //! softgaitd: the gait daemon.
 //!
-//! What works so far: `--check-config FILE` and `--bench-loop`. Running the robot (`--config`)
-//! needs the CAN and pose wiring, which is not done yet; it says so and exits non-zero.
+//! `--config FILE` runs the robot: the real-time loop thread (CAN boards + iceoryx2 poses ->
+//! executor), the supervisor thread (learning, drift, re-planning, control socket), and this main
+//! thread (signals, sd_notify and the watchdog, the pose publishers' liveness). `--check-config`
+//! validates a config, `--bench-loop` measures the bare loop.
 
 use clap::Parser;
 use softgait::config::Config;
@@ -126,13 +128,256 @@ fn main() -> ExitCode {
         }
         return ExitCode::SUCCESS;
     }
-    if args.config.is_some() {
-        eprintln!(
-            "softgaitd: running the robot is not wired yet (CAN bus, pose subscriber and control \
-             socket come with a later part of issue 5); use --check-config or --bench-loop"
-        );
-        return ExitCode::from(2);
+    if let Some(path) = &args.config {
+        init_tracing();
+        return match run(path) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                tracing::error!("{e:#}");
+                ExitCode::from(1)
+            }
+        };
     }
     eprintln!("softgaitd: give --config FILE, --check-config FILE or --bench-loop SECONDS");
     ExitCode::from(2)
+}
+
+/// tracing to stderr; under journald (`$JOURNAL_STREAM`) without timestamps or colours, which
+/// journald adds or does not want. The ILP solver's per-solve chatter is filtered out.
+fn init_tracing() {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_env("SOFTGAIT_LOG")
+        .unwrap_or_else(|_| EnvFilter::new("info"))
+        .add_directive("microlp=warn".parse().expect("static directive"))
+        .add_directive("good_lp=warn".parse().expect("static directive"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    if std::env::var_os("JOURNAL_STREAM").is_some() {
+        builder.without_time().with_ansi(false).init();
+    } else {
+        builder.init();
+    }
+}
+
+/// The daemon: see the module docs.
+fn run(path: &std::path::Path) -> anyhow::Result<()> {
+    use anyhow::Context;
+    use softgait::control::ControlServer;
+    use softgait::executor::{ExecParams, Executor};
+    use softgait::io::{CanHardware, RobotIo, VisionSource};
+    use softgait::pose::{PoseMonitor, PoseServiceConfig, PoseSubscriber, PoseValidation};
+    use softgait::ring::ring;
+    use softgait::rt::{LoopParts, LoopStats, run_loop};
+    use softgait::slot::slot;
+    use softgait::supervisor::{Supervisor, run_thread};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::time::{Duration, Instant};
+    use tracing::{info, warn};
+
+    let cfg = Config::load(path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    // SIGTERM/SIGINT set the loop's own stop flag: the loop sees it on its next tick and writes
+    // the safe state, so every channel is at zero within one tick of the signal.
+    let stop_loop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, Arc::clone(&stop_loop))
+            .context("installing the signal handlers")?;
+    }
+    let notifier = softgait::notify::Notifier::from_env().map_err(|e| anyhow::anyhow!(e))?;
+    let watchdog = softgait::notify::watchdog_interval();
+
+    let sup = Supervisor::new(cfg.clone()).context("starting the supervisor")?;
+    let control = ControlServer::bind(&cfg.control.socket)
+        .with_context(|| format!("control socket {}", cfg.control.socket.display()))?;
+    let stats = Arc::new(LoopStats::default());
+    let (offer, take) = slot();
+    let (tx, rx) = ring::<_, 4096>();
+    let pose_cfg = PoseServiceConfig {
+        service: cfg.pose.service.clone(),
+        iceoryx2_config: cfg.pose.iceoryx2_config.clone(),
+        node_name: "softgaitd".into(),
+    };
+    let validation = PoseValidation {
+        max_age: Duration::from_millis(u64::from(cfg.pose.stale_ms)),
+        max_speed: Some(cfg.pose.max_speed),
+        ..PoseValidation::default()
+    };
+    let period_ns = 1_000_000_000 / u64::from(cfg.rt.rate_hz.max(1));
+
+    // The loop thread builds its IO itself: iceoryx2 ports are not Send.
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<Vec<String>, String>>();
+    let rt = {
+        let (cfg, stats, stop) = (cfg.clone(), Arc::clone(&stats), Arc::clone(&stop_loop));
+        std::thread::Builder::new()
+            .name("softgait-rt".into())
+            .spawn(move || {
+                let made = (|| -> Result<RobotIo, String> {
+                    let can = CanHardware::open(&cfg, Arc::clone(&stats))
+                        .map_err(|e| format!("CAN bus {}: {e}", cfg.bus.interface))?;
+                    let sub = PoseSubscriber::new(&pose_cfg, validation)
+                        .map_err(|e| format!("pose service {}: {e}", cfg.pose.service))?;
+                    Ok(RobotIo {
+                        can,
+                        vision: VisionSource::new(sub, Arc::clone(&stats)),
+                    })
+                })();
+                let io = match made {
+                    Ok(io) => io,
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return None;
+                    }
+                };
+                let parts = LoopParts {
+                    executor: Executor::new(ExecParams::from_config(&cfg)),
+                    io,
+                    gaits: take,
+                    events: tx,
+                };
+                // Priority, affinity and locked memory now, so that refusals are logged at once.
+                let outcome = softgait::rt::RtSettings::from_config(&cfg).apply();
+                let _ = ready_tx.send(Ok(outcome.warnings));
+                let (mut parts, _, hist) = run_loop(
+                    softgait::rt::RtSettings::default(),
+                    period_ns,
+                    parts,
+                    &stats,
+                    &stop,
+                );
+                // The loop wrote the safe state; say it once more and stop the boards.
+                parts.io.can.shut_down();
+                Some(hist)
+            })
+            .context("starting the real-time thread")?
+    };
+    match ready_rx.recv() {
+        Ok(Ok(warnings)) => {
+            for w in warnings {
+                warn!("{w}");
+            }
+        }
+        Ok(Err(e)) => {
+            let _ = rt.join();
+            anyhow::bail!(e);
+        }
+        Err(_) => anyhow::bail!("the real-time thread died while starting"),
+    }
+
+    let stop_sup = Arc::new(AtomicBool::new(false));
+    let sv = {
+        let (stats, stop) = (Arc::clone(&stats), Arc::clone(&stop_sup));
+        std::thread::Builder::new()
+            .name("softgait-supervisor".into())
+            .spawn(move || run_thread(sup, rx, offer, Some(control), stats, stop, 5))
+            .context("starting the supervisor thread")?
+    };
+    info!(
+        config = %path.display(),
+        interface = %cfg.bus.interface,
+        limbs = cfg.limbs.len(),
+        rate_hz = cfg.rt.rate_hz,
+        socket = %cfg.control.socket.display(),
+        "softgaitd running"
+    );
+
+    // The pose publishers' liveness: iceoryx2 reports no dead publisher, so look (off the loop).
+    let monitor = match PoseMonitor::new(&pose_cfg_for_monitor(&cfg)) {
+        Ok(m) => Some(m),
+        Err(e) => {
+            warn!("pose publisher monitor unavailable: {e}");
+            None
+        }
+    };
+    if let Err(e) = notifier.notify("READY=1") {
+        warn!("{e}");
+    }
+    let mut last_ticks = 0u64;
+    let mut last_ping = Instant::now();
+    let mut last_check = Instant::now() - Duration::from_secs(10);
+    let mut dead_reported = 0usize;
+    let mut watchdog_stalled = false;
+    while !stop_loop.load(Ordering::Acquire) {
+        std::thread::sleep(Duration::from_millis(20));
+        if rt.is_finished() || sv.is_finished() {
+            warn!("a daemon thread ended unexpectedly; stopping");
+            stop_loop.store(true, Ordering::Release);
+            break;
+        }
+        if let Some(interval) = watchdog {
+            // Ping only while the loop makes progress: a stuck loop lets systemd act.
+            let ticks = stats.ticks.load(Ordering::Relaxed);
+            if last_ping.elapsed() >= interval / 3 {
+                if ticks > last_ticks {
+                    if let Err(e) = notifier.notify("WATCHDOG=1") {
+                        warn!("{e}");
+                    }
+                    watchdog_stalled = false;
+                } else if !watchdog_stalled {
+                    warn!(
+                        ticks,
+                        "the real-time loop made no progress: watchdog not pinged"
+                    );
+                    watchdog_stalled = true;
+                }
+                last_ticks = ticks;
+                last_ping = Instant::now();
+            }
+        }
+        if let Some(m) = &monitor
+            && last_check.elapsed() >= Duration::from_secs(1)
+        {
+            last_check = Instant::now();
+            match m.check_publishers() {
+                Ok(h) => {
+                    stats
+                        .io
+                        .pose_publishers_alive
+                        .store(h.alive_publishers as u64, Ordering::Relaxed);
+                    stats
+                        .io
+                        .pose_publishers_dead
+                        .store(h.dead_publishers as u64, Ordering::Relaxed);
+                    if h.dead_publishers > 0 && h.dead_publishers != dead_reported {
+                        warn!(
+                            dead = h.dead_publishers,
+                            removed = h.dead_nodes_removed,
+                            "a pose publisher died (its resources were cleaned up); walking \
+                             open-loop until poses return"
+                        );
+                    }
+                    dead_reported = h.dead_publishers;
+                }
+                Err(e) => warn!("checking the pose publishers: {e}"),
+            }
+        }
+    }
+    info!("stopping: every channel to zero, boards stopped, rewards saved");
+    let _ = notifier.notify("STOPPING=1");
+    stop_loop.store(true, Ordering::Release);
+    let loop_result = rt.join();
+    stop_sup.store(true, Ordering::Release);
+    let sup = sv
+        .join()
+        .map_err(|_| anyhow::anyhow!("the supervisor thread panicked"))?;
+    let hist = loop_result
+        .map_err(|_| anyhow::anyhow!("the real-time thread panicked"))?
+        .context("the real-time thread did not start")?;
+    info!(
+        ticks = hist.count(),
+        p99_us = hist.quantile_us(0.99),
+        max_us = hist.max_ns() as f64 / 1e3,
+        overruns = stats.overruns.load(Ordering::Relaxed),
+        observations = sup.status().observations,
+        "softgaitd stopped"
+    );
+    Ok(())
+}
+
+fn pose_cfg_for_monitor(cfg: &Config) -> softgait::pose::PoseServiceConfig {
+    softgait::pose::PoseServiceConfig {
+        service: cfg.pose.service.clone(),
+        iceoryx2_config: cfg.pose.iceoryx2_config.clone(),
+        node_name: "softgaitd-monitor".into(),
+    }
 }

@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use driver_can::bus::{Bus, BusConfig, BusEvent, Filters, monotonic_ns};
 use driver_can::sim::{Board, BoardParams, Injection, ThermalParams, babble_frame};
-use driver_can::{MAX_CHANNELS, NodeId};
+use driver_can::{Duty, MAX_CHANNELS, NodeId};
 use std::io::{Read, Seek, SeekFrom};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -38,9 +38,13 @@ struct Args {
     /// Outputs go off when the daemon's heartbeat is missing this long.
     #[arg(long, default_value_t = 100)]
     heartbeat_timeout_ms: u64,
-    /// A channel never heats continuously longer than this.
+    /// A channel is never driven above the hold ceiling continuously longer than this.
     #[arg(long, default_value_t = 2000)]
     on_time_limit_ms: u64,
+    /// Duties at or below this percent are holding: not limited in time (overtemperature
+    /// still guards them).
+    #[arg(long, default_value_t = driver_can::sim::DEFAULT_HOLD_CEILING_PCT, value_parser = clap::value_parser!(u8).range(0..=100))]
+    hold_ceiling_pct: u8,
     /// Time from ambient to activation at full duty.
     #[arg(long, default_value_t = 1000)]
     activate_ms: u64,
@@ -208,6 +212,7 @@ fn main() -> Result<()> {
         heartbeat_period: ms(args.heartbeat_ms.max(1)),
         heartbeat_timeout: ms(args.heartbeat_timeout_ms),
         on_time_limit: ms(args.on_time_limit_ms),
+        hold_ceiling: Duty::saturating(args.hold_ceiling_pct),
         babble_fps: args.babble_fps,
     };
     // Every argument is checked before any socket opens.
