@@ -1,0 +1,306 @@
+"""One robot's life on vcan: learn from scratch, walk +x, lose limb 2, change task, lose the camera,
+meet garbage, and stop by SIGTERM and SIGKILL. The tests run in file order on one robot (a module
+fixture), since each scenario starts from where the previous one left the robot.
+
+Run: tests/e2e/run (builds, then runs this under tests/vm/vcan-run).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from harness import (
+    PAPER,
+    SLOW,
+    VCAN,
+    Robot,
+    body_dx,
+    command_duties,
+    copy_artifacts,
+    plan_on,
+    read_rewards,
+    walk_reward,
+)
+
+pytestmark = pytest.mark.skipif(not VCAN, reason="needs vcan: run through tests/vm/vcan-run")
+
+NOISE = ("--noise-xy", "0.02", "--noise-theta", "0.2", "--seed", "6")
+TRUE = read_rewards(PAPER.read_text())
+
+
+@pytest.fixture(scope="module")
+def robot(tmp_path_factory, request):
+    r = Robot(tmp_path_factory.mktemp("walk"))
+    r.start(*NOISE)
+    yield r
+    r.stop()
+    out = request.config.getoption("--artifacts", default=None)
+    if out:
+        copy_artifacts(r, Path(out) / "walk")
+
+
+def walking(s: dict) -> bool:
+    return s["mode"] == "walking" and s.get("plan") is not None and s.get("running_generation")
+
+
+def adopted(gen: int):
+    return lambda s: (s.get("running_generation") or 0) >= gen and s["mode"] == "walking"
+
+
+def truth_after(robot: Robot, t_ns: int) -> list[dict]:
+    return [r for r in robot.transitions() if int(r["t_ns"]) >= t_ns]
+
+
+def follows_walk(states: list[str], walk: list[str]) -> int:
+    """How many of the consecutive transitions in `states` are arcs of the closed walk."""
+    arcs = set(itertools.pairwise(walk))
+    return sum((a, b) in arcs for a, b in itertools.pairwise(states))
+
+
+def test_learns_from_scratch_then_walks_plus_x(robot: Robot):
+    s = robot.wait_status(lambda s: s["mode"] == "exploring", 60 * SLOW, "it explores")
+    assert s["plan"] is None or s["plan"]["kind"] == "explore", s["plan"]
+    s = robot.wait_status(walking, 600 * SLOW, "exploration ends and a gait is walked")
+    covered, arcs = s["coverage"]
+    assert arcs == 56 and covered == 56, f"coverage {s['coverage']}: every arc of 3 limbs"
+
+    # The learned table is close to the truth (the camera's noise is 0.02 / 0.2 deg).
+    learned = read_rewards(robot.rewards())
+    assert set(learned) == set(TRUE), "the learned table has every arc of the complete graph"
+    worst = max(
+        (max(abs(learned[a][0] - TRUE[a][0]), abs(learned[a][1] - TRUE[a][1])), a) for a in TRUE
+    )
+    worst_th = max((abs(learned[a][2] - TRUE[a][2]), a) for a in TRUE)
+    assert worst[0] < 0.3, f"learned dx/dy off by {worst[0]:.3f} on arc {worst[1]}"
+    assert worst_th[0] < 3.0, f"learned dtheta off by {worst_th[0]:.2f} deg on arc {worst_th[1]}"
+    # Persisted in the state directory as well.
+    on_disk = read_rewards((robot.state / "learned-rewards.csv").read_text())
+    assert set(on_disk) == set(TRUE)
+
+    # The gait is (nearly) the true optimum: its true J(L) against the planner on the true table.
+    best = plan_on(PAPER)
+    walk = s["plan"]["walk"]
+    jx, jy, jth = walk_reward(TRUE, walk)
+    assert jx >= 0.9 * best["objective"]["x"], (
+        f"gait {walk} makes J_x = {jx:.2f} on the true table; the optimum is "
+        f"{best['objective']['x']} ({best['walk']})"
+    )
+    assert abs(jy) <= 1.5 and abs(jth) <= 7, f"true J of the gait ({jx}, {jy}, {jth})"
+
+    # And the robot really goes +x (ground truth): one period forward by most of J_x.
+    start = len(robot.transitions())
+    robot.wait_for(
+        lambda: len(robot.transitions()) >= start + len(walk), 120 * SLOW, "a full period is walked"
+    )
+    rows = robot.transitions()[start - 1 if start else 0 :]
+    gained = body_dx(rows[0], rows[-1])
+    assert gained > 0.5 * jx, f"one period moved {gained:.2f} along +x (J_x {jx:.2f})"
+    assert follows_walk([r["to"] for r in rows], walk) >= len(rows) - 2, (
+        f"the robot's transitions {[r['to'] for r in rows]} do not follow the gait {walk}"
+    )
+
+
+def test_limb_2_fails_mid_walk(robot: Robot):
+    before = robot.status()
+    assert before is not None and walking(before)
+    samples = before["accepted"]
+    robot.inject("1.1:open-circuit")  # limb 2 = board 1, channel 1
+    s = robot.wait_status(
+        lambda s: 2 in s["faulty_limbs"] and s["plan"] and 2 in s["plan"]["stuck_limbs"]
+        and s["running_generation"] == s["plan"]["generation"],
+        60 * SLOW, "limb 2 is faulty and a gait without it runs",
+    )  # fmt: skip
+    walk = s["plan"]["walk"]
+    assert all(state[1] == "0" for state in walk), f"the new gait {walk} uses limb 2"
+    assert s["mode"] == "walking", "re-planned, not re-exploring"
+    assert s["coverage"] == before["coverage"], "no re-learning after a limb fault"
+    best = plan_on(PAPER, "--fail-limb", "2")
+    jx, _, _ = walk_reward(TRUE, walk)
+    assert jx >= 0.9 * best["objective"]["x"], f"{walk}: J_x {jx} vs {best['objective']}"
+    # Keeps going +x, only through states with limb 2 relaxed, and the swap happened at a
+    # boundary: every transition after adoption is a whole arc of the new gait or its transit.
+    t0 = s["adopted_ns"]
+    robot.wait_for(
+        lambda: len(truth_after(robot, t0)) >= len(walk) + 2, 120 * SLOW, "a period on 3 limbs"
+    )
+    rows = truth_after(robot, t0)
+    states = [r["to"] for r in rows]
+    assert all(x[1] == "0" for x in states), f"limb 2 moved after the fault: {states}"
+    assert body_dx(rows[0], rows[-1]) > 0, f"no +x progress after the fault: {states}"
+    assert follows_walk(states, walk) >= len(states) - 3, f"{states} vs gait {walk}"
+    assert robot.status()["accepted"] > samples, "learning goes on"
+
+    # The coil is repaired: the limb comes back and the full gait is planned again.
+    robot.inject("1.1:clear")
+    robot.wait_status(
+        lambda s: not s["faulty_limbs"] and s["plan"] and not s["plan"]["stuck_limbs"]
+        and s["running_generation"] == s["plan"]["generation"],
+        90 * SLOW, "limb 2 is back in the gait",
+    )  # fmt: skip
+
+
+def test_task_change_swaps_the_gait(robot: Robot):
+    s = robot.status()
+    old = s["plan"]["walk"]
+    robot.task("-x")
+    s = robot.wait_status(
+        lambda s: s["plan"]["walk"] != old and s["running_generation"] == s["plan"]["generation"],
+        60 * SLOW, "a -x gait runs",
+    )  # fmt: skip
+    walk = s["plan"]["walk"]
+    jx, _, _ = walk_reward(TRUE, walk)
+    assert jx < -20, f"the -x gait {walk} makes J_x {jx} on the true table"
+    t0 = s["adopted_ns"]
+    robot.wait_for(
+        lambda: len(truth_after(robot, t0)) >= len(walk) + 2, 120 * SLOW, "a period of -x"
+    )
+    rows = truth_after(robot, t0)
+    assert body_dx(rows[0], rows[-1]) < 0, "the robot does not go -x"
+    robot.task("+x")
+    robot.wait_status(
+        lambda s: walk_reward(TRUE, s["plan"]["walk"])[0] > 20
+        and s["running_generation"] == s["plan"]["generation"],
+        60 * SLOW, "back to +x",
+    )  # fmt: skip
+
+
+def test_camera_dies_and_comes_back(robot: Robot):
+    robot.signal("camera", signal.SIGKILL)
+    robot.procs["camera"].wait(30)
+    s0 = robot.status()
+    s = robot.wait_status(
+        lambda s: not s["vision_fresh"] and s["without_pose"] > s0["without_pose"] + 2,
+        90 * SLOW, "transitions go on without poses",
+    )  # fmt: skip
+    assert s["mode"] == "walking", "walks open-loop"
+    accepted = s["accepted"]
+    time.sleep(3 * SLOW)
+    s = robot.status()
+    assert s["accepted"] == accepted, "learning is paused while the camera is gone"
+    assert s["drifts"] == s0["drifts"], "no drift declared from missing poses"
+    # The camera comes back where the robot really is (the boards kept walking it).
+    last = robot.transitions()
+    start = (last[-1]["x"], last[-1]["y"], last[-1]["theta_deg"]) if last else None
+    robot.start_camera(*NOISE, truth=robot.dir / "truth-2.csv", start=start)
+    s = robot.wait_status(
+        lambda s: s["vision_fresh"] and s["accepted"] > accepted + 2,
+        120 * SLOW, "learning resumes with the new camera",
+    )  # fmt: skip
+    robot.truth = robot.dir / "truth-2.csv"
+    # The jump from the last seen pose to the restarted camera's pose must not be learned as a
+    # reward: the learned table stays close to the truth.
+    learned = read_rewards(robot.rewards())
+    worst = max(abs(learned[a][0] - TRUE[a][0]) for a in TRUE)
+    assert worst < 0.5, f"a reward was corrupted by the camera restart (dx off by {worst:.2f})"
+
+
+def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
+    from softgait_vision import PosePublisher
+
+    s0 = robot.status()
+    rewards0 = read_rewards(robot.rewards())
+    # Bus: frames on the daemon's ids with wrong lengths, and a flood of them.
+    bus = robot.bus
+    for i in range(2000):
+        bus.send(0x181, bytes([i % 256]))  # a status frame one byte long
+        bus.send(0x081, b"\xff")  # a truncated EMCY
+        if i % 200 == 0:
+            time.sleep(0.01)
+    # Poses: NaN, out of order, teleporting, from a second publisher on the daemon's service.
+    now = time.monotonic_ns()
+    with PosePublisher(robot.service, source_id=9, node_name="e2e-bad-poses") as bad:
+        bad.publish(math.nan, 0.0, 0.0, capture_ns=now)
+        bad.publish(0.0, math.inf, 0.0, capture_ns=now)
+        bad.publish(1.0, 1.0, 0.0, capture_ns=now - 10_000_000_000)  # older than the last seen
+        bad.publish(1e6, -1e6, 0.0, capture_ns=time.monotonic_ns())  # a teleport
+    # Control: garbage, a wrong command, a truncated line, a huge line.
+    for payload in (b"\x00\xff garbage\n", b'{"cmd":"fly"}\n', b'{"cmd":"task","task":\n',
+                    b"[" * 100_000 + b"\n"):  # fmt: skip
+        reply = robot.raw_request(payload)
+        assert reply, f"no reply to {payload[:30]!r}"
+        answer = json.loads(reply)
+        assert answer.get("ok") is False and answer.get("error"), f"{payload[:30]!r}: {answer}"
+    time.sleep(2 * SLOW)
+    s = robot.status()
+    assert s["mode"] == "walking" and s["plan"]["walk"] == s0["plan"]["walk"], "the gait stays"
+    io = s["loop"].get("io") or {}
+    can_io, vision = io.get("can") or {}, io.get("vision") or {}
+    can0 = (s0["loop"].get("io") or {}).get("can") or {}
+    assert can_io.get("invalid_frames", 0) - can0.get("invalid_frames", 0) >= 4000, (
+        f"4000 garbage frames not counted: {can_io}"
+    )
+    assert vision.get("rejected_malformed", 0) >= 2, f"NaN/inf poses not rejected: {vision}"
+    assert vision.get("rejected_out_of_order", 0) >= 1, f"an old pose not rejected: {vision}"
+    assert vision.get("rejected_teleport", 0) >= 1, f"a teleport not rejected: {vision}"
+    ticks = s["loop"]["ticks"] - s0["loop"]["ticks"]
+    missed = s["loop"]["overruns"] - s0["loop"]["overruns"]
+    print(f"during the garbage: {ticks} ticks, {missed} missed deadlines")
+    assert missed <= max(5, ticks // (20 if SLOW > 1 else 100)), (
+        f"{missed} of {ticks} deadlines missed during the garbage"
+    )
+    rewards = read_rewards(robot.rewards())
+    worst = max(abs(rewards[a][0] - rewards0[a][0]) for a in rewards0)
+    assert worst < 0.3, f"bad poses changed a reward by {worst:.2f}"
+
+
+def test_sigterm_zeroes_every_channel_and_restarts_without_exploring(robot: Robot):
+    s0 = robot.status()
+    assert walking(s0)
+    tick = 1.0 / robot.timing.rate_hz
+    t_kill = time.time()
+    robot.signal("softgaitd", signal.SIGTERM)
+    assert robot.wait_exit("softgaitd", 30 * SLOW) == 0, robot.log("softgaitd")[-2000:]
+    time.sleep(0.5)
+    cmds = robot.bus.commands(since=t_kill)
+    assert cmds, "no command frame after SIGTERM: the safe state was never sent"
+    # At most one tick's command (already under way when the signal came) may still heat.
+    first_zero = next((i for i, f in enumerate(cmds) if not any(command_duties(f))), None)
+    assert first_zero is not None and first_zero <= 1, (
+        f"commands after SIGTERM: {[command_duties(f) for f in cmds[:5]]}"
+    )
+    assert all(not any(command_duties(f)) for f in cmds[first_zero:])
+    print(f"SIGTERM -> all-zero command frame: {1000 * (cmds[first_zero].t - t_kill):.1f} ms "
+          f"(tick {1000 * tick:.1f} ms)")  # fmt: skip
+    saved = (robot.state / "learned-rewards.csv").read_text()
+    assert set(read_rewards(saved)) == set(TRUE), "the rewards are on disk"
+
+    t_restart = time.monotonic()
+    robot.start_daemon()
+    s = robot.wait_status(lambda s: s["plan"] is not None, 60 * SLOW, "the restart plans")
+    assert s["mode"] == "walking", f"restarted into {s['mode']}: it should plan from disk"
+    assert s["coverage"][0] == s["coverage"][1], s["coverage"]
+    print(f"restart to a plan: {time.monotonic() - t_restart:.1f} s")
+
+
+def test_sigkill_boards_time_out_and_rewards_survive(robot: Robot):
+    robot.wait_status(walking, 60 * SLOW, "walking again")
+    flushed = (robot.state / "learned-rewards.csv").read_text()
+    t_kill = time.time()
+    robot.signal("softgaitd", signal.SIGKILL)
+    robot.wait_exit("softgaitd", 10)
+    timeout = robot.timing.board_heartbeat_timeout_ms / 1000
+    time.sleep(timeout + 1.0 * SLOW)
+    # The boards noticed the daemon's heartbeat stop and switched every output off by themselves.
+    late = [f for f in robot.bus.statuses(since=t_kill + timeout + 0.5 * SLOW)]
+    assert late, "the boards stopped reporting"
+    assert all(f.data[2] == 0 for f in late), (
+        f"a channel still driven {timeout:.2f}s after the daemon died: "
+        f"{[(f.data[0], f.data[2]) for f in late if f.data[2]][:5]}"
+    )
+    assert not robot.bus.commands(since=t_kill + 0.05), "commands after SIGKILL"
+    kept = (robot.state / "learned-rewards.csv").read_text()
+    assert read_rewards(kept) == read_rewards(flushed) or len(read_rewards(kept)) == 56
+    robot.start_daemon()
+    s = robot.wait_status(lambda s: s["plan"] is not None, 60 * SLOW, "the restart plans")
+    assert s["mode"] == "walking", "plans from the rewards as last flushed"
+    back = read_rewards(robot.rewards())
+    on_disk = read_rewards(kept)
+    worst = max(abs(back[a][0] - on_disk[a][0]) for a in on_disk)
+    assert worst < 1e-6, f"the restart's rewards differ from the file by {worst}"
