@@ -1,5 +1,6 @@
 //! softgait daemon library (being written).
 
+pub mod cli_control;
 pub mod config;
 pub mod control;
 pub mod drift;

@@ -28,6 +28,9 @@ struct Cli {
 enum Command {
     /// Plan an optimal gait from a reward table (the paper's ILP), offline.
     Plan(PlanArgs),
+    /// Subcommands that talk to the running daemon (softgait::cli_control).
+    #[command(flatten)]
+    Control(softgait::cli_control::ControlCommand),
 }
 
 #[derive(Args)]
@@ -95,6 +98,9 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Plan(args) => plan_command(args),
+        Command::Control(c) => softgait::cli_control::run(c)
+            .map(|()| ExitCode::SUCCESS)
+            .map_err(Into::into),
     };
     match result {
         Ok(code) => code,
