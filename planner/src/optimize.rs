@@ -22,11 +22,8 @@ use crate::gait::{Circulation, CycleCount, Gait, transit_path};
 use crate::graph::{Graph, Transition};
 use crate::model::State;
 use crate::rewards::{Component, Reward, Rewards, TransitionTimes};
-use good_lp::{
-    Constraint, Expression, ProblemVariables, ResolutionError, Solution, SolutionStatus,
-    SolverModel, Variable, WithInitialSolution, WithTimeLimit, variable, variable::UnsolvedProblem,
-};
 use std::str::FromStr;
+use std::time::Instant;
 use thiserror::Error;
 
 /// What the gait should do: move along or against one component of J(L).
@@ -120,10 +117,6 @@ impl Bound {
     /// Whether `v` lies within the bound, allowing the solver's rounding.
     pub fn contains(&self, v: f64) -> bool {
         v >= self.lo - TOLERANCE && v <= self.hi + TOLERANCE
-    }
-
-    fn is_free(&self) -> bool {
-        self.lo == f64::NEG_INFINITY && self.hi == f64::INFINITY
     }
 }
 
@@ -221,7 +214,8 @@ pub struct PlanRequest {
     pub cycle_bounds: CycleBounds,
     /// The state the robot is in: the walk starts there, or a transit path leads to it.
     pub start: Option<State>,
-    /// Limit for each ILP solve, in seconds.
+    /// Limit for the whole plan (every ILP solve and round of cuts together), in seconds.
+    /// When it cuts the search short, the plan is the best connected gait found, with its gap.
     pub time_limit_s: f64,
     pub backend: Backend,
     /// At most this many simple cycles are enumerated for the cycle formulation.
@@ -357,6 +351,27 @@ struct Cut {
 /// With a start state, only the states the robot can reach from it are used, so the gait is
 /// always one it can get to.
 pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan, PlanError> {
+    // The time limit holds for the whole plan (every round of cuts, and the cycle
+    // formulation's warm start), so the caller, a control loop, can count on it; that needs a
+    // clock, read here only for the budget, as the solver does internally for each solve.
+    let limit = std::time::Duration::try_from_secs_f64(req.time_limit_s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .ok_or_else(|| {
+            PlanError::BadRequest(format!(
+                "the solver time limit must be positive, not {}",
+                req.time_limit_s
+            ))
+        })?;
+    plan_until(graph, rewards, req, Instant::now() + limit)
+}
+
+fn plan_until(
+    graph: &Graph,
+    rewards: &Rewards,
+    req: &PlanRequest,
+    deadline: Instant,
+) -> Result<Plan, PlanError> {
     let reachable;
     let graph = match req.start {
         Some(s) if !graph.contains_state(s) => {
@@ -393,7 +408,7 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
             let mut flow_req = req.clone();
             flow_req.formulation = Formulation::Flow;
             flow_req.start = None;
-            plan(graph, rewards, &flow_req)
+            plan_until(graph, rewards, &flow_req, deadline)
                 .ok()
                 .and_then(|p| cycle_hint(&p, cs, ca, arcs.list.len()))
         }
@@ -426,7 +441,17 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
         if stats.solves > req.max_cut_rounds {
             return Err(PlanError::CutRounds(req.max_cut_rounds));
         }
-        let out = solve_round(&arcs, cycle_arcs.as_deref(), &cuts, hint.as_ref(), req)?;
+        let left = deadline
+            .saturating_duration_since(Instant::now())
+            .as_secs_f64();
+        let out = solve_round(
+            &arcs,
+            cycle_arcs.as_deref(),
+            &cuts,
+            hint.as_ref(),
+            req,
+            left,
+        )?;
         stats.solves += 1;
         if stats.variables == 0 {
             stats.variables = out.variables;
@@ -449,6 +474,37 @@ pub fn plan(graph: &Graph, rewards: &Rewards, req: &PlanRequest) -> Result<Plan,
                     .is_none_or(|old| better(req, &arcs, &h.flows, &old.flows))
             {
                 hint = Some(h);
+            }
+            // Out of time (this round was cut short, or nothing is left for another): the
+            // best connected gait known, with this round's bound, which holds for connected
+            // gaits too (cuts only ever remove disconnected ones).
+            if (!out.optimal || Instant::now() >= deadline)
+                && let Some(h) = hint
+            {
+                let mut circ = Circulation::new();
+                for (a, &f) in h.flows.iter().enumerate() {
+                    circ.add(arcs.list[a], f);
+                }
+                let out = RoundOut {
+                    cycle_counts: if cycles.is_some() {
+                        h.decision
+                    } else {
+                        Vec::new()
+                    },
+                    flows: h.flows,
+                    optimal: false,
+                    ..out
+                };
+                return finish(
+                    graph,
+                    rewards,
+                    req,
+                    &arcs,
+                    circ,
+                    out,
+                    cycles.as_deref(),
+                    stats,
+                );
             }
             continue;
         }
@@ -769,35 +825,137 @@ struct Hint {
     flows: Vec<u32>,
 }
 
+/// A linear expression over the ILP's columns.
+type Lin = Vec<(usize, f64)>;
+
+#[derive(Clone, Copy)]
+struct Col {
+    lo: f64,
+    hi: f64,
+    integer: bool,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Op {
+    Le,
+    Ge,
+    Eq,
+}
+
+struct Row {
+    lin: Lin,
+    op: Op,
+    rhs: f64,
+}
+
+/// The ILP of one round in solver-neutral form, so that microlp can be driven directly (its
+/// pruning tolerance and statistics are not reachable through good_lp) and HiGHS through good_lp.
+struct Ilp {
+    cols: Vec<Col>,
+    rows: Vec<Row>,
+    objective: Lin,
+    maximise: bool,
+    initial: Vec<(usize, f64)>,
+    /// Every feasible objective value is an integer multiple of this (when known), so the
+    /// search may drop any node that cannot beat the incumbent by a whole step.
+    resolution: Option<f64>,
+    /// A bound on |objective| over all feasible solutions (to turn the step into the solver's
+    /// relative pruning tolerance).
+    magnitude: f64,
+}
+
+impl Ilp {
+    fn col(&mut self, lo: f64, hi: f64, integer: bool) -> usize {
+        self.cols.push(Col { lo, hi, integer });
+        self.cols.len() - 1
+    }
+    fn row(&mut self, lin: Lin, op: Op, rhs: f64) {
+        self.rows.push(Row { lin, op, rhs });
+    }
+}
+
+/// Sums weighted expressions, merging repeated columns (solvers want each column once per row).
+fn combine<'a>(parts: impl IntoIterator<Item = (&'a Lin, f64)>, scratch: &mut Vec<f64>) -> Lin {
+    let mut touched = Vec::new();
+    for (lin, w) in parts {
+        if w == 0.0 {
+            continue;
+        }
+        for &(c, k) in lin {
+            if c >= scratch.len() {
+                scratch.resize(c + 1, 0.0);
+            }
+            if scratch[c] == 0.0 {
+                touched.push(c);
+            }
+            scratch[c] += w * k;
+        }
+    }
+    touched.sort_unstable();
+    touched.dedup();
+    let mut out = Vec::with_capacity(touched.len());
+    for c in touched {
+        let v = scratch[c];
+        scratch[c] = 0.0;
+        if v != 0.0 {
+            out.push((c, v));
+        }
+    }
+    out
+}
+
+/// The common step of a set of values: the largest of a few usual units (1, 1/2, 1/4, 1/10, ...)
+/// of which every value is an integer multiple (to within float noise), if any.
+fn resolution_of(values: impl Iterator<Item = f64> + Clone) -> Option<f64> {
+    const STEPS: [f64; 12] = [
+        1.0, 0.5, 0.25, 0.2, 0.125, 0.1, 0.05, 0.025, 0.01, 0.005, 0.001, 0.0001,
+    ];
+    STEPS.into_iter().find(|&q| {
+        values.clone().all(|v| {
+            let k = v / q;
+            v.is_finite() && (k - k.round()).abs() <= 1e-9 * k.abs().max(1.0)
+        })
+    })
+}
+
 fn solve_round(
     arcs: &Arcs,
     cycle_arcs: Option<&[Vec<usize>]>,
     cuts: &[Cut],
     hint: Option<&Hint>,
     req: &PlanRequest,
+    limit: f64,
 ) -> Result<RoundOut, PlanError> {
-    let mut vars = ProblemVariables::new();
     let na = arcs.list.len();
-    // f_a: a variable per arc, or the sum of the cycle variables through it.
-    let mut flow: Vec<Expression> = vec![Expression::with_capacity(1); na];
-    let mut decision: Vec<Variable> = Vec::new();
-    let mut constraints: Vec<Constraint> = Vec::new();
-    let mut initial: Vec<(Variable, f64)> = Vec::new();
+    let mut ilp = Ilp {
+        cols: Vec::new(),
+        rows: Vec::new(),
+        objective: Vec::new(),
+        maximise: req.task.maximise(),
+        initial: Vec::new(),
+        resolution: None,
+        magnitude: 1.0,
+    };
+    // f_a: a column per arc, or the sum of the cycle columns through it.
+    let mut flow: Vec<Lin> = vec![Vec::new(); na];
+    let mut decision: Vec<usize> = Vec::new();
     match cycle_arcs {
         None => {
             for a in 0..na {
-                let v = vars.add(variable().integer().min(0).max(arcs.ub[a]));
-                flow[a].add_mul(1.0, v);
+                let v = ilp.col(0.0, arcs.ub[a], true);
+                flow[a].push((v, 1.0));
                 decision.push(v);
             }
             // Conservation: every state is left as often as it is entered.
-            let mut net = vec![Expression::with_capacity(2); arcs.states.len()];
+            let mut net: Vec<Lin> = vec![Vec::new(); arcs.states.len()];
             for (a, &(u, w)) in arcs.ends.iter().enumerate() {
-                net[u].add_mul(1.0, decision[a]);
-                net[w].add_mul(-1.0, decision[a]);
+                net[u].push((decision[a], 1.0));
+                net[w].push((decision[a], -1.0));
             }
-            for e in net {
-                constraints.push(e.eq(0.0));
+            for lin in net {
+                if !lin.is_empty() {
+                    ilp.row(lin, Op::Eq, 0.0);
+                }
             }
         }
         Some(cycles) => {
@@ -811,130 +969,80 @@ fn solve_round(
                     let t: f64 = c.iter().map(|&a| arcs.time[a]).sum();
                     ub = ub.min((tb.t_max / t + 1e-9).floor());
                 }
-                let v = vars.add(variable().integer().min(0).max(ub.max(0.0)));
+                let v = ilp.col(0.0, ub.max(0.0), true);
                 for &a in c {
-                    flow[a].add_mul(1.0, v);
+                    flow[a].push((v, 1.0));
                 }
                 decision.push(v);
             }
         }
     }
+    let mut scratch = Vec::new();
     // J(L) per component.
-    let mut total = [
-        Expression::with_capacity(na),
-        Expression::with_capacity(na),
-        Expression::with_capacity(na),
-    ];
-    for a in 0..na {
-        for (k, c) in Component::ALL.into_iter().enumerate() {
-            let r = arcs.reward[a].get(c);
-            if r != 0.0 {
-                total[k] += flow[a].clone() * r;
-            }
-        }
-    }
+    let total: Vec<Lin> = Component::ALL
+        .into_iter()
+        .map(|c| {
+            combine(
+                (0..na).map(|a| (&flow[a], arcs.reward[a].get(c))),
+                &mut scratch,
+            )
+        })
+        .collect();
     for (k, c) in Component::ALL.into_iter().enumerate() {
         let b = req.bounds.get(c);
-        if b.is_free() {
-            continue;
-        }
         if b.lo.is_finite() {
-            constraints.push(total[k].clone().geq(b.lo));
+            ilp.row(total[k].clone(), Op::Ge, b.lo);
         }
         if b.hi.is_finite() {
-            constraints.push(total[k].clone().leq(b.hi));
+            ilp.row(total[k].clone(), Op::Le, b.hi);
         }
     }
     if let Some(l) = req.l_max {
-        let len: Expression = flow.iter().cloned().sum();
-        constraints.push(len.leq(l as f64));
+        let len = combine(flow.iter().map(|f| (f, 1.0)), &mut scratch);
+        ilp.row(len, Op::Le, l as f64);
     }
     if let Some(tb) = &req.time_budget {
-        let mut t = Expression::with_capacity(na);
-        for a in 0..na {
-            t += flow[a].clone() * arcs.time[a];
-        }
-        constraints.push(t.leq(tb.t_max));
+        let t = combine((0..na).map(|a| (&flow[a], arcs.time[a])), &mut scratch);
+        ilp.row(t, Op::Le, tb.t_max);
     }
     if !cuts.is_empty() {
-        // z_v = 1 whenever state v is left at all (its outgoing flow <= U z_v), only
-        // for the states the cuts name. A cut then reads: if u and w are both visited, at least
-        // one transition leaves S (flows are integers, so a used arc carries at least 1).
-        let mut z: Vec<Option<Variable>> = vec![None; arcs.states.len()];
-        for cut in cuts {
-            for v in [cut.u, cut.w] {
-                if z[v].is_none() {
-                    z[v] = Some(vars.add(variable().binary()));
-                }
-            }
-        }
-        let mut visited = vec![false; arcs.states.len()];
-        if let Some(h) = hint {
-            for a in 0..na {
-                if h.flows[a] > 0 {
-                    visited[arcs.ends[a].0] = true;
-                }
-            }
-        }
-        // A state is left at most l_max / 2 times (each visit takes two transitions or more),
-        // so sum_{a out of v} f_a <= U z_v: tighter than one such row per arc.
-        let mut out_flow = vec![Expression::with_capacity(8); arcs.states.len()];
-        let mut out_ub = vec![0.0f64; arcs.states.len()];
-        for a in 0..na {
-            let (u, _) = arcs.ends[a];
-            if z[u].is_some() {
-                out_flow[u] += flow[a].clone();
-                out_ub[u] += if arcs.ub[a].is_finite() {
-                    arcs.ub[a]
-                } else {
-                    1e6
-                };
-            }
-        }
-        let node_ub = req.l_max.map_or(f64::INFINITY, |l| (l / 2) as f64);
-        for (v, e) in out_flow.into_iter().enumerate() {
-            if let Some(zv) = z[v] {
-                constraints.push(e.leq(zv * out_ub[v].min(node_ub)));
-            }
-        }
-        for (v, zv) in z.iter().enumerate() {
-            if let (Some(zv), Some(_)) = (zv, hint) {
-                initial.push((*zv, visited[v] as u8 as f64));
-            }
-        }
-        for cut in cuts {
-            let mut leaving = Expression::with_capacity(na);
-            for (a, &(u, w)) in arcs.ends.iter().enumerate() {
-                if cut.inside[u] && !cut.inside[w] {
-                    leaving += flow[a].clone();
-                }
-            }
-            if let (Some(zu), Some(zw)) = (z[cut.u], z[cut.w]) {
-                constraints.push(leaving.geq(zu + zw - 1.0));
-            }
-        }
+        add_cut_rows(&mut ilp, arcs, &flow, cuts, hint, req, &mut scratch);
     }
     if let Some(h) = hint {
-        initial.extend(
+        ilp.initial.extend(
             decision
                 .iter()
                 .zip(&h.decision)
                 .map(|(&v, &k)| (v, k as f64)),
         );
     }
-    let component = req.task.component() as usize;
-    let objective = total[component].clone();
-    let problem = if req.task.maximise() {
-        vars.maximise(objective)
-    } else {
-        vars.minimise(objective)
+    let component = req.task.component();
+    ilp.objective = total[component as usize].clone();
+    // Every gait's value is sum_a f_a r_a with integer f_a: a multiple of the rewards' common
+    // step. |J| <= len(L) max|r| bounds it.
+    ilp.resolution = resolution_of(arcs.reward.iter().map(|r| r.get(component)));
+    let max_r = arcs
+        .reward
+        .iter()
+        .map(|r| r.get(component).abs())
+        .fold(0.0, f64::max);
+    let max_len = match (req.l_max, &req.time_budget) {
+        (Some(l), _) => l as f64,
+        (None, Some(tb)) => {
+            let t_min = arcs.time.iter().copied().fold(f64::INFINITY, f64::min);
+            (tb.t_max / t_min).floor()
+        }
+        (None, None) => f64::INFINITY,
     };
-    let (values, optimal, bound) =
-        run_solver(problem, constraints, initial, &flow, &decision, req)?;
-    let (flow_values, decision_values) = values;
-    let flows = flow_values.iter().map(|&v| to_count(v)).collect();
+    ilp.magnitude = (max_len * max_r).max(1.0);
+    let (values, optimal, bound) = match req.backend {
+        Backend::MicroLp => run_microlp(&ilp, limit)?,
+        Backend::Highs => run_highs(&ilp, limit)?,
+    };
+    let eval = |lin: &Lin| lin.iter().map(|&(c, k)| values[c] * k).sum::<f64>();
+    let flows = flow.iter().map(|f| to_count(eval(f))).collect();
     let cycle_counts = if cycle_arcs.is_some() {
-        decision_values.iter().map(|&v| to_count(v)).collect()
+        decision.iter().map(|&v| to_count(values[v])).collect()
     } else {
         Vec::new()
     };
@@ -947,97 +1055,208 @@ fn solve_round(
     })
 }
 
+/// The connectivity cuts' rows (see [`Cut`]).
+fn add_cut_rows(
+    ilp: &mut Ilp,
+    arcs: &Arcs,
+    flow: &[Lin],
+    cuts: &[Cut],
+    hint: Option<&Hint>,
+    req: &PlanRequest,
+    scratch: &mut Vec<f64>,
+) {
+    let na = arcs.list.len();
+    // z_v = 1 whenever state v is left at all (its outgoing flow <= U z_v), only for the states
+    // the cuts name. A cut then reads: if u and w are both visited, at least one transition
+    // leaves S (flows are integers, so a used arc carries at least 1).
+    let mut z: Vec<Option<usize>> = vec![None; arcs.states.len()];
+    for cut in cuts {
+        for v in [cut.u, cut.w] {
+            if z[v].is_none() {
+                z[v] = Some(ilp.col(0.0, 1.0, true));
+            }
+        }
+    }
+    let mut visited = vec![false; arcs.states.len()];
+    if let Some(h) = hint {
+        for a in 0..na {
+            if h.flows[a] > 0 {
+                visited[arcs.ends[a].0] = true;
+            }
+        }
+    }
+    // A state is left at most l_max / 2 times (each visit takes two transitions or more), so
+    // sum_{a out of v} f_a <= U z_v: tighter than one such row per arc.
+    let mut out_arcs: Vec<Vec<usize>> = vec![Vec::new(); arcs.states.len()];
+    let mut out_ub = vec![0.0f64; arcs.states.len()];
+    for a in 0..na {
+        let (u, _) = arcs.ends[a];
+        if z[u].is_some() {
+            out_arcs[u].push(a);
+            out_ub[u] += if arcs.ub[a].is_finite() {
+                arcs.ub[a]
+            } else {
+                1e6
+            };
+        }
+    }
+    let node_ub = req.l_max.map_or(f64::INFINITY, |l| (l / 2) as f64);
+    for v in 0..arcs.states.len() {
+        if let Some(zv) = z[v] {
+            let mut lin = combine(out_arcs[v].iter().map(|&a| (&flow[a], 1.0)), scratch);
+            lin.push((zv, -out_ub[v].min(node_ub)));
+            ilp.row(lin, Op::Le, 0.0);
+            if hint.is_some() {
+                ilp.initial.push((zv, visited[v] as u8 as f64));
+            }
+        }
+    }
+    for cut in cuts {
+        let leaving = (0..na).filter(|&a| {
+            let (u, w) = arcs.ends[a];
+            cut.inside[u] && !cut.inside[w]
+        });
+        let mut lin = combine(leaving.map(|a| (&flow[a], 1.0)), scratch);
+        if let (Some(zu), Some(zw)) = (z[cut.u], z[cut.w]) {
+            lin.push((zu, -1.0));
+            lin.push((zw, -1.0));
+            ilp.row(lin, Op::Ge, -1.0);
+        }
+    }
+}
+
 fn to_count(v: f64) -> u32 {
     if v > 0.5 { v.round() as u32 } else { 0 }
 }
 
-type Values = (Vec<f64>, Vec<f64>);
+/// Column values, whether proven optimal, and the proven bound on the objective.
+type Solved = (Vec<f64>, bool, Option<f64>);
 
-fn values_of<S: Solution>(sol: &S, flow: &[Expression], decision: &[Variable]) -> Values {
-    (
-        flow.iter().map(|e| e.eval_with(sol)).collect(),
-        decision.iter().map(|&v| sol.value(v)).collect(),
-    )
-}
-
-fn map_error(e: ResolutionError, limit: f64) -> PlanError {
-    match e {
-        ResolutionError::Infeasible => PlanError::Infeasible,
-        ResolutionError::Unbounded => PlanError::BadRequest("the objective is unbounded".into()),
-        ResolutionError::Other(s) if s.contains("Time limit") => PlanError::NoSolutionInTime(limit),
-        other => PlanError::Solver(other.to_string()),
+fn run_microlp(ilp: &Ilp, limit: f64) -> Result<Solved, PlanError> {
+    use microlp::{ComparisonOp, LinearExpr, OptimizationDirection, Problem, SolveOutcome};
+    let mut p = Problem::new(if ilp.maximise {
+        OptimizationDirection::Maximize
+    } else {
+        OptimizationDirection::Minimize
+    });
+    let mut obj = vec![0.0; ilp.cols.len()];
+    for &(c, k) in &ilp.objective {
+        obj[c] += k;
     }
-}
-
-fn run_solver(
-    problem: UnsolvedProblem,
-    constraints: Vec<Constraint>,
-    initial: Vec<(Variable, f64)>,
-    flow: &[Expression],
-    decision: &[Variable],
-    req: &PlanRequest,
-) -> Result<(Values, bool, Option<f64>), PlanError> {
-    let limit = req.time_limit_s;
-    match req.backend {
-        Backend::MicroLp => {
-            let mut model = problem.using(good_lp::microlp).with_time_limit(limit);
-            if !initial.is_empty() {
-                model = model.with_initial_solution(initial);
+    let vars: Vec<microlp::Variable> = ilp
+        .cols
+        .iter()
+        .zip(&obj)
+        .map(|(c, &k)| {
+            if c.integer {
+                let clamp = |v: f64| v.clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+                p.add_integer_var(k, (clamp(c.lo.ceil()), clamp(c.hi.floor())))
+            } else {
+                p.add_var(k, (c.lo, c.hi))
             }
-            let sol = model
-                .with_all(constraints)
-                .solve()
-                .map_err(|e| map_error(e, limit))?;
-            let optimal = matches!(sol.status(), SolutionStatus::Optimal);
-            let values = values_of(&sol, flow, decision);
-            let bound = sol.into_inner().stats().best_bound;
-            Ok((values, optimal, bound))
+        })
+        .collect();
+    for r in &ilp.rows {
+        let mut e = LinearExpr::empty();
+        for &(c, k) in &r.lin {
+            e.add(vars[c], k);
         }
-        Backend::Highs => run_highs(problem, constraints, initial, flow, decision, limit),
+        let op = match r.op {
+            Op::Le => ComparisonOp::Le,
+            Op::Ge => ComparisonOp::Ge,
+            Op::Eq => ComparisonOp::Eq,
+        };
+        p.add_constraint(e, op, r.rhs);
     }
+    let mut opts = microlp::SolveOptions::default();
+    opts.time_limit = Some(std::time::Duration::from_secs_f64(limit.max(0.0)));
+    if !ilp.initial.is_empty() {
+        opts.warm_start = Some(ilp.initial.iter().map(|&(c, v)| (vars[c], v)).collect());
+    }
+    // No gait's value lies strictly between two multiples of the step, so a node whose bound
+    // does not beat the incumbent by (almost) a whole step holds nothing better: microlp's
+    // relative pruning tolerance, scaled so that it stays below one step for every possible
+    // incumbent (|incumbent| <= magnitude).
+    if let Some(q) = ilp.resolution {
+        opts.tolerances.prune_epsilon = 0.9 * q / ilp.magnitude.max(1.0);
+    }
+    let sol = match p.solve_with(opts) {
+        Ok(SolveOutcome::Solution(s)) => s,
+        Ok(SolveOutcome::Interrupted(_)) => return Err(PlanError::NoSolutionInTime(limit)),
+        Err(microlp::Error::Infeasible) => return Err(PlanError::Infeasible),
+        Err(microlp::Error::Unbounded) => {
+            return Err(PlanError::BadRequest("the objective is unbounded".into()));
+        }
+        Err(e) => return Err(PlanError::Solver(e.to_string())),
+    };
+    let optimal = matches!(sol.status(), microlp::SolutionStatus::Optimal);
+    let values = vars.iter().map(|&v| sol.var_value(v)).collect();
+    Ok((values, optimal, sol.stats().best_bound))
 }
 
 #[cfg(feature = "highs")]
-fn run_highs(
-    problem: UnsolvedProblem,
-    constraints: Vec<Constraint>,
-    initial: Vec<(Variable, f64)>,
-    flow: &[Expression],
-    decision: &[Variable],
-    limit: f64,
-) -> Result<(Values, bool, Option<f64>), PlanError> {
+fn run_highs(ilp: &Ilp, limit: f64) -> Result<Solved, PlanError> {
+    use good_lp::{
+        Expression, ProblemVariables, ResolutionError, Solution, SolutionStatus, SolverModel,
+        WithInitialSolution, WithTimeLimit, variable,
+    };
+    let mut pv = ProblemVariables::new();
+    let vars: Vec<good_lp::Variable> = ilp
+        .cols
+        .iter()
+        .map(|c| {
+            let v = variable().min(c.lo).max(c.hi);
+            pv.add(if c.integer { v.integer() } else { v })
+        })
+        .collect();
+    let expr = |lin: &Lin| {
+        let mut e = Expression::with_capacity(lin.len());
+        for &(c, k) in lin {
+            e.add_mul(k, vars[c]);
+        }
+        e
+    };
+    let objective = expr(&ilp.objective);
+    let problem = if ilp.maximise {
+        pv.maximise(objective)
+    } else {
+        pv.minimise(objective)
+    };
     // Exact optimality, as with microlp (HiGHS stops at a 0.01% relative gap by default).
     let mut model = problem
         .using(good_lp::highs)
         .set_threads(1)
         .set_mip_rel_gap(0.0)
         .map_err(|e| PlanError::Solver(e.to_string()))?
-        .with_time_limit(limit);
-    if !initial.is_empty() {
-        model = model.with_initial_solution(initial);
+        .with_time_limit(limit.max(1e-3));
+    if !ilp.initial.is_empty() {
+        model = model.with_initial_solution(ilp.initial.iter().map(|&(c, v)| (vars[c], v)));
     }
-    let sol = model
-        .with_all(constraints)
-        .solve()
-        .map_err(|e| map_error(e, limit))?;
+    for r in &ilp.rows {
+        let e = expr(&r.lin);
+        model = model.with(match r.op {
+            Op::Le => e.leq(r.rhs),
+            Op::Ge => e.geq(r.rhs),
+            Op::Eq => e.eq(r.rhs),
+        });
+    }
+    let sol = model.solve().map_err(|e| match e {
+        ResolutionError::Infeasible => PlanError::Infeasible,
+        ResolutionError::Unbounded => PlanError::BadRequest("the objective is unbounded".into()),
+        ResolutionError::Other(s) if s.contains("Time limit") => PlanError::NoSolutionInTime(limit),
+        other => PlanError::Solver(other.to_string()),
+    })?;
     // good_lp calls HiGHS's "optimal" GapLimit when any gap remains; with the relative gap set
     // to 0 that is only HiGHS's absolute tolerance (1e-6).
     let optimal = matches!(
         sol.status(),
         SolutionStatus::Optimal | SolutionStatus::GapLimit
     );
-    Ok((values_of(&sol, flow, decision), optimal, None))
+    Ok((vars.iter().map(|&v| sol.value(v)).collect(), optimal, None))
 }
 
 #[cfg(not(feature = "highs"))]
-fn run_highs(
-    _: UnsolvedProblem,
-    _: Vec<Constraint>,
-    _: Vec<(Variable, f64)>,
-    _: &[Expression],
-    _: &[Variable],
-    _: f64,
-) -> Result<(Values, bool, Option<f64>), PlanError> {
+fn run_highs(_: &Ilp, _: f64) -> Result<Solved, PlanError> {
     Err(PlanError::BadRequest(
         "this build has no HiGHS: rebuild the planner with the `highs` feature".into(),
     ))
@@ -1132,6 +1351,8 @@ fn finish(
         out.bound
             .map(|b| ((b - value).abs() / b.abs().max(1.0)).max(0.0))
     };
+    // A gait that reaches the proven bound is optimal, however the search ended.
+    let optimal = out.optimal || gap.is_some_and(|g| g <= 1e-9);
     Ok(Plan {
         bound: out.bound,
         gap,
@@ -1142,7 +1363,7 @@ fn finish(
         objective,
         time,
         cycles,
-        optimal: out.optimal,
+        optimal,
         stats,
     })
 }
