@@ -1,0 +1,271 @@
+"""softgaitd end to end on a real SocketCAN interface (vcan), as real processes.
+
+The daemon (`softgaitd --config`), simulated SMA boards (`sma-sim`, driver-can) and the synthetic
+camera (`softgait-vision sim`, which integrates the pose from the paper's reward table as the
+boards' activation feedback changes) talk over vcan and iceoryx2 shared memory; the test talks to
+the daemon with `softgait status --json` and watches the bus with candump (can-utils).
+
+Runs where tests/vm/vcan-run provides vcan (SOFTGAIT_VCAN) and SOFTGAIT_BIN_DIR names the built
+softgaitd, softgait and sma-sim:
+    tests/vm/vcan-run .venv/bin/python -m pytest -q -p no:cacheprovider daemon/tests/vcan
+Thermal timing is fast (0.3 s to activate or relax) and the loop runs at 200 Hz because the
+emulated guest is 15-50 times slower than a real machine; timeouts are loose for the same reason.
+"""
+
+import csv
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+VCAN = os.environ.get("SOFTGAIT_VCAN")
+BIN = Path(os.environ.get("SOFTGAIT_BIN_DIR", "target/debug"))
+ROOT = Path(__file__).resolve().parents[3]
+PAPER = ROOT / "examples" / "paper-rewards.csv"
+VISION = Path(sys.executable).parent / "softgait-vision"
+pytestmark = pytest.mark.skipif(not VCAN, reason="needs a vcan interface (tests/vm/vcan-run)")
+
+RATE_HZ = 200
+
+
+def config(tmp: Path, service: str) -> Path:
+    text = f"""
+[bus]
+interface = "{VCAN}"
+heartbeat_ms = 20
+board_timeout_ms = 1500
+command_ms = 20
+[[limb]]
+name = "front"
+node = 1
+channel = 0
+[[limb]]
+name = "left"
+node = 1
+channel = 1
+[[limb]]
+name = "right"
+node = 1
+channel = 2
+[loop]
+rate_hz = {RATE_HZ}
+lock_memory = false
+no_deep_idle = false
+[transition]
+timeout_s = 4.0
+settle_s = 0.8
+[sma]
+activate_duty = 100
+hold_duty = 30
+max_heat_s = 1.5
+[task]
+objective = "+x"
+eps_y = 1
+eps_theta = 5
+l_max = 15
+[learning]
+explore_repetitions = 1
+[pose]
+service = "{service}"
+stale_ms = 1500
+[state]
+dir = "{tmp / "state"}"
+[control]
+socket = "{tmp / "control.sock"}"
+"""
+    path = tmp / "robot.toml"
+    path.write_text(text)
+    return path
+
+
+class Robot:
+    """sma-sim + softgait-vision sim + softgaitd, and candump on the bus."""
+
+    def __init__(self, tmp: Path, name: str) -> None:
+        self.tmp = tmp
+        self.control = tmp / "sma-control"
+        self.control.write_text("")
+        self.cfg = config(tmp, f"softgait/test-{os.getpid()}-{name}")
+        self.logs = {k: open(tmp / f"{k}.log", "w") for k in ("sma", "vision", "daemon")}
+        self.dump = open(tmp / "candump.log", "w")
+        self.candump = subprocess.Popen(["candump", "-ta", "-L", VCAN], stdout=self.dump)
+        self.sma = subprocess.Popen(
+            [BIN / "sma-sim", "--iface", VCAN, "--board", "1:3", "--activate-ms", "300",
+             "--relax-ms", "300", "--heartbeat-timeout-ms", "600", "--control", self.control],
+            stdout=subprocess.PIPE, stderr=self.logs["sma"], text=True,
+        )  # fmt: skip
+        assert self.sma.stdout is not None
+        line = self.sma.stdout.readline()
+        assert line.startswith("sma-sim: ready"), line
+        self.vision = subprocess.Popen(
+            [VISION, "sim", "--rewards", PAPER, "--can-interface", "socketcan", "--can-channel",
+             VCAN, "--robot-config", self.cfg, "--rate", "30", "--coincidence-ms", "600"],
+            stdout=self.logs["vision"], stderr=subprocess.STDOUT,
+        )  # fmt: skip
+        self.daemon = subprocess.Popen(
+            [BIN / "softgaitd", "--config", self.cfg],
+            stdout=self.logs["daemon"], stderr=subprocess.STDOUT,
+        )  # fmt: skip
+
+    def status(self) -> dict:
+        r = subprocess.run(
+            [BIN / "softgait", "status", "--json", "--config", self.cfg],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        if r.returncode != 0:
+            return {"error": r.stderr}
+        return json.loads(r.stdout)
+
+    def wait_for(self, what: str, cond, timeout_s: float) -> dict:
+        deadline = time.monotonic() + timeout_s
+        st: dict = {}
+        while time.monotonic() < deadline:
+            assert self.daemon.poll() is None, f"softgaitd exited: {self.log('daemon')}"
+            st = self.status()
+            if "status" in st and cond(st["status"], st["loop"]):
+                return st
+            time.sleep(1.0)
+        raise AssertionError(f"{what}: not within {timeout_s} s; last status {st}\n"
+                             f"{self.log('daemon')[-3000:]}")  # fmt: skip
+
+    def log(self, k: str) -> str:
+        self.logs[k].flush()
+        return (self.tmp / f"{k}.log").read_text()
+
+    def stop_daemon(self) -> tuple[int, float]:
+        t = time.time()
+        self.daemon.send_signal(signal.SIGTERM)
+        return self.daemon.wait(timeout=120), t
+
+    def close(self) -> None:
+        for p in (self.daemon, self.vision, self.sma, self.candump):
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=60)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        for f in [*self.logs.values(), self.dump]:
+            f.close()
+
+    def frames(self) -> list[tuple[float, int, bytes]]:
+        """candump -L lines: (time, id, data)."""
+        out = []
+        self.dump.flush()
+        for line in (self.tmp / "candump.log").read_text().splitlines():
+            parts = line.split()
+            if len(parts) != 3 or "#" not in parts[2]:
+                continue
+            ident, data = parts[2].split("#", 1)
+            out.append((float(parts[0].strip("()")), int(ident, 16), bytes.fromhex(data)))
+        return out
+
+
+def paper_table() -> dict[tuple[str, str], tuple[float, float, float]]:
+    with PAPER.open() as f:
+        return {(r["from"], r["to"]): (float(r["dx"]), float(r["dy"]), float(r["dtheta"]))
+                for r in csv.DictReader(f)}  # fmt: skip
+
+
+def paper_plan() -> list[str]:
+    r = subprocess.run(
+        [BIN / "softgait", "plan", "--rewards", PAPER, "--task", "+x", "--eps-y", "1",
+         "--eps-theta", "5", "--l-max", "15", "--json"],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    return json.loads(r.stdout)["walk"]
+
+
+@pytest.fixture
+def robot(tmp_path, request):
+    r = Robot(tmp_path, request.node.name)
+    yield r
+    r.close()
+
+
+def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_safe(robot):
+    # 1. No prior: explore every arc once, learn, plan +x; the table learned through real frames
+    # and shared memory is the paper's, and so is the plan.
+    st = robot.wait_for(
+        "learned and walking the +x plan",
+        lambda s, _l: (
+            s["mode"] == "walking"
+            and s["plan"]
+            and s["plan"]["kind"] == "task"
+            and s["running_generation"] == s["plan"]["generation"]
+        ),
+        timeout_s=900,
+    )
+    learned = robot.tmp / "state" / "learned-rewards.csv"
+    assert learned.exists(), "learned rewards not persisted"
+    got = subprocess.run(
+        [BIN / "softgait", "rewards", "--config", robot.cfg],
+        capture_output=True, text=True, check=True,
+    ).stdout  # fmt: skip
+    rows = list(csv.DictReader(got.splitlines()))
+    truth = paper_table()
+    assert len(rows) == len(truth) == 56, got
+    for r in rows:
+        want = truth[(r["from"], r["to"])]
+        have = (float(r["dx"]), float(r["dy"]), float(r["dtheta"]))
+        assert have == pytest.approx(want, abs=1e-3), (r, want)
+    # The plan's +x objective is the optimum the planner finds on the paper's table.
+    want_walk = paper_plan()
+    want_x = sum(truth[(a, b)][0] for a, b in itertools.pairwise(want_walk))
+    assert st["status"]["plan"]["planned"][0] == pytest.approx(want_x, abs=1e-3), st["status"]
+    assert st["loop"]["io"]["vision"]["fresh"] is True
+    assert st["loop"]["io"]["can"]["invalid_frames"] == 0
+    # It walks +x: a whole period observed with the planned reward.
+    st = robot.wait_for(
+        "a full +x period observed",
+        lambda s, _l: s["last_period"] is not None and s["last_period"]["observed"][0] > 1.0,
+        timeout_s=300,
+    )
+    period = st["status"]["last_period"]
+    assert period["observed"] == pytest.approx(period["planned"], abs=1e-3), period
+
+    # 2. Limb 2's coil opens (sma-sim fault injection): EMCY -> limb fault -> re-plan without it.
+    generation = st["status"]["plan"]["generation"]
+    with robot.control.open("a") as f:
+        f.write("1.1:open-circuit\n")
+    st = robot.wait_for(
+        "re-planned around limb 2",
+        lambda s, _l: (
+            s["faulty_limbs"] == [2]
+            and s["plan"]["generation"] > generation
+            and s["plan"]["stuck_limbs"] == [2]
+            and s["running_generation"] == s["plan"]["generation"]
+        ),
+        timeout_s=300,
+    )
+    assert all(state[1] == "0" for state in st["status"]["plan"]["walk"]), st["status"]["plan"]
+    # The re-planned gait is walked: transitions go on.
+    seen = st["status"]["observations"]
+    robot.wait_for("walking without limb 2", lambda s, _l: s["observations"] > seen + 3, 300)
+
+    # 3. SIGTERM: every channel to zero at once (within a tick, plus the guest's slowness), the
+    # boards NMT-stopped, the rewards flushed, exit 0.
+    code, t_signal = robot.stop_daemon()
+    assert code == 0, robot.log("daemon")
+    time.sleep(0.5)
+    frames = robot.frames()
+    commands = [(t, d) for t, i, d in frames if i == 0x201]
+    assert commands, "no command frames on the bus"
+    after = [(t, d) for t, d in commands if t >= t_signal - 0.001]
+    assert after, "no command after SIGTERM"
+    first_safe = next((t for t, d in after if d[1:4] == b"\0\0\0"), None)
+    assert first_safe is not None, after
+    assert all(d[1:4] == b"\0\0\0" for t, d in after if t >= first_safe), "heated after stop"
+    print(f"SIGTERM -> all-zero command frame on the bus: {(first_safe - t_signal) * 1e3:.1f} ms")
+    # Generous for the emulated guest; on a real machine this is one tick (5 ms here).
+    assert first_safe - t_signal < 1.0
+    nmt_stop = [t for t, i, d in frames if i == 0x000 and d[:1] == b"\x02" and t >= first_safe]
+    assert nmt_stop, "no NMT stop after the safe state"
+    assert learned.exists()
+    assert "softgaitd stopped" in robot.log("daemon")
