@@ -173,7 +173,7 @@ fn main() {
 
     if wanted("random") {
         println!(
-            "\n## Random rewards, flow formulation, +x, l_max 15, |y| <= 1, |theta| <= 5; limit per solve 2 s (m <= 4), 0.25 s (m >= 5)"
+            "\n## Random rewards, flow formulation, +x, l_max 15, |y| <= 1, |theta| <= 5; time limit per plan 2 s (m <= 4), 0.45 s (m >= 5); cuts = instances needing connectivity cuts"
         );
         println!(
             "{:<8} {:<6} {:>7} {:>9} {:>10} {:>10} {:>10} {:>9} {:>8} {:>6}",
@@ -202,8 +202,8 @@ fn main() {
                 _ => 3,
             }
             .max(1);
-            // m = 5, 6: a quarter second per solve, so that two rounds fit the 500 ms target.
-            let limit = if limbs <= 4 { 2.0 } else { 0.25 };
+            // m = 5, 6: the limit (per plan, every round included) under the 500 ms target.
+            let limit = if limbs <= 4 { 2.0 } else { 0.45 };
             let mut all = Vec::new();
             let mut optimal = 0;
             let mut gap: f64 = 0.0;
@@ -220,7 +220,7 @@ fn main() {
                     let _ = plan(&g, &r, &req);
                     all.push(ms(t0.elapsed()));
                 }
-                if p.stats.solves > 1 {
+                if p.stats.cuts > 0 {
                     with_cuts += 1;
                 }
                 if p.optimal {

@@ -224,6 +224,9 @@ pub struct PlanRequest {
     pub max_cut_rounds: usize,
     /// Start the cycle formulation's search from the flow formulation's gait.
     pub warm_start: bool,
+    /// Among gaits of equal value, return one with the fewest transitions (standing still when
+    /// nothing beats it): a second, usually tiny, search once the optimum is proven.
+    pub shortest_among_ties: bool,
 }
 
 impl PlanRequest {
@@ -243,6 +246,7 @@ impl PlanRequest {
             max_cycles: 200_000,
             max_cut_rounds: 50,
             warm_start: true,
+            shortest_among_ties: true,
         }
     }
 
@@ -258,7 +262,7 @@ impl PlanRequest {
 /// Counters of the work a plan took.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct PlanStats {
-    /// ILP solves (1 + rounds of connectivity cuts).
+    /// ILP solves (1 + rounds of connectivity cuts, + the tie-break's toward fewer transitions).
     pub solves: usize,
     /// Connectivity cuts added.
     pub cuts: usize,
@@ -437,29 +441,64 @@ fn plan_until(
         simple_cycles: cycles.as_ref().map(Vec::len),
         ..PlanStats::default()
     };
+    let circulation_of = |flows: &[u32]| {
+        let mut circ = Circulation::new();
+        for (a, &f) in flows.iter().enumerate() {
+            circ.add(arcs.list[a], f);
+        }
+        circ
+    };
+    let finish = |circ: Circulation, out: RoundOut, stats: PlanStats| {
+        finish(
+            graph,
+            rewards,
+            req,
+            &arcs,
+            circ,
+            out,
+            cycles.as_deref(),
+            stats,
+        )
+    };
+    // Once the optimum is known, a second search for the shortest gait worth as much (ties go
+    // to fewer transitions, and to standing still when nothing beats it): (value, first
+    // optimum).
+    let mut tied: Option<(f64, RoundOut)> = None;
     loop {
         if stats.solves > req.max_cut_rounds {
+            if let Some((_, first)) = tied {
+                return finish(circulation_of(&first.flows), first, stats);
+            }
             return Err(PlanError::CutRounds(req.max_cut_rounds));
         }
         let left = deadline
             .saturating_duration_since(Instant::now())
             .as_secs_f64();
-        let out = solve_round(
+        let res = solve_round(
             &arcs,
             cycle_arcs.as_deref(),
             &cuts,
             hint.as_ref(),
             req,
             left,
-        )?;
+            tied.as_ref().map(|t| t.0),
+        );
+        let out = match (res, tied) {
+            (Ok(out), t) => {
+                tied = t;
+                out
+            }
+            // The tie-break found nothing better in time: the first optimum stands.
+            (Err(_), Some((_, first))) => {
+                return finish(circulation_of(&first.flows), first, stats);
+            }
+            (Err(e), None) => return Err(e),
+        };
         stats.solves += 1;
         if stats.variables == 0 {
             stats.variables = out.variables;
         }
-        let mut circ = Circulation::new();
-        for (a, &f) in out.flows.iter().enumerate() {
-            circ.add(arcs.list[a], f);
-        }
+        let circ = circulation_of(&out.flows);
         let parts = circ.components();
         if parts.len() > 1 {
             let before = cuts.len();
@@ -467,7 +506,9 @@ fn plan_until(
             stats.cuts += cuts.len() - before;
             // The best part that is feasible on its own is a connected gait: the next round's
             // incumbent (flow formulation; the cycle formulation keeps its flow-based hint).
+            // In the tie-break the first optimum stays the incumbent.
             if cycles.is_none()
+                && tied.is_none()
                 && let Some(h) = best_part(&arcs, &out.flows, &parts, req)
                 && hint
                     .as_ref()
@@ -478,46 +519,54 @@ fn plan_until(
             // Out of time (this round was cut short, or nothing is left for another): the
             // best connected gait known, with this round's bound, which holds for connected
             // gaits too (cuts only ever remove disconnected ones).
-            if (!out.optimal || Instant::now() >= deadline)
-                && let Some(h) = hint
-            {
-                let mut circ = Circulation::new();
-                for (a, &f) in h.flows.iter().enumerate() {
-                    circ.add(arcs.list[a], f);
+            if !out.optimal || Instant::now() >= deadline {
+                if let Some((_, first)) = tied {
+                    return finish(circulation_of(&first.flows), first, stats);
                 }
-                let out = RoundOut {
-                    cycle_counts: if cycles.is_some() {
-                        h.decision
-                    } else {
-                        Vec::new()
-                    },
-                    flows: h.flows,
-                    optimal: false,
-                    ..out
-                };
-                return finish(
-                    graph,
-                    rewards,
-                    req,
-                    &arcs,
-                    circ,
-                    out,
-                    cycles.as_deref(),
-                    stats,
-                );
+                if let Some(h) = hint {
+                    let out = RoundOut {
+                        cycle_counts: if cycles.is_some() {
+                            h.decision
+                        } else {
+                            Vec::new()
+                        },
+                        flows: h.flows,
+                        optimal: false,
+                        ..out
+                    };
+                    return finish(circulation_of(&out.flows), out, stats);
+                }
             }
             continue;
         }
-        return finish(
-            graph,
-            rewards,
-            req,
-            &arcs,
-            circ,
-            out,
-            cycles.as_deref(),
-            stats,
-        );
+        match tied {
+            None if req.shortest_among_ties
+                && out.optimal
+                && !circ.is_empty()
+                && Instant::now() < deadline =>
+            {
+                let value = measure(&arcs, &out.flows).0.get(req.task.component());
+                hint = Some(Hint {
+                    decision: if cycles.is_some() {
+                        out.cycle_counts.clone()
+                    } else {
+                        out.flows.clone()
+                    },
+                    flows: out.flows.clone(),
+                });
+                tied = Some((value, out));
+            }
+            None => return finish(circ, out, stats),
+            // As good as the first optimum, and no longer: its proof and bound carry over.
+            Some((_, first)) => {
+                let out = RoundOut {
+                    optimal: first.optimal,
+                    bound: first.bound,
+                    ..out
+                };
+                return finish(circ, out, stats);
+            }
+        }
     }
 }
 
@@ -925,6 +974,7 @@ fn solve_round(
     hint: Option<&Hint>,
     req: &PlanRequest,
     limit: f64,
+    tie: Option<f64>,
 ) -> Result<RoundOut, PlanError> {
     let na = arcs.list.len();
     let mut ilp = Ilp {
@@ -997,9 +1047,9 @@ fn solve_round(
             ilp.row(total[k].clone(), Op::Le, b.hi);
         }
     }
+    let len = combine(flow.iter().map(|f| (f, 1.0)), &mut scratch);
     if let Some(l) = req.l_max {
-        let len = combine(flow.iter().map(|f| (f, 1.0)), &mut scratch);
-        ilp.row(len, Op::Le, l as f64);
+        ilp.row(len.clone(), Op::Le, l as f64);
     }
     if let Some(tb) = &req.time_budget {
         let t = combine((0..na).map(|a| (&flow[a], arcs.time[a])), &mut scratch);
@@ -1035,6 +1085,23 @@ fn solve_round(
         (None, None) => f64::INFINITY,
     };
     ilp.magnitude = (max_len * max_r).max(1.0);
+    if let Some(best) = tie {
+        // The tie-break: the shortest gait among those worth the optimum. With a common step
+        // q, anything within q/2 of the optimum equals it; without one, float noise only.
+        let slack = ilp
+            .resolution
+            .map_or(1e-9 * best.abs().max(1.0), |q| q / 2.0);
+        if ilp.maximise {
+            ilp.row(ilp.objective.clone(), Op::Ge, best - slack);
+        } else {
+            ilp.row(ilp.objective.clone(), Op::Le, best + slack);
+        }
+        ilp.objective = len;
+        ilp.maximise = false;
+        // len(L) is a whole number.
+        ilp.resolution = Some(1.0);
+        ilp.magnitude = max_len.max(1.0);
+    }
     let (values, optimal, bound) = match req.backend {
         Backend::MicroLp => run_microlp(&ilp, limit)?,
         Backend::Highs => run_highs(&ilp, limit)?,

@@ -120,11 +120,12 @@ fn check_plan(p: &Plan, g: &Graph, r: &Rewards, req: &PlanRequest) -> Result<(),
 }
 
 /// The best value over every closed walk of at most l_max transitions (every connected
-/// circulation is one), by exhaustive search; None if only standing still is feasible.
-fn brute_force(g: &Graph, r: &Rewards, req: &PlanRequest) -> f64 {
+/// circulation is one) and the fewest transitions that reach it, by exhaustive search;
+/// standing still (value 0, length 0) counts, as every bound here contains 0.
+fn brute_force(g: &Graph, r: &Rewards, req: &PlanRequest) -> (f64, u32) {
     let c = req.task.component();
     let sign = if req.task.maximise() { 1.0 } else { -1.0 };
-    let mut best = 0.0f64; // standing still
+    let mut best = (0.0f64, 0u32); // standing still
     #[allow(clippy::too_many_arguments)]
     fn go(
         g: &Graph,
@@ -134,12 +135,15 @@ fn brute_force(g: &Graph, r: &Rewards, req: &PlanRequest) -> f64 {
         at: State,
         len: u32,
         sum: Reward,
-        best: &mut f64,
+        best: &mut (f64, u32),
         c: Component,
         sign: f64,
     ) {
         if len > 0 && at == start && req.bounds.contain(sum) {
-            *best = best.max(sign * sum.get(c));
+            let v = sign * sum.get(c);
+            if v > best.0 + 1e-9 || ((v - best.0).abs() <= 1e-9 && len < best.1) {
+                *best = (v, len);
+            }
         }
         if len == req.l_max.unwrap() {
             return;
@@ -153,7 +157,7 @@ fn brute_force(g: &Graph, r: &Rewards, req: &PlanRequest) -> f64 {
     for s in g.states() {
         go(g, r, req, s, s, 0, Reward::ZERO, &mut best, c, sign);
     }
-    sign * best
+    (sign * best.0, best.1)
 }
 
 proptest! {
@@ -184,9 +188,11 @@ proptest! {
         req.l_max = Some(c.l_max.min(7));
         req.start = None; // the brute force searches from every state
         let p = plan(&g, &r, &req).unwrap();
-        let best = brute_force(&g, &r, &req);
+        let (best, shortest) = brute_force(&g, &r, &req);
         prop_assert!((p.value(req.task) - best).abs() < 1e-9,
             "planned {} brute force {}", p.value(req.task), best);
+        // Ties go to the fewest transitions (standing still when nothing beats it).
+        prop_assert_eq!(p.length, shortest as usize, "shortest among equal optima");
     }
 
     #[test]
@@ -251,7 +257,7 @@ fn connectivity_is_enforced() {
         req.formulation = formulation;
         let p = plan(&g, &r, &req).unwrap();
         assert!(p.stats.cuts > 0, "the first optimum was disconnected");
-        assert_eq!(p.stats.solves, 2);
+        assert!(p.stats.solves >= 2, "a round of cuts");
         assert_eq!(p.objective, Reward::new(2.0, 0.0, 0.0));
         assert_eq!(p.circulation.components().len(), 1);
         let names: Vec<String> = p.gait.walk().iter().map(|&s| m.format_state(s)).collect();
@@ -349,4 +355,111 @@ fn the_papers_robot() {
     let p = plan(&g, &r, &req).unwrap();
     assert_eq!(p.objective.dx, 31.5);
     assert!(p.cycles.iter().all(|c| (3..=4).contains(&c.states.len())));
+}
+
+/// Standing still is the answer when no gait beats it: -x with x kept >= 0 on the paper's
+/// robot has optimum 0, and many walks of up to 15 transitions also reach x = 0 (each of
+/// them would wear the actuators for nothing).
+#[test]
+fn nothing_beats_standing_still() {
+    let r =
+        Rewards::from_csv_inferred(include_str!("../../examples/paper-rewards.csv"), 2).unwrap();
+    let g = Graph::complete(r.model());
+    let mut req = PlanRequest::paper(Task::MinusX);
+    req.bounds.x = Bound {
+        lo: 0.0,
+        hi: f64::INFINITY,
+    };
+    let p = plan(&g, &r, &req).unwrap();
+    assert!(p.optimal);
+    assert_eq!(p.objective.dx, 0.0);
+    assert!(p.gait.is_empty(), "walk {:?}", p.gait.walk());
+    assert_eq!(p.length, 0);
+    // Without the tie-break a moving gait worth x = 0 is as good an answer to the solver
+    // (microlp 0.6 returns a 2-transition one here).
+    req.shortest_among_ties = false;
+    let p = plan(&g, &r, &req).unwrap();
+    assert_eq!(p.objective.dx, 0.0);
+}
+
+/// One transition 00->01 is worth x = 1, every other nothing; 01 can return directly or by a
+/// detour. l_max 15 fits 7 uses (14 transitions); a 15th transition (a detour) adds nothing,
+/// so the gait is the 14-transition one.
+#[test]
+fn ties_go_to_the_shorter_gait() {
+    let m = Model::sma(2).unwrap();
+    let g = Graph::complete(m);
+    let mut r = rewards_from(m, &[(0, 0, 0)]);
+    let t = Transition::new(st(&m, "00"), st(&m, "01"));
+    r.set(t, ArcStats::from_mean(Reward::new(1.0, 0.0, 0.0), 1))
+        .unwrap();
+    for formulation in [Formulation::Flow, Formulation::Cycles] {
+        let mut req = PlanRequest::new(Task::PlusX, 15);
+        req.formulation = formulation;
+        let p = plan(&g, &r, &req).unwrap();
+        assert!(p.optimal);
+        assert_eq!(p.objective.dx, 7.0);
+        assert_eq!(p.length, 14, "{formulation:?}: {:?}", p.gait.walk());
+        assert_eq!(p.gait.circulation().uses(t), 7);
+    }
+}
+
+/// xorshift64*, for reproducible random rewards.
+fn random_rewards(m: Model, seed: u64) -> Rewards {
+    let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    let mut next = move |lo: i64, hi: i64| {
+        x ^= x >> 12;
+        x ^= x << 25;
+        x ^= x >> 27;
+        lo + (x.wrapping_mul(0x2545_f491_4f6c_dd1d) % (hi - lo + 1) as u64) as i64
+    };
+    let mut r = Rewards::new(m);
+    for a in m.states() {
+        for b in m.states() {
+            if a != b {
+                let mean = if next(0, 2) == 0 {
+                    Reward::ZERO
+                } else {
+                    Reward::new(
+                        next(-8, 8) as f64 / 2.0,
+                        next(-3, 3) as f64 / 2.0,
+                        next(-15, 15) as f64,
+                    )
+                };
+                r.set(Transition::new(a, b), ArcStats::from_mean(mean, 1))
+                    .unwrap();
+            }
+        }
+    }
+    r
+}
+
+/// The time limit holds for the whole plan, rounds of connectivity cuts included: a 5-limb
+/// robot (992 transitions) cannot be solved to optimality in 0.2 s here, and the plan still
+/// comes back in about that time with a walkable gait and its gap.
+#[test]
+fn the_time_limit_holds_for_the_whole_plan() {
+    let m = Model::sma(5).unwrap();
+    let g = Graph::complete(m);
+    for seed in 1..=4 {
+        let r = random_rewards(m, seed);
+        let mut req = PlanRequest::paper(Task::PlusX);
+        req.time_limit_s = 0.2;
+        let t0 = std::time::Instant::now();
+        let p = plan(&g, &r, &req).unwrap();
+        let took = t0.elapsed().as_secs_f64();
+        // Slack for building the model and the walk on a loaded machine (debug build).
+        assert!(took < 0.2 + 0.5, "seed {seed}: {took:.3} s");
+        assert_eq!(p.circulation.components().len(), 1, "walkable");
+        assert!(req.bounds.contain(p.objective));
+        if !p.optimal {
+            let gap = p.gap.expect("microlp reports its bound");
+            assert!(gap >= 0.0 && gap.is_finite());
+            let bound = p.bound.unwrap();
+            assert!(
+                bound >= p.objective.dx - 1e-9,
+                "bound {bound} below the gait"
+            );
+        }
+    }
 }
