@@ -103,14 +103,17 @@ class Robot:
         assert self.sma.stdout is not None
         line = self.sma.stdout.readline()
         assert line.startswith("sma-sim: ready"), line
-        self.vision = subprocess.Popen(
-            [VISION, "sim", "--rewards", PAPER, "--can-interface", "socketcan", "--can-channel",
-             VCAN, "--robot-config", self.cfg, "--rate", "30", "--coincidence-ms", "600"],
-            stdout=self.logs["vision"], stderr=subprocess.STDOUT,
-        )  # fmt: skip
+        self.vision = self.start_vision()
         self.daemon = subprocess.Popen(
             [BIN / "softgaitd", "--config", self.cfg],
             stdout=self.logs["daemon"], stderr=subprocess.STDOUT,
+        )  # fmt: skip
+
+    def start_vision(self) -> subprocess.Popen:
+        return subprocess.Popen(
+            [VISION, "sim", "--rewards", PAPER, "--can-interface", "socketcan", "--can-channel",
+             VCAN, "--robot-config", self.cfg, "--rate", "30", "--coincidence-ms", "600"],
+            stdout=self.logs["vision"], stderr=subprocess.STDOUT,
         )  # fmt: skip
 
     def status(self) -> dict:
@@ -249,7 +252,35 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     seen = st["status"]["observations"]
     robot.wait_for("walking without limb 2", lambda s, _l: s["observations"] > seen + 3, 300)
 
-    # 3. SIGTERM: every channel to zero at once (within a tick, plus the guest's slowness), the
+    # 3. The camera process dies (SIGKILL: iceoryx2 reports nothing): the daemon notices the dead
+    # publisher, walks on open-loop with learning paused, and resumes when a camera returns.
+    robot.vision.kill()
+    robot.vision.wait()
+    st = robot.wait_for(
+        "vision lost",
+        lambda s, lp: (
+            not s["vision_fresh"]
+            and not lp["io"]["vision"]["fresh"]
+            and lp["io"]["vision"]["publishers_alive"] == 0
+        ),
+        timeout_s=120,
+    )
+    blind = st["status"]["without_pose"]
+    robot.wait_for("walking open-loop", lambda s, _l: s["without_pose"] > blind + 2, 300)
+    assert "a pose publisher died" in robot.log("daemon")
+    robot.vision = robot.start_vision()
+    accepted = st["status"]["accepted"]
+    robot.wait_for(
+        "vision back, learning again",
+        lambda s, lp: (
+            s["vision_fresh"]
+            and lp["io"]["vision"]["publishers_alive"] >= 1
+            and s["accepted"] > accepted + 2
+        ),
+        timeout_s=300,
+    )
+
+    # 4. SIGTERM: every channel to zero at once (within a tick, plus the guest's slowness), the
     # boards NMT-stopped, the rewards flushed, exit 0.
     code, t_signal = robot.stop_daemon()
     assert code == 0, robot.log("daemon")
