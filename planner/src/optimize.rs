@@ -342,14 +342,6 @@ struct Arcs {
     ends: Vec<(usize, usize)>,
 }
 
-/// A connectivity cut: if states u (inside S) and w (outside) are both visited, some arc must
-/// leave S.
-struct Cut {
-    inside: Vec<bool>,
-    u: usize,
-    w: usize,
-}
-
 /// Plans a gait: solves the ILP, enforces connectivity, and turns the circulation into a walk.
 ///
 /// With a start state, only the states the robot can reach from it are used, so the gait is
@@ -436,135 +428,298 @@ fn plan_until(
             flows: vec![0; arcs.list.len()],
         });
     }
-    let mut cuts: Vec<Cut> = Vec::new();
     let mut stats = PlanStats {
         simple_cycles: cycles.as_ref().map(Vec::len),
         ..PlanStats::default()
     };
-    let circulation_of = |flows: &[u32]| {
-        let mut circ = Circulation::new();
-        for (a, &f) in flows.iter().enumerate() {
-            circ.add(arcs.list[a], f);
-        }
-        circ
+    let mut ctx = Search {
+        arcs: &arcs,
+        cycle_arcs: cycle_arcs.as_deref(),
+        req,
+        deadline,
+        stats: &mut stats,
     };
-    let finish = |circ: Circulation, out: RoundOut, stats: PlanStats| {
-        finish(
-            graph,
-            rewards,
-            req,
-            &arcs,
-            circ,
-            out,
-            cycles.as_deref(),
-            stats,
-        )
-    };
-    // Once the optimum is known, a second search for the shortest gait worth as much (ties go
-    // to fewer transitions, and to standing still when nothing beats it): (value, first
-    // optimum).
-    let mut tied: Option<(f64, RoundOut)> = None;
-    loop {
-        if stats.solves > req.max_cut_rounds {
-            if let Some((_, first)) = tied {
-                return finish(circulation_of(&first.flows), first, stats);
+    let first = ctx.run(None, hint)?;
+    // Once the optimum is proven, a second search for the shortest gait worth as much: ties go
+    // to fewer transitions, and to standing still when nothing beats it. Its incumbent is the
+    // first optimum, so it can only shorten the gait; the first search's proof and bound stand.
+    let best = match first {
+        Found {
+            best: Some(h),
+            optimal: true,
+            ..
+        } if req.shortest_among_ties && h.flows.iter().any(|&f| f > 0) => {
+            let value = measure(&arcs, &h.flows).0.get(req.task.component());
+            let fallback = h.clone();
+            match ctx.run(Some(value), Some(h)) {
+                Ok(Found { best: Some(s), .. }) => Found {
+                    best: Some(s),
+                    ..first
+                },
+                _ => Found {
+                    best: Some(fallback),
+                    ..first
+                },
             }
-            return Err(PlanError::CutRounds(req.max_cut_rounds));
         }
-        let left = deadline
-            .saturating_duration_since(Instant::now())
-            .as_secs_f64();
-        let res = solve_round(
-            &arcs,
-            cycle_arcs.as_deref(),
-            &cuts,
-            hint.as_ref(),
-            req,
-            left,
-            tied.as_ref().map(|t| t.0),
-        );
-        let out = match (res, tied) {
-            (Ok(out), t) => {
-                tied = t;
-                out
+        other => other,
+    };
+    let Some(h) = best.best else {
+        return Err(if best.optimal {
+            PlanError::Infeasible
+        } else if stats.cuts >= req.max_cut_rounds {
+            PlanError::CutRounds(req.max_cut_rounds)
+        } else {
+            PlanError::NoSolutionInTime(req.time_limit_s)
+        });
+    };
+    let mut circ = Circulation::new();
+    for (a, &f) in h.flows.iter().enumerate() {
+        circ.add(arcs.list[a], f);
+    }
+    let out = RoundOut {
+        cycle_counts: if cycles.is_some() {
+            h.decision
+        } else {
+            Vec::new()
+        },
+        flows: h.flows,
+        optimal: best.optimal,
+        bound: best.bound,
+        variables: stats.variables,
+    };
+    finish(
+        graph,
+        rewards,
+        req,
+        &arcs,
+        circ,
+        out,
+        cycles.as_deref(),
+        stats,
+    )
+}
+
+/// A region of the search for a connected optimum: states it may not visit, and sets S that
+/// some transition must leave.
+#[derive(Clone)]
+struct Region {
+    banned: Vec<bool>,
+    crossings: Vec<Vec<bool>>,
+    /// An upper bound on the score of any gait in the region (the parent's optimum).
+    bound: f64,
+}
+
+impl Region {
+    /// Whether arc flows keep to the region.
+    fn contains(&self, arcs: &Arcs, flows: &[u32]) -> bool {
+        let uses = |a: usize| flows[a] > 0;
+        (0..flows.len()).all(|a| {
+            let (u, w) = arcs.ends[a];
+            !uses(a) || !(self.banned[u] || self.banned[w])
+        }) && self.crossings.iter().all(|inside| {
+            (0..flows.len()).any(|a| {
+                let (u, w) = arcs.ends[a];
+                uses(a) && inside[u] && !inside[w]
+            })
+        })
+    }
+}
+
+/// The outcome of a search: the best connected gait found, whether it is proven best, and the
+/// proven bound on the optimised component (user space).
+struct Found {
+    best: Option<Hint>,
+    optimal: bool,
+    bound: Option<f64>,
+}
+
+struct Search<'a> {
+    arcs: &'a Arcs,
+    cycle_arcs: Option<&'a [Vec<usize>]>,
+    req: &'a PlanRequest,
+    deadline: Instant,
+    stats: &'a mut PlanStats,
+}
+
+impl Search<'_> {
+    /// Score of arc flows, higher is better: the task's component (signed), or in the
+    /// tie-break, fewer transitions.
+    fn score(&self, flows: &[u32], tie: Option<f64>) -> f64 {
+        match tie {
+            Some(_) => -(flows.iter().map(|&f| f as f64).sum::<f64>()),
+            None => score(self.req, self.arcs, flows),
+        }
+    }
+
+    /// The smallest improvement that counts: no two gaits' scores differ by less than the
+    /// rewards' common step (one transition in the tie-break); without a step, float noise.
+    fn step(&self, tie: Option<f64>, at: f64) -> f64 {
+        if tie.is_some() {
+            return 1.0;
+        }
+        let c = self.req.task.component();
+        resolution_of(self.arcs.reward.iter().map(|r| r.get(c))).unwrap_or(1e-9 * at.abs().max(1.0))
+    }
+
+    /// Branch and bound over connectivity. The ILP without connectivity is solved in a region;
+    /// if its optimum falls apart into parts, A (the first part) and B (the others), every
+    /// connected gait of the region either avoids A, or avoids B, or visits both and so has a
+    /// transition leaving A: three regions that cover every walkable gait and exclude this
+    /// optimum. Each region's ILP only has to beat the incumbent (a cutoff row), so most die
+    /// at their first LP. The result is optimal among gaits a robot can walk.
+    fn run(&mut self, tie: Option<f64>, start: Option<Hint>) -> Result<Found, PlanError> {
+        let n = self.arcs.states.len();
+        let mut best: Option<(f64, Hint)> = start.map(|h| (self.score(&h.flows, tie), h));
+        let mut open = vec![Region {
+            banned: vec![false; n],
+            crossings: Vec::new(),
+            bound: f64::INFINITY,
+        }];
+        let sign = if self.req.task.maximise() { 1.0 } else { -1.0 };
+        let user = |score: f64| {
+            if tie.is_some() {
+                None
+            } else {
+                Some(sign * score)
             }
-            // The tie-break found nothing better in time: the first optimum stands.
-            (Err(_), Some((_, first))) => {
-                return finish(circulation_of(&first.flows), first, stats);
-            }
-            (Err(e), None) => return Err(e),
         };
-        stats.solves += 1;
-        if stats.variables == 0 {
-            stats.variables = out.variables;
-        }
-        let circ = circulation_of(&out.flows);
-        let parts = circ.components();
-        if parts.len() > 1 {
-            let before = cuts.len();
-            add_cuts(&arcs, &parts, &mut cuts);
-            stats.cuts += cuts.len() - before;
-            // The best part that is feasible on its own is a connected gait: the next round's
-            // incumbent (flow formulation; the cycle formulation keeps its flow-based hint).
-            // In the tie-break the first optimum stays the incumbent.
-            if cycles.is_none()
-                && tied.is_none()
-                && let Some(h) = best_part(&arcs, &out.flows, &parts, req)
-                && hint
-                    .as_ref()
-                    .is_none_or(|old| better(req, &arcs, &h.flows, &old.flows))
-            {
-                hint = Some(h);
-            }
-            // Out of time (this round was cut short, or nothing is left for another): the
-            // best connected gait known, with this round's bound, which holds for connected
-            // gaits too (cuts only ever remove disconnected ones).
-            if !out.optimal || Instant::now() >= deadline {
-                if let Some((_, first)) = tied {
-                    return finish(circulation_of(&first.flows), first, stats);
-                }
-                if let Some(h) = hint {
-                    let out = RoundOut {
-                        cycle_counts: if cycles.is_some() {
-                            h.decision
-                        } else {
-                            Vec::new()
-                        },
-                        flows: h.flows,
-                        optimal: false,
-                        ..out
-                    };
-                    return finish(circulation_of(&out.flows), out, stats);
-                }
-            }
-            continue;
-        }
-        match tied {
-            None if req.shortest_among_ties
-                && out.optimal
-                && !circ.is_empty()
-                && Instant::now() < deadline =>
-            {
-                let value = measure(&arcs, &out.flows).0.get(req.task.component());
-                hint = Some(Hint {
-                    decision: if cycles.is_some() {
-                        out.cycle_counts.clone()
-                    } else {
-                        out.flows.clone()
-                    },
-                    flows: out.flows.clone(),
+        loop {
+            // Best bound first: the search closes the gap from the top.
+            let Some(i) = (0..open.len()).max_by(|&a, &b| open[a].bound.total_cmp(&open[b].bound))
+            else {
+                let bound = best.as_ref().map(|b| b.0);
+                return Ok(Found {
+                    best: best.map(|b| b.1),
+                    optimal: true,
+                    bound: bound.and_then(user),
                 });
-                tied = Some((value, out));
+            };
+            let region = open.swap_remove(i);
+            let inc = best.as_ref().map(|b| b.0);
+            if let Some(v) = inc
+                && region.bound < v + self.step(tie, v) * 0.5
+            {
+                continue;
             }
-            None => return finish(circ, out, stats),
-            // As good as the first optimum, and no longer: its proof and bound carry over.
-            Some((_, first)) => {
-                let out = RoundOut {
-                    optimal: first.optimal,
-                    bound: first.bound,
-                    ..out
-                };
-                return finish(circ, out, stats);
+            let left = self.deadline.saturating_duration_since(Instant::now());
+            let out_of_budget = self.stats.cuts >= self.req.max_cut_rounds;
+            if left.is_zero() || out_of_budget {
+                let top = open.iter().map(|r| r.bound).fold(region.bound, f64::max);
+                return Ok(Found {
+                    bound: user(top.max(inc.unwrap_or(f64::NEG_INFINITY)))
+                        .filter(|b| b.is_finite()),
+                    best: best.map(|b| b.1),
+                    optimal: false,
+                });
+            }
+            // An incumbent that lies in the region is the solver's warm start (it prunes with
+            // it); otherwise a cutoff row demands a better score.
+            let warm = best
+                .as_ref()
+                .filter(|b| region.contains(self.arcs, &b.1.flows))
+                .map(|b| &b.1);
+            let cutoff = match warm {
+                Some(_) => None,
+                None => inc.map(|v| v + self.step(tie, v) * 0.5),
+            };
+            let res = solve_round(
+                self.arcs,
+                self.cycle_arcs,
+                &region,
+                warm,
+                self.req,
+                left.as_secs_f64(),
+                tie,
+                cutoff,
+            );
+            self.stats.solves += 1;
+            let out = match res {
+                Ok(out) => out,
+                // Nothing in this region beats the incumbent.
+                Err(PlanError::Infeasible) => continue,
+                Err(PlanError::NoSolutionInTime(_)) => {
+                    let top = open.iter().map(|r| r.bound).fold(region.bound, f64::max);
+                    return Ok(Found {
+                        bound: user(top).filter(|b| b.is_finite()),
+                        best: best.map(|b| b.1),
+                        optimal: false,
+                    });
+                }
+                Err(e) => return Err(e),
+            };
+            if self.stats.variables == 0 {
+                self.stats.variables = out.variables;
+            }
+            let mut circ = Circulation::new();
+            for (a, &f) in out.flows.iter().enumerate() {
+                circ.add(self.arcs.list[a], f);
+            }
+            let value = self.score(&out.flows, tie);
+            let parts = circ.components();
+            // The region's proven bound: its optimum, or the solver's bound when time ran out.
+            let region_bound = match (out.optimal, out.bound) {
+                (true, _) => value,
+                (false, Some(b)) if tie.is_none() => sign * b,
+                _ => region.bound,
+            };
+            if parts.len() <= 1 {
+                best = Some((
+                    value,
+                    Hint {
+                        decision: if self.cycle_arcs.is_some() {
+                            out.cycle_counts
+                        } else {
+                            out.flows.clone()
+                        },
+                        flows: out.flows,
+                    },
+                ));
+            } else {
+                // The best part that is feasible on its own is a connected gait (flow
+                // formulation; the cycle formulation's parts are not in its variables).
+                if self.cycle_arcs.is_none()
+                    && tie.is_none()
+                    && let Some(h) = best_part(self.arcs, &out.flows, &parts, self.req)
+                {
+                    let v = self.score(&h.flows, tie);
+                    if best.as_ref().is_none_or(|b| v > b.0) {
+                        best = Some((v, h));
+                    }
+                }
+                self.stats.cuts += 1;
+                let pos = |s: State| self.arcs.states.binary_search(&s).unwrap_or(0);
+                let mut a_set = vec![false; n];
+                for &s in &parts[0] {
+                    a_set[pos(s)] = true;
+                }
+                let mut b_set = vec![false; n];
+                for part in &parts[1..] {
+                    for &s in part {
+                        b_set[pos(s)] = true;
+                    }
+                }
+                let mut avoid_a = region.clone();
+                let mut avoid_b = region.clone();
+                let mut cross = region.clone();
+                for v in 0..n {
+                    avoid_a.banned[v] |= a_set[v];
+                    avoid_b.banned[v] |= b_set[v];
+                }
+                cross.crossings.push(a_set);
+                for mut r in [avoid_a, avoid_b, cross] {
+                    r.bound = region_bound;
+                    open.push(r);
+                }
+            }
+            if !out.optimal {
+                // Time ran out inside this solve.
+                let top = open.iter().map(|r| r.bound).fold(region_bound, f64::max);
+                return Ok(Found {
+                    bound: user(top).filter(|b| b.is_finite()),
+                    best: best.map(|b| b.1),
+                    optimal: false,
+                });
             }
         }
     }
@@ -869,6 +1024,7 @@ struct RoundOut {
 
 /// A known feasible, connected solution to start the search from: the value of each decision
 /// variable (arc flows or cycle counts) and the resulting arc flows.
+#[derive(Clone)]
 struct Hint {
     decision: Vec<u32>,
     flows: Vec<u32>,
@@ -967,16 +1123,24 @@ fn resolution_of(values: impl Iterator<Item = f64> + Clone) -> Option<f64> {
     })
 }
 
+#[allow(clippy::too_many_arguments)]
 fn solve_round(
     arcs: &Arcs,
     cycle_arcs: Option<&[Vec<usize>]>,
-    cuts: &[Cut],
+    region: &Region,
     hint: Option<&Hint>,
     req: &PlanRequest,
     limit: f64,
     tie: Option<f64>,
+    cutoff: Option<f64>,
 ) -> Result<RoundOut, PlanError> {
     let na = arcs.list.len();
+    // Arcs that touch a state the region bans carry nothing.
+    let banned: Vec<bool> = arcs
+        .ends
+        .iter()
+        .map(|&(u, w)| region.banned[u] || region.banned[w])
+        .collect();
     let mut ilp = Ilp {
         cols: Vec::new(),
         rows: Vec::new(),
@@ -992,7 +1156,7 @@ fn solve_round(
     match cycle_arcs {
         None => {
             for a in 0..na {
-                let v = ilp.col(0.0, arcs.ub[a], true);
+                let v = ilp.col(0.0, if banned[a] { 0.0 } else { arcs.ub[a] }, true);
                 flow[a].push((v, 1.0));
                 decision.push(v);
             }
@@ -1018,6 +1182,9 @@ fn solve_round(
                 if let Some(tb) = &req.time_budget {
                     let t: f64 = c.iter().map(|&a| arcs.time[a]).sum();
                     ub = ub.min((tb.t_max / t + 1e-9).floor());
+                }
+                if c.iter().any(|&a| banned[a]) {
+                    ub = 0.0;
                 }
                 let v = ilp.col(0.0, ub.max(0.0), true);
                 for &a in c {
@@ -1055,8 +1222,14 @@ fn solve_round(
         let t = combine((0..na).map(|a| (&flow[a], arcs.time[a])), &mut scratch);
         ilp.row(t, Op::Le, tb.t_max);
     }
-    if !cuts.is_empty() {
-        add_cut_rows(&mut ilp, arcs, &flow, cuts, hint, req, &mut scratch);
+    // The region's crossings: some transition leaves S (integer flows: at least one).
+    for inside in &region.crossings {
+        let leaving = (0..na).filter(|&a| {
+            let (u, w) = arcs.ends[a];
+            inside[u] && !inside[w]
+        });
+        let lin = combine(leaving.map(|a| (&flow[a], 1.0)), &mut scratch);
+        ilp.row(lin, Op::Ge, 1.0);
     }
     if let Some(h) = hint {
         ilp.initial.extend(
@@ -1102,6 +1275,15 @@ fn solve_round(
         ilp.resolution = Some(1.0);
         ilp.magnitude = max_len.max(1.0);
     }
+    // Only gaits that beat the incumbent's score by a step: a region with none is infeasible,
+    // which the solver usually sees at its first LP.
+    if let Some(c) = cutoff {
+        match tie {
+            Some(_) => ilp.row(ilp.objective.clone(), Op::Le, -c),
+            None if ilp.maximise => ilp.row(ilp.objective.clone(), Op::Ge, c),
+            None => ilp.row(ilp.objective.clone(), Op::Le, -c),
+        }
+    }
     let (values, optimal, bound) = match req.backend {
         Backend::MicroLp => run_microlp(&ilp, limit)?,
         Backend::Highs => run_highs(&ilp, limit)?,
@@ -1120,76 +1302,6 @@ fn solve_round(
         bound,
         variables: decision.len(),
     })
-}
-
-/// The connectivity cuts' rows (see [`Cut`]).
-fn add_cut_rows(
-    ilp: &mut Ilp,
-    arcs: &Arcs,
-    flow: &[Lin],
-    cuts: &[Cut],
-    hint: Option<&Hint>,
-    req: &PlanRequest,
-    scratch: &mut Vec<f64>,
-) {
-    let na = arcs.list.len();
-    // z_v = 1 whenever state v is left at all (its outgoing flow <= U z_v), only for the states
-    // the cuts name. A cut then reads: if u and w are both visited, at least one transition
-    // leaves S (flows are integers, so a used arc carries at least 1).
-    let mut z: Vec<Option<usize>> = vec![None; arcs.states.len()];
-    for cut in cuts {
-        for v in [cut.u, cut.w] {
-            if z[v].is_none() {
-                z[v] = Some(ilp.col(0.0, 1.0, true));
-            }
-        }
-    }
-    let mut visited = vec![false; arcs.states.len()];
-    if let Some(h) = hint {
-        for a in 0..na {
-            if h.flows[a] > 0 {
-                visited[arcs.ends[a].0] = true;
-            }
-        }
-    }
-    // A state is left at most l_max / 2 times (each visit takes two transitions or more), so
-    // sum_{a out of v} f_a <= U z_v: tighter than one such row per arc.
-    let mut out_arcs: Vec<Vec<usize>> = vec![Vec::new(); arcs.states.len()];
-    let mut out_ub = vec![0.0f64; arcs.states.len()];
-    for a in 0..na {
-        let (u, _) = arcs.ends[a];
-        if z[u].is_some() {
-            out_arcs[u].push(a);
-            out_ub[u] += if arcs.ub[a].is_finite() {
-                arcs.ub[a]
-            } else {
-                1e6
-            };
-        }
-    }
-    let node_ub = req.l_max.map_or(f64::INFINITY, |l| (l / 2) as f64);
-    for v in 0..arcs.states.len() {
-        if let Some(zv) = z[v] {
-            let mut lin = combine(out_arcs[v].iter().map(|&a| (&flow[a], 1.0)), scratch);
-            lin.push((zv, -out_ub[v].min(node_ub)));
-            ilp.row(lin, Op::Le, 0.0);
-            if hint.is_some() {
-                ilp.initial.push((zv, visited[v] as u8 as f64));
-            }
-        }
-    }
-    for cut in cuts {
-        let leaving = (0..na).filter(|&a| {
-            let (u, w) = arcs.ends[a];
-            cut.inside[u] && !cut.inside[w]
-        });
-        let mut lin = combine(leaving.map(|a| (&flow[a], 1.0)), scratch);
-        if let (Some(zu), Some(zw)) = (z[cut.u], z[cut.w]) {
-            lin.push((zu, -1.0));
-            lin.push((zw, -1.0));
-            ilp.row(lin, Op::Ge, -1.0);
-        }
-    }
 }
 
 fn to_count(v: f64) -> u32 {
@@ -1327,32 +1439,6 @@ fn run_highs(_: &Ilp, _: f64) -> Result<Solved, PlanError> {
     Err(PlanError::BadRequest(
         "this build has no HiGHS: rebuild the planner with the `highs` feature".into(),
     ))
-}
-
-/// For each connected part S of a disconnected circulation: a cut saying that if a state of S
-/// and a visited state outside S are both visited, some arc leaves S. Every connected
-/// circulation satisfies these, so they never cut off a gait a robot can walk.
-fn add_cuts(arcs: &Arcs, parts: &[Vec<State>], cuts: &mut Vec<Cut>) {
-    let pos = |s: State| arcs.states.binary_search(&s).unwrap_or(0);
-    for (i, part) in parts.iter().enumerate() {
-        let mut inside = vec![false; arcs.states.len()];
-        for &s in part {
-            inside[pos(s)] = true;
-        }
-        let u = pos(part[0]);
-        for (j, other) in parts.iter().enumerate() {
-            if i == j {
-                continue;
-            }
-            for &w in other {
-                cuts.push(Cut {
-                    inside: inside.clone(),
-                    u,
-                    w: pos(w),
-                });
-            }
-        }
-    }
 }
 
 #[allow(clippy::too_many_arguments)]
