@@ -565,8 +565,8 @@ impl Search<'_> {
     /// Branch and bound over connectivity. The ILP without connectivity is solved in a region;
     /// if its optimum falls apart into parts, A (the first part) and B (the others), every
     /// connected gait of the region either avoids A, or avoids B, or visits both and so has a
-    /// transition leaving A: three regions that cover every walkable gait and exclude this
-    /// optimum. Each region's ILP only has to beat the incumbent (a cutoff row), so most die
+    /// transition leaving A and one leaving B: three regions that cover every walkable gait and
+    /// exclude this optimum. Each region's ILP only has to beat the incumbent (a cutoff row), so most die
     /// at their first LP. The result is optimal among gaits a robot can walk.
     fn run(&mut self, tie: Option<f64>, start: Option<Hint>) -> Result<Found, PlanError> {
         let n = self.arcs.states.len();
@@ -707,6 +707,7 @@ impl Search<'_> {
                     avoid_b.banned[v] |= b_set[v];
                 }
                 cross.crossings.push(a_set);
+                cross.crossings.push(b_set);
                 for mut r in [avoid_a, avoid_b, cross] {
                     r.bound = region_bound;
                     open.push(r);
