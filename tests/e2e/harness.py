@@ -154,15 +154,19 @@ def plan_on(table_csv: Path, *extra: str) -> dict:
 class Timing:
     """Fast thermal timing so a transition takes a fraction of a second."""
 
-    activate_ms: int = 150
+    activate_ms: int = 200
     relax_ms: int = 300
+    # The camera counts limb changes this close together as one transition. Limbs that switch in
+    # one commanded transition do so within |relax - activate| + a status period; the next
+    # commanded transition starts after settle_s + activate_ms at the earliest.
+    coincidence_ms: int = 200
     rate_hz: int = 200
     camera_hz: int = 30
     board_heartbeat_timeout_ms: int = int(300 * SLOW)
     board_timeout_ms: int = int(600 * SLOW)
     transition_s: float = 0.6
     timeout_s: float = 4.0 * SLOW
-    settle_s: float = 0.1
+    settle_s: float = 0.3
     stale_ms: int = int(600 * SLOW)
 
 
@@ -220,7 +224,7 @@ explore_repetitions = {reps}
 {prior}
 [drift]
 slack_sigma = 0.5
-threshold_sigma = 5.0
+threshold_sigma = {drift_threshold}
 min_periods = 3
 
 [pose]
@@ -242,6 +246,7 @@ class Robot:
     dir: Path
     timing: Timing = field(default_factory=Timing)
     reps: int = 1
+    drift_threshold: float = 5.0
     prior: Path | None = None
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     bus: BusRecorder | None = None
@@ -265,6 +270,7 @@ class Robot:
                 max_heat_s=1.0, reps=self.reps,
                 prior=f'prior = "{self.prior}"\n' if self.prior else "",
                 service=self.service, state=self.state, socket=self.socket,
+                drift_threshold=self.drift_threshold,
             )
         )  # fmt: skip
 
@@ -272,7 +278,8 @@ class Robot:
 
     def _start(self, name: str, argv: list[str]) -> subprocess.Popen:
         log = (self.dir / f"{name}.log").open("ab")
-        p = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, cwd=self.dir)
+        env = {**os.environ, "NO_COLOR": "1"}
+        p = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, cwd=self.dir, env=env)
         self.procs[name] = p
         return p
 
@@ -298,7 +305,8 @@ class Robot:
         argv = [
             VISION, "sim", "--rewards", str(rewards), "--can-channel", VCAN,
             "--robot-config", str(self.config), "--rate", str(t.camera_hz),
-            "--truth-csv", str(truth or self.truth), *extra,
+            "--coincidence-ms", str(t.coincidence_ms), "--truth-csv", str(truth or self.truth),
+            *extra,
         ]  # fmt: skip
         if start is not None:
             argv += ["--start", *(str(v) for v in start)]
@@ -389,11 +397,10 @@ class Robot:
         assert reply.get("ok"), reply
         return reply["csv"]
 
-    def task(self, objective: str) -> dict:
-        task = {"objective": objective, "eps_y": 1, "eps_theta": 5, "l_max": 15}
-        reply = self.request({"cmd": "task", "task": task})
-        assert reply.get("ok"), reply
-        return reply
+    def task(self, objective: str) -> None:
+        """A task change from the command line: `softgait task --objective ...`."""
+        self.cli("task", "--objective", objective, "--eps-y", "1", "--eps-theta", "5",
+                 "--l-max", "15")  # fmt: skip
 
     def raw_request(self, payload: bytes) -> bytes:
         """Sends bytes to the control socket as they are and returns the reply line."""

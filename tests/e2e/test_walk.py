@@ -37,7 +37,9 @@ TRUE = read_rewards(PAPER.read_text())
 
 @pytest.fixture(scope="module")
 def robot(tmp_path_factory, request):
-    r = Robot(tmp_path_factory.mktemp("walk"))
+    # A long life: a higher CUSUM threshold than the default 5 keeps false drift alarms (which
+    # would re-explore in the middle of another scenario) rare; test_surface.py uses 5.
+    r = Robot(tmp_path_factory.mktemp("walk"), drift_threshold=8.0)
     r.start(*NOISE)
     yield r
     r.stop()
@@ -47,7 +49,13 @@ def robot(tmp_path_factory, request):
 
 
 def walking(s: dict) -> bool:
-    return s["mode"] == "walking" and s.get("plan") is not None and s.get("running_generation")
+    """Walking a planned gait that the loop has adopted."""
+    plan = s.get("plan")
+    return (
+        s["mode"] == "walking"
+        and plan is not None
+        and s["running_generation"] == plan["generation"]
+    )
 
 
 def adopted(gen: int):
@@ -94,17 +102,53 @@ def test_learns_from_scratch_then_walks_plus_x(robot: Robot):
     )
     assert abs(jy) <= 1.5 and abs(jth) <= 7, f"true J of the gait ({jx}, {jy}, {jth})"
 
-    # And the robot really goes +x (ground truth): one period forward by most of J_x.
-    start = len(robot.transitions())
+    # And the robot really goes +x (ground truth): one period forward by most of J_x, along the
+    # gait (after a transit onto it, at most two arcs).
+    t0 = s["adopted_ns"]
     robot.wait_for(
-        lambda: len(robot.transitions()) >= start + len(walk), 120 * SLOW, "a full period is walked"
+        lambda: len(truth_after(robot, t0)) >= len(walk) + 2, 120 * SLOW, "a full period is walked"
     )
-    rows = robot.transitions()[start - 1 if start else 0 :]
+    rows = truth_after(robot, t0)
+    states = [r["to"] for r in rows]
     gained = body_dx(rows[0], rows[-1])
-    assert gained > 0.5 * jx, f"one period moved {gained:.2f} along +x (J_x {jx:.2f})"
-    assert follows_walk([r["to"] for r in rows], walk) >= len(rows) - 2, (
-        f"the robot's transitions {[r['to'] for r in rows]} do not follow the gait {walk}"
+    assert gained > 0.5 * jx, f"one period moved {gained:.2f} along +x (J_x {jx:.2f}): {states}"
+    assert follows_walk(states, walk) >= len(states) - 3, (
+        f"the robot's transitions {states} do not follow the gait {walk}"
     )
+
+
+def test_task_change_swaps_the_gait(robot: Robot):
+    s = robot.status()
+    old = s["plan"]["walk"]
+    robot.task("-x")
+    s = robot.wait_status(
+        lambda s: s["plan"]["walk"] != old and s["running_generation"] == s["plan"]["generation"],
+        60 * SLOW, "a -x gait runs",
+    )  # fmt: skip
+    walk = s["plan"]["walk"]
+    jx, _, _ = walk_reward(TRUE, walk)
+    assert jx < -20, f"the -x gait {walk} makes J_x {jx} on the true table"
+    # The command line sees the same: status, gait, graph and rewards.
+    cli = json.loads(robot.cli("status", "--json").stdout)
+    assert cli["status"]["plan"]["walk"] == walk if "status" in cli else cli["plan"]["walk"] == walk
+    gait = json.loads(robot.cli("gait", "--json").stdout)
+    assert gait["walk"] == walk, gait
+    robot.cli("graph", "--svg", str(robot.dir / "graph.svg"))
+    assert (robot.dir / "graph.svg").read_text().lstrip().startswith(("<svg", "<?xml"))
+    robot.cli("rewards", "-o", str(robot.dir / "rewards.csv"))
+    assert len(read_rewards((robot.dir / "rewards.csv").read_text())) == 56
+    t0 = s["adopted_ns"]
+    robot.wait_for(
+        lambda: len(truth_after(robot, t0)) >= len(walk) + 2, 120 * SLOW, "a period of -x"
+    )
+    rows = truth_after(robot, t0)
+    assert body_dx(rows[0], rows[-1]) < 0, "the robot does not go -x"
+    robot.task("+x")
+    robot.wait_status(
+        lambda s: walk_reward(TRUE, s["plan"]["walk"])[0] > 20
+        and s["running_generation"] == s["plan"]["generation"],
+        60 * SLOW, "back to +x",
+    )  # fmt: skip
 
 
 def test_limb_2_fails_mid_walk(robot: Robot):
@@ -123,7 +167,8 @@ def test_limb_2_fails_mid_walk(robot: Robot):
     assert s["coverage"] == before["coverage"], "no re-learning after a limb fault"
     best = plan_on(PAPER, "--fail-limb", "2")
     jx, _, _ = walk_reward(TRUE, walk)
-    assert jx >= 0.9 * best["objective"]["x"], f"{walk}: J_x {jx} vs {best['objective']}"
+    # Nearly: on 4 states the arcs are small, so noise may pick the optimum's near-twin.
+    assert jx >= best["objective"]["x"] - 1.0, f"{walk}: J_x {jx} vs {best['objective']}"
     # Keeps going +x, only through states with limb 2 relaxed, and the swap happened at a
     # boundary: every transition after adoption is a whole arc of the new gait or its transit.
     t0 = s["adopted_ns"]
@@ -137,37 +182,16 @@ def test_limb_2_fails_mid_walk(robot: Robot):
     assert follows_walk(states, walk) >= len(states) - 3, f"{states} vs gait {walk}"
     assert robot.status()["accepted"] > samples, "learning goes on"
 
-    # The coil is repaired: the limb comes back and the full gait is planned again.
+
+def test_limb_2_repaired_comes_back(robot: Robot):
+    """The coil is repaired (sma-sim clears the fault): the full gait is planned again."""
+    s0 = robot.status()
+    assert 2 in s0["faulty_limbs"], "needs the fault of test_limb_2_fails_mid_walk"
     robot.inject("1.1:clear")
     robot.wait_status(
         lambda s: not s["faulty_limbs"] and s["plan"] and not s["plan"]["stuck_limbs"]
         and s["running_generation"] == s["plan"]["generation"],
-        90 * SLOW, "limb 2 is back in the gait",
-    )  # fmt: skip
-
-
-def test_task_change_swaps_the_gait(robot: Robot):
-    s = robot.status()
-    old = s["plan"]["walk"]
-    robot.task("-x")
-    s = robot.wait_status(
-        lambda s: s["plan"]["walk"] != old and s["running_generation"] == s["plan"]["generation"],
-        60 * SLOW, "a -x gait runs",
-    )  # fmt: skip
-    walk = s["plan"]["walk"]
-    jx, _, _ = walk_reward(TRUE, walk)
-    assert jx < -20, f"the -x gait {walk} makes J_x {jx} on the true table"
-    t0 = s["adopted_ns"]
-    robot.wait_for(
-        lambda: len(truth_after(robot, t0)) >= len(walk) + 2, 120 * SLOW, "a period of -x"
-    )
-    rows = truth_after(robot, t0)
-    assert body_dx(rows[0], rows[-1]) < 0, "the robot does not go -x"
-    robot.task("+x")
-    robot.wait_status(
-        lambda s: walk_reward(TRUE, s["plan"]["walk"])[0] > 20
-        and s["running_generation"] == s["plan"]["generation"],
-        60 * SLOW, "back to +x",
+        40 * SLOW, "limb 2 is back in the gait",
     )  # fmt: skip
 
 
@@ -242,7 +266,8 @@ def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
     ticks = s["loop"]["ticks"] - s0["loop"]["ticks"]
     missed = s["loop"]["overruns"] - s0["loop"]["overruns"]
     print(f"during the garbage: {ticks} ticks, {missed} missed deadlines")
-    assert missed <= max(5, ticks // (20 if SLOW > 1 else 100)), (
+    # In the TCG guest the VM's own stalls miss deadlines at any time; natively: at most 1 %.
+    assert missed <= max(5, ticks // (10 if SLOW > 1 else 100)), (
         f"{missed} of {ticks} deadlines missed during the garbage"
     )
     rewards = read_rewards(robot.rewards())

@@ -1,0 +1,182 @@
+"""The demo: the paper's three-limb robot in simulation on vcan, narrated live.
+
+softgaitd drives simulated SMA boards (sma-sim) over CAN and learns from a synthetic camera
+(softgait-vision sim) over iceoryx2: it explores every transition, plans the +x gait from what it
+learned, loses limb 2 and re-plans, gets it back, and stops. At the end it writes into --out:
+trajectory.svg (ground truth against the poses the daemon was sent), gait-graph.svg (the daemon's
+live state graph with its gait), learned-rewards.csv, and the processes' logs.
+
+Run it with ./demo (which sets up, builds and starts this through tests/vm/vcan-run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import html
+import shutil
+import signal
+import sys
+import time
+from pathlib import Path
+
+from harness import PAPER, SLOW, Robot, copy_artifacts, plan_on, read_rewards, read_truth
+
+TRUE = read_rewards(PAPER.read_text())
+
+
+def say(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def progress(robot: Robot, until, what: str, timeout: float, every: float = 3.0) -> dict:
+    """Prints one line of progress every `every` seconds until `until(status)` holds."""
+    deadline = time.monotonic() + timeout
+    next_print = 0.0
+    while True:
+        robot.alive("softgaitd")
+        s = robot.status()
+        if s is not None and until(s):
+            return s
+        if time.monotonic() > deadline:
+            sys.exit(f"demo: timed out waiting until {what}; see {robot.dir}/softgaitd.log")
+        if s is not None and time.monotonic() >= next_print:
+            next_print = time.monotonic() + every
+            rows = robot.transitions()
+            pos = f"x {float(rows[-1]['x']):6.1f} y {float(rows[-1]['y']):6.1f}" if rows else ""
+            cov = s["coverage"]
+            say(f"  {s['mode']:<9} arcs learned {cov[0]:2}/{cov[1]}  transitions {len(rows):3}  "
+                f"poses accepted {s['accepted']:3}  {pos}")  # fmt: skip
+        time.sleep(0.5)
+
+
+def show_plan(s: dict, title: str) -> None:
+    p = s["plan"]
+    j = p["planned"]
+    say(f"{title}: J(L) = ({j[0]:.1f}, {j[1]:.1f}, {j[2]:.1f}) over {len(p['walk']) - 1} "
+        f"transitions, solved in {p['solve_ms']:.1f} ms")  # fmt: skip
+    say(f"  gait: {' '.join(p['walk'])}")
+
+
+def trajectory_svg(truth: Path, out: Path, events: list[tuple[int, str]]) -> None:
+    """Ground truth (line) against the published poses (dots), with the events marked."""
+    transitions, frames = read_truth(truth)
+    true_xy = [(float(f["x"]), float(f["y"])) for f in frames]
+    seen = [
+        (float(f["seen_x"]), float(f["seen_y"]))
+        for f in frames
+        if f.get("published") in ("1", "True", "true") and f.get("seen_x")
+    ]
+    pts = true_xy + seen or [(0.0, 0.0)]
+    x0, x1 = min(p[0] for p in pts), max(p[0] for p in pts)
+    y0, y1 = min(p[1] for p in pts), max(p[1] for p in pts)
+    w, h, m = 900, 600, 50
+    scale = min((w - 2 * m) / max(x1 - x0, 1e-6), (h - 2 * m) / max(y1 - y0, 1e-6))
+
+    def tx(x: float, y: float) -> tuple[float, float]:
+        return m + (x - x0) * scale, h - m - (y - y0) * scale
+
+    line = " ".join(f"{a:.1f},{b:.1f}" for a, b in (tx(*p) for p in true_xy))
+    dots = "".join(
+        f'<circle cx="{a:.1f}" cy="{b:.1f}" r="1.6" fill="#e8710a" fill-opacity="0.6"/>'
+        for a, b in (tx(*p) for p in seen[::2])
+    )
+    marks = ""
+    for t_ns, label in events:
+        before = [r for r in transitions if int(r["t_ns"]) <= t_ns]
+        if before:
+            a, b = tx(float(before[-1]["x"]), float(before[-1]["y"]))
+            marks += (
+                f'<circle cx="{a:.1f}" cy="{b:.1f}" r="6" fill="none" stroke="#c5221f" '
+                f'stroke-width="2"/><text x="{a + 9:.1f}" y="{b - 9:.1f}" font-size="13" '
+                f'fill="#c5221f">{html.escape(label)}</text>'
+            )
+    out.write_text(
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" '
+        f'font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>'
+        f'<text x="{m}" y="28" font-size="16">softgait demo: the robot on the table '
+        f"(table units; x right, y up)</text>"
+        f'<polyline points="{line}" fill="none" stroke="#1a73e8" stroke-width="2"/>{dots}{marks}'
+        f'<rect x="{w - 330}" y="44" width="300" height="48" fill="white" stroke="#999"/>'
+        f'<line x1="{w - 320}" y1="60" x2="{w - 290}" y2="60" stroke="#1a73e8" stroke-width="2"/>'
+        f'<text x="{w - 282}" y="64" font-size="12">ground truth (synthetic camera)</text>'
+        f'<circle cx="{w - 305}" cy="80" r="3" fill="#e8710a"/>'
+        f'<text x="{w - 282}" y="84" font-size="12">poses the daemon was sent (noisy)</text>'
+        f"</svg>\n"
+    )
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True, help="folder for the plots and logs")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/softgait-demo"))
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(args.work, ignore_errors=True)
+    robot = Robot(args.work)
+    events: list[tuple[int, str]] = []
+    t_start = time.monotonic()
+    say("starting sma-sim (one board, three SMA limbs), the synthetic camera and softgaitd on "
+        f"{robot.config.read_text().split('interface = ')[1].split()[0]}")  # fmt: skip
+    try:
+        robot.start("--noise-xy", "0.02", "--noise-theta", "0.2", "--seed", "1")
+        say("exploring: walking every one of the 56 transitions of 3 limbs to learn its reward")
+        s = progress(robot, lambda s: s["mode"] == "walking" and s["plan"] is not None,
+                     "exploration ends", 900 * SLOW)  # fmt: skip
+        learned = read_rewards(robot.rewards())
+        worst = max(max(abs(learned[a][i] - TRUE[a][i]) for i in (0, 1)) for a in TRUE)
+        say(f"learned all 56 rewards; worst dx/dy error against the paper's table {worst:.3f}")
+        for arc in (("000", "001"), ("101", "110"), ("110", "111"), ("111", "100")):
+            r, t = learned[arc], TRUE[arc]
+            say(f"  {arc[0]} -> {arc[1]}: learned ({r[0]:5.2f}, {r[1]:5.2f}, {r[2]:5.1f})"
+                f"   paper ({t[0]:5.2f}, {t[1]:5.2f}, {t[2]:5.1f})")  # fmt: skip
+        show_plan(s, "planned +x gait")
+        best = plan_on(PAPER)
+        say(f"  (the planner on the paper's exact table: J_x = {best['objective']['x']})")
+        events.append((s["adopted_ns"] or 0, "walking +x"))
+        n = len(robot.transitions())
+        period = len(s["plan"]["walk"]) - 1
+        progress(robot, lambda _s: len(robot.transitions()) >= n + 2 * period,
+                 "two periods are walked", 300 * SLOW)  # fmt: skip
+        say("FAULT: limb 2's SMA coil goes open-circuit (sma-sim reports an EMCY)")
+        robot.inject("1.1:open-circuit")
+        s = progress(robot, lambda s: s["plan"] and 2 in s["plan"]["stuck_limbs"]
+                     and s["running_generation"] == s["plan"]["generation"],
+                     "a gait without limb 2 runs", 120 * SLOW)  # fmt: skip
+        events.append((s["last_fault_ns"] or 0, "limb 2 fails"))
+        say(f"  fault: {s['last_fault']}")
+        lat = (s["adopted_ns"] - s["last_fault_ns"]) / 1e6 if s["last_fault_ns"] else float("nan")
+        show_plan(s, f"re-planned without re-learning ({lat:.1f} ms fault -> new gait)")
+        n = len(robot.transitions())
+        progress(robot, lambda _s: len(robot.transitions()) >= n + 2 * (len(s["plan"]["walk"]) - 1),
+                 "two periods on three limbs", 300 * SLOW)  # fmt: skip
+        say("REPAIR: limb 2's coil is fixed (the fault clears)")
+        robot.inject("1.1:clear")
+        s = progress(robot, lambda s: s["plan"] and not s["plan"]["stuck_limbs"]
+                     and s["running_generation"] == s["plan"]["generation"],
+                     "limb 2 is back", 120 * SLOW)  # fmt: skip
+        events.append((s["adopted_ns"] or 0, "limb 2 back"))
+        show_plan(s, "full gait again")
+        n = len(robot.transitions())
+        progress(robot, lambda _s: len(robot.transitions()) >= n + period,
+                 "a period on all limbs", 300 * SLOW)  # fmt: skip
+        graph = robot.request({"cmd": "graph"})
+        if graph.get("ok"):
+            (args.out / "gait-graph.svg").write_text(graph["svg"])
+        (args.out / "learned-rewards.csv").write_text(robot.rewards())
+        say("SIGTERM: softgaitd puts every channel at zero, saves the rewards, stops the boards")
+        robot.signal("softgaitd", signal.SIGTERM)
+        robot.wait_exit("softgaitd", 30 * SLOW)
+    finally:
+        robot.stop()
+        copy_artifacts(robot, args.out / "logs")
+    trajectory_svg(robot.truth, args.out / "trajectory.svg", events)
+    rows = robot.transitions()
+    say(f"done in {time.monotonic() - t_start:.0f} s: {len(rows)} transitions, the robot ended at "
+        f"x {float(rows[-1]['x']):.1f}, y {float(rows[-1]['y']):.1f}")  # fmt: skip
+    for name in ("trajectory.svg", "gait-graph.svg", "learned-rewards.csv", "logs/"):
+        say(f"  {args.out / name}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
