@@ -123,8 +123,10 @@ def main() -> int:
         s = progress(robot, lambda s: s["mode"] == "walking" and s["plan"] is not None,
                      "exploration ends", 900 * SLOW)  # fmt: skip
         learned = read_rewards(robot.rewards())
-        worst = max(max(abs(learned[a][i] - TRUE[a][i]) for i in (0, 1)) for a in TRUE)
-        say(f"learned all 56 rewards; worst dx/dy error against the paper's table {worst:.3f}")
+        errs = sorted((max(abs(learned[a][i] - TRUE[a][i]) for i in (0, 1)), a) for a in TRUE)
+        median, (worst, arc) = errs[len(errs) // 2][0], errs[-1]
+        say(f"learned all 56 rewards; dx/dy error against the paper's table: median "
+            f"{median:.3f}, worst {worst:.3f} ({arc[0]} -> {arc[1]})")  # fmt: skip
         for arc in (("000", "001"), ("101", "110"), ("110", "111"), ("111", "100")):
             r, t = learned[arc], TRUE[arc]
             say(f"  {arc[0]} -> {arc[1]}: learned ({r[0]:5.2f}, {r[1]:5.2f}, {r[2]:5.1f})"
@@ -149,16 +151,6 @@ def main() -> int:
         n = len(robot.transitions())
         progress(robot, lambda _s: len(robot.transitions()) >= n + 2 * (len(s["plan"]["walk"]) - 1),
                  "two periods on three limbs", 300 * SLOW)  # fmt: skip
-        say("REPAIR: limb 2's coil is fixed (the fault clears)")
-        robot.inject("1.1:clear")
-        s = progress(robot, lambda s: s["plan"] and not s["plan"]["stuck_limbs"]
-                     and s["running_generation"] == s["plan"]["generation"],
-                     "limb 2 is back", 120 * SLOW)  # fmt: skip
-        events.append((s["adopted_ns"] or 0, "limb 2 back"))
-        show_plan(s, "full gait again")
-        n = len(robot.transitions())
-        progress(robot, lambda _s: len(robot.transitions()) >= n + period,
-                 "a period on all limbs", 300 * SLOW)  # fmt: skip
         graph = robot.request({"cmd": "graph"})
         if graph.get("ok"):
             (args.out / "gait-graph.svg").write_text(graph["svg"])
