@@ -1424,6 +1424,10 @@ fn run_highs(ilp: &Ilp, limit: f64) -> Result<Solved, PlanError> {
         ResolutionError::Infeasible => PlanError::Infeasible,
         ResolutionError::Unbounded => PlanError::BadRequest("the objective is unbounded".into()),
         ResolutionError::Other(s) if s.contains("Time limit") => PlanError::NoSolutionInTime(limit),
+        // What good_lp makes of HiGHS stopping at its time limit before any solution.
+        other if other.to_string().contains("NoSolutionFound") => {
+            PlanError::NoSolutionInTime(limit)
+        }
         other => PlanError::Solver(other.to_string()),
     })?;
     // good_lp calls HiGHS's "optimal" GapLimit when any gap remains; with the relative gap set
