@@ -129,7 +129,13 @@ def test_daemon_walks_as_the_units_user_with_its_limits(tmp_path):
         os.chown(p, UID, UID)
     for p in robot.dir.iterdir():
         os.chown(p, UID, UID)
+    # As installed (README): an explicit iceoryx2 config that both sides read. Its own root path
+    # and prefix: /tmp/iceoryx2 here belongs to root (the other tests), as a foreign user's would.
+    iox = robot.dir / "iceoryx2.toml"
+    iox.write_text(f'[global]\nroot-path = "{base}/iceoryx2/"\nprefix = "iox2e2e_"\n')
+    os.chown(iox, UID, UID)
     cfg = robot.config.read_text().replace("[loop]\n", "[loop]\npriority = 80\n")
+    cfg = cfg.replace("[pose]\n", '[pose]\niceoryx2_config = "iceoryx2.toml"\n')
     cfg = cfg.replace("lock_memory = false", "lock_memory = true")
     robot.config.write_text(cfg)
     robot.wrap = limits_argv()
