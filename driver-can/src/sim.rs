@@ -179,6 +179,8 @@ pub struct Board {
     next_hb_ns: u64,
     boot_sent: bool,
     out: Vec<Message>,
+    /// How many of `out` the last step returned.
+    returned: usize,
 }
 
 impl Board {
@@ -215,6 +217,7 @@ impl Board {
             next_hb_ns: now_ns,
             boot_sent: false,
             out: Vec::new(),
+            returned: 0,
         })
     }
 
@@ -361,7 +364,9 @@ impl Board {
 
     /// Advances the board to `now_ns` and returns the messages it sends now.
     pub fn step(&mut self, now_ns: u64) -> &[Message] {
-        self.out.clear();
+        // Drop what the last step returned; keep what was queued since (an EMCY no_error from
+        // clearing an injected fault, between two steps), so it goes out now.
+        self.out.drain(..self.returned.min(self.out.len()));
         let dt_ns = now_ns.saturating_sub(self.last_step_ns);
         self.last_step_ns = now_ns;
         let dt = dt_ns as f64 * 1e-9;
@@ -516,6 +521,7 @@ impl Board {
         if self.silent {
             self.out.clear();
         }
+        self.returned = self.out.len();
         &self.out
     }
 
@@ -716,6 +722,27 @@ mod tests {
                 assert!((2000..=2005).contains(&ms), "{pct} %: limit at {ms} ms");
             }
         }
+    }
+
+    /// Clearing an injected open circuit between two steps sends EMCY no_error on the next step.
+    #[test]
+    fn clearing_an_injected_fault_reports_no_error() {
+        let mut b = started_board();
+        b.inject(Injection::OpenCircuit, Some(0)).unwrap();
+        command(&mut b, 100, MS);
+        let out = b.step(2 * MS).to_vec();
+        assert!(
+            out.iter()
+                .any(|m| matches!(m, Message::Emcy(e) if e.code == EmcyCode::OpenCircuit))
+        );
+        b.inject(Injection::Clear, Some(0)).unwrap();
+        let out = b.step(3 * MS).to_vec();
+        assert!(
+            out.iter()
+                .any(|m| matches!(m, Message::Emcy(e) if e.code == EmcyCode::NoError)),
+            "{out:?}"
+        );
+        assert!(!b.step(4 * MS).iter().any(|m| matches!(m, Message::Emcy(_))));
     }
 
     #[test]

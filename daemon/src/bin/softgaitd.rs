@@ -188,8 +188,8 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
     let watchdog = softgait::notify::watchdog_interval();
 
     let sup = Supervisor::new(cfg.clone()).context("starting the supervisor")?;
-    let control = ControlServer::bind(&cfg.control.socket)
-        .with_context(|| format!("control socket {}", cfg.control.socket.display()))?;
+    // The error names the socket.
+    let control = ControlServer::bind(&cfg.control.socket)?;
     let stats = Arc::new(LoopStats::default());
     let (offer, take) = slot();
     let (tx, rx) = ring::<_, 4096>();
