@@ -664,17 +664,20 @@ impl Search<'_> {
                 _ => region.bound,
             };
             if parts.len() <= 1 {
-                best = Some((
-                    value,
-                    Hint {
-                        decision: if self.cycle_arcs.is_some() {
-                            out.cycle_counts
-                        } else {
-                            out.flows.clone()
+                // A solve cut short by the time limit may return less than the incumbent.
+                if best.as_ref().is_none_or(|b| value > b.0) {
+                    best = Some((
+                        value,
+                        Hint {
+                            decision: if self.cycle_arcs.is_some() {
+                                out.cycle_counts
+                            } else {
+                                out.flows.clone()
+                            },
+                            flows: out.flows,
                         },
-                        flows: out.flows,
-                    },
-                ));
+                    ));
+                }
             } else {
                 // The best part that is feasible on its own is a connected gait (flow
                 // formulation; the cycle formulation's parts are not in its variables).
@@ -708,7 +711,10 @@ impl Search<'_> {
                 }
                 cross.crossings.push(a_set);
                 cross.crossings.push(b_set);
-                for mut r in [avoid_a, avoid_b, cross] {
+                // Equal bounds pop the last pushed first: the regions that avoid a part are
+                // smaller ILPs whose optima prune the crossing region (4 branchings instead of 6
+                // on the bench's worst 4-limb instance).
+                for mut r in [cross, avoid_a, avoid_b] {
                     r.bound = region_bound;
                     open.push(r);
                 }
