@@ -3,8 +3,9 @@
 softgaitd drives simulated SMA boards (sma-sim) over CAN and learns from a synthetic camera
 (softgait-vision sim) over iceoryx2: it explores every transition, plans the +x gait from what it
 learned, loses limb 2 and re-plans, gets it back, and stops. At the end it writes into --out:
-trajectory.svg (ground truth against the poses the daemon was sent), gait-graph.svg (the daemon's
-live state graph with its gait), learned-rewards.csv, and the processes' logs.
+trajectory.svg (ground truth against the poses the daemon was sent), gait-graph.svg and
+gait-graph-limb-2-failed.svg (the daemon's live state graph with its gait, before and after the
+fault), learned-rewards.csv, and the processes' logs.
 
 Run it with ./demo (which sets up, builds and starts this through tests/vm/vcan-run).
 """
@@ -69,8 +70,8 @@ def trajectory_svg(truth: Path, out: Path, events: list[tuple[int, str]]) -> Non
     pts = true_xy + seen or [(0.0, 0.0)]
     x0, x1 = min(p[0] for p in pts), max(p[0] for p in pts)
     y0, y1 = min(p[1] for p in pts), max(p[1] for p in pts)
-    w, h, m = 900, 600, 50
-    scale = min((w - 2 * m) / max(x1 - x0, 1e-6), (h - 2 * m) / max(y1 - y0, 1e-6))
+    w, h, m, top = 900, 600, 50, 110  # the title and legend live above `top`
+    scale = min((w - 2 * m) / max(x1 - x0, 1e-6), (h - m - top) / max(y1 - y0, 1e-6))
 
     def tx(x: float, y: float) -> tuple[float, float]:
         return m + (x - x0) * scale, h - m - (y - y0) * scale
@@ -81,6 +82,9 @@ def trajectory_svg(truth: Path, out: Path, events: list[tuple[int, str]]) -> Non
         for a, b in (tx(*p) for p in seen[::2])
     )
     marks = ""
+    if true_xy:
+        a, b = tx(*true_xy[0])
+        marks += f'<text x="{a + 6:.1f}" y="{b + 16:.1f}" font-size="13">start</text>'
     for t_ns, label in events:
         before = [r for r in transitions if int(r["t_ns"]) <= t_ns]
         if before:
@@ -134,7 +138,10 @@ def main() -> int:
         show_plan(s, "planned +x gait")
         best = plan_on(PAPER)
         say(f"  (the planner on the paper's exact table: J_x = {best['objective']['x']})")
-        events.append((s["adopted_ns"] or 0, "walking +x"))
+        events.append((time.monotonic_ns(), "walking +x"))
+        graph = robot.request({"cmd": "graph"})
+        if graph.get("ok"):
+            (args.out / "gait-graph.svg").write_text(graph["svg"])
         n = len(robot.transitions())
         period = len(s["plan"]["walk"]) - 1
         progress(robot, lambda _s: len(robot.transitions()) >= n + 2 * period,
@@ -153,7 +160,7 @@ def main() -> int:
                  "two periods on three limbs", 300 * SLOW)  # fmt: skip
         graph = robot.request({"cmd": "graph"})
         if graph.get("ok"):
-            (args.out / "gait-graph.svg").write_text(graph["svg"])
+            (args.out / "gait-graph-limb-2-failed.svg").write_text(graph["svg"])
         (args.out / "learned-rewards.csv").write_text(robot.rewards())
         say("SIGTERM: softgaitd puts every channel at zero, saves the rewards, stops the boards")
         robot.signal("softgaitd", signal.SIGTERM)
@@ -165,7 +172,8 @@ def main() -> int:
     rows = robot.transitions()
     say(f"done in {time.monotonic() - t_start:.0f} s: {len(rows)} transitions, the robot ended at "
         f"x {float(rows[-1]['x']):.1f}, y {float(rows[-1]['y']):.1f}")  # fmt: skip
-    for name in ("trajectory.svg", "gait-graph.svg", "learned-rewards.csv", "logs/"):
+    for name in ("trajectory.svg", "gait-graph.svg", "gait-graph-limb-2-failed.svg",
+                 "learned-rewards.csv", "logs/"):  # fmt: skip
         say(f"  {args.out / name}")
     return 0
 
