@@ -11,8 +11,9 @@
 //!   circulations, and the optimum, are the same; the model has n(n-1) variables.
 //!
 //! A circulation may fall apart into loops that share no state; no robot can run that. When the
-//! optimum does, connectivity cuts are added and the ILP solved again until the optimum is
-//! connected, so the result is optimal among gaits a robot can actually walk.
+//! optimum does, the search branches on connectivity (see `Search::run`) until no region can
+//! hold a better connected gait, so the result is optimal among gaits a robot can actually walk.
+//! Among equal optima a second search picks the one with the fewest transitions.
 
 // Arc data lives in parallel vectors indexed by arc; index loops read clearest here.
 #![allow(clippy::needless_range_loop)]
@@ -220,7 +221,8 @@ pub struct PlanRequest {
     pub backend: Backend,
     /// At most this many simple cycles are enumerated for the cycle formulation.
     pub max_cycles: usize,
-    /// At most this many rounds of connectivity cuts.
+    /// At most this many connectivity branchings (each splits a disconnected optimum three
+    /// ways); past it, the best connected gait found, with its gap.
     pub max_cut_rounds: usize,
     /// Start the cycle formulation's search from the flow formulation's gait.
     pub warm_start: bool,
@@ -264,7 +266,7 @@ impl PlanRequest {
 pub struct PlanStats {
     /// ILP solves (1 + rounds of connectivity cuts, + the tie-break's toward fewer transitions).
     pub solves: usize,
-    /// Connectivity cuts added.
+    /// Connectivity branchings (disconnected optima split into three regions).
     pub cuts: usize,
     /// Simple cycles enumerated (cycle formulation only).
     pub simple_cycles: Option<usize>,
