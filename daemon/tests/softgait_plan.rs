@@ -332,3 +332,24 @@ fn usage_errors_are_clear() {
     ]);
     assert!(text(&o).1.contains("--l-max"));
 }
+
+#[test]
+fn solver_choice_good_lp_microlp() {
+    let v = json(&plan(&[
+        "--task",
+        "+x",
+        "--solver",
+        "good-lp-microlp",
+        "--json",
+    ]));
+    assert_eq!(v["objective"]["x"], 34.5);
+    assert_eq!(v["length"], 15);
+    assert_eq!(v["optimal"], true);
+    let o = plan(&["--task", "+x", "--solver", "glpk"]);
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("unknown solver `glpk`: expected microlp, good-lp-microlp or highs"),
+        "{err}"
+    );
+}

@@ -2,8 +2,9 @@
 //!
 //! `cargo bench -p planner` (or `planner/bench/run`, which also prepares the Python anchor);
 //! `cargo bench -p planner --features highs` adds HiGHS rows to the random-rewards table.
-//! Sections: the paper's robot (both formulations), random rewards at m = 3..6 limbs, simple
-//! cycle counts and enumeration time, and the paper's own Python pipeline as the anchor.
+//! Sections: the paper's robot (both formulations), microlp direct vs through good_lp, random
+//! rewards at m = 3..6 limbs, simple cycle counts and enumeration time, and the paper's own
+//! Python pipeline as the anchor.
 //! Environment: SOFTGAIT_BENCH_QUICK=1 for fewer runs; SOFTGAIT_BENCH_PYTHON to pick the Python
 //! (default: the repository's .venv); SOFTGAIT_BENCH_NO_ANCHOR=1 to skip it.
 
@@ -89,8 +90,8 @@ fn quick() -> bool {
     std::env::var_os("SOFTGAIT_BENCH_QUICK").is_some()
 }
 
-/// `cargo bench -p planner -- random cycles`: only the named sections (paper, random, cycles,
-/// anchor); all of them without names.
+/// `cargo bench -p planner -- random cycles`: only the named sections (paper, backends, random,
+/// cycles, anchor); all of them without names.
 fn wanted(section: &str) -> bool {
     let names: Vec<String> = std::env::args()
         .skip(1)
@@ -169,6 +170,81 @@ fn main() {
                 );
             }
         }
+    }
+
+    if wanted("backends") {
+        println!(
+            "\n## microlp driven directly (step-wide pruning) vs through good_lp (default 1e-9 pruning), flow formulation, l_max 15, |y| <= 1, |theta| <= 5, time limit 10 s"
+        );
+        println!(
+            "{:<26} {:>8} {:>12} {:>12} {:>8} {:>9}",
+            "case", "J", "direct ms", "good_lp ms", "ratio", "optimal"
+        );
+        let m3 = Model::sma(3).expect("3 limbs");
+        let m4 = Model::sma(4).expect("4 limbs");
+        let mut cases: Vec<(String, Graph, Rewards, Task)> = Vec::new();
+        for task in [Task::PlusX, Task::MinusX] {
+            cases.push((
+                format!("paper {}", task.name()),
+                intact.clone(),
+                rewards.clone(),
+                task,
+            ));
+            cases.push((
+                format!("paper failed {}", task.name()),
+                failed.clone(),
+                rewards.clone(),
+                task,
+            ));
+        }
+        for seed in 1..=3 {
+            cases.push((
+                format!("random m=3 seed {seed}"),
+                Graph::complete(m3),
+                random_rewards(m3, seed),
+                Task::PlusX,
+            ));
+        }
+        for seed in 1..=3 {
+            cases.push((
+                format!("random m=4 seed {seed}"),
+                Graph::complete(m4),
+                random_rewards(m4, seed),
+                Task::PlusX,
+            ));
+        }
+        let n = if quick() { 3 } else { 11 };
+        let (mut sum_d, mut sum_g) = (0.0, 0.0);
+        for (name, g, r, task) in &cases {
+            let mut req = PlanRequest::paper(*task);
+            let (d, _, pd) = time_plan(g, r, &req, n);
+            req.backend = Backend::GoodLpMicroLp;
+            let (v, _, pv) = time_plan(g, r, &req, n);
+            sum_d += d;
+            sum_g += v;
+            println!(
+                "{:<26} {:>8} {:>12.3} {:>12.3} {:>8.1} {:>9}",
+                name,
+                pd.value(*task),
+                d,
+                v,
+                v / d,
+                format!("{}/{}", pd.optimal, pv.optimal)
+            );
+            if pd.value(*task) != pv.value(*task) || pd.length != pv.length {
+                println!(
+                    "  ! the two disagree: {} (len {}) vs {} (len {})",
+                    pd.value(*task),
+                    pd.length,
+                    pv.value(*task),
+                    pv.length
+                );
+            }
+        }
+        println!(
+            "sum of medians: direct {sum_d:.1} ms, good_lp {sum_g:.1} ms ({:.1}x)",
+            sum_g / sum_d
+        );
     }
 
     if wanted("random") {

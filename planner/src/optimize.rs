@@ -1,4 +1,5 @@
-//! Step 4, optimisation: the paper's integer linear program, solved with good_lp.
+//! Step 4, optimisation: the paper's integer linear program, solved with microlp (driven
+//! directly by default, or through good_lp) or HiGHS through good_lp.
 //!
 //! Maximise (or minimise) one component of J(L) over circulations L, with the other components
 //! bounded (J^y in [-eps_y-, eps_y+], J^theta in [-eps_theta-, eps_theta+]) and len(L) <= l_max,
@@ -183,12 +184,18 @@ impl FromStr for Formulation {
     }
 }
 
-/// The ILP solver good_lp drives.
+/// The ILP solver, and how it is driven.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Backend {
-    /// microlp, pure Rust (always available).
+    /// microlp, pure Rust (always available), driven directly: the default, because only
+    /// directly can the search set microlp's pruning tolerance to the rewards' common step
+    /// (exact pruning of nodes that could only tie the incumbent), which good_lp does not pass
+    /// through; see planner/README.md for the measured difference.
     #[default]
     MicroLp,
+    /// The same microlp through good_lp's `microlp` backend (always available): same optimum
+    /// value, default 1e-9 pruning tolerance, so slower.
+    GoodLpMicroLp,
     /// HiGHS (only with the `highs` cargo feature).
     Highs,
 }
@@ -1063,7 +1070,8 @@ struct Row {
 }
 
 /// The ILP of one round in solver-neutral form, so that microlp can be driven directly (its
-/// pruning tolerance and statistics are not reachable through good_lp) and HiGHS through good_lp.
+/// pruning tolerance is not reachable through good_lp, its statistics only through
+/// `MicroLpSolution::into_inner`) and through good_lp, and HiGHS through good_lp.
 struct Ilp {
     cols: Vec<Col>,
     rows: Vec<Row>,
@@ -1295,6 +1303,7 @@ fn solve_round(
     }
     let (values, optimal, bound) = match req.backend {
         Backend::MicroLp => run_microlp(&ilp, limit)?,
+        Backend::GoodLpMicroLp => run_good_lp_microlp(&ilp, limit)?,
         Backend::Highs => run_highs(&ilp, limit)?,
     };
     let eval = |lin: &Lin| lin.iter().map(|&(c, k)| values[c] * k).sum::<f64>();
@@ -1382,12 +1391,16 @@ fn run_microlp(ilp: &Ilp, limit: f64) -> Result<Solved, PlanError> {
     Ok((values, optimal, sol.stats().best_bound))
 }
 
-#[cfg(feature = "highs")]
-fn run_highs(ilp: &Ilp, limit: f64) -> Result<Solved, PlanError> {
-    use good_lp::{
-        Expression, ProblemVariables, ResolutionError, Solution, SolutionStatus, SolverModel,
-        WithInitialSolution, WithTimeLimit, variable,
-    };
+/// The round's ILP as a good_lp problem: the variables in column order, the objective, and
+/// the rows as constraints (each backend adds them to its own model).
+fn good_lp_problem(
+    ilp: &Ilp,
+) -> (
+    good_lp::variable::UnsolvedProblem,
+    Vec<good_lp::Variable>,
+    Vec<good_lp::Constraint>,
+) {
+    use good_lp::{Expression, ProblemVariables, variable};
     let mut pv = ProblemVariables::new();
     let vars: Vec<good_lp::Variable> = ilp
         .cols
@@ -1410,6 +1423,62 @@ fn run_highs(ilp: &Ilp, limit: f64) -> Result<Solved, PlanError> {
     } else {
         pv.minimise(objective)
     };
+    let rows = ilp
+        .rows
+        .iter()
+        .map(|r| {
+            let e = expr(&r.lin);
+            match r.op {
+                Op::Le => e.leq(r.rhs),
+                Op::Ge => e.geq(r.rhs),
+                Op::Eq => e.eq(r.rhs),
+            }
+        })
+        .collect();
+    (problem, vars, rows)
+}
+
+/// microlp through good_lp: the same ILP and the same exact optimality (good_lp asks microlp
+/// for a zero MIP gap), but with microlp's default pruning tolerance (1e-9 relative), since
+/// good_lp has no way to pass the step-wide one `run_microlp` sets: the search explores the
+/// nodes that could only tie the incumbent, which makes it slower, never different in value.
+fn run_good_lp_microlp(ilp: &Ilp, limit: f64) -> Result<Solved, PlanError> {
+    use good_lp::{
+        ResolutionError, Solution, SolutionStatus, SolverModel, WithInitialSolution, WithTimeLimit,
+    };
+    let (problem, vars, rows) = good_lp_problem(ilp);
+    let mut model = problem
+        .using(good_lp::microlp)
+        .with_time_limit(limit.max(0.0));
+    if !ilp.initial.is_empty() {
+        model = model.with_initial_solution(ilp.initial.iter().map(|&(c, v)| (vars[c], v)));
+    }
+    for r in rows {
+        model = model.with(r);
+    }
+    let sol = model.solve().map_err(|e| match e {
+        ResolutionError::Infeasible => PlanError::Infeasible,
+        ResolutionError::Unbounded => PlanError::BadRequest("the objective is unbounded".into()),
+        // good_lp's words for microlp's interrupted outcome: no feasible gait before the limit.
+        ResolutionError::Other(s) if s.contains("Time limit") => PlanError::NoSolutionInTime(limit),
+        other => PlanError::Solver(other.to_string()),
+    })?;
+    // good_lp maps microlp's termination: ProvenOptimal -> Optimal; time (or node) limit with
+    // an incumbent -> TimeLimit, which is "not proven optimal". (GapLimit cannot happen with
+    // the zero gap.)
+    let optimal = matches!(sol.status(), SolutionStatus::Optimal);
+    let values = vars.iter().map(|&v| sol.value(v)).collect();
+    // good_lp's own Solution has no bound; its escape hatch to microlp's solution does.
+    let bound = sol.into_inner().stats().best_bound;
+    Ok((values, optimal, bound))
+}
+
+#[cfg(feature = "highs")]
+fn run_highs(ilp: &Ilp, limit: f64) -> Result<Solved, PlanError> {
+    use good_lp::{
+        ResolutionError, Solution, SolutionStatus, SolverModel, WithInitialSolution, WithTimeLimit,
+    };
+    let (problem, vars, rows) = good_lp_problem(ilp);
     // Exact optimality, as with microlp (HiGHS stops at a 0.01% relative gap by default).
     let mut model = problem
         .using(good_lp::highs)
@@ -1420,13 +1489,8 @@ fn run_highs(ilp: &Ilp, limit: f64) -> Result<Solved, PlanError> {
     if !ilp.initial.is_empty() {
         model = model.with_initial_solution(ilp.initial.iter().map(|&(c, v)| (vars[c], v)));
     }
-    for r in &ilp.rows {
-        let e = expr(&r.lin);
-        model = model.with(match r.op {
-            Op::Le => e.leq(r.rhs),
-            Op::Ge => e.geq(r.rhs),
-            Op::Eq => e.eq(r.rhs),
-        });
+    for r in rows {
+        model = model.with(r);
     }
     let sol = model.solve().map_err(|e| match e {
         ResolutionError::Infeasible => PlanError::Infeasible,

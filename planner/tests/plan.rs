@@ -463,3 +463,93 @@ fn the_time_limit_holds_for_the_whole_plan() {
         }
     }
 }
+
+/// microlp through good_lp reaches the same optimum as microlp driven directly (which prunes
+/// by the rewards' common step): the same value and, after the tie-break, the same length, on
+/// the paper's table (+x, -x, limb 2 failed) and on seeded random 3-limb robots, in the flow
+/// formulation and the cycle formulation with 3-4-transition cycles.
+#[test]
+fn good_lp_microlp_reaches_the_same_optimum() {
+    let paper =
+        Rewards::from_csv_inferred(include_str!("../../examples/paper-rewards.csv"), 2).unwrap();
+    let m = paper.model();
+    let full = Graph::complete(m);
+    let failed = full.clone().with_stuck_limb(m.stuck_limb(2, 0).unwrap());
+    let mut cases: Vec<(String, Graph, Rewards, Task)> = Vec::new();
+    for task in [Task::PlusX, Task::MinusX] {
+        cases.push((
+            format!("paper {}", task.name()),
+            full.clone(),
+            paper.clone(),
+            task,
+        ));
+        cases.push((
+            format!("paper, limb 2 failed, {}", task.name()),
+            failed.clone(),
+            paper.clone(),
+            task,
+        ));
+    }
+    let m3 = Model::sma(3).unwrap();
+    for seed in 11..=15 {
+        let task = if seed % 2 == 0 {
+            Task::MinusX
+        } else {
+            Task::PlusX
+        };
+        cases.push((
+            format!("random seed {seed} {}", task.name()),
+            Graph::complete(m3),
+            random_rewards(m3, seed),
+            task,
+        ));
+    }
+    for (name, g, r, task) in &cases {
+        for formulation in [Formulation::Flow, Formulation::Cycles] {
+            let mut req = PlanRequest::paper(*task);
+            req.formulation = formulation;
+            req.cycle_bounds = CycleBounds::between(3, 4);
+            req.time_limit_s = 60.0;
+            req.start = g.states().first().copied();
+            let direct = plan(g, r, &req).unwrap();
+            req.backend = Backend::GoodLpMicroLp;
+            let via = plan(g, r, &req).unwrap();
+            let what = format!("{name}, {formulation:?}");
+            assert!(direct.optimal && via.optimal, "{what}: not proven optimal");
+            assert_eq!(via.value(*task), direct.value(*task), "{what}: value");
+            assert_eq!(via.length, direct.length, "{what}: length");
+            check_plan(&via, g, r, &req)
+                .map_err(|e| format!("{what}: {e}"))
+                .unwrap();
+        }
+    }
+}
+
+/// good_lp's microlp honours the plan's time limit and says when the gait is not proven
+/// optimal, with microlp's bound (read through good_lp's `into_inner`).
+#[test]
+fn good_lp_microlp_reports_a_time_limited_plan() {
+    let m = Model::sma(5).unwrap();
+    let g = Graph::complete(m);
+    let mut not_proven = 0;
+    for seed in 1..=3 {
+        let r = random_rewards(m, seed);
+        let mut req = PlanRequest::paper(Task::PlusX);
+        req.backend = Backend::GoodLpMicroLp;
+        req.time_limit_s = 0.2;
+        let t0 = std::time::Instant::now();
+        let p = plan(&g, &r, &req).unwrap();
+        let took = t0.elapsed().as_secs_f64();
+        assert!(took < 0.2 + 0.5, "seed {seed}: {took:.3} s");
+        assert_eq!(p.circulation.components().len(), 1, "walkable");
+        assert!(req.bounds.contain(p.objective));
+        if !p.optimal {
+            not_proven += 1;
+            let gap = p.gap.expect("a bound");
+            assert!(gap > 0.0 && gap.is_finite(), "seed {seed}: gap {gap}");
+            assert!(p.bound.unwrap() >= p.objective.dx - 1e-9);
+        }
+    }
+    // The direct backend cannot prove these in 0.2 s; through good_lp it is slower still.
+    assert!(not_proven > 0, "every 5-limb plan proven optimal in 0.2 s");
+}

@@ -86,10 +86,11 @@ struct PlanArgs {
     /// The paper's pruning: drop transitions whose |dx|, |dy|, |dtheta| are all below this.
     #[arg(long, value_name = "THRESHOLD")]
     prune: Option<f64>,
-    /// Time limit for each ILP solve, in seconds.
+    /// Time limit for the whole plan (every ILP solve together), in seconds.
     #[arg(long, default_value_t = 10.0, value_name = "SECONDS")]
     time_limit: f64,
-    /// microlp (pure Rust, the default) or highs (needs the planner's `highs` feature).
+    /// microlp (pure Rust, driven directly; the default), good-lp-microlp (the same solver
+    /// through good_lp; slower) or highs (needs the planner's `highs` feature).
     #[arg(long, default_value = "microlp")]
     solver: String,
 }
@@ -227,8 +228,11 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
     req.time_limit_s = a.time_limit;
     req.backend = match a.solver.as_str() {
         "microlp" => Backend::MicroLp,
+        "good-lp-microlp" => Backend::GoodLpMicroLp,
         "highs" => Backend::Highs,
-        other => bail!("--solver: unknown solver `{other}`: expected microlp or highs"),
+        other => {
+            bail!("--solver: unknown solver `{other}`: expected microlp, good-lp-microlp or highs")
+        }
     };
 
     let t0 = Instant::now();
