@@ -240,7 +240,7 @@ pub struct PlanRequest {
 
 impl PlanRequest {
     /// A request with the given task and l_max, nothing bounded, the flow formulation, microlp,
-    /// 10 s per solve.
+    /// 10 s for the whole plan.
     pub fn new(task: Task, l_max: u32) -> PlanRequest {
         PlanRequest {
             task,
