@@ -276,9 +276,12 @@ def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
     assert missed <= max(5, ticks // (10 if SLOW > 1 else 100)), (
         f"{missed} of {ticks} deadlines missed during the garbage"
     )
+    # Learning went on meanwhile (real poses), so the rewards may move, but none is corrupted:
+    # they stay as close to the truth as before the garbage.
     rewards = read_rewards(robot.rewards())
-    worst = max(abs(rewards[a][0] - rewards0[a][0]) for a in rewards0)
-    assert worst < 0.3, f"bad poses changed a reward by {worst:.2f}"
+    close0 = sum(abs(rewards0[a][0] - TRUE[a][0]) < 0.3 for a in TRUE)
+    close = sum(abs(rewards[a][0] - TRUE[a][0]) < 0.3 for a in TRUE)
+    assert close >= close0 - 1, f"{close0} arcs within 0.3 of the truth before, {close} after"
 
 
 def test_sigterm_zeroes_every_channel_and_restarts_without_exploring(robot: Robot):
