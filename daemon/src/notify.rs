@@ -24,6 +24,9 @@ impl Notifier {
         }
         .map_err(|e| format!("NOTIFY_SOCKET {path:?}: {e}"))?;
         let sock = UnixDatagram::unbound().map_err(|e| format!("NOTIFY_SOCKET {path:?}: {e}"))?;
+        // Never block the daemon on a reader that is slow or gone: a full queue drops the ping.
+        sock.set_nonblocking(true)
+            .map_err(|e| format!("NOTIFY_SOCKET {path:?}: {e}"))?;
         Ok(Notifier {
             sock: Some((sock, addr)),
         })

@@ -296,6 +296,7 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
     let mut last_ping = Instant::now();
     let mut last_check = Instant::now() - Duration::from_secs(10);
     let mut dead_reported = 0usize;
+    let mut alive_before = 0usize;
     let mut watchdog_stalled = false;
     while !stop_loop.load(Ordering::Acquire) {
         std::thread::sleep(Duration::from_millis(20));
@@ -338,14 +339,28 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
                         .io
                         .pose_publishers_dead
                         .store(h.dead_publishers as u64, Ordering::Relaxed);
-                    if h.dead_publishers > 0 && h.dead_publishers != dead_reported {
+                    // A killed camera shows as a dead publisher, as a dead node that is
+                    // removed now, or (when its port is already gone) as no live publisher.
+                    let gone = alive_before > 0 && h.alive_publishers == 0;
+                    if (h.dead_publishers > 0 && h.dead_publishers != dead_reported)
+                        || h.dead_nodes_removed > 0
+                        || gone
+                    {
                         warn!(
-                            dead = h.dead_publishers,
-                            removed = h.dead_nodes_removed,
-                            "a pose publisher died (its resources were cleaned up); walking \
+                            alive_publishers = h.alive_publishers,
+                            dead_publishers = h.dead_publishers,
+                            removed_nodes = h.dead_nodes_removed,
+                            "a pose publisher died or left (dead ones are cleaned up); walking \
                              open-loop until poses return"
                         );
                     }
+                    if alive_before == 0 && h.alive_publishers > 0 {
+                        info!(
+                            alive_publishers = h.alive_publishers,
+                            "a pose publisher is live"
+                        );
+                    }
+                    alive_before = h.alive_publishers;
                     dead_reported = h.dead_publishers;
                 }
                 Err(e) => warn!("checking the pose publishers: {e}"),
