@@ -3,7 +3,8 @@
 The daemon (`softgaitd --config`), simulated SMA boards (`sma-sim`, driver-can) and the synthetic
 camera (`softgait-vision sim`, which integrates the pose from the paper's reward table as the
 boards' activation feedback changes) talk over vcan and iceoryx2 shared memory; the test talks to
-the daemon with `softgait status --json` and watches the bus with candump (can-utils).
+the daemon with `softgait status --json`, watches the bus with candump (can-utils) and listens
+as systemd would on the daemon's $NOTIFY_SOCKET (READY=1, WATCHDOG=1, STOPPING=1).
 
 Runs where tests/vm/vcan-run provides vcan (SOFTGAIT_VCAN) and SOFTGAIT_BIN_DIR names the built
 softgaitd, softgait and sma-sim:
@@ -17,8 +18,10 @@ import itertools
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -32,6 +35,8 @@ VISION = Path(sys.executable).parent / "softgait-vision"
 pytestmark = pytest.mark.skipif(not VCAN, reason="needs a vcan interface (tests/vm/vcan-run)")
 
 RATE_HZ = 200
+# systemd's watchdog interval given to the daemon; it pings every third of it.
+WATCHDOG_S = 3.0
 
 
 def config(tmp: Path, service: str) -> Path:
@@ -84,8 +89,46 @@ socket = "{tmp / "control.sock"}"
     return path
 
 
+class NotifyListener:
+    """The service manager's end of sd_notify: a datagram socket, every message timestamped."""
+
+    def __init__(self, path: Path, control: Path) -> None:
+        self.path = path
+        self.control = control
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.2)
+        # (monotonic time, message, whether the control socket existed on arrival)
+        self.messages: list[tuple[float, str, bool]] = []
+        self.lock = threading.Lock()
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self) -> None:
+        while not self.done.is_set():
+            try:
+                data = self.sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            with self.lock:
+                self.messages.append((time.monotonic(), data.decode(), self.control.exists()))
+
+    def got(self, msg: str) -> list[tuple[float, bool]]:
+        with self.lock:
+            return [(t, c) for t, m, c in self.messages if msg in m.split("\n")]
+
+    def close(self) -> None:
+        self.done.set()
+        self.thread.join(timeout=5)
+        self.sock.close()
+
+
 class Robot:
-    """sma-sim + softgait-vision sim + softgaitd, and candump on the bus."""
+    """sma-sim + softgait-vision sim + softgaitd (under a listener for its sd_notify), and
+    candump on the bus."""
 
     def __init__(self, tmp: Path, name: str) -> None:
         self.tmp = tmp
@@ -104,9 +147,13 @@ class Robot:
         line = self.sma.stdout.readline()
         assert line.startswith("sma-sim: ready"), line
         self.vision = self.start_vision()
+        self.notify = NotifyListener(tmp / "notify.sock", tmp / "control.sock")
+        env = {k: v for k, v in os.environ.items() if k != "WATCHDOG_PID"}
+        env["NOTIFY_SOCKET"] = str(self.notify.path)
+        env["WATCHDOG_USEC"] = str(int(WATCHDOG_S * 1e6))
         self.daemon = subprocess.Popen(
             [BIN / "softgaitd", "--config", self.cfg],
-            stdout=self.logs["daemon"], stderr=subprocess.STDOUT,
+            stdout=self.logs["daemon"], stderr=subprocess.STDOUT, env=env,
         )  # fmt: skip
 
     def start_vision(self) -> subprocess.Popen:
@@ -141,10 +188,11 @@ class Robot:
         self.logs[k].flush()
         return (self.tmp / f"{k}.log").read_text()
 
-    def stop_daemon(self) -> tuple[int, float]:
-        t = time.time()
+    def stop_daemon(self) -> tuple[int, float, float]:
+        """SIGTERM; (exit code, wall time and monotonic time of the signal)."""
+        t, mono = time.time(), time.monotonic()
         self.daemon.send_signal(signal.SIGTERM)
-        return self.daemon.wait(timeout=120), t
+        return self.daemon.wait(timeout=120), t, mono
 
     def close(self) -> None:
         for p in (self.daemon, self.vision, self.sma, self.candump):
@@ -154,6 +202,7 @@ class Robot:
                     p.wait(timeout=60)
                 except subprocess.TimeoutExpired:
                     p.kill()
+        self.notify.close()
         for f in [*self.logs.values(), self.dump]:
             f.close()
 
@@ -193,6 +242,17 @@ def robot(tmp_path, request):
 
 
 def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_safe(robot):
+    # 0. sd_notify: READY=1 once, when the control socket exists and the loop runs.
+    deadline = time.monotonic() + 120
+    while not robot.notify.got("READY=1") and time.monotonic() < deadline:
+        assert robot.daemon.poll() is None, f"softgaitd exited: {robot.log('daemon')}"
+        time.sleep(0.2)
+    ready = robot.notify.got("READY=1")
+    assert len(ready) == 1, (robot.notify.messages, robot.log("daemon")[-3000:])
+    assert ready[0][1], "READY=1 before the control socket existed"
+    st = robot.status()
+    assert st.get("loop", {}).get("ticks", 0) > 0, f"READY=1 but the loop does not tick: {st}"
+
     # 1. No prior: explore every arc once, learn, plan +x; the table learned through real frames
     # and shared memory is the paper's, and so is the plan.
     st = robot.wait_for(
@@ -282,8 +342,23 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
 
     # 4. SIGTERM: every channel to zero at once (within a tick, plus the guest's slowness), the
     # boards NMT-stopped, the rewards flushed, exit 0.
-    code, t_signal = robot.stop_daemon()
+    code, t_signal, mono_signal = robot.stop_daemon()
     assert code == 0, robot.log("daemon")
+    time.sleep(0.5)
+    # The watchdog was pinged all along (learning, walking, the fault, the camera's death) at
+    # a third of the interval: never faster, and never a gap long enough for systemd to act.
+    pings = [t for t, _c in robot.notify.got("WATCHDOG=1") if t < mono_signal]
+    assert len(pings) >= 10, robot.notify.messages
+    assert pings[0] >= ready[0][0], "WATCHDOG=1 before READY=1"
+    gaps = sorted(b - a for a, b in itertools.pairwise([ready[0][0], *pings]))
+    median = gaps[len(gaps) // 2]
+    print(f"watchdog pings: {len(pings)}, gaps {gaps[0]:.2f}/{median:.2f}/{gaps[-1]:.2f} s "
+          f"(min/median/max; interval {WATCHDOG_S} s)")  # fmt: skip
+    assert gaps[0] > WATCHDOG_S / 3 * 0.9, gaps[:5]
+    assert median < WATCHDOG_S / 3 * 1.5, gaps
+    assert gaps[-1] < WATCHDOG_S, gaps[-5:]
+    stopping = robot.notify.got("STOPPING=1")
+    assert len(stopping) == 1 and stopping[0][0] >= mono_signal, robot.notify.messages
     time.sleep(0.5)
     frames = robot.frames()
     commands = [(t, d) for t, i, d in frames if i == 0x201]
