@@ -3,6 +3,7 @@
 //! learn the paper's table from scratch and walk +x; notice a changed surface and re-learn;
 //! lose a limb and walk without it; come back up from the state directory.
 
+mod support;
 use softgait::config::Config;
 use softgait::executor::sim::SimRobot;
 use softgait::executor::{ExecParams, Executor, GaitProgram, LoopEvent, tick};
@@ -11,6 +12,7 @@ use softgait::ring::{Consumer, Producer, ring};
 use softgait::slot::{Offer, Take, slot};
 use softgait::supervisor::{BEFORE_DRIFT_FILE, Mode, Supervisor};
 use std::path::{Path, PathBuf};
+use support::PAPER_ROBOT_WIRING;
 
 const MS: u64 = 1_000_000;
 
@@ -48,21 +50,7 @@ fn config(state_dir: &Path, prior: bool) -> Config {
         String::new()
     };
     let text = format!(
-        r#"
-[bus]
-interface = "vcan0"
-[[limb]]
-name = "front"
-node = 1
-channel = 0
-[[limb]]
-name = "left"
-node = 1
-channel = 1
-[[limb]]
-name = "right"
-node = 1
-channel = 2
+        r#"{PAPER_ROBOT_WIRING}
 [transition]
 timeout_s = 2.0
 settle_s = 0.05

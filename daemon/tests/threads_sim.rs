@@ -3,6 +3,7 @@
 //! camera (fast coils, so a second of wall time is many transitions). Talks to the daemon over
 //! the real Unix socket; stops it and checks the safe state and the saved rewards.
 
+mod support;
 use serde_json::{Value, json};
 use softgait::config::Config;
 use softgait::control::ControlServer;
@@ -19,26 +20,13 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
+use support::PAPER_ROBOT_WIRING;
 
 const MS: u64 = 1_000_000;
 
 fn config(state_dir: &Path) -> Config {
     let text = format!(
-        r#"
-[bus]
-interface = "vcan0"
-[[limb]]
-name = "front"
-node = 1
-channel = 0
-[[limb]]
-name = "left"
-node = 1
-channel = 1
-[[limb]]
-name = "right"
-node = 1
-channel = 2
+        r#"{PAPER_ROBOT_WIRING}
 [transition]
 timeout_s = 2.0
 settle_s = 0.02
