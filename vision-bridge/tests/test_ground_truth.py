@@ -49,7 +49,7 @@ def test_paper_table_loads(table):
 
 
 def test_a_gait_composes_in_se2(table):
-    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
     states = ["000", "100", "110", "010", "011", "111", "000", "010", "100"]
     t = 0
     for a, b in itertools.pairwise(states):
@@ -69,7 +69,7 @@ def test_a_gait_composes_in_se2(table):
 
 
 def test_limbs_switching_together_are_one_arc(table):
-    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
     feed(gt, 0, 1, True)
     feed(gt, 5, 2, True)  # within the window: 000 -> 011 is one arc
     assert gt.transitions == []
@@ -80,7 +80,7 @@ def test_limbs_switching_together_are_one_arc(table):
 
 
 def test_staggered_switching_passes_through_the_uncommanded_state(table):
-    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
     feed(gt, 0, 2, True)
     feed(gt, 300, 1, True)  # 300 ms later: 000 -> 001, then 001 -> 011
     gt.advance(400 * MS)
@@ -91,7 +91,7 @@ def test_staggered_switching_passes_through_the_uncommanded_state(table):
 
 
 def test_a_flicker_inside_the_window_moves_nothing(table):
-    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
     feed(gt, 0, 0, True)
     feed(gt, 10, 0, False)
     gt.advance(50 * MS)
@@ -99,10 +99,34 @@ def test_a_flicker_inside_the_window_moves_nothing(table):
 
 
 def test_unmapped_channels_are_ignored(table):
-    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=0)
+    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=0, initial="000")
     gt.on_status(status(3, True), 0)
     gt.on_status(status(0, True, node=2), 0)
     assert gt.state == "000" and gt.transitions == []
+
+
+def test_a_camera_started_mid_walk_learns_the_state_before_moving_anything(table):
+    """Started while the robot stands in 110, the camera must not invent the arc 000 -> 110."""
+    gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    assert not gt.synced
+    feed(gt, 0, 0, True)
+    feed(gt, 1, 1, True)
+    assert not gt.synced, "limb 3 has not reported yet"
+    feed(gt, 2, 2, False)
+    gt.advance(100 * MS)
+    assert gt.synced and gt.state == "110"
+    assert gt.transitions == [] and gt.pose == Pose2()
+    # From then on changes are arcs as usual.
+    feed(gt, 200, 0, False)
+    gt.advance(300 * MS)
+    assert [(t.from_state, t.to_state) for t in gt.transitions] == [("110", "010")]
+    x, y, _th = expected_pose(table, ["110", "010"])
+    assert (gt.pose.x, gt.pose.y) == pytest.approx((x, y))
+
+
+def test_a_bad_initial_state_is_named(table):
+    with pytest.raises(SimConfigError, match="initial state '01' must be 3 digits"):
+        GroundTruth(table, DEFAULT_LIMBS, initial="01")
 
 
 def test_limb_count_must_match_the_table(table):

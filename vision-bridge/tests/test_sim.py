@@ -104,7 +104,7 @@ def test_noise_dropouts_outliers_latency_and_surface_change(service):
     )
     board = can.Bus(interface="virtual", channel=channel)
     camera_bus = can.Bus(interface="virtual", channel=channel)
-    truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
     model = CameraModel(
         rate_hz=120.0,
         noise_xy=0.01,
@@ -193,12 +193,43 @@ def test_limbs_from_the_daemon_config(tmp_path):
         assert limbs_from_robot_config(paper) == DEFAULT_LIMBS
 
 
-def test_garbage_on_the_bus_is_counted_and_ignored(service):
+def test_no_pose_is_published_before_every_limb_has_reported(service):
+    """A camera started mid-walk publishes only once it knows the state, then the true motion."""
     channel = f"vcan-{uuid.uuid4().hex[:8]}"
     table = RewardTable.from_csv(PAPER)
     board = can.Bus(interface="virtual", channel=channel)
     camera_bus = can.Bus(interface="virtual", channel=channel)
     truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    with PoseSubscriber(service) as sub, PosePublisher(service) as pub:
+        cam = SyntheticCamera(camera_bus, truth, CameraModel(rate_hz=100.0), publisher_sink(pub))
+        thread = start_camera(cam)
+        time.sleep(0.2)
+        before = sub.drain()
+        for _ in range(5):
+            send_state(board, "011")
+            time.sleep(0.02)
+        for _ in range(5):
+            send_state(board, "111")
+            time.sleep(0.02)
+        time.sleep(0.1)
+        cam.stop()
+        thread.join(5)
+        after = sub.drain()
+    board.shutdown()
+    camera_bus.shutdown()
+    assert before == [], "published a pose before the robot's state was known"
+    assert [(t.from_state, t.to_state) for t in truth.transitions] == [("011", "111")]
+    r = table.reward("011", "111")
+    last = after[-1].pose
+    assert (last.x, last.y) == pytest.approx((r.dx, r.dy))
+
+
+def test_garbage_on_the_bus_is_counted_and_ignored(service):
+    channel = f"vcan-{uuid.uuid4().hex[:8]}"
+    table = RewardTable.from_csv(PAPER)
+    board = can.Bus(interface="virtual", channel=channel)
+    camera_bus = can.Bus(interface="virtual", channel=channel)
+    truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
     logs = []
     with PosePublisher(service) as pub:
         cam = SyntheticCamera(

@@ -8,8 +8,11 @@ with noise, latency, dropouts and outliers, all optional.
 Ground truth, precisely (what happens when limbs do not switch together):
 
 * The robot's actual state is the vector of the limbs' activation feedback bits, limb 1 leftmost,
-  as the boards last reported them; before any report every limb is relaxed (0), which is what a
-  board that has not started yet drives.
+  as the boards last reported them. The camera does not know it until every limb has reported
+  once: those first reports set the state without moving the robot, and no frame is published
+  before then (a camera started mid-walk would otherwise apply a made-up arc from 000 to wherever
+  the robot is, and the daemon would learn it as a reward). `GroundTruth(initial="000")` instead
+  assumes a known state from the start (the unit tests' setting).
 * A change of the actual state opens a coincidence window (`coincidence_ms`, default 25 ms, a
   little more than one status period): changes reported within it belong to the same transition,
   because one board reports its channels in consecutive frames and limbs switched together should
@@ -138,14 +141,19 @@ class GroundTruth:
         *,
         start: Pose2 | None = None,
         coincidence_ms: float = 25.0,
+        initial: str | None = None,
     ) -> None:
         check_limbs(limbs, table)
         if not (coincidence_ms >= 0 and math.isfinite(coincidence_ms)):
             raise SimConfigError(f"coincidence window must be >= 0 ms, got {coincidence_ms}")
+        if initial is not None and (len(initial) != len(limbs) or set(initial) - {"0", "1"}):
+            raise SimConfigError(f"initial state {initial!r} must be {len(limbs)} digits of 0/1")
         self.table = table
         self.limb_index = {limb: i for i, limb in enumerate(limbs)}
-        self.actual = ["0"] * len(limbs)
-        self.state = "0" * len(limbs)
+        self.actual = list(initial) if initial is not None else ["0"] * len(limbs)
+        self.state = "".join(self.actual)
+        # Limbs not yet heard from; the state is unknown (and nothing moves) until none are left.
+        self.unheard = set() if initial is not None else set(range(len(limbs)))
         self.pose = start or Pose2()
         self.window_ns = round(coincidence_ms * 1e6)
         self.pending_since: int | None = None
@@ -159,6 +167,10 @@ class GroundTruth:
         if i is None:
             return done
         self.actual[i] = "1" if status.activated else "0"
+        if self.unheard:
+            self.unheard.discard(i)
+            self.state = "".join(self.actual)
+            return done
         if self.pending_since is None and "".join(self.actual) != self.state:
             self.pending_since = t_ns
         done += self.advance(t_ns)
@@ -181,6 +193,11 @@ class GroundTruth:
         self.state = new
         self.transitions.append(transition)
         return [transition]
+
+    @property
+    def synced(self) -> bool:
+        """Whether every limb has reported, so the state (and the pose) is known."""
+        return not self.unheard
 
     @property
     def deadline_ns(self) -> int | None:
@@ -328,6 +345,8 @@ class SyntheticCamera:
                 self.truth_writer.transition(t)
 
     def _capture(self, now: int) -> None:
+        if not self.truth.synced:
+            return  # where the robot is becomes known with the boards' first reports
         self._on_transitions(self.truth.advance(now))
         seen = self.camera.observe(self.truth.pose)
         if self.truth_writer:
