@@ -249,7 +249,12 @@ def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
         bad.publish(math.nan, 0.0, 0.0, capture_ns=now)
         bad.publish(0.0, math.inf, 0.0, capture_ns=now)
         bad.publish(1.0, 1.0, 0.0, capture_ns=now - 10_000_000_000)  # older than the last seen
-        bad.publish(1e6, -1e6, 0.0, capture_ns=time.monotonic_ns())  # a teleport
+        # A teleport, three times: the daemon drains the two publishers in no set order, so a
+        # camera frame captured just after one of these can arrive first and make it out of order.
+        # The camera's frames in between are accepted, so three are no run that would re-anchor.
+        for _ in range(3):
+            bad.publish(1e6, -1e6, 0.0, capture_ns=time.monotonic_ns())
+            time.sleep(0.1 * SLOW)
     # Control: garbage, a wrong command, a truncated line, a huge line.
     for payload in (b"\x00\xff garbage\n", b'{"cmd":"fly"}\n', b'{"cmd":"task","task":\n',
                     b"[" * 100_000 + b"\n"):  # fmt: skip
