@@ -7,47 +7,11 @@ use softgait::executor::sim::SimRobot;
 use softgait::executor::{ExecParams, Executor, GaitKind, GaitProgram, LoopEvent, tick};
 use softgait::ring::ring;
 use softgait::slot::slot;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-static FREES: AtomicU64 = AtomicU64::new(0);
-
-fn counting() -> bool {
-    COUNTING.try_with(|c| c.get()).unwrap_or(false)
-}
-
-// SAFETY: forwards to System; the counters are plain atomics.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if counting() {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if counting() {
-            FREES.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if counting() {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: alloc_count::Counting = alloc_count::Counting;
 
 const MS: u64 = 1_000_000;
 
@@ -84,7 +48,7 @@ fn loop_step_allocates_nothing_over_many_ticks_and_gait_swaps() {
             // Everything the loop uses is built before counting starts.
             let mut ex = Executor::new(params);
             let mut robot = SimRobot::new(3, vec![[0.5, 0.0, 1.0]; 64]);
-            COUNTING.with(|c| c.set(true));
+            alloc_count::arm();
             for i in 1..=TICKS {
                 let now = i * MS;
                 let pose = robot.camera;
@@ -95,7 +59,7 @@ fn loop_step_allocates_nothing_over_many_ticks_and_gait_swaps() {
                     std::thread::yield_now();
                 }
             }
-            COUNTING.with(|c| c.set(false));
+            alloc_count::disarm();
             done.store(true, Ordering::Release);
             (ex.stats, robot.writes)
         })
@@ -138,10 +102,7 @@ fn loop_step_allocates_nothing_over_many_ticks_and_gait_swaps() {
     }
 
     assert_eq!(
-        (
-            ALLOCS.load(Ordering::Relaxed),
-            FREES.load(Ordering::Relaxed)
-        ),
+        (alloc_count::allocations(), alloc_count::frees()),
         (0, 0),
         "allocations and frees on the loop thread"
     );

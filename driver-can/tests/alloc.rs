@@ -4,38 +4,9 @@
 use driver_can::bus::{Bus, BusConfig, BusEvent, Filters};
 use driver_can::monitor::BoardMonitor;
 use driver_can::{Channel, Command, Duty, Faults, Message, NmtState, NodeId, Status};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
-
-struct Counting;
-
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-}
-
-// SAFETY: forwards to System; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if ARMED.try_with(Cell::get).unwrap_or(false) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if ARMED.try_with(Cell::get).unwrap_or(false) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(p, l, n) }
-    }
-}
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: alloc_count::Counting = alloc_count::Counting;
 
 #[test]
 #[ignore = "needs vcan: run through tests/vm/vcan-run (tests/run does)"]
@@ -88,13 +59,13 @@ fn a_drain_and_send_cycle_allocates_nothing() {
     };
     cycle(&mut daemon, &mut boards, 0); // warm-up: lazy statics, first syscalls
     let cycles = 2000u32;
-    ALLOCS.store(0, Ordering::Relaxed);
-    ARMED.with(|a| a.set(true));
+    alloc_count::reset();
+    alloc_count::arm();
     for i in 0..cycles {
         cycle(&mut daemon, &mut boards, i as u8);
     }
-    ARMED.with(|a| a.set(false));
-    let allocs = ALLOCS.load(Ordering::Relaxed);
+    alloc_count::disarm();
+    let allocs = alloc_count::allocations();
     daemon.drain(|e| to_daemon += u64::from(matches!(e, BusEvent::Message { .. })));
     println!(
         "allocations: {allocs} in {cycles} drain-and-send cycles ({to_daemon} frames to the daemon, {to_boards} to the boards)"
