@@ -10,12 +10,12 @@
 use crate::config::{Config, MAX_LIMBS};
 use crate::executor::{Commands, Feedback, Hardware, PoseSource, limb_bit};
 use crate::pose::{Pose, PoseSubscriber};
-use driver_can::bus::{Bus, BusConfig, BusEvent, Filters};
+use driver_can::bus::{Bus, BusConfig, BusEvent, ErrorFrame, Filters, err};
 use driver_can::monitor::BoardMonitor;
 use driver_can::{
     Channel, Command, Duty, Faults, MAX_CHANNELS, Message, NmtCommand, NmtState, NodeId,
 };
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 
 const MS: u64 = 1_000_000;
 /// Placeholder wiring for unused limb slots.
@@ -34,6 +34,11 @@ pub struct IoStats {
     pub can_error_frames: AtomicU64,
     pub can_bus_off: AtomicBool,
     pub can_bus_offs: AtomicU64,
+    /// The controller's [`BusState`] (as `u8`).
+    pub can_state: AtomicU8,
+    /// Entries into error-passive, and controller error frames of any kind.
+    pub can_error_passives: AtomicU64,
+    pub can_controller_errors: AtomicU64,
     pub can_downs: AtomicU64,
     /// Limbs (state layout) the hardware reports faulted right now.
     pub hw_faulted: AtomicU64,
@@ -72,6 +77,9 @@ impl IoStats {
                 "error_frames": r(&self.can_error_frames),
                 "bus_off": self.can_bus_off.load(Ordering::Relaxed),
                 "bus_offs": r(&self.can_bus_offs),
+                "state": BusState::from_u8(self.can_state.load(Ordering::Relaxed)).name(),
+                "error_passives": r(&self.can_error_passives),
+                "controller_errors": r(&self.can_controller_errors),
                 "downs": r(&self.can_downs),
                 "faulted_mask": r(&self.hw_faulted),
                 "known_mask": r(&self.hw_known),
@@ -91,6 +99,102 @@ impl IoStats {
                 "publishers_dead": r(&self.pose_publishers_dead),
             }
         })
+    }
+}
+
+/// The CAN controller's error state, as its error frames tell it (ISO 11898: error-active,
+/// warning at 96 errors, passive at 128, bus-off at 256 transmit errors).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum BusState {
+    #[default]
+    ErrorActive = 0,
+    ErrorWarning = 1,
+    /// Still sends and receives, but errors are piling up (wiring, termination, a bad node).
+    ErrorPassive = 2,
+    /// The controller left the bus: nothing goes out or comes in until it restarts.
+    BusOff = 3,
+}
+
+impl BusState {
+    pub fn from_u8(v: u8) -> BusState {
+        match v {
+            1 => BusState::ErrorWarning,
+            2 => BusState::ErrorPassive,
+            3 => BusState::BusOff,
+            _ => BusState::ErrorActive,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            BusState::ErrorActive => "error-active",
+            BusState::ErrorWarning => "error-warning",
+            BusState::ErrorPassive => "error-passive",
+            BusState::BusOff => "bus-off",
+        }
+    }
+}
+
+/// Follows the controller's state through the bus's events: error frames (bus-off, the
+/// controller's warning / passive / back-to-active reports, restarted), and the fact that frames
+/// arrive at all. Bus-off ends with a "restarted" error frame, a reopened interface (`ip link`
+/// down and up), or frames received again (some drivers restart without saying so).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BusHealth {
+    pub state: BusState,
+    pub bus_offs: u64,
+    pub error_passives: u64,
+    pub controller_errors: u64,
+}
+
+impl BusHealth {
+    pub fn observe(&mut self, ev: &BusEvent) {
+        match ev {
+            BusEvent::Error { frame, .. } => self.error_frame(frame),
+            BusEvent::Message { .. } | BusEvent::Invalid { .. } => {
+                if self.state == BusState::BusOff {
+                    self.state = BusState::ErrorActive;
+                }
+            }
+            BusEvent::Reopened => self.state = BusState::ErrorActive,
+            BusEvent::Down { .. } | BusEvent::ReadFailed { .. } => {}
+        }
+    }
+
+    fn error_frame(&mut self, f: &ErrorFrame) {
+        if f.bus_off() {
+            if self.state != BusState::BusOff {
+                self.bus_offs += 1;
+            }
+            self.state = BusState::BusOff;
+            return;
+        }
+        if f.restarted() {
+            self.state = BusState::ErrorActive;
+        }
+        if f.class & err::CONTROLLER == 0 {
+            return;
+        }
+        self.controller_errors += 1;
+        if self.state == BusState::BusOff {
+            // Only a restart ends bus-off.
+            return;
+        }
+        if f.error_passive() {
+            if self.state != BusState::ErrorPassive {
+                self.error_passives += 1;
+            }
+            self.state = BusState::ErrorPassive;
+        } else if f.error_warning() {
+            self.state = BusState::ErrorWarning;
+        } else if f.controller & err::CTRL_ACTIVE != 0 {
+            self.state = BusState::ErrorActive;
+        }
+    }
+
+    pub fn bus_off(&self) -> bool {
+        self.state == BusState::BusOff
     }
 }
 
@@ -118,42 +222,20 @@ struct Board {
     last_start_ns: u64,
 }
 
-/// The SMA driver boards as the loop's [`Hardware`].
-///
-/// Feedback: a limb is known while its channel's status frame is younger than
-/// `bus.board_timeout_ms`, activated as that frame says, and faulted when its status or an EMCY
-/// reports a fault (open circuit, overcurrent, overtemperature, on-time limit), when its board
-/// is silent for `bus.board_timeout_ms` (after a start-up grace of the same length plus a
-/// second), or while the bus is off. A command timeout (the board missed our heartbeat) is the
-/// daemon's own lateness, not the limb's: it is not a limb fault.
-///
-/// Commands: a board's command frame goes out at once when one of its duties changes and is
-/// refreshed every `bus.command_ms`; the daemon's heartbeat every `bus.heartbeat_ms`. While the
-/// bus is off every duty is sent as 0.
-pub struct CanHardware {
-    bus: Bus,
+/// Everything of [`CanHardware`] but the socket: the wiring, what the boards and the
+/// controller said, and the duties to send. Fed bus events, it gives the loop's feedback.
+struct Robot {
     monitor: BoardMonitor,
+    health: BusHealth,
     limbs: usize,
     wiring: [(NodeId, Channel); MAX_LIMBS],
     boards: [Option<Board>; MAX_LIMBS],
-    daemon_node: NodeId,
-    heartbeat_ns: u64,
-    command_ns: u64,
     board_timeout_ns: u64,
     started_ns: u64,
-    last_heartbeat_ns: u64,
-    bus_off: bool,
-    stats: std::sync::Arc<crate::rt::LoopStats>,
 }
 
-impl CanHardware {
-    /// Opens the configured interface (it must exist) and NMT-starts every board.
-    pub fn open(
-        cfg: &Config,
-        stats: std::sync::Arc<crate::rt::LoopStats>,
-    ) -> Result<CanHardware, CanError> {
-        let daemon_node =
-            NodeId::new(cfg.bus.daemon_node).ok_or(CanError::DaemonNode(cfg.bus.daemon_node))?;
+impl Robot {
+    fn new(cfg: &Config, daemon_node: NodeId, now_ns: u64) -> Result<Robot, CanError> {
         let mut wiring = [(daemon_node, CHANNEL_0); MAX_LIMBS];
         let mut boards: [Option<Board>; MAX_LIMBS] = [None; MAX_LIMBS];
         for (k, l) in cfg.limbs.iter().enumerate().take(MAX_LIMBS) {
@@ -180,23 +262,126 @@ impl CanHardware {
             });
             b.limb_of[ch.index()] = Some(k);
         }
-        let mut bus_cfg = BusConfig::new(&cfg.bus.interface, Filters::DAEMON);
-        bus_cfg.max_frames_per_drain = 1024;
-        let bus = Bus::open(bus_cfg)?;
-        let now = crate::rt::monotonic_ns();
-        let mut hw = CanHardware {
-            bus,
+        Ok(Robot {
             monitor: BoardMonitor::new(),
+            health: BusHealth::default(),
             limbs: cfg.limbs.len().min(MAX_LIMBS),
             wiring,
             boards,
+            board_timeout_ns: u64::from(cfg.bus.board_timeout_ms) * MS,
+            started_ns: now_ns,
+        })
+    }
+
+    fn observe(&mut self, ev: &BusEvent) {
+        self.monitor.observe(ev);
+        self.health.observe(ev);
+    }
+
+    /// The limbs as the boards report them at `now_ns`. While the bus is off nothing can be
+    /// heard or commanded: every limb is unknown and faulted.
+    fn feedback(&self, now_ns: u64) -> Feedback {
+        let mut fb = Feedback::default();
+        let all = ((1u64 << self.limbs) - 1) as u32;
+        if self.health.bus_off() {
+            fb.faulted = all;
+            return fb;
+        }
+        let in_grace = now_ns.saturating_sub(self.started_ns) < self.board_timeout_ns + 1_000 * MS;
+        for k in 0..self.limbs {
+            let (node, ch) = self.wiring[k];
+            let bit = limb_bit(self.limbs, k + 1);
+            let view = self.monitor.board(node);
+            if let Some((s, t)) = view.status[ch.index()]
+                && now_ns.saturating_sub(t) <= self.board_timeout_ns
+            {
+                fb.known |= bit;
+                if s.activated {
+                    fb.activated |= bit;
+                }
+                if limb_faults(s.faults) {
+                    fb.faulted |= bit;
+                }
+            }
+            if limb_faults(view.emcy_faults[ch.index()]) {
+                fb.faulted |= bit;
+            }
+            if self.monitor.is_silent(node, now_ns, self.board_timeout_ns) && !in_grace {
+                fb.faulted |= bit;
+            }
+        }
+        fb
+    }
+
+    /// Takes the executor's commands as each board's duties (all zero while the bus is off);
+    /// a board whose duties changed is due at once.
+    fn set_duties(&mut self, commands: &Commands) {
+        let off = self.health.bus_off();
+        for b in self.boards.iter_mut().flatten() {
+            let mut duty = [Duty::OFF; MAX_CHANNELS];
+            for (ch, limb) in b.limb_of.iter().enumerate() {
+                if let Some(k) = *limb
+                    && let Some(c) = commands.as_slice().get(k)
+                    && !off
+                {
+                    duty[ch] = Duty::saturating(c.duty);
+                }
+            }
+            if duty != b.last_duty {
+                b.last_duty = duty;
+                b.last_sent_ns = 0; // send now
+            }
+        }
+    }
+}
+
+/// The SMA driver boards as the loop's [`Hardware`].
+///
+/// Feedback: a limb is known while its channel's status frame is younger than
+/// `bus.board_timeout_ms`, activated as that frame says, and faulted when its status or an EMCY
+/// reports a fault (open circuit, overcurrent, overtemperature, on-time limit), or when its
+/// board is silent for `bus.board_timeout_ms` (after a start-up grace of the same length plus a
+/// second). A command timeout (the board missed our heartbeat) is the daemon's own lateness,
+/// not the limb's: it is not a limb fault.
+///
+/// Bus-off (the controller left the bus, [`BusHealth`]): the boards can be neither heard nor
+/// commanded, so every limb is unknown and faulted (the executor cools everything and the
+/// supervisor re-plans without them) and every duty is sent as 0; when the bus is back the
+/// limbs return as their boards report again. The state is published in [`IoStats`] for the
+/// status and the process's log.
+///
+/// Commands: a board's command frame goes out at once when one of its duties changes and is
+/// refreshed every `bus.command_ms`; the daemon's heartbeat every `bus.heartbeat_ms`.
+pub struct CanHardware {
+    bus: Bus,
+    robot: Robot,
+    daemon_node: NodeId,
+    heartbeat_ns: u64,
+    command_ns: u64,
+    last_heartbeat_ns: u64,
+    stats: std::sync::Arc<crate::rt::LoopStats>,
+}
+
+impl CanHardware {
+    /// Opens the configured interface (it must exist) and NMT-starts every board.
+    pub fn open(
+        cfg: &Config,
+        stats: std::sync::Arc<crate::rt::LoopStats>,
+    ) -> Result<CanHardware, CanError> {
+        let daemon_node =
+            NodeId::new(cfg.bus.daemon_node).ok_or(CanError::DaemonNode(cfg.bus.daemon_node))?;
+        let now = crate::rt::monotonic_ns();
+        let robot = Robot::new(cfg, daemon_node, now)?;
+        let mut bus_cfg = BusConfig::new(&cfg.bus.interface, Filters::DAEMON);
+        bus_cfg.max_frames_per_drain = 1024;
+        let bus = Bus::open(bus_cfg)?;
+        let mut hw = CanHardware {
+            bus,
+            robot,
             daemon_node,
             heartbeat_ns: u64::from(cfg.bus.heartbeat_ms) * MS,
             command_ns: u64::from(cfg.bus.command_ms) * MS,
-            board_timeout_ns: u64::from(cfg.bus.board_timeout_ms) * MS,
-            started_ns: now,
             last_heartbeat_ns: 0,
-            bus_off: false,
             stats,
         };
         // Heartbeat first, so a board that starts does not time us out at once.
@@ -207,12 +392,17 @@ impl CanHardware {
 
     /// The board view (for tests and the status).
     pub fn monitor(&self) -> &BoardMonitor {
-        &self.monitor
+        &self.robot.monitor
+    }
+
+    /// The controller's state.
+    pub fn health(&self) -> BusHealth {
+        self.robot.health
     }
 
     /// Sends an NMT command to every board of the robot (start at open; stop at exit).
     pub fn nmt_all(&mut self, command: NmtCommand, now_ns: u64) {
-        for b in self.boards.iter_mut().flatten() {
+        for b in self.robot.boards.iter_mut().flatten() {
             let _ = self.bus.send(&Message::Nmt {
                 command,
                 node: Some(b.node),
@@ -228,7 +418,7 @@ impl CanHardware {
     /// the daemon does on its way out.
     pub fn shut_down(&mut self) {
         let now = crate::rt::monotonic_ns();
-        self.write(now, &Commands::all_cool(self.limbs));
+        self.write(now, &Commands::all_cool(self.robot.limbs));
         self.send_all(now, true);
         self.nmt_all(NmtCommand::Stop, now);
     }
@@ -242,7 +432,7 @@ impl CanHardware {
     }
 
     fn send_all(&mut self, now_ns: u64, force: bool) {
-        for b in self.boards.iter_mut().flatten() {
+        for b in self.robot.boards.iter_mut().flatten() {
             if force || now_ns.saturating_sub(b.last_sent_ns) >= self.command_ns {
                 b.seq = b.seq.wrapping_add(1);
                 let _ = self.bus.send(&Message::Command(Command {
@@ -265,7 +455,14 @@ impl CanHardware {
         st.can_error_frames
             .store(s.rx_error_frames, Ordering::Relaxed);
         st.can_downs.store(s.downs, Ordering::Relaxed);
-        st.can_bus_off.store(self.bus_off, Ordering::Relaxed);
+        let h = &self.robot.health;
+        st.can_bus_off.store(h.bus_off(), Ordering::Relaxed);
+        st.can_bus_offs.store(h.bus_offs, Ordering::Relaxed);
+        st.can_state.store(h.state as u8, Ordering::Relaxed);
+        st.can_error_passives
+            .store(h.error_passives, Ordering::Relaxed);
+        st.can_controller_errors
+            .store(h.controller_errors, Ordering::Relaxed);
     }
 }
 
@@ -278,68 +475,21 @@ fn limb_faults(f: Faults) -> bool {
 
 impl Hardware for CanHardware {
     fn read(&mut self, now_ns: u64) -> Feedback {
-        let monitor = &mut self.monitor;
-        let bus_off = &mut self.bus_off;
+        let robot = &mut self.robot;
         let mut reopened = false;
-        let mut bus_offs = 0u64;
         self.bus.drain(|ev| {
-            monitor.observe(&ev);
-            match ev {
-                BusEvent::Error { frame, .. } => {
-                    if frame.bus_off() {
-                        if !*bus_off {
-                            bus_offs += 1;
-                        }
-                        *bus_off = true;
-                    } else if frame.restarted() {
-                        *bus_off = false;
-                    }
-                }
-                // Frames again after a bus-off: the controller is back.
-                BusEvent::Message { .. } => *bus_off = false,
-                BusEvent::Reopened => reopened = true,
-                _ => {}
-            }
+            robot.observe(&ev);
+            reopened |= matches!(ev, BusEvent::Reopened);
         });
-        if bus_offs > 0 {
-            self.stats
-                .io
-                .can_bus_offs
-                .fetch_add(bus_offs, Ordering::Relaxed);
-        }
         if reopened {
             // A re-created interface may mean rebooted boards.
             self.nmt_all(NmtCommand::Start, now_ns);
         }
-        let in_grace = now_ns.saturating_sub(self.started_ns) < self.board_timeout_ns + 1_000 * MS;
-        let mut fb = Feedback::default();
-        for k in 0..self.limbs {
-            let (node, ch) = self.wiring[k];
-            let bit = limb_bit(self.limbs, k + 1);
-            let view = self.monitor.board(node);
-            if let Some((s, t)) = view.status[ch.index()]
-                && now_ns.saturating_sub(t) <= self.board_timeout_ns
-            {
-                fb.known |= bit;
-                if s.activated {
-                    fb.activated |= bit;
-                }
-                if limb_faults(s.faults) {
-                    fb.faulted |= bit;
-                }
-            }
-            if limb_faults(view.emcy_faults[ch.index()]) {
-                fb.faulted |= bit;
-            }
-            let silent = self.monitor.is_silent(node, now_ns, self.board_timeout_ns);
-            if (silent && !in_grace) || self.bus_off {
-                fb.faulted |= bit;
-            }
-        }
+        let fb = self.robot.feedback(now_ns);
         // A board that is heard but not operational (rebooted, or not started yet) is started
         // again, at most every 500 ms.
-        for b in self.boards.iter_mut().flatten() {
-            let state = self.monitor.board(b.node).state;
+        for b in self.robot.boards.iter_mut().flatten() {
+            let state = self.robot.monitor.board(b.node).state;
             if matches!(state, Some(s) if s != NmtState::Operational)
                 && now_ns.saturating_sub(b.last_start_ns) >= 500 * MS
             {
@@ -358,6 +508,7 @@ impl Hardware for CanHardware {
             .io
             .hw_known
             .store(u64::from(fb.known), Ordering::Relaxed);
+        self.publish();
         fb
     }
 
@@ -365,21 +516,7 @@ impl Hardware for CanHardware {
         if now_ns.saturating_sub(self.last_heartbeat_ns) >= self.heartbeat_ns {
             self.send_heartbeat(now_ns);
         }
-        for b in self.boards.iter_mut().flatten() {
-            let mut duty = [Duty::OFF; MAX_CHANNELS];
-            for (ch, limb) in b.limb_of.iter().enumerate() {
-                if let Some(k) = *limb
-                    && let Some(c) = commands.as_slice().get(k)
-                    && !self.bus_off
-                {
-                    duty[ch] = Duty::saturating(c.duty);
-                }
-            }
-            if duty != b.last_duty {
-                b.last_duty = duty;
-                b.last_sent_ns = 0; // send now
-            }
-        }
+        self.robot.set_duties(commands);
         self.send_all(now_ns, false);
         self.publish();
     }
@@ -442,5 +579,219 @@ impl PoseSource for RobotIo {
     #[inline]
     fn latest_pose(&mut self, now_ns: u64) -> Option<Pose> {
         self.vision.latest_pose(now_ns)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use driver_can::bus::RxTime;
+    use driver_can::{Status, bus::err};
+    use socketcan::{CanErrorFrame, CanFrame, EmbeddedFrame as _, Frame as _};
+
+    const ROBOT: &str = r#"
+[bus]
+interface = "vcan0"
+board_timeout_ms = 500
+[[limb]]
+name = "front"
+node = 1
+channel = 0
+[[limb]]
+name = "left"
+node = 1
+channel = 1
+[[limb]]
+name = "right"
+node = 1
+channel = 2
+[task]
+objective = "+x"
+l_max = 15
+"#;
+
+    fn robot() -> Robot {
+        let cfg = Config::parse(ROBOT, "test.toml", std::path::Path::new("/tmp")).unwrap();
+        Robot::new(&cfg, NodeId::new(cfg.bus.daemon_node).unwrap(), 0).unwrap()
+    }
+
+    /// An error frame as the kernel delivers it: a SocketCAN frame with CAN_ERR_FLAG, parsed by
+    /// driver-can's parser as `Bus::drain` does.
+    fn error_event(class: u32, data: [u8; 8], t_ns: u64) -> BusEvent {
+        let frame = CanFrame::Error(CanErrorFrame::new_error(class, &data).unwrap());
+        assert_ne!(frame.id_word() & libc::CAN_ERR_FLAG, 0);
+        BusEvent::Error {
+            frame: ErrorFrame::parse(frame.id_word(), frame.data()),
+            at: RxTime { mono_ns: t_ns },
+        }
+    }
+
+    fn status(channel: u8, activated: bool, t_ns: u64) -> BusEvent {
+        BusEvent::Message {
+            msg: Message::Status(Status {
+                node: NodeId::new(1).unwrap(),
+                channel: Channel::new(channel).unwrap(),
+                seq_seen: 0,
+                duty: Duty::OFF,
+                current_ma: 0,
+                temperature_dc: 250,
+                activated,
+                faults: Faults::NONE,
+            }),
+            at: RxTime { mono_ns: t_ns },
+        }
+    }
+
+    /// Each board's status frames and heartbeat at `t_ns`; limb 1 activated.
+    fn boards_report(r: &mut Robot, t_ns: u64) {
+        for ch in 0..3 {
+            r.observe(&status(ch, ch == 0, t_ns));
+        }
+        r.observe(&BusEvent::Message {
+            msg: Message::Heartbeat {
+                node: NodeId::new(1).unwrap(),
+                state: NmtState::Operational,
+            },
+            at: RxTime { mono_ns: t_ns },
+        });
+    }
+
+    fn heat_all(r: &mut Robot) -> [Duty; MAX_CHANNELS] {
+        let mut c = Commands::all_cool(3);
+        for l in &mut c.limbs[..3] {
+            l.duty = 100;
+        }
+        r.set_duties(&c);
+        r.boards[0].unwrap().last_duty
+    }
+
+    #[test]
+    fn bus_off_faults_every_limb_zeroes_every_channel_and_clears_on_restart() {
+        let mut r = robot();
+        let t = 2_000 * MS;
+        boards_report(&mut r, t);
+        let fb = r.feedback(t);
+        assert_eq!((fb.known, fb.faulted), (0b111, 0), "{fb:?}");
+        assert_eq!(fb.activated, limb_bit(3, 1));
+        assert_eq!(heat_all(&mut r)[..3], [Duty::saturating(100); 3]);
+
+        // The controller goes bus-off (its driver's error frame: CAN_ERR_BUSOFF).
+        r.observe(&error_event(err::BUS_OFF, [0; 8], t + MS));
+        assert_eq!(r.health.state, BusState::BusOff);
+        let fb = r.feedback(t + 2 * MS);
+        assert_eq!(fb.faulted, 0b111, "every limb faulted: {fb:?}");
+        assert_eq!(fb.known, 0, "no limb's state is known while off the bus");
+        assert_eq!(fb.activated, 0);
+        assert_eq!(heat_all(&mut r), [Duty::OFF; MAX_CHANNELS], "every duty 0");
+        // Controller reports while off (passive counters) do not end it; a second bus-off
+        // frame is the same bus-off.
+        r.observe(&error_event(
+            err::CONTROLLER,
+            [0, err::CTRL_TX_PASSIVE, 0, 0, 0, 0, 255, 0],
+            t + 3 * MS,
+        ));
+        r.observe(&error_event(err::BUS_OFF, [0; 8], t + 4 * MS));
+        assert!(r.health.bus_off());
+        assert_eq!(r.health.bus_offs, 1);
+
+        // Restarted (CAN_ERR_RESTARTED): back on the bus; limbs return as the boards report.
+        r.observe(&error_event(err::RESTARTED, [0; 8], t + 5 * MS));
+        assert_eq!(r.health.state, BusState::ErrorActive);
+        boards_report(&mut r, t + 6 * MS);
+        let fb = r.feedback(t + 7 * MS);
+        assert_eq!((fb.known, fb.faulted), (0b111, 0), "{fb:?}");
+        assert_eq!(heat_all(&mut r)[..3], [Duty::saturating(100); 3]);
+    }
+
+    #[test]
+    fn frames_received_again_or_a_reopened_interface_end_bus_off() {
+        let mut r = robot();
+        r.observe(&error_event(err::BUS_OFF, [0; 8], MS));
+        assert!(r.health.bus_off());
+        // A driver that restarts without a "restarted" frame: the boards are heard again.
+        boards_report(&mut r, 2 * MS);
+        assert_eq!(r.health.state, BusState::ErrorActive);
+        r.observe(&error_event(err::BUS_OFF, [0; 8], 3 * MS));
+        r.observe(&BusEvent::Reopened);
+        assert_eq!(r.health.state, BusState::ErrorActive);
+        assert_eq!(r.health.bus_offs, 2);
+    }
+
+    #[test]
+    fn error_passive_and_warning_are_reported_but_limbs_stay_commanded() {
+        let mut r = robot();
+        let t = 2_000 * MS;
+        boards_report(&mut r, t);
+        r.observe(&error_event(
+            err::CONTROLLER,
+            [0, err::CTRL_RX_WARNING, 0, 0, 0, 0, 0, 97],
+            t,
+        ));
+        assert_eq!(r.health.state, BusState::ErrorWarning);
+        r.observe(&error_event(
+            err::CONTROLLER,
+            [0, err::CTRL_TX_PASSIVE, 0, 0, 0, 0, 128, 0],
+            t,
+        ));
+        r.observe(&error_event(
+            err::CONTROLLER,
+            [0, err::CTRL_TX_PASSIVE, 0, 0, 0, 0, 130, 0],
+            t,
+        ));
+        assert_eq!(r.health.state, BusState::ErrorPassive);
+        assert_eq!(
+            (r.health.error_passives, r.health.controller_errors),
+            (1, 3)
+        );
+        // Error-passive still sends and receives: the limbs are commanded as usual.
+        let fb = r.feedback(t + MS);
+        assert_eq!((fb.known, fb.faulted), (0b111, 0));
+        assert_eq!(heat_all(&mut r)[..3], [Duty::saturating(100); 3]);
+        // Frames flowing do not say the error counters went down; CAN_ERR_CRTL_ACTIVE does.
+        boards_report(&mut r, t + 2 * MS);
+        assert_eq!(r.health.state, BusState::ErrorPassive);
+        r.observe(&error_event(
+            err::CONTROLLER,
+            [0, err::CTRL_ACTIVE, 0, 0, 0, 0, 0, 0],
+            t + 3 * MS,
+        ));
+        assert_eq!(r.health.state, BusState::ErrorActive);
+        // Lost arbitration, a protocol violation: counted in the bus's error frames, no state.
+        r.observe(&error_event(
+            err::PROTOCOL | err::BUS_ERROR,
+            [0; 8],
+            t + 4 * MS,
+        ));
+        assert_eq!(r.health.state, BusState::ErrorActive);
+    }
+
+    #[test]
+    fn a_silent_board_faults_its_limbs_after_the_grace() {
+        let mut r = robot();
+        boards_report(&mut r, 0);
+        // Within the start-up grace (timeout + 1 s) silence is not a fault...
+        assert_eq!(r.feedback(1_400 * MS).faulted, 0);
+        // ...after it, a board unheard for board_timeout_ms faults every limb it drives.
+        let fb = r.feedback(1_600 * MS);
+        assert_eq!((fb.known, fb.faulted), (0, 0b111), "{fb:?}");
+        assert!(!r.health.bus_off());
+    }
+
+    #[test]
+    fn the_status_names_the_controller_state() {
+        let s = IoStats::default();
+        s.can_state.store(BusState::BusOff as u8, Ordering::Relaxed);
+        s.can_bus_off.store(true, Ordering::Relaxed);
+        let j = s.to_json(0);
+        assert_eq!(j["can"]["state"], "bus-off");
+        assert_eq!(j["can"]["bus_off"], true);
+        for st in [
+            BusState::ErrorActive,
+            BusState::ErrorWarning,
+            BusState::ErrorPassive,
+            BusState::BusOff,
+        ] {
+            assert_eq!(BusState::from_u8(st as u8), st);
+        }
     }
 }
