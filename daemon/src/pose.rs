@@ -296,6 +296,34 @@ pub struct PublisherHealth {
     pub failed_cleanups: u64,
 }
 
+/// One node with publishers on the pose service (a camera process), as
+/// [`PoseMonitor::check_publisher_nodes`] found it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PublisherNode {
+    /// iceoryx2's unique node id: a restarted camera is a new node.
+    pub id: u128,
+    /// The node's name ("" when its details could not be read).
+    pub name: String,
+    pub publishers: usize,
+    /// false: its process died (the node's resources are removed by this check).
+    pub alive: bool,
+}
+
+impl PublisherNode {
+    fn of(view: &impl NodeView, publishers: usize, alive: bool) -> PublisherNode {
+        PublisherNode {
+            id: view.id().value(),
+            name: view
+                .details()
+                .as_ref()
+                .map(|d| d.name().as_str().to_string())
+                .unwrap_or_default(),
+            publishers,
+            alive,
+        }
+    }
+}
+
 /// Setting up or using the pose service failed.
 #[derive(Debug, thiserror::Error)]
 pub enum PoseError {
@@ -385,6 +413,14 @@ fn load_iceoryx2_config(path: &Path) -> Result<Config, PoseError> {
 
 impl PoseService {
     fn check_publishers(&self) -> Result<PublisherHealth, PoseError> {
+        self.check_publisher_nodes(|_| {})
+    }
+
+    /// [`PoseService::check_publishers`], handing each node with publishers to `each` first.
+    fn check_publisher_nodes(
+        &self,
+        mut each: impl FnMut(PublisherNode),
+    ) -> Result<PublisherHealth, PoseError> {
         let mut health = PublisherHealth::default();
         let dynamic = self.pubsub.dynamic_config();
         let publishers_of = |node_id: &UniqueNodeId| {
@@ -402,11 +438,19 @@ impl PoseService {
             .nodes(|state| {
                 match state {
                     NodeState::Alive(view) => {
-                        health.alive_publishers += publishers_of(view.id());
+                        let n = publishers_of(view.id());
+                        health.alive_publishers += n;
+                        if n > 0 {
+                            each(PublisherNode::of(&view, n, true));
+                        }
                     }
                     NodeState::Dead(view) => {
                         dead_nodes += 1;
-                        health.dead_publishers += publishers_of(view.id());
+                        let n = publishers_of(view.id());
+                        health.dead_publishers += n;
+                        if n > 0 {
+                            each(PublisherNode::of(&view, n, false));
+                        }
                     }
                     NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
                 }
@@ -709,6 +753,16 @@ impl PoseMonitor {
     /// call it every second or so from a normal-priority thread.
     pub fn check_publishers(&self) -> Result<PublisherHealth, PoseError> {
         self.service.check_publishers()
+    }
+
+    /// [`PoseMonitor::check_publishers`], also handing each node with publishers (alive or
+    /// dead) to `each`: counts alone cannot tell a camera that died and was replaced between
+    /// two checks from one that lived on.
+    pub fn check_publisher_nodes(
+        &self,
+        each: impl FnMut(PublisherNode),
+    ) -> Result<PublisherHealth, PoseError> {
+        self.service.check_publisher_nodes(each)
     }
 
     /// Publishers connected right now, as iceoryx2 counts them (dead ones included until cleaned).
