@@ -7,6 +7,7 @@
 
 use clap::Parser;
 use softgait::config::Config;
+use softgait::notify::{WatchdogDecision, WatchdogGate};
 use softgait::rt::{RtSettings, bench_loop};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -292,12 +293,12 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
     if let Err(e) = notifier.notify("READY=1") {
         warn!("{e}");
     }
-    let mut last_ticks = 0u64;
-    let mut last_ping = Instant::now();
+    let now_ns = softgait::rt::monotonic_ns;
+    let mut gate =
+        watchdog.map(|w| WatchdogGate::new(w, now_ns(), stats.ticks.load(Ordering::Relaxed)));
     let mut last_check = Instant::now() - Duration::from_secs(10);
-    let mut dead_reported = 0usize;
-    let mut alive_before = 0usize;
-    let mut watchdog_stalled = false;
+    let mut publishers = PublisherWatch::default();
+    let mut bus = BusWatch::default();
     while !stop_loop.load(Ordering::Acquire) {
         std::thread::sleep(Duration::from_millis(20));
         if rt.is_finished() || sv.is_finished() {
@@ -305,31 +306,40 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
             stop_loop.store(true, Ordering::Release);
             break;
         }
-        if let Some(interval) = watchdog {
-            // Ping only while the loop makes progress: a stuck loop lets systemd act.
-            let ticks = stats.ticks.load(Ordering::Relaxed);
-            if last_ping.elapsed() >= interval / 3 {
-                if ticks > last_ticks {
+        // Ping only while the loop makes progress: a stuck loop lets systemd act.
+        if let Some(g) = gate.as_mut() {
+            match g.poll(now_ns(), stats.ticks.load(Ordering::Relaxed)) {
+                WatchdogDecision::Wait => {}
+                d @ (WatchdogDecision::Ping | WatchdogDecision::PingResumed { .. }) => {
+                    if let WatchdogDecision::PingResumed { stalled_ns } = d {
+                        info!(
+                            stalled_s = stalled_ns as f64 / 1e9,
+                            "the real-time loop makes progress again: watchdog pinged"
+                        );
+                    }
                     if let Err(e) = notifier.notify("WATCHDOG=1") {
                         warn!("{e}");
                     }
-                    watchdog_stalled = false;
-                } else if !watchdog_stalled {
-                    warn!(
-                        ticks,
-                        "the real-time loop made no progress: watchdog not pinged"
-                    );
-                    watchdog_stalled = true;
                 }
-                last_ticks = ticks;
-                last_ping = Instant::now();
+                WatchdogDecision::Withhold {
+                    since_ns,
+                    ticks,
+                    first: true,
+                } => warn!(
+                    ticks,
+                    stalled_s = since_ns as f64 / 1e9,
+                    "the real-time loop made no progress: watchdog not pinged"
+                ),
+                WatchdogDecision::Withhold { .. } => {}
             }
         }
+        bus.check(&stats.io, &cfg.bus.interface);
         if let Some(m) = &monitor
             && last_check.elapsed() >= Duration::from_secs(1)
         {
             last_check = Instant::now();
-            match m.check_publishers() {
+            let mut nodes = Vec::new();
+            match m.check_publisher_nodes(|n| nodes.push(n)) {
                 Ok(h) => {
                     stats
                         .io
@@ -339,29 +349,24 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
                         .io
                         .pose_publishers_dead
                         .store(h.dead_publishers as u64, Ordering::Relaxed);
-                    // A killed camera shows as a dead publisher, as a dead node that is
-                    // removed now, or (when its port is already gone) as no live publisher.
-                    let gone = alive_before > 0 && h.alive_publishers == 0;
-                    if (h.dead_publishers > 0 && h.dead_publishers != dead_reported)
-                        || h.dead_nodes_removed > 0
-                        || gone
-                    {
-                        warn!(
-                            alive_publishers = h.alive_publishers,
-                            dead_publishers = h.dead_publishers,
-                            removed_nodes = h.dead_nodes_removed,
-                            "a pose publisher died or left (dead ones are cleaned up); walking \
-                             open-loop until poses return"
-                        );
+                    for change in publishers.update(&nodes) {
+                        match change {
+                            PublisherChange::Gone { name, id, died } => warn!(
+                                node = %name,
+                                id = %format_args!("{id:x}"),
+                                how = if died { "died" } else { "left" },
+                                alive_publishers = h.alive_publishers,
+                                "a pose publisher died or left; walking open-loop until poses \
+                                 return"
+                            ),
+                            PublisherChange::Live { name, id } => info!(
+                                node = %name,
+                                id = %format_args!("{id:x}"),
+                                alive_publishers = h.alive_publishers,
+                                "a pose publisher is live"
+                            ),
+                        }
                     }
-                    if alive_before == 0 && h.alive_publishers > 0 {
-                        info!(
-                            alive_publishers = h.alive_publishers,
-                            "a pose publisher is live"
-                        );
-                    }
-                    alive_before = h.alive_publishers;
-                    dead_reported = h.dead_publishers;
                 }
                 Err(e) => warn!("checking the pose publishers: {e}"),
             }
@@ -389,10 +394,240 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// What changed among the pose service's publisher nodes (camera processes) between two checks.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum PublisherChange {
+    /// A node seen with publishers is gone: `died` when its process was found dead (SIGKILL,
+    /// a crash), else it left or someone else (a restarted camera) already removed its remains.
+    Gone { name: String, id: u128, died: bool },
+    /// A node with publishers appeared (a camera started or came back).
+    Live { name: String, id: u128 },
+}
+
+/// Follows the publisher nodes by identity, not by count: a camera killed and restarted
+/// between two checks is one node gone and another live, though the count of live publishers
+/// never changed; a dead node that cannot be cleaned up is reported once, not every check.
+#[derive(Debug, Default)]
+struct PublisherWatch {
+    live: Vec<(u128, String)>,
+    dead_reported: Vec<u128>,
+}
+
+impl PublisherWatch {
+    fn update(&mut self, nodes: &[softgait::pose::PublisherNode]) -> Vec<PublisherChange> {
+        let mut out = Vec::new();
+        let is_dead = |id: u128| nodes.iter().any(|n| n.id == id && !n.alive);
+        for (id, name) in &self.live {
+            if !nodes.iter().any(|n| n.id == *id && n.alive) {
+                out.push(PublisherChange::Gone {
+                    name: name.clone(),
+                    id: *id,
+                    died: is_dead(*id),
+                });
+                self.dead_reported.push(*id);
+            }
+        }
+        // Dead without ever being seen alive (started and killed between two checks, or dead
+        // before the daemon started).
+        for n in nodes.iter().filter(|n| !n.alive) {
+            if !self.dead_reported.contains(&n.id) {
+                out.push(PublisherChange::Gone {
+                    name: n.name.clone(),
+                    id: n.id,
+                    died: true,
+                });
+                self.dead_reported.push(n.id);
+            }
+        }
+        for n in nodes.iter().filter(|n| n.alive) {
+            if !self.live.iter().any(|(id, _)| *id == n.id) {
+                out.push(PublisherChange::Live {
+                    name: n.name.clone(),
+                    id: n.id,
+                });
+            }
+        }
+        self.live = nodes
+            .iter()
+            .filter(|n| n.alive)
+            .map(|n| (n.id, n.name.clone()))
+            .collect();
+        // Remember reported deaths only while their nodes are still listed.
+        self.dead_reported.retain(|id| is_dead(*id));
+        out
+    }
+}
+
+/// Logs the CAN controller's state changes that the real-time loop publishes (it cannot log):
+/// bus-off once per bus-off, its end, and entries into error-passive.
+#[derive(Debug, Default)]
+struct BusWatch {
+    state: u8,
+    bus_offs: u64,
+    error_passives: u64,
+}
+
+/// What [`BusWatch`] logs after one look.
+#[derive(Debug, Default, PartialEq, Eq)]
+struct BusChanges {
+    bus_off: bool,
+    error_passive: bool,
+    /// The bus is back from bus-off, in this state.
+    back: Option<softgait::io::BusState>,
+}
+
+impl BusWatch {
+    fn changes(&mut self, state: u8, bus_offs: u64, passives: u64) -> BusChanges {
+        use softgait::io::BusState;
+        let mut c = BusChanges {
+            // Counted, so a bus-off shorter than this thread's look is still logged.
+            bus_off: bus_offs > self.bus_offs,
+            ..BusChanges::default()
+        };
+        c.error_passive =
+            !c.bus_off && passives > self.error_passives && state == BusState::ErrorPassive as u8;
+        let was_off = c.bus_off || self.state == BusState::BusOff as u8;
+        if was_off && state != BusState::BusOff as u8 {
+            c.back = Some(BusState::from_u8(state));
+        }
+        self.state = state;
+        self.bus_offs = bus_offs;
+        self.error_passives = passives;
+        c
+    }
+
+    fn check(&mut self, io: &softgait::io::IoStats, interface: &str) {
+        use std::sync::atomic::Ordering::Relaxed;
+        let c = self.changes(
+            io.can_state.load(Relaxed),
+            io.can_bus_offs.load(Relaxed),
+            io.can_error_passives.load(Relaxed),
+        );
+        if c.bus_off {
+            tracing::warn!(
+                interface,
+                bus_offs = self.bus_offs,
+                "CAN bus-off: the controller left the bus and the boards cannot be commanded; \
+                 every limb is treated as faulted and every channel is sent 0 until the bus \
+                 is back"
+            );
+        }
+        if c.error_passive {
+            tracing::warn!(
+                interface,
+                "CAN error-passive: errors are piling up on the bus (wiring, termination, a \
+                 failing node); still commanding the boards"
+            );
+        }
+        if let Some(state) = c.back {
+            tracing::info!(
+                interface,
+                state = state.name(),
+                "CAN bus back: the limbs return as their boards report"
+            );
+        }
+    }
+}
+
 fn pose_cfg_for_monitor(cfg: &Config) -> softgait::pose::PoseServiceConfig {
     softgait::pose::PoseServiceConfig {
         service: cfg.pose.service.clone(),
         iceoryx2_config: cfg.pose.iceoryx2_config.clone(),
         node_name: "softgaitd-monitor".into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use softgait::io::BusState;
+    use softgait::pose::PublisherNode;
+
+    fn node(id: u128, alive: bool) -> PublisherNode {
+        PublisherNode {
+            id,
+            name: format!("camera-{id}"),
+            publishers: 1,
+            alive,
+        }
+    }
+
+    fn gone(id: u128, died: bool) -> PublisherChange {
+        PublisherChange::Gone {
+            name: format!("camera-{id}"),
+            id,
+            died,
+        }
+    }
+
+    fn live(id: u128) -> PublisherChange {
+        PublisherChange::Live {
+            name: format!("camera-{id}"),
+            id,
+        }
+    }
+
+    #[test]
+    fn a_killed_camera_is_one_warning_however_its_death_is_seen() {
+        // Seen dead by this check (then cleaned up by it): one warning, none after.
+        let mut w = PublisherWatch::default();
+        assert_eq!(w.update(&[node(1, true)]), [live(1)]);
+        assert_eq!(w.update(&[node(1, true)]), []);
+        assert_eq!(w.update(&[node(1, false)]), [gone(1, true)]);
+        assert_eq!(w.update(&[]), []);
+        // Cleaned up by someone else before this check saw it dead: still one warning.
+        let mut w = PublisherWatch::default();
+        w.update(&[node(1, true)]);
+        assert_eq!(w.update(&[]), [gone(1, false)]);
+        assert_eq!(w.update(&[]), []);
+        // A dead node whose cleanup keeps failing is reported once, not every second.
+        let mut w = PublisherWatch::default();
+        w.update(&[node(1, true)]);
+        assert_eq!(w.update(&[node(1, false)]), [gone(1, true)]);
+        assert_eq!(w.update(&[node(1, false)]), []);
+        assert_eq!(w.update(&[node(1, false)]), []);
+    }
+
+    #[test]
+    fn a_camera_killed_and_restarted_between_two_checks_is_seen() {
+        // The count of live publishers stays 1 throughout: only identity shows it.
+        let mut w = PublisherWatch::default();
+        w.update(&[node(1, true)]);
+        assert_eq!(w.update(&[node(2, true)]), [gone(1, false), live(2)]);
+        // The new camera cleaned the old one up: or the old one is still listed dead.
+        let mut w = PublisherWatch::default();
+        w.update(&[node(1, true)]);
+        assert_eq!(
+            w.update(&[node(1, false), node(2, true)]),
+            [gone(1, true), live(2)]
+        );
+        assert_eq!(w.update(&[node(2, true)]), []);
+        // A camera that started and was killed between two checks.
+        let mut w = PublisherWatch::default();
+        w.update(&[node(2, true)]);
+        assert_eq!(w.update(&[node(2, true), node(3, false)]), [gone(3, true)]);
+        assert_eq!(w.update(&[node(2, true)]), []);
+    }
+
+    #[test]
+    fn bus_off_is_logged_once_and_its_end_once() {
+        let off = BusState::BusOff as u8;
+        let active = BusState::ErrorActive as u8;
+        let passive = BusState::ErrorPassive as u8;
+        let mut w = BusWatch::default();
+        assert_eq!(w.changes(active, 0, 0), BusChanges::default());
+        let c = w.changes(off, 1, 0);
+        assert!(c.bus_off && c.back.is_none(), "{c:?}");
+        assert_eq!(w.changes(off, 1, 0), BusChanges::default());
+        assert_eq!(w.changes(active, 1, 0).back, Some(BusState::ErrorActive));
+        assert_eq!(w.changes(active, 1, 0), BusChanges::default());
+        // A bus-off over between two looks: both said.
+        let c = w.changes(active, 2, 0);
+        assert!(c.bus_off && c.back == Some(BusState::ErrorActive), "{c:?}");
+        // Error-passive: once per entry.
+        assert!(w.changes(passive, 2, 1).error_passive);
+        assert!(!w.changes(passive, 2, 1).error_passive);
+        assert!(!w.changes(active, 2, 1).error_passive);
+        assert!(w.changes(passive, 2, 2).error_passive);
     }
 }
