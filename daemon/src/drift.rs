@@ -1,19 +1,57 @@
 //! Drift detection: has the surface changed under the robot?
 //!
 //! After each complete period of the running gait, the observed period reward (the sum of its
-//! transitions' body-frame samples, the paper's J(L) as measured) is compared with the planned
-//! one (the sum of the learned means). The residual of each component is standardised by the
-//! period's standard deviation from the learned per-arc variances (sigma^2 = sum of the arcs'
-//! variances, each floored), and fed to a two-sided CUSUM (Page's test):
+//! transitions' body-frame samples, the paper's J(L) as measured) is compared with what the
+//! learned rewards predict for it, standardised per component, and fed to a two-sided CUSUM
+//! (Page's test) on each component:
 //!
-//!   S+ = max(0, S+ + z - k),   S- = max(0, S- - z - k),   drift when S+ > h or S- > h.
+//!   z = (observed - predicted) / sigma,  S+ = max(0, S+ + z - k),  S- = max(0, S- - z - k),
+//!   drift when S+ > h or S- > h  (k slack, h threshold, in standard deviations, from the config).
 //!
-//! k (slack) tolerates small offsets; h (threshold) sets the false-alarm rate; both are in
-//! standard deviations and come from the config. The decision and its evidence are returned as
-//! data so they can go to the log and the status.
+//! What is compared with what, and why (measured with `tests/drift_arl.rs` on the simulated
+//! robot with the e2e camera noise; figures below):
+//!
+//! * The prediction is that of the estimates at the start of each period, not the plan-time
+//!   J(L). The plan-time J(L) is a sum of means learned from few samples (one per arc after one
+//!   exploration pass), and the planner chose the gait because that sum is large (the winner's
+//!   curse): its error is a bias that is the same in every period, and a CUSUM adds a constant
+//!   bias up until it fires, however small k is. That was the false alarms: a mean 1,692
+//!   periods between them after one exploration pass, 299 with a limb stuck (few, small arcs).
+//!   The estimates go on learning while the gait is walked, so the prediction sharpens.
+//! * The reference the prediction comes from is a copy of the learner taken when the gait is
+//!   adopted, which learns only the samples the learner accepted, and keeps an arc's old
+//!   estimate once the learner restarted it. A restart is the learner's own verdict that the arc
+//!   changed; following it would let a gait that uses an arc five times a period absorb a
+//!   changed surface within one period, before the test has seen it twice.
+//! * sigma^2 = sum over the walk of s_i^2 + sum over the arcs of (u_i s_i)^2 / n_i: the period's
+//!   own noise plus the uncertainty of the means the prediction is made of (arc i used u_i times
+//!   a period, s_i its sample standard deviation, n_i its effective sample count under
+//!   forgetting). Few samples give a variance that is often far too small, so s_i is floored
+//!   by learning.min_sigma, which should be at least one sample's noise. The first term is an
+//!   upper bound: the end pose of a transition is the start pose of the next, so the camera
+//!   noise of the inner poses cancels in the period sum (exactly for the heading, whose period
+//!   sum is the change between the first and last pose; for x and y up to the turn between
+//!   transitions, Var ~ s_p^2 (2 + sum 2 (1 - cos dtheta_j)) + s_theta^2 sum b_j^2 with b_j the
+//!   body displacement of transition j), while slip of the body from transition to transition
+//!   adds up. A per-arc variance cannot tell the two apart, so the bound is kept: it errs
+//!   towards fewer false alarms.
+//! * One period alone never declares drift: |z| is capped at k + 0.6 h before it enters the
+//!   sums, so it takes two strongly deviating periods in a row. A camera frame that arrives late
+//!   at a period's boundary moves a transition's motion into the next period (z of -8 then +8);
+//!   without the cap, 1 % late frames gave a false alarm every 1,577 periods.
+//!
+//! Simulated ARL0 (mean periods between false alarms, h = 5, k = 0.5), old -> new: explored
+//! once 1,692 -> none in 100,000; explored 3 times none -> none; limb 2 stuck 299 -> none;
+//! slip noise (0.05, 0.05, 0.5 deg per transition) 331 -> none; 1 % late frames 999 -> none.
+//! Detection: the e2e's reversed x and a halved stride in 2 periods (old: 1), and 10 % less x
+//! in 2 periods; see `cargo test --release -p softgait --test drift_arl -- --ignored`.
+//!
+//! The decision and its evidence are returned as data so they can go to the log and the status.
 
 use crate::config::Drift as DriftConfig;
 use crate::executor::Observation;
+use crate::learning::{Learner, PeriodPrediction, Update};
+use planner::gait::Gait;
 
 /// Reward component names, for evidence.
 pub const COMPONENTS: [&str; 3] = ["x", "y", "theta"];
@@ -24,6 +62,7 @@ pub struct PeriodReport {
     /// Periods seen since the last reset.
     pub period: u32,
     pub observed: [f64; 3],
+    /// What the learned rewards predicted for the period, J(L).
     pub planned: [f64; 3],
     /// Standardised residual per component.
     pub z: [f64; 3],
@@ -70,6 +109,8 @@ pub struct DriftDetector {
     k: f64,
     h: f64,
     min_periods: u32,
+    /// |z| is capped here before it enters the sums.
+    clip: f64,
     s_pos: [f64; 3],
     s_neg: [f64; 3],
     periods: u32,
@@ -81,10 +122,18 @@ impl DriftDetector {
             k: cfg.slack_sigma,
             h: cfg.threshold_sigma,
             min_periods: cfg.min_periods,
+            // One period adds at most 0.6 h to a sum: two are needed to pass h.
+            clip: cfg.slack_sigma + 0.6 * cfg.threshold_sigma,
             s_pos: [0.0; 3],
             s_neg: [0.0; 3],
             periods: 0,
         }
+    }
+
+    /// The same test with |z| capped at `cap` instead (infinity: not at all), for experiments.
+    pub fn with_cap(mut self, cap: f64) -> DriftDetector {
+        self.clip = cap;
+        self
     }
 
     /// Starts over (after a re-plan or re-exploration).
@@ -94,7 +143,8 @@ impl DriftDetector {
         self.periods = 0;
     }
 
-    /// Tests one complete period. `sigma` must be > 0 per component (floored by the caller).
+    /// Tests one complete period. `sigma` must be > 0 per component (floored by the caller);
+    /// the reported z is not capped, the sums use it capped.
     pub fn observe_period(
         &mut self,
         observed: [f64; 3],
@@ -106,8 +156,9 @@ impl DriftDetector {
         let mut drift: Option<DriftEvidence> = None;
         for c in 0..3 {
             z[c] = (observed[c] - planned[c]) / sigma[c].max(f64::MIN_POSITIVE);
-            self.s_pos[c] = (self.s_pos[c] + z[c] - self.k).max(0.0);
-            self.s_neg[c] = (self.s_neg[c] - z[c] - self.k).max(0.0);
+            let zc = z[c].clamp(-self.clip, self.clip);
+            self.s_pos[c] = (self.s_pos[c] + zc - self.k).max(0.0);
+            self.s_neg[c] = (self.s_neg[c] - zc - self.k).max(0.0);
             if self.periods < self.min_periods {
                 continue;
             }
@@ -133,6 +184,88 @@ impl DriftDetector {
             s_neg: self.s_neg,
             drift,
         }
+    }
+}
+
+/// The drift test of one walked gait: the reference estimates, the period sums and the CUSUM.
+/// Fed every transition with what the learner made of it.
+#[derive(Debug, Clone)]
+pub struct GaitDriftTest {
+    generation: u64,
+    gait: Gait,
+    reference: Learner,
+    /// Arcs (from * n + to) the learner restarted since adoption: the reference keeps them.
+    restarted: Vec<bool>,
+    n: usize,
+    periods: PeriodAccumulator,
+    prediction: Option<PeriodPrediction>,
+    detector: DriftDetector,
+}
+
+impl GaitDriftTest {
+    /// Starts the test of `gait` (generation `generation`) from the learner's estimates now.
+    pub fn new(cfg: &DriftConfig, generation: u64, gait: Gait, learner: &Learner) -> Self {
+        Self::with_detector(DriftDetector::new(cfg), generation, gait, learner)
+    }
+
+    /// The same with a given detector (e.g. [`DriftDetector::with_cap`]).
+    pub fn with_detector(
+        detector: DriftDetector,
+        generation: u64,
+        gait: Gait,
+        learner: &Learner,
+    ) -> Self {
+        let n = learner.model().state_count();
+        GaitDriftTest {
+            generation,
+            gait,
+            reference: learner.clone(),
+            restarted: vec![false; n * n],
+            n,
+            periods: PeriodAccumulator::default(),
+            prediction: None,
+            detector,
+        }
+    }
+
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    /// The prediction for one period of the gait from the reference estimates now.
+    pub fn prediction(&self) -> Option<PeriodPrediction> {
+        self.reference.predict_period(&self.gait)
+    }
+
+    /// One transition and the learner's `update` from it; the period's test when it closes one.
+    pub fn observe(&mut self, o: &Observation, update: &Update) -> Option<PeriodReport> {
+        if o.generation != self.generation {
+            return None;
+        }
+        if o.walk_pos == Some(0) {
+            // Predicted before any of the period's own samples are learned.
+            self.prediction = self.prediction();
+        }
+        let arc = usize::from(o.from) * self.n + usize::from(o.to);
+        let sample = match *update {
+            Update::Accepted { sample } => {
+                if !self.restarted.get(arc).copied().unwrap_or(true) {
+                    self.reference.add_sample(o);
+                }
+                Some(sample)
+            }
+            Update::Restarted { sample } => {
+                if let Some(r) = self.restarted.get_mut(arc) {
+                    *r = true;
+                }
+                Some(sample)
+            }
+            Update::Rejected { sample, .. } => Some(sample),
+            Update::Skipped => None,
+        };
+        let observed = self.periods.push(self.generation, o, sample)?;
+        let p = self.prediction.take()?;
+        Some(self.detector.observe_period(observed, p.mean, p.sigma))
     }
 }
 

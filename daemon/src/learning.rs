@@ -52,6 +52,9 @@ pub fn body_frame_reward(a: &Pose, b: &Pose) -> [f64; 3] {
 pub struct ArcEstimate {
     /// Effective number of samples, sum of lambda^age.
     pub weight: f64,
+    /// Sum of the squared weights, sum of lambda^(2 age): the mean's variance is
+    /// sigma^2 * weight2 / weight^2 (sigma^2 / n without forgetting).
+    weight2: f64,
     pub mean: [f64; 3],
     /// Weighted sum of squared deviations.
     m2: [f64; 3],
@@ -69,6 +72,7 @@ impl ArcEstimate {
     fn new(sample: [f64; 3], seconds: f64) -> ArcEstimate {
         ArcEstimate {
             weight: 1.0,
+            weight2: 1.0,
             mean: sample,
             m2: [0.0; 3],
             count: 1,
@@ -88,10 +92,17 @@ impl ArcEstimate {
         [self.m2[0] / d, self.m2[1] / d, self.m2[2] / d]
     }
 
+    /// How much the mean itself is uncertain, relative to one sample: weight2 / weight^2, the
+    /// inverse of the effective sample count (1 for a single sample or a prior).
+    pub fn mean_variance_factor(&self) -> f64 {
+        (self.weight2 / (self.weight * self.weight)).clamp(0.0, 1.0)
+    }
+
     /// Adds a sample with forgetting: old weight times lambda, plus one.
     #[allow(clippy::needless_range_loop)] // three parallel arrays, one index
     fn add(&mut self, x: [f64; 3], seconds: f64, lambda: f64) {
         self.weight = lambda * self.weight + 1.0;
+        self.weight2 = lambda * lambda * self.weight2 + 1.0;
         for c in 0..3 {
             let delta = x[c] - self.mean[c];
             self.mean[c] += delta / self.weight;
@@ -101,6 +112,15 @@ impl ArcEstimate {
         self.count += 1;
         self.consecutive_rejected = 0;
     }
+}
+
+/// The learned rewards' prediction of one gait period's reward, for the drift test.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeriodPrediction {
+    /// J(L): the sum of the walk's arc means [dx, dy, dtheta].
+    pub mean: [f64; 3],
+    /// Standard deviation of an observed period about `mean`, per component.
+    pub sigma: [f64; 3],
 }
 
 /// The outcome of one observation.
@@ -187,17 +207,9 @@ impl Learner {
 
     /// Learns from one observation.
     pub fn observe(&mut self, o: &Observation) -> Update {
-        let (Some(a), Some(b)) = (o.start.as_ref(), o.end.as_ref()) else {
+        let Some((i, x, seconds)) = self.sample_of(o) else {
             return Update::Skipped;
         };
-        let Some(i) = self.slot(o.from as usize, o.to as usize) else {
-            return Update::Skipped;
-        };
-        let x = body_frame_reward(a, b);
-        if !x.iter().all(|v| v.is_finite()) {
-            return Update::Skipped;
-        }
-        let seconds = o.matched_ns.saturating_sub(o.started_ns) as f64 / 1e9;
         let lambda = self.lambda;
         let Some(e) = self.arcs[i].as_mut() else {
             self.arcs[i] = Some(ArcEstimate::new(x, seconds));
@@ -229,6 +241,34 @@ impl Learner {
         Update::Accepted { sample: x }
     }
 
+    /// The arc slot, the sample and the transition's duration of an observation with poses at
+    /// both ends.
+    fn sample_of(&self, o: &Observation) -> Option<(usize, [f64; 3], f64)> {
+        let (Some(a), Some(b)) = (o.start.as_ref(), o.end.as_ref()) else {
+            return None;
+        };
+        let i = self.slot(o.from as usize, o.to as usize)?;
+        let x = body_frame_reward(a, b);
+        if !x.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        Some((i, x, o.matched_ns.saturating_sub(o.started_ns) as f64 / 1e9))
+    }
+
+    /// Learns an observation's sample with no outlier test (for a copy that follows what
+    /// another learner accepted, as the drift test's reference does). False if it had none.
+    pub fn add_sample(&mut self, o: &Observation) -> bool {
+        let Some((i, x, seconds)) = self.sample_of(o) else {
+            return false;
+        };
+        let lambda = self.lambda;
+        match self.arcs[i].as_mut() {
+            Some(e) if !e.prior_only => e.add(x, seconds, lambda),
+            _ => self.arcs[i] = Some(ArcEstimate::new(x, seconds)),
+        }
+        true
+    }
+
     /// Forgets everything learned on `graph`'s arcs (after drift: re-explore).
     pub fn forget(&mut self) {
         self.arcs.iter_mut().for_each(|a| *a = None);
@@ -256,6 +296,32 @@ impl Learner {
             }
         }
         r
+    }
+
+    /// What the estimates predict for one period of `gait` (see [`crate::drift`] for why this
+    /// variance): J(L) = the sum over the walk of the arcs' means, and per component
+    ///   sigma^2 = sum over the walk of s_i^2  +  sum over the arcs of (u_i s_i)^2 / n_i,
+    /// the period's own noise plus the uncertainty of the means (arc i used u_i times a period,
+    /// s_i its sample standard deviation floored by min_sigma, n_i its effective sample count).
+    /// None if an arc of the gait has no estimate.
+    #[allow(clippy::needless_range_loop)] // three parallel arrays, one index
+    pub fn predict_period(&self, gait: &Gait) -> Option<PeriodPrediction> {
+        let mut p = PeriodPrediction {
+            mean: [0.0; 3],
+            sigma: [0.0; 3],
+        };
+        for (t, uses) in gait.circulation().iter() {
+            let e = self.get(t.from.index(), t.to.index())?;
+            let v = e.variance();
+            let u = f64::from(uses);
+            for c in 0..3 {
+                let s2 = v[c].max(self.min_sigma[c] * self.min_sigma[c]);
+                p.mean[c] += u * e.mean[c];
+                p.sigma[c] += u * s2 + u * u * s2 * e.mean_variance_factor();
+            }
+        }
+        p.sigma = p.sigma.map(f64::sqrt);
+        Some(p)
     }
 
     /// Learned mean durations where known, `default_s` elsewhere (for t_max).
@@ -421,6 +487,7 @@ impl Learner {
             let d = (weight - 1.0).max(0.0);
             arcs[slot] = Some(ArcEstimate {
                 weight: weight.max(1.0),
+                weight2: weight2_of(weight.max(1.0), self.lambda),
                 mean: [num[2], num[3], num[4]],
                 m2: [num[6] * d, num[7] * d, num[8] * d],
                 count,
@@ -433,6 +500,17 @@ impl Learner {
         self.arcs = arcs;
         Ok(true)
     }
+}
+
+/// The sum of squared weights that goes with `weight` = sum of lambda^age over n samples (the
+/// file keeps only the weight): lambda^n = 1 - weight (1 - lambda), and the squares sum to
+/// (1 - lambda^2n) / (1 - lambda^2). Without forgetting both are n.
+fn weight2_of(weight: f64, lambda: f64) -> f64 {
+    if lambda >= 1.0 {
+        return weight;
+    }
+    let ln = (1.0 - weight * (1.0 - lambda)).clamp(0.0, 1.0);
+    ((1.0 - ln * ln) / (1.0 - lambda * lambda)).clamp(1.0, weight)
 }
 
 /// The exploration gait: a closed walk over every arc of `graph` exactly `k` times, starting at

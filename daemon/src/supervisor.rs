@@ -13,7 +13,7 @@
 //! drive it with a simulated clock; the daemon calls it from its supervisor thread.
 
 use crate::config::{Bound as CfgBound, Config, Timing};
-use crate::drift::{DriftDetector, PeriodAccumulator, PeriodReport};
+use crate::drift::{GaitDriftTest, PeriodReport};
 use crate::executor::{FaultEvent, FaultKind, GaitKind, GaitProgram, LoopEvent, limb_bit};
 use crate::learning::{Learner, Update, exploration_gait};
 use crate::ring::Consumer;
@@ -50,7 +50,8 @@ pub struct PlanSummary {
     pub walk: Vec<String>,
     /// Planned J(L) of one period: [x, y, theta].
     pub planned: [f64; 3],
-    /// Standard deviation of a period's reward from the learned variances.
+    /// Standard deviation of a period's reward about `planned` from the learned variances and
+    /// the uncertainty of the means, at plan time (the drift test's use it as they learn on).
     pub sigma: [f64; 3],
     pub optimal: bool,
     pub solve_ms: f64,
@@ -131,15 +132,15 @@ pub struct Supervisor {
     cfg: Config,
     model: Model,
     learner: Learner,
-    drift: DriftDetector,
-    periods: PeriodAccumulator,
+    /// The drift test of the task gait the loop runs.
+    drift: Option<GaitDriftTest>,
     /// Faulty limbs, state layout.
     stuck: u32,
     /// Of those, the ones the hardware reported (they return when the hardware recovers).
     hw_stuck: u32,
     mode: Mode,
     next_generation: u64,
-    /// The latest plan offered and its per-period sigma.
+    /// The latest plan offered.
     plan: Option<PlanSummary>,
     /// The latest gait offered, and the graph it was planned on (for rendering).
     gait: Option<(Gait, Graph)>,
@@ -177,12 +178,10 @@ impl Supervisor {
             learner.seed(&rewards, cfg.transition.default_s);
             info!(prior = %prior.display(), "rewards seeded from the prior table");
         }
-        let drift = DriftDetector::new(&cfg.drift);
         Ok(Supervisor {
             model,
             learner,
-            drift,
-            periods: PeriodAccumulator::default(),
+            drift: None,
             stuck: 0,
             hw_stuck: 0,
             mode: Mode::Stopped,
@@ -397,21 +396,14 @@ impl Supervisor {
                     }
                     self.status.vision_fresh = fresh;
                 }
-                let sample = match update {
-                    Update::Accepted { sample } | Update::Restarted { sample } => {
+                match update {
+                    Update::Accepted { .. } | Update::Restarted { .. } => {
                         self.status.accepted += 1;
                         self.dirty = true;
-                        Some(sample)
                     }
-                    Update::Rejected { sample, .. } => {
-                        self.status.rejected += 1;
-                        Some(sample)
-                    }
-                    Update::Skipped => {
-                        self.status.without_pose += 1;
-                        None
-                    }
-                };
+                    Update::Rejected { .. } => self.status.rejected += 1,
+                    Update::Skipped => self.status.without_pose += 1,
+                }
                 let graph = self.graph();
                 let k = u64::from(self.cfg.learning.explore_repetitions);
                 self.status.coverage = self.learner.coverage(&graph, k);
@@ -425,11 +417,10 @@ impl Supervisor {
                     }
                     Mode::Walking => {
                         let Some(running) = self.running else { return };
-                        if let Some(observed) = self.periods.push(running, &o, sample)
-                            && let Some(p) = &self.plan
-                            && p.generation == running
+                        if let Some(test) = self.drift.as_mut()
+                            && test.generation() == running
+                            && let Some(report) = test.observe(&o, &update)
                         {
-                            let report = self.drift.observe_period(observed, p.planned, p.sigma);
                             self.status.last_period = Some(PeriodSummary::from(&report));
                             if let Some(d) = report.drift {
                                 self.status.drifts += 1;
@@ -460,8 +451,20 @@ impl Supervisor {
                 self.running = Some(generation);
                 self.status.running_generation = Some(generation);
                 self.last_state = state;
-                self.drift.reset();
-                self.periods = PeriodAccumulator::default();
+                // A task gait is tested from the estimates it starts with.
+                self.drift = match (&self.plan, &self.gait) {
+                    (Some(p), Some((gait, _)))
+                        if p.generation == generation && p.kind == "task" =>
+                    {
+                        Some(GaitDriftTest::new(
+                            &self.cfg.drift,
+                            generation,
+                            gait.clone(),
+                            &self.learner,
+                        ))
+                    }
+                    _ => None,
+                };
                 info!(generation, "the loop adopted a new gait");
             }
             LoopEvent::HardwareRecovered { limbs, .. } => {
@@ -630,7 +633,10 @@ impl Supervisor {
     ) {
         let generation = self.next_generation;
         self.next_generation += 1;
-        let sigma = self.period_sigma(gait);
+        let sigma = self
+            .learner
+            .predict_period(gait)
+            .map_or([0.0; 3], |p| p.sigma);
         match GaitProgram::new(generation, kind, gait, graph, self.stuck, planned) {
             Ok(program) => {
                 offer.offer(Box::new(program));
@@ -661,23 +667,6 @@ impl Supervisor {
             }
             Err(e) => self.stop(format!("the gait cannot be run: {e}")),
         }
-    }
-
-    /// Standard deviation of one period's reward: sqrt of the sum of the arcs' variances, each
-    /// floored by learning.min_sigma^2.
-    fn period_sigma(&self, gait: &Gait) -> [f64; 3] {
-        let floor = self.cfg.learning.min_sigma;
-        let mut var = [0.0; 3];
-        for t in gait.transitions() {
-            let v = self
-                .learner
-                .get(t.from.index(), t.to.index())
-                .map_or([0.0; 3], |e| e.variance());
-            for c in 0..3 {
-                var[c] += v[c].max(floor[c] * floor[c]);
-            }
-        }
-        var.map(f64::sqrt)
     }
 
     fn stop(&mut self, why: String) {
