@@ -37,9 +37,7 @@ TRUE = read_rewards(PAPER.read_text())
 
 @pytest.fixture(scope="module")
 def robot(tmp_path_factory, request):
-    # A long life: a higher CUSUM threshold than the default 5 keeps false drift alarms (which
-    # would re-explore in the middle of another scenario) rare; test_surface.py uses 5.
-    r = Robot(tmp_path_factory.mktemp("walk"), drift_threshold=8.0)
+    r = Robot(tmp_path_factory.mktemp("walk"))
     r.start(*NOISE)
     yield r
     r.stop()
