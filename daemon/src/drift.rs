@@ -388,6 +388,123 @@ mod tests {
         );
     }
 
+    #[test]
+    fn one_odd_period_cannot_declare_drift_but_two_in_a_row_do() {
+        let mut d = DriftDetector::new(&cfg());
+        for _ in 0..5 {
+            assert!(
+                d.observe_period([0.0; 3], [0.0; 3], [1.0; 3])
+                    .drift
+                    .is_none()
+            );
+        }
+        // A single period 50 sigma off (a late frame, a bump) adds only k + 0.6 h - k = 3.
+        let r = d.observe_period([50.0, 0.0, 0.0], [0.0; 3], [1.0; 3]);
+        assert!(r.drift.is_none(), "{r:?}");
+        assert_eq!(r.z[0], 50.0, "the reported z is not capped");
+        assert!((r.s_pos[0] - 3.0).abs() < 1e-12);
+        for _ in 0..10 {
+            assert!(
+                d.observe_period([0.0; 3], [0.0; 3], [1.0; 3])
+                    .drift
+                    .is_none()
+            );
+        }
+        // Two in a row: drift at the second.
+        assert!(
+            d.observe_period([50.0, 0.0, 0.0], [0.0; 3], [1.0; 3])
+                .drift
+                .is_none()
+        );
+        let e = d
+            .observe_period([50.0, 0.0, 0.0], [0.0; 3], [1.0; 3])
+            .drift
+            .expect("two periods far off");
+        assert_eq!((e.component, e.direction), (0, 1));
+    }
+
+    fn pose(x: f64) -> crate::pose::Pose {
+        crate::pose::Pose {
+            capture_ns: 0,
+            publish_ns: 0,
+            sequence: 0,
+            x,
+            y: 0.0,
+            theta: 0.0,
+            quality: 1.0,
+            flags: crate::pose::flags::VALID,
+            source_id: 0,
+            reserved: 0,
+        }
+    }
+
+    /// Transition `pos` of the gait 000 -> 100 -> 000, moving `dx` forward.
+    fn step(pos: u16, dx: f64) -> Observation {
+        let (from, to) = if pos == 0 { (0, 4) } else { (4, 0) };
+        Observation {
+            start: Some(pose(0.0)),
+            end: Some(pose(dx)),
+            from,
+            to,
+            ..ob(1, pos, pos == 1)
+        }
+    }
+
+    #[test]
+    fn the_reference_learns_on_but_keeps_an_arc_the_learner_restarted() {
+        use crate::config::Learning;
+        use planner::graph::Graph;
+        use planner::model::Model;
+        let model = Model::sma(3).unwrap();
+        let lcfg = Learning {
+            forgetting: 0.9,
+            outlier_sigma: 4.0,
+            min_samples: 5,
+            min_sigma: [0.1, 0.1, 1.0],
+            explore_repetitions: 1,
+            prior: None,
+        };
+        let mut learner = Learner::new(model, &lcfg);
+        // One sample per arc, 0.1 off for 000 -> 100 (as after one exploration pass).
+        learner.observe(&step(0, 1.1));
+        learner.observe(&step(1, -0.5));
+        let walk = [0, 4, 0].map(|s| model.state(s).unwrap()).to_vec();
+        let gait = Gait::from_walk(walk, &Graph::complete(model)).unwrap();
+        let mut t = GaitDriftTest::new(&cfg(), 1, gait, &learner);
+        assert!((t.prediction().unwrap().mean[0] - 0.6).abs() < 1e-9);
+        let period = |t: &mut GaitDriftTest, learner: &mut Learner, a: f64| {
+            let mut report = None;
+            for (pos, dx) in [(0, a), (1, -0.5)] {
+                let o = step(pos, dx);
+                let u = learner.observe(&o);
+                report = t.observe(&o, &u);
+            }
+            report.expect("a complete period")
+        };
+        // The true 000 -> 100 is 1.0: the prediction learns it, no alarm.
+        for _ in 0..200 {
+            let r = period(&mut t, &mut learner, 1.0);
+            assert!(r.drift.is_none(), "{r:?}");
+        }
+        assert!((t.prediction().unwrap().mean[0] - 0.5).abs() < 1e-6);
+        // The surface changes: 000 -> 100 gives 3.0. The learner rejects, then restarts from
+        // the new samples; the reference keeps the old estimate, so the test goes on seeing it.
+        let mut fired = None;
+        for i in 1..=6 {
+            if let Some(e) = period(&mut t, &mut learner, 3.0).drift {
+                fired = Some((i, e));
+                break;
+            }
+        }
+        let (after, e) = fired.expect("drift declared");
+        assert_eq!((after, e.component, e.direction), (2, 0, 1));
+        for _ in 0..5 {
+            period(&mut t, &mut learner, 3.0);
+        }
+        assert!((learner.get(0, 4).unwrap().mean[0] - 3.0).abs() < 1e-9);
+        assert!((t.prediction().unwrap().mean[0] - 0.5).abs() < 1e-6);
+    }
+
     fn ob(generation: u64, pos: u16, end: bool) -> Observation {
         Observation {
             generation,

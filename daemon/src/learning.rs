@@ -666,6 +666,66 @@ mod tests {
     }
 
     #[test]
+    fn a_period_prediction_counts_the_noise_and_the_means_uncertainty() {
+        let model = Model::sma(3).unwrap();
+        let mut l = Learner::new(model, &cfg());
+        // 000 -> 100: 1.0 +- 0.2 (10 samples); 100 -> 000: exactly -0.5 (floored to 0.1).
+        for i in 0..10 {
+            let d = if i % 2 == 0 { 1.2 } else { 0.8 };
+            l.observe(&obs(0, 4, pose(0.0, 0.0, 0.0), pose(d, 0.0, 0.0)));
+            l.observe(&obs(4, 0, pose(0.0, 0.0, 0.0), pose(-0.5, 0.0, 0.0)));
+        }
+        let walk = [0, 4, 0, 4, 0].map(|s| model.state(s).unwrap()).to_vec();
+        let gait = Gait::from_walk(walk, &Graph::complete(model)).unwrap();
+        let p = l.predict_period(&gait).unwrap();
+        assert!((p.mean[0] - 1.0).abs() < 1e-9, "{p:?}");
+        // Each arc used twice a period: noise 2 s^2, the mean's error twice over: 4 s^2 / n.
+        let s2: f64 = 10.0 * 0.04 / 9.0;
+        let want: f64 = 2.0 * s2 + 4.0 * s2 / 10.0 + 2.0 * 0.01 + 4.0 * 0.01 / 10.0;
+        assert!(
+            (p.sigma[0] - want.sqrt()).abs() < 1e-9,
+            "{p:?} vs {}",
+            want.sqrt()
+        );
+        // Theta: all floored at 1 degree.
+        assert!(
+            (p.sigma[2] - (4.0f64 + 8.0 / 10.0).sqrt()).abs() < 1e-9,
+            "{p:?}"
+        );
+        // An arc with no estimate: no prediction.
+        let walk = [0, 2, 0].map(|s| model.state(s).unwrap()).to_vec();
+        let gait = Gait::from_walk(walk, &Graph::complete(model)).unwrap();
+        assert_eq!(l.predict_period(&gait), None);
+    }
+
+    #[test]
+    fn the_means_uncertainty_survives_a_restart_of_the_daemon() {
+        let dir = std::env::temp_dir().join(format!("softgait-learn-w2-{}", std::process::id()));
+        let model = Model::sma(3).unwrap();
+        let c = LearningConfig {
+            forgetting: 0.9,
+            ..cfg()
+        };
+        let mut l = Learner::new(model, &c);
+        for i in 0..7 {
+            let x = 1.0 + 0.1 * f64::from(i % 2);
+            l.observe(&obs(2, 5, pose(0.0, 0.0, 0.0), pose(x, 0.0, 0.0)));
+        }
+        let before = l.get(2, 5).unwrap().mean_variance_factor();
+        // Seven samples under forgetting 0.9: sum w^2 / (sum w)^2.
+        let (w, w2): (f64, f64) = (0..7).fold((0.0, 0.0), |(a, b), k| {
+            (a + 0.9f64.powi(k), b + 0.81f64.powi(k))
+        });
+        assert!((before - w2 / (w * w)).abs() < 1e-12, "{before}");
+        l.save(&dir).unwrap();
+        let mut back = Learner::new(model, &c);
+        assert!(back.load(&dir).unwrap());
+        let after = back.get(2, 5).unwrap().mean_variance_factor();
+        assert!((after - before).abs() < 1e-9, "{after} vs {before}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn forgetting_follows_a_changed_surface() {
         let model = Model::sma(3).unwrap();
         let mut l = Learner::new(
