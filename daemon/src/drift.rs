@@ -42,9 +42,11 @@
 //!
 //! Simulated ARL0 (mean periods between false alarms, h = 5, k = 0.5), old -> new: explored
 //! once 1,692 -> none in 100,000; explored 3 times none -> none; limb 2 stuck 299 -> none;
-//! slip noise (0.05, 0.05, 0.5 deg per transition) 331 -> none; 1 % late frames 999 -> none.
-//! Detection: the e2e's reversed x and a halved stride in 2 periods (old: 1), and 10 % less x
-//! in 2 periods; see `cargo test --release -p softgait --test drift_arl -- --ignored`.
+//! slip noise (0.05, 0.05, 0.5 deg per transition) 331 -> none; 1 % late frames 482 -> none.
+//! Detection: the e2e's reversed x, a halved stride and 10 % less x in 2 periods (old: 1); on
+//! the small arcs of the limb-stuck gait 10 % less x is under one sigma of a period and is not
+//! found (the old test found it in 24 of 30 lives, helped by its own bias). Figures:
+//! `cargo test --release -p softgait --test drift_arl -- --ignored --nocapture`.
 //!
 //! The decision and its evidence are returned as data so they can go to the log and the status.
 
