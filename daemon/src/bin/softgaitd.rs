@@ -144,8 +144,10 @@ fn main() -> ExitCode {
 }
 
 /// tracing to stderr; under journald (`$JOURNAL_STREAM`) without timestamps or colours, which
-/// journald adds or does not want. The ILP solver's per-solve chatter is filtered out.
+/// journald adds or does not want; colours only on a terminal (a log file gets plain text). The
+/// ILP solver's per-solve chatter is filtered out.
 fn init_tracing() {
+    use std::io::IsTerminal;
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_env("SOFTGAIT_LOG")
         .unwrap_or_else(|_| EnvFilter::new("info"))
@@ -153,7 +155,8 @@ fn init_tracing() {
         .add_directive("good_lp=warn".parse().expect("static directive"));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr);
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal());
     if std::env::var_os("JOURNAL_STREAM").is_some() {
         builder.without_time().with_ansi(false).init();
     } else {
