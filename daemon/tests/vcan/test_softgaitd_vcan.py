@@ -39,7 +39,7 @@ RATE_HZ = 200
 WATCHDOG_S = 3.0
 
 
-def config(tmp: Path, service: str) -> Path:
+def config(tmp: Path, service: str, loop_extra: str = "") -> Path:
     text = f"""
 [bus]
 interface = "{VCAN}"
@@ -62,6 +62,7 @@ channel = 2
 rate_hz = {RATE_HZ}
 lock_memory = false
 no_deep_idle = false
+{loop_extra}
 [transition]
 timeout_s = 4.0
 settle_s = 0.8
@@ -130,11 +131,11 @@ class Robot:
     """sma-sim + softgait-vision sim + softgaitd (under a listener for its sd_notify), and
     candump on the bus."""
 
-    def __init__(self, tmp: Path, name: str) -> None:
+    def __init__(self, tmp: Path, name: str, loop_extra: str = "", vision: bool = True) -> None:
         self.tmp = tmp
         self.control = tmp / "sma-control"
         self.control.write_text("")
-        self.cfg = config(tmp, f"softgait/test-{os.getpid()}-{name}")
+        self.cfg = config(tmp, f"softgait/test-{os.getpid()}-{name}", loop_extra)
         self.logs = {k: open(tmp / f"{k}.log", "w") for k in ("sma", "vision", "daemon")}
         self.dump = open(tmp / "candump.log", "w")
         self.candump = subprocess.Popen(["candump", "-ta", "-L", VCAN], stdout=self.dump)
@@ -146,7 +147,7 @@ class Robot:
         assert self.sma.stdout is not None
         line = self.sma.stdout.readline()
         assert line.startswith("sma-sim: ready"), line
-        self.vision = self.start_vision()
+        self.vision = self.start_vision() if vision else None
         self.notify = NotifyListener(tmp / "notify.sock", tmp / "control.sock")
         env = {k: v for k, v in os.environ.items() if k != "WATCHDOG_PID"}
         env["NOTIFY_SOCKET"] = str(self.notify.path)
@@ -196,7 +197,7 @@ class Robot:
 
     def close(self) -> None:
         for p in (self.daemon, self.vision, self.sma, self.candump):
-            if p.poll() is None:
+            if p is not None and p.poll() is None:
                 p.terminate()
                 try:
                     p.wait(timeout=60)
@@ -327,7 +328,10 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     )
     blind = st["status"]["without_pose"]
     robot.wait_for("walking open-loop", lambda s, _l: s["without_pose"] > blind + 2, 300)
-    assert "a pose publisher died" in robot.log("daemon")
+    # One clear warning for the killed camera (its node seen dead), however long it stays away.
+    died = [ln for ln in robot.log("daemon").splitlines() if "a pose publisher died or left" in ln]
+    assert len(died) == 1, died
+    assert 'how="died"' in died[0], died
     robot.vision = robot.start_vision()
     accepted = st["status"]["accepted"]
     robot.wait_for(
@@ -339,8 +343,59 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
         ),
         timeout_s=300,
     )
+    log = robot.log("daemon")
+    assert log.count("a pose publisher died or left") == 1, log[-3000:]
+    # The first camera at start, and the one that came back.
+    assert log.count("a pose publisher is live") == 2, log[-3000:]
 
-    # 4. SIGTERM: every channel to zero at once (within a tick, plus the guest's slowness), the
+    # 4. CAN bus-off, as the controller's driver reports it: an error frame (CAN_ERR_FLAG |
+    # CAN_ERR_BUSOFF) on the interface, written here with cansend. Off the bus nothing is heard,
+    # so the boards are paused (SIGSTOP) until the controller "restarts" (CAN_ERR_RESTARTED).
+    # Every limb is faulted and every channel commanded 0 while off; then the limbs come back.
+    generation = robot.status()["status"]["plan"]["generation"]
+    robot.sma.send_signal(signal.SIGSTOP)
+    time.sleep(0.5)
+    t_off = time.time()
+    subprocess.run(["cansend", VCAN, "20000040#0000000000000000"], check=True)
+    st = robot.wait_for(
+        "bus-off: every limb faulted",
+        lambda s, lp: (
+            lp["io"]["can"]["bus_off"]
+            and lp["io"]["can"]["state"] == "bus-off"
+            and s["faulty_limbs"] == [1, 2, 3]
+            and lp["io"]["can"]["known_mask"] == 0
+        ),
+        timeout_s=120,
+    )
+    assert st["loop"]["io"]["can"]["bus_offs"] == 1, st["loop"]["io"]["can"]
+    time.sleep(1.0)
+    commands = [(t, d) for t, i, d in robot.frames() if i == 0x201 and t >= t_off]
+    assert commands, "no command frames after the bus-off"
+    zero = next((t for t, d in commands if d[1:4] == b"\0\0\0"), None)
+    assert zero is not None and zero - t_off < 1.0, commands[:5]
+    assert all(d[1:4] == b"\0\0\0" for t, d in commands if t >= zero), "heated while bus-off"
+    print(f"bus-off error frame -> all-zero command frame: {(zero - t_off) * 1e3:.1f} ms")
+    subprocess.run(["cansend", VCAN, "20000100#0000000000000000"], check=True)
+    robot.sma.send_signal(signal.SIGCONT)
+    st = robot.wait_for(
+        "bus back: limbs 1 and 3 recovered, a new gait running",
+        lambda s, lp: (
+            not lp["io"]["can"]["bus_off"]
+            and lp["io"]["can"]["state"] == "error-active"
+            and 1 not in s["faulty_limbs"]
+            and 3 not in s["faulty_limbs"]
+            and s["plan"]["generation"] > generation
+            and s["running_generation"] == s["plan"]["generation"]
+        ),
+        timeout_s=300,
+    )
+    seen = st["status"]["observations"]
+    robot.wait_for("walking after the bus-off", lambda s, _l: s["observations"] > seen + 2, 300)
+    log = robot.log("daemon")
+    assert log.count("CAN bus-off") == 1, log[-3000:]
+    assert log.count("CAN bus back") == 1, log[-3000:]
+
+    # 5. SIGTERM: every channel to zero at once (within a tick, plus the guest's slowness), the
     # boards NMT-stopped, the rewards flushed, exit 0.
     code, t_signal, mono_signal = robot.stop_daemon()
     assert code == 0, robot.log("daemon")
