@@ -34,7 +34,10 @@
 //!   transitions, Var ~ s_p^2 (2 + sum 2 (1 - cos dtheta_j)) + s_theta^2 sum b_j^2 with b_j the
 //!   body displacement of transition j), while slip of the body from transition to transition
 //!   adds up. A per-arc variance cannot tell the two apart, so the bound is kept: it errs
-//!   towards fewer false alarms.
+//!   towards fewer false alarms. Measured, the standard deviation of z is 0.09 with the e2e
+//!   camera noise alone (the floor 0.1 is three times one sample's noise there) and 0.5 with
+//!   slip noise: the test is conservative, and a change of less than about one period sigma
+//!   (10 % of x on the small arcs of a limb-stuck gait) goes unnoticed.
 //! * One period alone never declares drift: |z| is capped at k + 0.6 h before it enters the
 //!   sums, so it takes two strongly deviating periods in a row. A camera frame that arrives late
 //!   at a period's boundary moves a transition's motion into the next period (z of -8 then +8);
@@ -85,13 +88,15 @@ pub struct DriftEvidence {
     pub statistic: f64,
     pub threshold: f64,
     pub periods: u32,
+    /// The last period's standardised residual in that component (not capped).
+    pub z: f64,
 }
 
 impl std::fmt::Display for DriftEvidence {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{} reward {} than planned: CUSUM {:.2} > {:.2} after {} periods",
+            "{} reward {} than planned: CUSUM {:.2} > {:.2} after {} periods (last z {:.1})",
             COMPONENTS[self.component.min(2)],
             if self.direction > 0 {
                 "higher"
@@ -100,7 +105,8 @@ impl std::fmt::Display for DriftEvidence {
             },
             self.statistic,
             self.threshold,
-            self.periods
+            self.periods,
+            self.z
         )
     }
 }
@@ -173,6 +179,7 @@ impl DriftDetector {
                         statistic: stat,
                         threshold: self.h,
                         periods: self.periods,
+                        z: z[c],
                     });
                 }
             }

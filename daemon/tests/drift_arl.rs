@@ -155,14 +155,17 @@ fn learning(reps: u32) -> LearningConfig {
     }
 }
 
-/// The config's defaults (examples/paper-robot.toml).
-fn drift_config() -> DriftConfig {
+/// The config's defaults (examples/paper-robot.toml), threshold h.
+fn drift_config(h: f64) -> DriftConfig {
     DriftConfig {
         slack_sigma: 0.5,
-        threshold_sigma: 5.0,
+        threshold_sigma: h,
         min_periods: 3,
     }
 }
+
+/// The default threshold.
+const H: f64 = 5.0;
 
 fn request(graph: &Graph, start: usize) -> PlanRequest {
     let mut r = PlanRequest::new(Task::PlusX, 15);
@@ -308,7 +311,7 @@ struct Detectors {
 }
 
 /// A life: learn, plan, and return the learner, gait and simulator ready to walk.
-fn life(sc: &Scenario, seed: u64) -> (Learner, Gait, Sim, Detectors) {
+fn life(sc: &Scenario, seed: u64, h: f64) -> (Learner, Gait, Sim, Detectors) {
     let model = Model::sma(3).unwrap();
     let full = Graph::complete(model);
     let reps = match sc.start {
@@ -370,7 +373,7 @@ fn life(sc: &Scenario, seed: u64) -> (Learner, Gait, Sim, Detectors) {
         let o = sim.transition(at, walk0, None, false);
         l.observe(&o);
     }
-    let dc = drift_config();
+    let dc = drift_config(h);
     let d = Detectors {
         old: DriftDetector::new(&dc).with_cap(f64::INFINITY),
         new: GaitDriftTest::new(&dc, 1, p.gait.clone(), &l),
@@ -389,6 +392,16 @@ fn life(sc: &Scenario, seed: u64) -> (Learner, Gait, Sim, Detectors) {
 /// Walks one period as the supervisor does (the prediction is taken before the period's first
 /// sample is learned) and returns whether (old, new) fired.
 fn period(l: &mut Learner, gait: &Gait, sim: &mut Sim, d: &mut Detectors) -> [bool; 3] {
+    period_z(l, gait, sim, d).0
+}
+
+/// [`period`], and the (old, new) detectors' z of each component.
+fn period_z(
+    l: &mut Learner,
+    gait: &Gait,
+    sim: &mut Sim,
+    d: &mut Detectors,
+) -> ([bool; 3], [[f64; 3]; 2]) {
     let mut new = None;
     let mut uncapped = None;
     let walk: Vec<usize> = gait.walk().iter().map(|s| s.index()).collect();
@@ -410,17 +423,23 @@ fn period(l: &mut Learner, gait: &Gait, sim: &mut Sim, d: &mut Detectors) -> [bo
     let new = new.expect("every period is complete");
     assert!((0..3).all(|c| (new.observed[c] - observed[c]).abs() < 1e-9));
     let uncapped = uncapped.expect("every period is complete");
-    [
-        old.drift.is_some(),
-        new.drift.is_some(),
-        uncapped.drift.is_some(),
-    ]
+    (
+        [
+            old.drift.is_some(),
+            new.drift.is_some(),
+            uncapped.drift.is_some(),
+        ],
+        [old.z, new.z],
+    )
 }
 
 #[derive(Debug, Default, Clone, Copy)]
 struct FalseAlarms {
     walked: [u64; 3],
     alarms: [u64; 3],
+    /// Sums of z and z^2 per component over the periods each of old and new walked.
+    z: [[f64; 3]; 2],
+    z2: [[f64; 3]; 2],
 }
 
 impl FalseAlarms {
@@ -428,6 +447,13 @@ impl FalseAlarms {
     fn arl0(&self, k: usize) -> f64 {
         self.walked[k] as f64 / self.alarms[k].max(1) as f64
     }
+    /// Mean and standard deviation of z of component `c` (0 old, 1 new detector).
+    fn z_stats(&self, k: usize, c: usize) -> (f64, f64) {
+        let n = self.walked[k] as f64;
+        let m = self.z[k][c] / n;
+        (m, (self.z2[k][c] / n - m * m).max(0.0).sqrt())
+    }
+
     fn show(&self, k: usize) -> String {
         if self.alarms[k] == 0 {
             format!("> {:>7}", self.walked[k])
@@ -439,15 +465,21 @@ impl FalseAlarms {
 
 /// Walks `lives` lives of `periods` periods on the unchanged surface. Each detector counts the
 /// periods up to its first alarm (after which the daemon would forget and re-explore).
-fn false_alarms(sc: &Scenario, lives: u64, periods: u32) -> FalseAlarms {
+fn false_alarms(sc: &Scenario, lives: u64, periods: u32, h: f64) -> FalseAlarms {
     let mut fa = FalseAlarms::default();
     for seed in 0..lives {
-        let (mut l, gait, mut sim, mut d) = life(sc, seed + 1);
+        let (mut l, gait, mut sim, mut d) = life(sc, seed + 1, h);
         let mut done = [false; 3];
         for _ in 0..periods {
-            let fired = period(&mut l, &gait, &mut sim, &mut d);
+            let (fired, z) = period_z(&mut l, &gait, &mut sim, &mut d);
             for (k, fired) in fired.into_iter().enumerate() {
                 if !done[k] {
+                    if k < 2 {
+                        for (c, z) in z[k].iter().enumerate() {
+                            fa.z[k][c] += z;
+                            fa.z2[k][c] += z * z;
+                        }
+                    }
                     fa.walked[k] += 1;
                     if fired {
                         fa.alarms[k] += 1;
@@ -469,7 +501,7 @@ fn false_alarms(sc: &Scenario, lives: u64, periods: u32) -> FalseAlarms {
 fn delays(sc: &Scenario, ch: &Change, lives: u64, before: u32, max: u32) -> [Vec<Option<u32>>; 3] {
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
     for seed in 0..lives {
-        let (mut l, gait, mut sim, mut d) = life(sc, 1000 + seed);
+        let (mut l, gait, mut sim, mut d) = life(sc, 1000 + seed, H);
         let mut early = [false; 3];
         for _ in 0..before {
             let fired = period(&mut l, &gait, &mut sim, &mut d);
@@ -517,7 +549,7 @@ fn summary(d: &[Option<u32>]) -> String {
 #[test]
 fn no_false_alarm_on_an_unchanged_surface_and_real_changes_detected_at_once() {
     for sc in scenarios() {
-        let fa = false_alarms(&sc, 6, 400);
+        let fa = false_alarms(&sc, 6, 400, H);
         assert_eq!(
             fa.alarms[1], 0,
             "{}: {} false alarms in {} periods",
@@ -539,7 +571,7 @@ fn no_false_alarm_on_an_unchanged_surface_and_real_changes_detected_at_once() {
 /// periods when the table was learned from one exploration pass: the test above would fail on it.
 #[test]
 fn the_old_detector_raised_false_alarms() {
-    let fa = false_alarms(&scenarios()[0], 20, 400);
+    let fa = false_alarms(&scenarios()[0], 20, 400, H);
     assert!(fa.alarms[0] > 0, "{fa:?}");
     assert_eq!(fa.alarms[1], 0, "{fa:?}");
 }
@@ -550,18 +582,45 @@ fn the_old_detector_raised_false_alarms() {
 fn figures() {
     println!("drift test at h = 5, k = 0.5 (periods); ARL0 = mean periods between false alarms");
     println!(
-        "{:<34} {:>10} {:>10} {:>10}",
+        "{:<34} {:>10} {:>10} {:>11}   z of x, y, theta (mean/sd): old | new",
         "scenario", "old ARL0", "new ARL0", "new, no cap"
     );
     for sc in scenarios() {
-        let fa = false_alarms(&sc, 100, 1000);
+        let fa = false_alarms(&sc, 100, 1000, H);
+        let z = |k: usize| {
+            (0..3)
+                .map(|c| {
+                    let (m, s) = fa.z_stats(k, c);
+                    format!("{m:+.2}/{s:.2}")
+                })
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
         println!(
-            "{:<34} {:>10} {:>10} {:>10}",
+            "{:<34} {:>10} {:>10} {:>11}   {} | {}",
             sc.name,
             fa.show(0),
             fa.show(1),
-            fa.show(2)
+            fa.show(2),
+            z(0),
+            z(1)
         );
+    }
+    println!("the margin: ARL0 at lower thresholds h");
+    for sc in [scenarios()[0], scenarios()[4]] {
+        println!(
+            "{:<40} {:>10} {:>10} {:>11}",
+            sc.name, "old", "new", "new, no cap"
+        );
+        for h in [2.0, 3.0, 4.0, 5.0] {
+            let fa = false_alarms(&sc, 100, 1000, h);
+            println!(
+                "  h = {h:<34} {:>10} {:>10} {:>11}",
+                fa.show(0),
+                fa.show(1),
+                fa.show(2)
+            );
+        }
     }
     println!("detection delay after the change (periods), 30 lives, 5 periods before");
     for sc in scenarios() {
