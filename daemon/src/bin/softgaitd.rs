@@ -302,6 +302,7 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
     let mut last_check = Instant::now() - Duration::from_secs(10);
     let mut publishers = PublisherWatch::default();
     let mut bus = BusWatch::default();
+    let mut check_failing = false;
     while !stop_loop.load(Ordering::Acquire) {
         std::thread::sleep(Duration::from_millis(20));
         if rt.is_finished() || sv.is_finished() {
@@ -354,14 +355,23 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
                         .store(h.dead_publishers as u64, Ordering::Relaxed);
                     for change in publishers.update(&nodes) {
                         match change {
-                            PublisherChange::Gone { name, id, died } => warn!(
-                                node = %name,
-                                id = %format_args!("{id:x}"),
-                                how = if died { "died" } else { "left" },
-                                alive_publishers = h.alive_publishers,
-                                "a pose publisher died or left; walking open-loop until poses \
-                                 return"
-                            ),
+                            PublisherChange::Gone { name, id, died } => {
+                                let how = if died { "died" } else { "left" };
+                                let id = format!("{id:x}");
+                                let alive = h.alive_publishers;
+                                if alive == 0 {
+                                    warn!(
+                                        node = %name, id, how, alive_publishers = alive,
+                                        "a pose publisher died or left; walking open-loop until \
+                                         poses return"
+                                    );
+                                } else {
+                                    warn!(
+                                        node = %name, id, how, alive_publishers = alive,
+                                        "a pose publisher died or left; others still publish"
+                                    );
+                                }
+                            }
                             PublisherChange::Live { name, id } => info!(
                                 node = %name,
                                 id = %format_args!("{id:x}"),
@@ -371,8 +381,16 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
                         }
                     }
                 }
-                Err(e) => warn!("checking the pose publishers: {e}"),
+                Err(e) => {
+                    // Once until a check succeeds again, not every second.
+                    if !check_failing {
+                        warn!("checking the pose publishers: {e}");
+                    }
+                    check_failing = true;
+                    continue;
+                }
             }
+            check_failing = false;
         }
     }
     info!("stopping: every channel to zero, boards stopped, rewards saved");
