@@ -113,6 +113,9 @@ impl From<&PeriodReport> for PeriodSummary {
     }
 }
 
+/// The status's `last_error` while every limb is faulted.
+const ALL_FAULTED: &str = "every limb is faulted: no gait can run until one recovers";
+
 /// Errors the supervisor cannot work around.
 #[derive(Debug, thiserror::Error)]
 pub enum SupervisorError {
@@ -474,6 +477,9 @@ impl Supervisor {
                         limbs = back,
                         "the hardware recovered: re-planning on the full graph"
                     );
+                    if self.status.last_error.as_deref() == Some(ALL_FAULTED) {
+                        self.status.last_error = None;
+                    }
                     self.hw_stuck &= !back;
                     self.stuck &= !back;
                     self.update_faulty();
@@ -521,6 +527,15 @@ impl Supervisor {
         self.update_faulty();
         // The loop cools everything and waits; it enters the new gait from the relaxed state.
         self.last_state = 0;
+        let all = (1u32 << m) - 1;
+        if self.stuck & all == all {
+            // Nothing can move (every board unreachable, as on a CAN bus-off): no plan; the
+            // mode to return to is kept for when a limb recovers.
+            self.status.mode = Mode::Stopped;
+            self.status.last_error = Some(ALL_FAULTED.into());
+            warn!("{ALL_FAULTED}");
+            return;
+        }
         match self.mode {
             Mode::Exploring => self.explore(offer, "fault while exploring"),
             _ => self.replan(offer, "limb fault"),

@@ -438,3 +438,40 @@ fn a_board_fault_that_clears_brings_the_limb_back() {
     assert_eq!(w.sup.mode(), Mode::Walking);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn every_limb_faulted_stops_cool_and_walking_resumes_when_they_recover() {
+    // What a CAN bus-off looks like to the supervisor: every limb faulted by the hardware at once.
+    let dir = temp_dir("allfault");
+    let mut w = World::new(config(&dir, true));
+    w.run_until(3.0, |_| false);
+    assert_eq!(w.sup.mode(), Mode::Walking);
+    let generation = w.sup.status().plan.as_ref().unwrap().generation;
+    w.robot.faulted = 0b111;
+    assert!(w.run_until(1.0, |s| s.status().faulty_limbs == vec![1, 2, 3]));
+    w.run_until(0.5, |_| false);
+    let st = w.sup.status();
+    assert_eq!(st.mode, Mode::Stopped, "{st:?}");
+    assert!(
+        st.last_error
+            .as_deref()
+            .is_some_and(|e| e.contains("every limb is faulted")),
+        "{st:?}"
+    );
+    assert_eq!(st.plan.as_ref().unwrap().generation, generation, "no plan");
+    assert!(w.ex.is_faulted(), "the loop waits, everything cool");
+    w.robot.faulted = 0;
+    assert!(
+        w.run_until(2.0, |s| s.status().faulty_limbs.is_empty()
+            && s.mode() == Mode::Walking),
+        "{:?}",
+        w.sup.status()
+    );
+    let st = w.sup.status();
+    assert!(st.plan.as_ref().unwrap().generation > generation);
+    assert_eq!(st.last_error, None);
+    let t0 = w.ex.stats.transitions;
+    w.run_until(5.0, |_| false);
+    assert!(w.ex.stats.transitions > t0 + 3, "walking again");
+    std::fs::remove_dir_all(&dir).ok();
+}
