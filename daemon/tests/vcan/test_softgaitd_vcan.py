@@ -368,6 +368,9 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
         timeout_s=120,
     )
     assert st["loop"]["io"]["can"]["bus_offs"] == 1, st["loop"]["io"]["can"]
+    s = st["status"]
+    print(f"bus-off: mode {s['mode']}, last fault {s['last_fault']!r}, error {s['last_error']!r}")
+    assert s["mode"] == "stopped" and "every limb is faulted" in s["last_error"], s
     time.sleep(1.0)
     commands = [(t, d) for t, i, d in robot.frames() if i == 0x201 and t >= t_off]
     assert commands, "no command frames after the bus-off"
@@ -386,9 +389,11 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
             and 3 not in s["faulty_limbs"]
             and s["plan"]["generation"] > generation
             and s["running_generation"] == s["plan"]["generation"]
+            and s["mode"] == "walking"
         ),
         timeout_s=300,
     )
+    assert st["status"]["last_error"] is None, st["status"]
     seen = st["status"]["observations"]
     robot.wait_for("walking after the bus-off", lambda s, _l: s["observations"] > seen + 2, 300)
     log = robot.log("daemon")
