@@ -221,6 +221,8 @@ def test_camera_dies_and_comes_back(robot: Robot):
         lambda s: s["vision_fresh"] and s["accepted"] > accepted + 2,
         120 * SLOW, "learning resumes with the new camera",
     )  # fmt: skip
+    died = robot.log("softgaitd").count("a pose publisher died or left")
+    assert died == 1, f"the killed camera is said {died} times in the daemon's log, not once"
     robot.truth = robot.dir / "truth-2.csv"
     # The jump from the last seen pose to the restarted camera's pose must not be learned as a
     # reward: the learned table stays close to the truth.
