@@ -962,6 +962,43 @@ mod tests {
     }
 
     #[test]
+    fn publisher_nodes_tell_a_replaced_camera_from_one_that_lived_on() {
+        let config = unique_service("nodes");
+        let monitor = PoseMonitor::new(&config).unwrap();
+        let camera = |name: &str| {
+            PosePublisher::new(&PoseServiceConfig {
+                node_name: name.to_string(),
+                ..config.clone()
+            })
+            .unwrap()
+        };
+        let nodes = || {
+            let mut v = Vec::new();
+            let h = monitor.check_publisher_nodes(|n| v.push(n)).unwrap();
+            (h, v)
+        };
+        let a = camera("camera-a");
+        let (h, first) = nodes();
+        assert_eq!(h.alive_publishers, 1);
+        assert_eq!(first.len(), 1, "{first:?}");
+        assert_eq!((first[0].name.as_str(), first[0].alive), ("camera-a", true));
+        assert_eq!(first[0].publishers, 1);
+        // The camera replaced between two checks: the count is the same, the node is not.
+        drop(a);
+        let _b = camera("camera-b");
+        let (h, second) = nodes();
+        assert_eq!(h.alive_publishers, 1);
+        assert_eq!(second.len(), 1, "{second:?}");
+        assert_eq!(
+            (second[0].name.as_str(), second[0].alive),
+            ("camera-b", true)
+        );
+        assert_ne!(second[0].id, first[0].id);
+        // The monitor's own node has no publisher: it is not listed.
+        assert!(second.iter().all(|n| n.publishers > 0));
+    }
+
+    #[test]
     fn latest_gives_the_newest_fresh_pose_then_none_when_the_camera_is_quiet() {
         let config = unique_service("latest");
         let validation = PoseValidation {
