@@ -303,6 +303,7 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
     let mut publishers = PublisherWatch::default();
     let mut bus = BusWatch::default();
     let mut check_failing = false;
+    let mut notify_failing = false;
     while !stop_loop.load(Ordering::Acquire) {
         std::thread::sleep(Duration::from_millis(20));
         if rt.is_finished() || sv.is_finished() {
@@ -321,8 +322,14 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
                             "the real-time loop makes progress again: watchdog pinged"
                         );
                     }
-                    if let Err(e) = notifier.notify("WATCHDOG=1") {
-                        warn!("{e}");
+                    match notifier.notify("WATCHDOG=1") {
+                        // Once until a ping goes through again (a full queue drops pings).
+                        Err(e) if !notify_failing => {
+                            warn!("{e}");
+                            notify_failing = true;
+                        }
+                        Err(_) => {}
+                        Ok(()) => notify_failing = false,
                     }
                 }
                 WatchdogDecision::Withhold {
