@@ -348,10 +348,30 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     # The first camera at start, and the one that came back.
     assert log.count("a pose publisher is live") == 2, log[-3000:]
 
-    # 4. CAN bus-off, as the controller's driver reports it: an error frame (CAN_ERR_FLAG |
-    # CAN_ERR_BUSOFF) on the interface, written here with cansend. Off the bus nothing is heard,
-    # so the boards are paused (SIGSTOP) until the controller "restarts" (CAN_ERR_RESTARTED).
-    # Every limb is faulted and every channel commanded 0 while off; then the limbs come back.
+    # 4. CAN errors as the controller's driver reports them: error frames (CAN_ERR_FLAG | class)
+    # on the interface, written here with cansend. First error-passive (CAN_ERR_CRTL with
+    # CAN_ERR_CRTL_TX_PASSIVE, 128 transmit errors): shown and logged, but the boards are still
+    # commanded; CAN_ERR_CRTL_ACTIVE ends it.
+    faulty = robot.status()["status"]["faulty_limbs"]
+    subprocess.run(["cansend", VCAN, "20000004#0020000000008000"], check=True)
+    st = robot.wait_for(
+        "error-passive shown",
+        lambda _s, lp: lp["io"]["can"]["state"] == "error-passive",
+        timeout_s=60,
+    )
+    assert st["status"]["faulty_limbs"] == faulty and not st["loop"]["io"]["can"]["bus_off"], st
+    assert st["loop"]["io"]["can"]["error_passives"] == 1, st["loop"]["io"]["can"]
+    subprocess.run(["cansend", VCAN, "20000004#0040000000000000"], check=True)
+    robot.wait_for(
+        "error-active again",
+        lambda _s, lp: lp["io"]["can"]["state"] == "error-active",
+        timeout_s=60,
+    )
+    assert robot.log("daemon").count("CAN error-passive") == 1
+
+    # Then bus-off (CAN_ERR_BUSOFF). Off the bus nothing is heard, so the boards are paused
+    # (SIGSTOP) until the controller "restarts" (CAN_ERR_RESTARTED). Every limb is faulted and
+    # every channel commanded 0 while off; then the limbs come back.
     generation = robot.status()["status"]["plan"]["generation"]
     robot.sma.send_signal(signal.SIGSTOP)
     time.sleep(0.5)
