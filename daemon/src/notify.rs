@@ -78,13 +78,16 @@ pub enum WatchdogDecision {
 
 /// The gate between systemd's watchdog and the real-time loop: a ping goes out every third of
 /// the watchdog interval, but only if the loop's tick counter moved within the last such
-/// period. A loop that stalls (starved, deadlocked, stuck in a driver) therefore stops the
-/// pings, and systemd acts within one interval; when it ticks again the pings resume.
+/// period (or two loop periods, for a loop slower than that). A loop that stalls (starved,
+/// deadlocked, stuck in a driver) therefore stops the pings, and systemd acts within one
+/// interval; when it ticks again the pings resume.
 ///
 /// Fed the counter and a monotonic clock in nanoseconds, so it is tested with a simulated one.
 #[derive(Debug, Clone)]
 pub struct WatchdogGate {
     period_ns: u64,
+    /// No tick for this long is a stall.
+    stall_ns: u64,
     last_ticks: u64,
     last_progress_ns: u64,
     last_ping_ns: u64,
@@ -94,13 +97,15 @@ pub struct WatchdogGate {
 }
 
 impl WatchdogGate {
-    /// `interval`: systemd's WATCHDOG_USEC. The first ping is due one period after `now_ns`.
-    pub fn new(interval: Duration, now_ns: u64, ticks: u64) -> WatchdogGate {
+    /// `interval`: systemd's WATCHDOG_USEC; `loop_period_ns`: the loop's tick period. The first
+    /// ping is due one ping period after `now_ns`.
+    pub fn new(interval: Duration, loop_period_ns: u64, now_ns: u64, ticks: u64) -> WatchdogGate {
         let period_ns = u64::try_from(interval.as_nanos() / 3)
             .unwrap_or(u64::MAX)
             .max(1);
         WatchdogGate {
             period_ns,
+            stall_ns: period_ns.max(loop_period_ns.saturating_mul(2)),
             last_ticks: ticks,
             last_progress_ns: now_ns,
             last_ping_ns: now_ns,
@@ -127,7 +132,7 @@ impl WatchdogGate {
             return WatchdogDecision::Wait;
         }
         let idle_ns = now_ns.saturating_sub(self.last_progress_ns);
-        if idle_ns < self.period_ns {
+        if idle_ns < self.stall_ns {
             self.last_ping_ns = now_ns;
             return match self.stalled_since_ns.take() {
                 Some(since) => WatchdogDecision::PingResumed {
@@ -187,7 +192,7 @@ mod tests {
     #[test]
     fn pings_every_third_of_the_interval_while_the_loop_ticks() {
         let mut ticks = 0;
-        let mut g = WatchdogGate::new(Duration::from_secs(3), 0, ticks);
+        let mut g = WatchdogGate::new(Duration::from_secs(3), MS, 0, ticks);
         assert_eq!(g.period(), Duration::from_secs(1));
         let got = run(&mut g, 20, 10_000, 0..0, &mut ticks);
         let times: Vec<u64> = got.iter().map(|(t, _)| *t).collect();
@@ -198,7 +203,7 @@ mod tests {
     #[test]
     fn a_stalled_loop_gets_no_ping_and_pings_resume_when_it_ticks_again() {
         let mut ticks = 0;
-        let mut g = WatchdogGate::new(Duration::from_secs(3), 0, ticks);
+        let mut g = WatchdogGate::new(Duration::from_secs(3), MS, 0, ticks);
         // The loop stops at 2.5 s and runs again from 8.3 s.
         let got = run(&mut g, 20, 12_000, 2_500..8_300, &mut ticks);
         let pings: Vec<u64> = got
@@ -236,7 +241,7 @@ mod tests {
     #[test]
     fn a_short_hiccup_does_not_withhold_a_ping() {
         let mut ticks = 0;
-        let mut g = WatchdogGate::new(Duration::from_secs(3), 0, ticks);
+        let mut g = WatchdogGate::new(Duration::from_secs(3), MS, 0, ticks);
         // 600 ms without a tick, less than a ping period.
         let got = run(&mut g, 20, 5_000, 1_200..1_800, &mut ticks);
         assert!(
@@ -247,8 +252,33 @@ mod tests {
     }
 
     #[test]
+    fn a_slow_loop_is_not_a_stalled_one() {
+        // 1 Hz, the slowest config: a tick every second, a ping period of a second.
+        let mut g = WatchdogGate::new(Duration::from_secs(3), 1_000 * MS, 0, 0);
+        let mut ticks = 0;
+        for t in (20..20_000).step_by(20) {
+            if t % 1000 == 500 {
+                ticks += 1;
+            }
+            let d = g.poll(t * MS, ticks);
+            assert!(
+                matches!(d, WatchdogDecision::Wait | WatchdogDecision::Ping),
+                "{t} ms: {d:?}"
+            );
+        }
+        // Stopped for good: withheld once two loop periods pass without a tick.
+        let mut withheld = None;
+        for t in (20_000..25_000).step_by(20) {
+            if let WatchdogDecision::Withhold { first: true, .. } = g.poll(t * MS, ticks) {
+                withheld = Some(t);
+            }
+        }
+        assert_eq!(withheld, Some(22_000));
+    }
+
+    #[test]
     fn a_loop_that_never_ticks_never_gets_a_ping() {
-        let mut g = WatchdogGate::new(Duration::from_secs(3), 0, 7);
+        let mut g = WatchdogGate::new(Duration::from_secs(3), MS, 0, 7);
         for t in (20..10_000).step_by(20) {
             let d = g.poll(t * MS, 7);
             assert!(

@@ -297,8 +297,8 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
         warn!("{e}");
     }
     let now_ns = softgait::rt::monotonic_ns;
-    let mut gate =
-        watchdog.map(|w| WatchdogGate::new(w, now_ns(), stats.ticks.load(Ordering::Relaxed)));
+    let mut gate = watchdog
+        .map(|w| WatchdogGate::new(w, period_ns, now_ns(), stats.ticks.load(Ordering::Relaxed)));
     let mut last_check = Instant::now() - Duration::from_secs(10);
     let mut publishers = PublisherWatch::default();
     let mut bus = BusWatch::default();
