@@ -59,6 +59,7 @@ def test_console_script_is_installed():
             "invalid pose service name",
         ),
         (["sim", "--rewards", PAPER, "--start", "0", "nan", "0"], "initial pose must be finite"),
+        (["sim", "--rewards", PAPER, "--initial-state", "0x0"], "initial state '0x0' must be 3"),
         (["echo", "--iceoryx2-config", "/nonexistent.toml"], "no such file"),
         (["echo", "--count", "0"], "--count must be > 0"),
         (["aruco", "--source", "x", "--reference", "1:0:0"], "at least 4 reference markers"),
@@ -122,6 +123,8 @@ def start_sim(service, *extra):
             service,
             "--rate",
             "60",
+            "--initial-state",  # no boards on this bus: nothing would report
+            "000",
             *extra,
         ],
         stdout=subprocess.PIPE,
@@ -277,7 +280,7 @@ def test_sim_takes_limbs_service_and_iceoryx2_config_from_the_daemon_config(
     )  # fmt: skip
     sim = subprocess.Popen(
         [VENV_BIN / "softgait-vision", "sim", "--rewards", PAPER, "--robot-config", robot,
-         "--can-interface", "virtual", "--duration", "20"],
+         "--can-interface", "virtual", "--initial-state", "000", "--duration", "20"],
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:

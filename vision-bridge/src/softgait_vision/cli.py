@@ -164,6 +164,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="the robot's initial pose",
     )
     sim.add_argument(
+        "--initial-state",
+        metavar="STATE",
+        help="assume the robot stands in STATE (e.g. 000) and publish at once; by default the "
+        "state is unknown, and nothing is published, until every limb has reported",
+    )
+    sim.add_argument(
         "--truth-csv",
         type=Path,
         metavar="FILE",
@@ -272,8 +278,9 @@ def _run_sim(args: argparse.Namespace) -> int:
     if not all(math.isfinite(v) for v in args.start):
         raise UsageError(f"--start {x} {y} {theta_deg}: the initial pose must be finite")
     truth = GroundTruth(
-        table, limbs, start=Pose2(x, y, math.radians(theta_deg)), coincidence_ms=args.coincidence_ms
-    )
+        table, limbs, start=Pose2(x, y, math.radians(theta_deg)),
+        coincidence_ms=args.coincidence_ms, initial=args.initial_state,
+    )  # fmt: skip
     for change in changes:
         GroundTruth(change.table, limbs)  # the same limb count, checked before starting
     camera = CameraModel(
