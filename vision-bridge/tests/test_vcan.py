@@ -43,8 +43,10 @@ def test_sim_process_on_vcan_publishes_the_composed_rewards(service, tmp_path):
     try:
         with PoseSubscriber(service) as sub:
             deadline = time.monotonic() + 120
-            while not sub.receive(0.5):  # the camera is up
+            # The camera is up once it knows the state: every limb has reported, as boards do.
+            while not sub.receive(0.5):
                 assert sim.poll() is None, sim.communicate()[1]
+                send_state(board, "000")
                 assert time.monotonic() < deadline, "the simulator never published"
             for state in script[1:]:
                 for _ in range(3):
