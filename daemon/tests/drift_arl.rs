@@ -16,6 +16,7 @@
 //! `cargo test -p softgait --test drift_arl` asserts; the figures (many more periods, release
 //! build): `cargo test --release -p softgait --test drift_arl -- --ignored --nocapture`.
 
+mod support;
 use planner::gait::Gait;
 use planner::graph::Graph;
 use planner::model::Model;
@@ -25,26 +26,7 @@ use softgait::drift::{DriftDetector, GaitDriftTest};
 use softgait::executor::Observation;
 use softgait::learning::{Learner, body_frame_reward, exploration_gait};
 use softgait::pose::{Pose, flags};
-
-fn paper_truth() -> Vec<[f64; 3]> {
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../examples/paper-rewards.csv"
-    ))
-    .unwrap();
-    let mut r = vec![[0.0; 3]; 64];
-    for line in text.lines().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        let from = usize::from_str_radix(f[0], 2).unwrap();
-        let to = usize::from_str_radix(f[1], 2).unwrap();
-        r[from * 8 + to] = [
-            f[2].parse().unwrap(),
-            f[3].parse().unwrap(),
-            f[4].parse().unwrap(),
-        ];
-    }
-    r
-}
+use support::paper_truth;
 
 struct Rng(u64);
 impl Rng {

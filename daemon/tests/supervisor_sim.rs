@@ -12,33 +12,9 @@ use softgait::ring::{Consumer, Producer, ring};
 use softgait::slot::{Offer, Take, slot};
 use softgait::supervisor::{BEFORE_DRIFT_FILE, Mode, Supervisor};
 use std::path::{Path, PathBuf};
-use support::PAPER_ROBOT_WIRING;
+use support::{PAPER_ROBOT_WIRING, paper_csv, paper_truth};
 
 const MS: u64 = 1_000_000;
-
-fn paper_csv() -> String {
-    std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../examples/paper-rewards.csv"
-    ))
-    .unwrap()
-}
-
-/// The paper's table as the simulator's true rewards.
-fn paper_truth() -> Vec<[f64; 3]> {
-    let mut r = vec![[0.0; 3]; 64];
-    for line in paper_csv().lines().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        let from = usize::from_str_radix(f[0], 2).unwrap();
-        let to = usize::from_str_radix(f[1], 2).unwrap();
-        r[from * 8 + to] = [
-            f[2].parse().unwrap(),
-            f[3].parse().unwrap(),
-            f[4].parse().unwrap(),
-        ];
-    }
-    r
-}
 
 fn config(state_dir: &Path, prior: bool) -> Config {
     let prior_line = if prior {

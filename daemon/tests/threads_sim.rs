@@ -20,7 +20,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
-use support::PAPER_ROBOT_WIRING;
+use support::{PAPER_ROBOT_WIRING, paper_truth};
 
 const MS: u64 = 1_000_000;
 
@@ -44,28 +44,6 @@ dir = "{}"
         state_dir.display()
     );
     Config::parse(&text, "test.toml", Path::new("/")).unwrap()
-}
-
-fn paper_truth() -> Vec<[f64; 3]> {
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../examples/paper-rewards.csv"
-    ))
-    .unwrap();
-    let mut r = vec![[0.0; 3]; 64];
-    for line in text.lines().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        let (from, to) = (
-            usize::from_str_radix(f[0], 2).unwrap(),
-            usize::from_str_radix(f[1], 2).unwrap(),
-        );
-        r[from * 8 + to] = [
-            f[2].parse().unwrap(),
-            f[3].parse().unwrap(),
-            f[4].parse().unwrap(),
-        ];
-    }
-    r
 }
 
 fn ask(path: &Path, req: &str) -> Value {
