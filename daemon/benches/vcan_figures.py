@@ -34,50 +34,18 @@ VISION = Path(sys.executable).parent / "softgait-vision"
 WINDOW_S = float(os.environ.get("SOFTGAIT_FIGURES_WINDOW_S", "20"))
 FAULTS = [int(c) for c in os.environ.get("SOFTGAIT_FIGURES_FAULTS", "012012")]
 
+# The robot config is the daemon vcan test's, so the figures are of the robot that test checks.
+sys.path.insert(0, str(ROOT / "daemon" / "tests" / "vcan"))
+import test_softgaitd_vcan as vcan_test  # noqa: E402
+
 
 def config(tmp: Path) -> Path:
-    text = f"""
-[bus]
-interface = "{VCAN}"
-board_timeout_ms = 1500
-[[limb]]
-name = "front"
-node = 1
-channel = 0
-[[limb]]
-name = "left"
-node = 1
-channel = 1
-[[limb]]
-name = "right"
-node = 1
-channel = 2
-[loop]
-rate_hz = 1000
-lock_memory = true
-[transition]
-timeout_s = 4.0
-settle_s = 0.8
-[sma]
-max_heat_s = 1.5
-[task]
-objective = "+x"
-eps_y = 1
-eps_theta = 5
-l_max = 15
-[learning]
-prior = "{PAPER}"
-[pose]
-service = "softgait/figures-{os.getpid()}"
-stale_ms = 1500
-[state]
-dir = "{tmp / "state"}"
-[control]
-socket = "/tmp/softgait-figures-{os.getpid()}.sock"
-"""
-    path = tmp / "robot.toml"
-    path.write_text(text)
-    return path
+    """The vcan test's robot at 1 kHz with memory locked, seeded with the paper's table."""
+    return vcan_test.config(
+        tmp, f"softgait/figures-{os.getpid()}", rate_hz=1000, bus="", loop="lock_memory = true",
+        learning=f'prior = "{PAPER}"',
+        socket_path=Path(f"/tmp/softgait-figures-{os.getpid()}.sock"),
+    )  # fmt: skip
 
 
 def status(cfg: Path) -> dict:

@@ -589,29 +589,13 @@ mod tests {
     use driver_can::{Status, bus::err};
     use socketcan::{CanErrorFrame, CanFrame, EmbeddedFrame as _, Frame as _};
 
-    const ROBOT: &str = r#"
-[bus]
-interface = "vcan0"
-board_timeout_ms = 500
-[[limb]]
-name = "front"
-node = 1
-channel = 0
-[[limb]]
-name = "left"
-node = 1
-channel = 1
-[[limb]]
-name = "right"
-node = 1
-channel = 2
-[task]
-objective = "+x"
-l_max = 15
-"#;
-
+    /// The paper's robot as `examples/paper-robot.toml` wires it, with a board timeout the
+    /// silence test's times are written for.
     fn robot() -> Robot {
-        let cfg = Config::parse(ROBOT, "test.toml", std::path::Path::new("/tmp")).unwrap();
+        let examples = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../examples"));
+        let text = include_str!("../../examples/paper-robot.toml");
+        let mut cfg = Config::parse(text, "paper-robot.toml", examples).unwrap();
+        cfg.bus.board_timeout_ms = 500;
         Robot::new(&cfg, NodeId::new(cfg.bus.daemon_node).unwrap(), 0).unwrap()
     }
 

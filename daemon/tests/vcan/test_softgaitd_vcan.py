@@ -39,13 +39,23 @@ RATE_HZ = 200
 WATCHDOG_S = 3.0
 
 
-def config(tmp: Path, service: str, loop_extra: str = "") -> Path:
+def config(
+    tmp: Path,
+    service: str,
+    loop_extra: str = "",
+    *,
+    rate_hz: int = RATE_HZ,
+    bus: str = "heartbeat_ms = 20\ncommand_ms = 20",
+    loop: str = "lock_memory = false\nno_deep_idle = false",
+    learning: str = "explore_repetitions = 1",
+    socket_path: Path | None = None,
+) -> Path:
+    """The paper's robot on VCAN, as this test and daemon/benches/vcan_figures.py run it."""
     text = f"""
 [bus]
 interface = "{VCAN}"
-heartbeat_ms = 20
 board_timeout_ms = 1500
-command_ms = 20
+{bus}
 [[limb]]
 name = "front"
 node = 1
@@ -59,9 +69,8 @@ name = "right"
 node = 1
 channel = 2
 [loop]
-rate_hz = {RATE_HZ}
-lock_memory = false
-no_deep_idle = false
+rate_hz = {rate_hz}
+{loop}
 {loop_extra}
 [transition]
 timeout_s = 4.0
@@ -76,14 +85,14 @@ eps_y = 1
 eps_theta = 5
 l_max = 15
 [learning]
-explore_repetitions = 1
+{learning}
 [pose]
 service = "{service}"
 stale_ms = 1500
 [state]
 dir = "{tmp / "state"}"
 [control]
-socket = "{tmp / "control.sock"}"
+socket = "{socket_path or tmp / "control.sock"}"
 """
     path = tmp / "robot.toml"
     path.write_text(text)
