@@ -254,3 +254,46 @@ def test_garbage_on_the_bus_is_counted_and_ignored(service):
     assert cam.bad_frames == 30
     assert len(logs) == 5, "the log must not repeat every bad frame"
     assert [(t.from_state, t.to_state) for t in truth.transitions] == [("000", "100")]
+
+
+def test_a_camera_behind_its_can_socket_shows_the_robot_as_it_was_at_capture(service):
+    """Status frames queued while the camera was busy (a slow start, a loaded machine) keep the
+    time they were received, and all of them are applied before the next frame is captured: the
+    camera never publishes a stale pose with a fresh capture time (which the daemon would learn
+    as part of the wrong transition)."""
+    channel = f"vcan-{uuid.uuid4().hex[:8]}"
+    table = RewardTable.from_csv(PAPER)
+    board = can.Bus(interface="virtual", channel=channel)
+    camera_bus = can.Bus(interface="virtual", channel=channel)
+    truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
+    script = ["000", "100", "110", "111"]
+    sent_ns = []
+    # The robot walks 0.6 s before the camera reads its first frame.
+    for state in script:
+        sent_ns.append(time.monotonic_ns())
+        for _ in range(10):
+            send_state(board, state)
+            time.sleep(0.02)
+    with PoseSubscriber(service) as sub, PosePublisher(service) as pub:
+        cam = SyntheticCamera(camera_bus, truth, CameraModel(rate_hz=100.0), publisher_sink(pub))
+        thread = start_camera(cam)
+        poses = []
+        deadline = time.monotonic() + 5
+        while not poses and time.monotonic() < deadline:
+            poses = sub.receive(0.05)
+        cam.stop()
+        thread.join(5)
+    board.shutdown()
+    camera_bus.shutdown()
+    assert [(t.from_state, t.to_state) for t in truth.transitions] == list(
+        itertools.pairwise(script)
+    )
+    # Each transition is dated when its first frame reached the camera's socket, not when the
+    # camera got round to it (all within a few ms of its start).
+    for t, sent in zip(truth.transitions, sent_ns[1:], strict=True):
+        off_ms = (t.t_ns - sent) / 1e6
+        assert abs(off_ms) < 15, f"{t.from_state}->{t.to_state} dated {off_ms:.1f} ms off"
+    # The first pose published already has every queued change applied.
+    x, y, _ = expected_pose(table, script)
+    first = poses[0].pose
+    assert (first.x, first.y) == pytest.approx((x, y))

@@ -26,6 +26,11 @@ Ground truth, precisely (what happens when limbs do not switch together):
   arc of the complete graph, so every observed change has a reward; an arc missing from a sparse
   table moves the robot by nothing and is counted in `unknown_arcs`.
 * A surface change swaps the reward table at its time; arcs committed from then on use the new one.
+* Time is the kernel's: a status report counts from when the CAN socket received it (its receive
+  timestamp), and every report received before a frame is captured is applied before it. A camera
+  that falls behind its socket (a slow start, a loaded machine) so still shows the robot as it was
+  at each capture instant, instead of replaying a backlog of reports as if they were new (which
+  merged several transitions into one made-up arc and put moves in the wrong frames).
 """
 
 from __future__ import annotations
@@ -310,6 +315,9 @@ class SurfaceChange:
 class SyntheticCamera:
     """Runs the camera: CAN in, poses out, until stopped or `duration_s` passes."""
 
+    MAX_DRAIN = 10_000
+    """Frames handled before one capture at most (a babbling board must not stop the camera)."""
+
     def __init__(
         self,
         bus: Any,
@@ -344,7 +352,13 @@ class SyntheticCamera:
             if self.truth_writer:
                 self.truth_writer.transition(t)
 
-    def _capture(self, now: int) -> None:
+    def _capture(self) -> None:
+        # A camera sees the robot as it is at the capture instant, so every status frame the
+        # kernel received before it must be applied first: a camera that lags behind its CAN
+        # socket (a slow start, a loaded machine) would publish stale poses with fresh capture
+        # times, and the daemon would learn a transition's move as part of the next one.
+        self._drain()
+        now = time.monotonic_ns()
         if not self.truth.synced:
             return  # where the robot is becomes known with the boards' first reports
         self._on_transitions(self.truth.advance(now))
@@ -356,11 +370,21 @@ class SyntheticCamera:
             heapq.heappush(self._queue, (publish_at, self.sequence, now, seen[0]))
         self.sequence += 1
 
-    def _receive(self, timeout_s: float) -> None:
+    def _drain(self) -> None:
+        """Handles every frame already received (bounded, so a babbling bus cannot stall us)."""
+        for _ in range(self.MAX_DRAIN):
+            if not self._receive(0.0):
+                return
+
+    def _receive(self, timeout_s: float) -> bool:
+        """Handles at most one frame, waiting up to timeout_s; false when none came."""
         msg = self.bus.recv(timeout=timeout_s)
         if msg is None:
-            return
-        now = time.monotonic_ns()
+            return False
+        self._handle(msg, frame_time_ns(msg))
+        return True
+
+    def _handle(self, msg: Any, now: int) -> None:
         if msg.is_error_frame or not is_status_id(msg.arbitration_id) or msg.is_extended_id:
             return
         try:
@@ -389,7 +413,7 @@ class SyntheticCamera:
                 self.truth.table = change.table
                 self.log(f"surface change: rewards from {change.table.source}")
             if now >= next_frame:
-                self._capture(now)
+                self._capture()
                 next_frame += period_ns
                 if next_frame <= now:  # fell behind (a stall): skip frames, keep the phase
                     missed = (now - next_frame) // period_ns + 1
@@ -410,6 +434,22 @@ class SyntheticCamera:
             self._receive(min(timeout, 0.05))
         if self.truth_writer:
             self.truth_writer.flush()
+
+
+def frame_time_ns(msg: Any) -> int:
+    """When the kernel received a CAN frame, on CLOCK_MONOTONIC (the poses' clock).
+
+    python-can gives the socket's receive timestamp (SO_TIMESTAMP) on the wall clock; its age now
+    is the same on both clocks. Without one (0), or one the wall clock has since jumped across
+    (in the future, or older than a status period could sit in a socket), the frame counts as
+    received now.
+    """
+    now = time.monotonic_ns()
+    stamp = getattr(msg, "timestamp", 0.0) or 0.0
+    if stamp <= 0:
+        return now
+    age_ns = time.time_ns() - round(stamp * 1e9)
+    return now - age_ns if 0 <= age_ns <= 10_000_000_000 else now
 
 
 def publisher_sink(publisher: Any) -> Publish:
