@@ -227,8 +227,12 @@ def test_camera_dies_and_comes_back(robot: Robot):
     # The jump from the last seen pose to the restarted camera's pose must not be learned as a
     # reward: the learned table stays close to the truth.
     learned = read_rewards(robot.rewards())
-    worst = max(abs(learned[a][0] - TRUE[a][0]) for a in TRUE)
-    assert worst < 0.5, f"a reward was corrupted by the camera restart (dx off by {worst:.2f})"
+    arc = max(TRUE, key=lambda a: abs(learned[a][0] - TRUE[a][0]))
+    worst = abs(learned[arc][0] - TRUE[arc][0])
+    assert worst < 0.5, (
+        f"a reward was corrupted by the camera restart: {arc} dx learned {learned[arc][0]:.2f}, "
+        f"true {TRUE[arc][0]:.2f}"
+    )
 
 
 def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
