@@ -346,6 +346,9 @@ pub struct Pose {
 pub struct State {
     /// Where learned rewards are persisted.
     pub dir: PathBuf,
+    /// The observation log (`observations.csv` in `dir`: every transition's poses, sample and
+    /// outcome) rotates at this size, keeping one older file; 0 turns it off.
+    pub observation_log_mib: u32,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -443,6 +446,7 @@ impl Default for State {
     fn default() -> Self {
         State {
             dir: PathBuf::from("/var/lib/softgait"),
+            observation_log_mib: 16,
         }
     }
 }
@@ -920,6 +924,12 @@ impl Validator<'_> {
         if c.state.dir.as_os_str().is_empty() {
             return Err(self.err("state.dir", "must not be empty"));
         }
+        if c.state.observation_log_mib > 4096 {
+            return Err(self.err(
+                "state.observation_log_mib",
+                format!("{} MiB is more than 4096", c.state.observation_log_mib),
+            ));
+        }
         if c.control.socket.as_os_str().is_empty() {
             return Err(self.err("control.socket", "must not be empty"));
         }
@@ -1089,6 +1099,15 @@ prior = "rewards.csv"
         let (line, key, _) = invalid(&text);
         assert_eq!(key, "sma.hold_duty");
         assert_eq!(line, line_of(&text, "[sma]"));
+    }
+
+    #[test]
+    fn an_oversized_observation_log_is_named() {
+        let text = format!("{GOOD}\n[state]\nobservation_log_mib = 5000\n");
+        let (line, key, msg) = invalid(&text);
+        assert_eq!(key, "state.observation_log_mib");
+        assert_eq!(line, line_of(&text, "observation_log_mib"));
+        assert!(msg.contains("5000 MiB"), "{msg}");
     }
 
     #[test]

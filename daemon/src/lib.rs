@@ -6,6 +6,7 @@ pub mod control;
 pub mod drift;
 pub mod executor;
 pub mod io;
+pub mod journal;
 pub mod learning;
 pub mod notify;
 pub mod pose;

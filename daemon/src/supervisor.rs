@@ -15,6 +15,7 @@
 use crate::config::{Bound as CfgBound, Config, Timing};
 use crate::drift::{GaitDriftTest, PeriodReport};
 use crate::executor::{FaultEvent, FaultKind, GaitKind, GaitProgram, LoopEvent, limb_bit};
+use crate::journal::ObservationLog;
 use crate::learning::{Learner, Update, exploration_gait};
 use crate::ring::Consumer;
 use crate::slot::Offer;
@@ -155,6 +156,8 @@ pub struct Supervisor {
     pub save_interval_ns: u64,
     status: Status,
     state_dir: PathBuf,
+    /// observations.csv; None when off in the config or after a write failed (said once).
+    journal: Option<ObservationLog>,
 }
 
 impl Supervisor {
@@ -181,7 +184,14 @@ impl Supervisor {
             learner.seed(&rewards, cfg.transition.default_s);
             info!(prior = %prior.display(), "rewards seeded from the prior table");
         }
+        let journal = match cfg.state.observation_log_mib {
+            0 => None,
+            mib => ObservationLog::open(&state_dir, u64::from(mib) << 20, cfg.limbs.len())
+                .inspect_err(|e| warn!(error = %e, "no observation log"))
+                .ok(),
+        };
         Ok(Supervisor {
+            journal,
             model,
             learner,
             drift: None,
@@ -390,6 +400,13 @@ impl Supervisor {
                 self.last_state = o.to;
                 self.status.observations += 1;
                 let update = self.learner.observe(&o);
+                if let Some(log) = self.journal.as_mut()
+                    && let Err(e) = log.record(&o, &update)
+                {
+                    warn!(error = %e, "observation log stopped");
+                    self.status.last_error = Some(e.to_string());
+                    self.journal = None;
+                }
                 let fresh = o.start.is_some() && o.end.is_some();
                 if fresh != self.status.vision_fresh {
                     if fresh {

@@ -3,9 +3,11 @@
 softgaitd drives simulated SMA boards (sma-sim) over CAN and learns from a synthetic camera
 (softgait-vision sim) over iceoryx2: it explores every transition, plans the +x gait from what it
 learned, loses limb 2 and re-plans, gets it back, and stops. At the end it writes into --out:
-trajectory.svg (ground truth against the poses the daemon was sent), gait-graph.svg and
+trajectory.svg (ground truth against the poses the daemon was sent and the ones it learned
+from), gait-graph.svg and
 gait-graph-limb-2-failed.svg (the daemon's live state graph with its gait, before and after the
-fault), learned-rewards.csv, and the processes' logs.
+fault), learned-rewards.csv, observations.csv (the daemon's log of every transition's poses,
+sample and outcome), and the processes' logs.
 
 Run it with ./demo (which sets up, builds and starts this through tests/vm/vcan-run).
 """
@@ -13,6 +15,7 @@ Run it with ./demo (which sets up, builds and starts this through tests/vm/vcan-
 from __future__ import annotations
 
 import argparse
+import csv
 import html
 import shutil
 import signal
@@ -58,9 +61,20 @@ def show_plan(s: dict, title: str) -> None:
     say(f"  gait: {' '.join(p['walk'])}")
 
 
-def trajectory_svg(truth: Path, out: Path, events: list[tuple[int, str]]) -> None:
-    """Ground truth (line) against the published poses (dots), with the events marked."""
+def trajectory_svg(
+    truth: Path, observations: Path, out: Path, events: list[tuple[int, str]]
+) -> None:
+    """Ground truth (line) against the published poses (dots) and the transition-end poses the
+    daemon took (rings: learned; crosses: rejected as outliers), with the events marked."""
     transitions, frames = read_truth(truth)
+    ends: list[tuple[float, float, str]] = []
+    if observations.exists():
+        with observations.open() as f:
+            ends = [
+                (float(r["end_x"]), float(r["end_y"]), r["outcome"])
+                for r in csv.DictReader(f)
+                if r["end_x"] and r["outcome"] in ("learned", "restarted", "rejected")
+            ]
     true_xy = [(float(f["x"]), float(f["y"])) for f in frames]
     seen = [
         (float(f["seen_x"]), float(f["seen_y"]))
@@ -81,6 +95,18 @@ def trajectory_svg(truth: Path, out: Path, events: list[tuple[int, str]]) -> Non
         f'<circle cx="{a:.1f}" cy="{b:.1f}" r="1.6" fill="#e8710a" fill-opacity="0.6"/>'
         for a, b in (tx(*p) for p in seen[::2])
     )
+    for x, y, outcome in ends:
+        a, b = tx(x, y)
+        if outcome == "rejected":
+            dots += (
+                f'<path d="M{a - 4:.1f},{b - 4:.1f}l8,8m0,-8l-8,8" stroke="#c5221f" '
+                f'stroke-width="1.5"/>'
+            )
+        else:
+            dots += (
+                f'<circle cx="{a:.1f}" cy="{b:.1f}" r="3.5" fill="none" stroke="#188038" '
+                f'stroke-width="1.2"/>'
+            )
     marks = ""
     if true_xy:
         a, b = tx(*true_xy[0])
@@ -100,11 +126,13 @@ def trajectory_svg(truth: Path, out: Path, events: list[tuple[int, str]]) -> Non
         f'<text x="{m}" y="28" font-size="16">softgait demo: the robot on the table '
         f"(table units; x right, y up)</text>"
         f'<polyline points="{line}" fill="none" stroke="#1a73e8" stroke-width="2"/>{dots}{marks}'
-        f'<rect x="{w - 330}" y="44" width="300" height="48" fill="white" stroke="#999"/>'
+        f'<rect x="{w - 330}" y="40" width="300" height="66" fill="white" stroke="#999"/>'
         f'<line x1="{w - 320}" y1="60" x2="{w - 290}" y2="60" stroke="#1a73e8" stroke-width="2"/>'
         f'<text x="{w - 282}" y="64" font-size="12">ground truth (synthetic camera)</text>'
         f'<circle cx="{w - 305}" cy="80" r="3" fill="#e8710a"/>'
         f'<text x="{w - 282}" y="84" font-size="12">poses the daemon was sent (noisy)</text>'
+        f'<circle cx="{w - 305}" cy="98" r="3.5" fill="none" stroke="#188038"/>'
+        f'<text x="{w - 282}" y="102" font-size="12">transition ends it learned from</text>'
         f"</svg>\n"
     )
 
@@ -168,12 +196,15 @@ def main() -> int:
     finally:
         robot.stop()
         copy_artifacts(robot, args.out / "logs")
-    trajectory_svg(robot.truth, args.out / "trajectory.svg", events)
+    observations = robot.state / "observations.csv"
+    if observations.exists():
+        shutil.copy(observations, args.out / "observations.csv")
+    trajectory_svg(robot.truth, observations, args.out / "trajectory.svg", events)
     rows = robot.transitions()
     say(f"done in {time.monotonic() - t_start:.0f} s: {len(rows)} transitions, the robot ended at "
         f"x {float(rows[-1]['x']):.1f}, y {float(rows[-1]['y']):.1f}")  # fmt: skip
     for name in ("trajectory.svg", "gait-graph.svg", "gait-graph-limb-2-failed.svg",
-                 "learned-rewards.csv", "logs/"):  # fmt: skip
+                 "learned-rewards.csv", "observations.csv", "logs/"):  # fmt: skip
         say(f"  {args.out / name}")
     return 0
 

@@ -7,6 +7,7 @@ Run: tests/e2e/run (builds, then runs this under tests/vm/vcan-run).
 
 from __future__ import annotations
 
+import csv
 import itertools
 import json
 import math
@@ -95,6 +96,22 @@ def test_learns_from_scratch_then_walks_plus_x(robot: Robot):
     # Persisted in the state directory as well.
     on_disk = read_rewards((robot.state / "learned-rewards.csv").read_text())
     assert set(on_disk) == set(TRUE)
+    # The observation log says what each sample was: every accepted one is there, each arc's
+    # samples lie around its true reward, and dx is the start-to-end move in the start's frame.
+    with (robot.state / "observations.csv").open() as f:
+        observed = list(csv.DictReader(f))
+    used = [r for r in observed if r["outcome"] in ("learned", "restarted")]
+    assert len(used) >= s["accepted"], f"{len(used)} samples logged, {s['accepted']} accepted"
+    assert {(r["from"], r["to"]) for r in used} == set(TRUE), "a sample for every arc"
+    sample_errs = sorted(abs(float(r["dx"]) - TRUE[r["from"], r["to"]][0]) for r in used)
+    assert sample_errs[len(sample_errs) // 2] < 0.1, f"median sample dx error {sample_errs}"
+    for r in used:
+        th = math.radians(float(r["start_theta_deg"]))
+        wx = float(r["end_x"]) - float(r["start_x"])
+        wy = float(r["end_y"]) - float(r["start_y"])
+        assert float(r["dx"]) == pytest.approx(wx * math.cos(th) + wy * math.sin(th), abs=1e-4)
+        turn = (float(r["end_theta_deg"]) - float(r["start_theta_deg"]) + 180) % 360 - 180
+        assert float(r["dtheta_deg"]) == pytest.approx(turn, abs=1e-3), r
 
     # The gait is (nearly) the true optimum: its true J(L) against the planner on the true table.
     best = plan_on(PAPER)
