@@ -901,3 +901,62 @@ fn a_channel_never_heats_past_its_on_time_limit() {
     })
     .expect("EMCY no_error after duty 0");
 }
+
+#[test]
+#[ignore = "needs vcan: run through tests/vm/vcan-run (tests/run does)"]
+fn a_coil_held_too_hot_trips_overtemperature_and_comes_back_when_cool() {
+    // Holding at full duty with no on-time limit (the hold ceiling at 100 %) settles the coil
+    // near 126 degC with this timing: the board's overtemperature check (120 degC) is then the
+    // only guard, and it must cut the output, say so, and give it back once the coil is cool.
+    let _g = serial();
+    let s = slow();
+    let _sim = Sim::spawn(&[
+        "--board",
+        "19:1",
+        "--daemon-node",
+        "126",
+        "--hold-ceiling-pct",
+        "100",
+        "--activate-ms",
+        "300",
+        "--relax-ms",
+        "300",
+        "--heartbeat-timeout-ms",
+        &format!("{}", (200.0 * s) as u64),
+    ]);
+    let mut d = Daemon::new(126);
+    start(&mut d, 19);
+    d.command(19, 1, [100, 0, 0, 0]);
+    let mut hottest = f32::MIN;
+    let mut track = |e: &BusEvent| {
+        if let Some(x) = status_of(e, 19, 0) {
+            hottest = hottest.max(x.temperature_c());
+        }
+    };
+    d.until(ms(4000.0 * s), |e| {
+        track(e);
+        emcy_of(e, 19)
+            .is_some_and(|x| x.code == EmcyCode::Overtemperature && x.channel == Channel::new(0))
+    })
+    .expect("EMCY overtemperature on channel 0");
+    d.until(ms(500.0 * s), |e| {
+        track(e);
+        status_of(e, 19, 0)
+            .is_some_and(|x| x.faults.contains(Faults::OVERTEMPERATURE) && x.duty.is_off())
+    })
+    .expect("status shows the overtemperature with the output off, though 100 % is commanded");
+    // It cools while still commanded: below the relax temperature the fault clears by itself.
+    d.until(ms(4000.0 * s), |e| {
+        track(e);
+        emcy_of(e, 19).is_some_and(|x| x.code == EmcyCode::NoError && x.channel == Channel::new(0))
+    })
+    .expect("EMCY no_error once the coil has cooled");
+    d.command(19, 2, [0, 0, 0, 0]);
+    d.run_for(ms(200.0), &mut track);
+    // Status frames sample the temperature every period, so the peak seen is a little under the
+    // trip point; unguarded, the coil would have reached 126 degC.
+    assert!(
+        (115.0..121.0).contains(&hottest),
+        "the hottest status showed {hottest} degC; the limit is 120"
+    );
+}
