@@ -73,6 +73,44 @@ pub struct Feedback {
     pub known: u32,
     /// Limbs with a hardware fault: EMCY, a silent board, an open or shorted coil.
     pub faulted: u32,
+    /// Why each faulted limb is (index limb - 1): [`cause`] bits, so the operator reads "open
+    /// circuit" rather than "hardware fault".
+    pub causes: [u8; MAX_LIMBS],
+}
+
+/// Why the hardware faults a limb: bits of [`Feedback::causes`] and [`FaultEvent::causes`].
+pub mod cause {
+    pub const OPEN_CIRCUIT: u8 = 1 << 0;
+    pub const OVERCURRENT: u8 = 1 << 1;
+    pub const OVERTEMPERATURE: u8 = 1 << 2;
+    pub const ON_TIME_LIMIT: u8 = 1 << 3;
+    /// The limb's board stopped sending (heartbeat and status).
+    pub const BOARD_SILENT: u8 = 1 << 4;
+    /// The CAN controller is bus-off: no board can be heard or commanded.
+    pub const BUS_OFF: u8 = 1 << 5;
+
+    pub const NAMES: [(u8, &str); 6] = [
+        (OPEN_CIRCUIT, "open circuit"),
+        (OVERCURRENT, "overcurrent"),
+        (OVERTEMPERATURE, "overtemperature"),
+        (ON_TIME_LIMIT, "on-time limit"),
+        (BOARD_SILENT, "board silent"),
+        (BUS_OFF, "CAN bus-off"),
+    ];
+
+    /// "open circuit, overtemperature"; "unknown" when no bit is set.
+    pub fn describe(bits: u8) -> String {
+        let names: Vec<&str> = NAMES
+            .iter()
+            .filter(|(b, _)| bits & b != 0)
+            .map(|(_, n)| *n)
+            .collect();
+        if names.is_empty() {
+            "unknown".into()
+        } else {
+            names.join(", ")
+        }
+    }
 }
 
 /// The hardware interface the loop drives (ros2_control's hardware component).
@@ -322,6 +360,8 @@ pub struct FaultEvent {
     pub kind: FaultKind,
     /// The limbs at fault, in state layout.
     pub limbs: u32,
+    /// For a hardware fault, why each limb is faulted ([`cause`] bits, index limb - 1).
+    pub causes: [u8; MAX_LIMBS],
 }
 
 /// What the loop tells the supervisor, through the observation ring.
@@ -492,7 +532,7 @@ impl Executor {
         self.last_hw_faults = reported;
         let hw_faults = reported & !stuck;
         if hw_faults != 0 && self.phase != Phase::Faulted {
-            self.fault(now_ns, FaultKind::Hardware, hw_faults, events);
+            self.fault_with(now_ns, FaultKind::Hardware, hw_faults, fb.causes, events);
         }
         match self.phase {
             Phase::Idle | Phase::Faulted => {
@@ -761,6 +801,17 @@ impl Executor {
     }
 
     fn fault<S: EventSink>(&mut self, now_ns: u64, kind: FaultKind, limbs: u32, events: &mut S) {
+        self.fault_with(now_ns, kind, limbs, [0; MAX_LIMBS], events);
+    }
+
+    fn fault_with<S: EventSink>(
+        &mut self,
+        now_ns: u64,
+        kind: FaultKind,
+        limbs: u32,
+        causes: [u8; MAX_LIMBS],
+        events: &mut S,
+    ) {
         self.phase = Phase::Faulted;
         self.commands = Commands::all_cool(self.p.limbs);
         self.stats.faults += 1;
@@ -768,6 +819,7 @@ impl Executor {
             t_ns: now_ns,
             kind,
             limbs,
+            causes,
         }));
     }
 }
@@ -816,7 +868,7 @@ pub mod sim {
         last_ns: u64,
         /// Limbs whose coil is open: they never heat.
         pub open_coil: u32,
-        /// Limbs reported faulted by the (simulated) board.
+        /// Limbs reported faulted by the (simulated) board, as an open circuit.
         pub faulted: u32,
         /// True reward of each arc, indexed [from * n + to]: [dx, dy, dtheta degrees].
         pub rewards: Vec<[f64; 3]>,
@@ -919,10 +971,17 @@ pub mod sim {
         fn read(&mut self, now_ns: u64) -> Feedback {
             self.advance(now_ns);
             let all = ((1u64 << self.limbs) - 1) as u32;
+            let mut causes = [0; MAX_LIMBS];
+            for (k, c) in causes.iter_mut().enumerate().take(self.limbs) {
+                if self.faulted & limb_bit(self.limbs, k + 1) != 0 {
+                    *c = cause::OPEN_CIRCUIT;
+                }
+            }
             Feedback {
                 activated: self.activated,
                 known: all,
                 faulted: self.faulted,
+                causes,
             }
         }
 
@@ -1197,6 +1256,7 @@ mod tests {
             LoopEvent::Fault(FaultEvent {
                 kind: FaultKind::Hardware,
                 limbs: 4,
+                causes: [cause::OPEN_CIRCUIT, 0, 0, ..],
                 ..
             })
         ));

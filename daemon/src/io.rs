@@ -8,7 +8,7 @@
 //! relaxed atomics.
 
 use crate::config::{Config, MAX_LIMBS};
-use crate::executor::{Commands, Feedback, Hardware, PoseSource, limb_bit};
+use crate::executor::{Commands, Feedback, Hardware, PoseSource, cause, limb_bit};
 use crate::pose::{Pose, PoseSubscriber};
 use driver_can::bus::{Bus, BusConfig, BusEvent, ErrorFrame, Filters, err};
 use driver_can::monitor::BoardMonitor;
@@ -285,6 +285,7 @@ impl Robot {
         let all = ((1u64 << self.limbs) - 1) as u32;
         if self.health.bus_off() {
             fb.faulted = all;
+            fb.causes[..self.limbs].fill(cause::BUS_OFF);
             return fb;
         }
         let in_grace = now_ns.saturating_sub(self.started_ns) < self.board_timeout_ns + 1_000 * MS;
@@ -301,13 +302,16 @@ impl Robot {
                 }
                 if limb_faults(s.faults) {
                     fb.faulted |= bit;
+                    fb.causes[k] |= causes_of(s.faults);
                 }
             }
             if limb_faults(view.emcy_faults[ch.index()]) {
                 fb.faulted |= bit;
+                fb.causes[k] |= causes_of(view.emcy_faults[ch.index()]);
             }
             if self.monitor.is_silent(node, now_ns, self.board_timeout_ns) && !in_grace {
                 fb.faulted |= bit;
+                fb.causes[k] |= cause::BOARD_SILENT;
             }
         }
         fb
@@ -467,6 +471,19 @@ impl CanHardware {
 }
 
 /// Faults that make a limb unusable (a command timeout is the daemon's, not the limb's).
+/// The board's fault bits as the loop's [`cause`] bits.
+fn causes_of(f: Faults) -> u8 {
+    [
+        (Faults::OPEN_CIRCUIT, cause::OPEN_CIRCUIT),
+        (Faults::OVERCURRENT, cause::OVERCURRENT),
+        (Faults::OVERTEMPERATURE, cause::OVERTEMPERATURE),
+        (Faults::ON_TIME_LIMIT, cause::ON_TIME_LIMIT),
+    ]
+    .iter()
+    .filter(|(bit, _)| f.contains(*bit))
+    .fold(0, |acc, (_, c)| acc | c)
+}
+
 fn limb_faults(f: Faults) -> bool {
     let mut f = f;
     f.remove(Faults::COMMAND_TIMEOUT);
@@ -664,6 +681,7 @@ mod tests {
         assert_eq!(r.health.state, BusState::BusOff);
         let fb = r.feedback(t + 2 * MS);
         assert_eq!(fb.faulted, 0b111, "every limb faulted: {fb:?}");
+        assert_eq!(fb.causes[..3], [cause::BUS_OFF; 3], "and says why");
         assert_eq!(fb.known, 0, "no limb's state is known while off the bus");
         assert_eq!(fb.activated, 0);
         assert_eq!(heat_all(&mut r), [Duty::OFF; MAX_CHANNELS], "every duty 0");
@@ -758,7 +776,50 @@ mod tests {
         // ...after it, a board unheard for board_timeout_ms faults every limb it drives.
         let fb = r.feedback(1_600 * MS);
         assert_eq!((fb.known, fb.faulted), (0, 0b111), "{fb:?}");
+        assert_eq!(fb.causes[..3], [cause::BOARD_SILENT; 3]);
         assert!(!r.health.bus_off());
+    }
+
+    #[test]
+    fn a_limb_fault_says_what_the_board_reported() {
+        let mut r = robot();
+        let t = 2_000 * MS;
+        boards_report(&mut r, t);
+        // Limb 2's channel reports an open coil in its status; limb 3's board sends an EMCY
+        // overtemperature for it.
+        let BusEvent::Message {
+            msg: Message::Status(mut st),
+            at,
+        } = status(1, false, t + MS)
+        else {
+            unreachable!()
+        };
+        st.faults = Faults::OPEN_CIRCUIT;
+        r.observe(&BusEvent::Message {
+            msg: Message::Status(st),
+            at,
+        });
+        r.observe(&BusEvent::Message {
+            msg: Message::Emcy(driver_can::Emcy {
+                node: NodeId::new(1).unwrap(),
+                code: driver_can::EmcyCode::Overtemperature,
+                channel: Channel::new(2),
+                register: driver_can::ErrorRegister::NONE,
+            }),
+            at: RxTime { mono_ns: t + MS },
+        });
+        let fb = r.feedback(t + 2 * MS);
+        assert_eq!(fb.faulted, 0b011, "{fb:?}");
+        assert_eq!(
+            fb.causes[..3],
+            [0, cause::OPEN_CIRCUIT, cause::OVERTEMPERATURE]
+        );
+        assert_eq!(cause::describe(fb.causes[1]), "open circuit");
+        assert_eq!(
+            cause::describe(cause::OVERCURRENT | cause::BOARD_SILENT),
+            "overcurrent, board silent"
+        );
+        assert_eq!(cause::describe(0), "unknown");
     }
 
     #[test]

@@ -531,9 +531,25 @@ impl Supervisor {
                 crate::config::state_string(u32::from(to), m)
             ),
             FaultKind::OnTimeLimit => "on-time limit exceeded".to_string(),
-            FaultKind::Hardware => "hardware fault".to_string(),
+            FaultKind::Hardware => {
+                let why: Vec<String> = limbs
+                    .iter()
+                    .map(|&k| {
+                        let name = self.cfg.limbs.get(k - 1).map_or("?", |l| l.name.as_str());
+                        let bits = f.causes.get(k - 1).copied().unwrap_or(0);
+                        format!(
+                            "limb {k} ({name}): {}",
+                            crate::executor::cause::describe(bits)
+                        )
+                    })
+                    .collect();
+                format!("hardware fault: {}", why.join("; "))
+            }
         };
-        let text = format!("{what}: limbs {limbs:?}");
+        let text = match f.kind {
+            FaultKind::Hardware => what,
+            _ => format!("{what}: limbs {limbs:?}"),
+        };
         warn!(fault = %text, "limb fault: re-planning without those limbs");
         self.status.last_fault = Some(text);
         self.status.last_fault_ns = Some(f.t_ns);

@@ -394,7 +394,9 @@ fn a_board_fault_that_clears_brings_the_limb_back() {
             .last_fault
             .as_deref()
             .unwrap()
-            .contains("hardware")
+            .contains("hardware fault: limb 3 (right): open circuit"),
+        "{:?}",
+        w.sup.status().last_fault
     );
     w.run_until(3.0, |_| false);
     w.robot.faulted = 0;

@@ -183,6 +183,8 @@ def test_limb_2_fails_mid_walk(robot: Robot):
         60 * SLOW, "limb 2 is faulty and a gait without it runs",
     )  # fmt: skip
     walk = s["plan"]["walk"]
+    # The operator is told what the board said, not just "hardware fault".
+    assert "limb 2 (left): open circuit" in (s["last_fault"] or ""), s["last_fault"]
     assert all(state[1] == "0" for state in walk), f"the new gait {walk} uses limb 2"
     assert s["mode"] == "walking", "re-planned, not re-exploring"
     assert s["coverage"] == before["coverage"], "no re-learning after a limb fault"

@@ -318,6 +318,7 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
         timeout_s=300,
     )
     assert all(state[1] == "0" for state in st["status"]["plan"]["walk"]), st["status"]["plan"]
+    assert "limb 2 (left): open circuit" in st["status"]["last_fault"], st["status"]["last_fault"]
     # The re-planned gait is walked: transitions go on.
     seen = st["status"]["observations"]
     robot.wait_for("walking without limb 2", lambda s, _l: s["observations"] > seen + 3, 300)
@@ -426,7 +427,9 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     seen = st["status"]["observations"]
     robot.wait_for("walking after the bus-off", lambda s, _l: s["observations"] > seen + 2, 300)
     log = robot.log("daemon")
-    assert log.count("CAN bus-off") == 1, log[-3000:]
+    # The bus-off warning once (the limb fault it causes names it as the cause, too).
+    assert log.count("CAN bus-off: the controller left the bus") == 1, log[-3000:]
+    assert "limb 1 (front): CAN bus-off" in log, log[-3000:]
     assert log.count("CAN bus back") == 1, log[-3000:]
 
     # 5. SIGTERM: every channel to zero at once (within a tick, plus the guest's slowness), the
