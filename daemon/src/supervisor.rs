@@ -12,7 +12,7 @@
 //! It has no clock and no thread of its own: [`Supervisor::poll`] is given the time, so tests
 //! drive it with a simulated clock; the daemon calls it from its supervisor thread.
 
-use crate::config::{Bound as CfgBound, Config, Timing};
+use crate::config::{Bound as CfgBound, Config, MAX_LIMBS, Timing};
 use crate::drift::{GaitDriftTest, PeriodReport};
 use crate::executor::{FaultEvent, FaultKind, GaitKind, GaitProgram, LoopEvent, limb_bit};
 use crate::journal::ObservationLog;
@@ -158,6 +158,30 @@ pub struct Supervisor {
     state_dir: PathBuf,
     /// observations.csv; None when off in the config or after a write failed (said once).
     journal: Option<ObservationLog>,
+    /// Per limb (index limb - 1): hardware faults in a row less than [`FLAP_WINDOW_NS`] apart,
+    /// and when the last one was.
+    flaps: [(u32, u64); MAX_LIMBS],
+    /// Per limb: recovered hardware held out of the gait until then (a flapping limb).
+    back_at: [Option<u64>; MAX_LIMBS],
+}
+
+/// A hardware fault this soon after the same limb's previous one makes it a flapping limb (a coil
+/// that trips on overtemperature each time it is used again, a loose connector).
+pub const FLAP_WINDOW_NS: u64 = 60_000_000_000;
+/// A flapping limb's recovery waits this long after its second fault in a row, doubling with each
+/// further one up to [`FLAP_HOLD_MAX_NS`]: without it the daemon re-plans twice per trip and
+/// walks a gait that fails again at once.
+pub const FLAP_HOLD_NS: u64 = 5_000_000_000;
+pub const FLAP_HOLD_MAX_NS: u64 = 300_000_000_000;
+
+/// How long a limb that recovered after `faults` hardware faults in a row waits to return.
+pub fn flap_hold_ns(faults: u32) -> u64 {
+    match faults {
+        0 | 1 => 0,
+        n => FLAP_HOLD_NS
+            .saturating_mul(1 << (n - 2).min(16))
+            .min(FLAP_HOLD_MAX_NS),
+    }
 }
 
 impl Supervisor {
@@ -192,6 +216,8 @@ impl Supervisor {
         };
         Ok(Supervisor {
             journal,
+            flaps: [(0, 0); MAX_LIMBS],
+            back_at: [None; MAX_LIMBS],
             model,
             learner,
             drift: None,
@@ -278,6 +304,18 @@ impl Supervisor {
             self.handle(e, offer);
         }
         self.status.dropped_events = events.dropped();
+        let m = self.model.limbs();
+        let due = (1..=m)
+            .filter(|&k| self.back_at[k - 1].is_some_and(|t| now_ns >= t))
+            .fold(0, |acc, k| acc | limb_bit(m, k));
+        if due != 0 {
+            self.back_at.iter_mut().for_each(|t| {
+                if t.is_some_and(|t| now_ns >= t) {
+                    *t = None;
+                }
+            });
+            self.hardware_back(due, "held-off limb returns", offer);
+        }
         if self.dirty && now_ns.saturating_sub(self.last_save_ns) >= self.save_interval_ns {
             self.save(now_ns);
         }
@@ -303,6 +341,8 @@ impl Supervisor {
         if (1..=m).contains(&k) {
             self.stuck &= !limb_bit(m, k);
             self.hw_stuck &= !limb_bit(m, k);
+            self.back_at[k - 1] = None; // the operator's word ends a flapping limb's hold-off
+            self.flaps[k - 1] = (0, 0);
             self.update_faulty();
             self.replan(offer, "fault cleared");
         }
@@ -487,24 +527,30 @@ impl Supervisor {
                 };
                 info!(generation, "the loop adopted a new gait");
             }
-            LoopEvent::HardwareRecovered { limbs, .. } => {
-                let back = limbs & self.hw_stuck;
+            LoopEvent::HardwareRecovered { limbs, t_ns } => {
+                let m = self.model.limbs();
+                let mut back = 0;
+                for k in (1..=m).filter(|&k| limbs & self.hw_stuck & limb_bit(m, k) != 0) {
+                    let faults = self.flaps[k - 1].0;
+                    let hold = flap_hold_ns(faults);
+                    if hold == 0 {
+                        back |= limb_bit(m, k);
+                    } else if self.back_at[k - 1].is_none() {
+                        let name = self.cfg.limbs.get(k - 1).map_or("?", |l| l.name.as_str());
+                        warn!(
+                            limb = k,
+                            name,
+                            faults,
+                            hold_s = hold as f64 / 1e9,
+                            "a flapping limb recovered: kept out of the gait for a while \
+                             (faults this close together: overheating at sma.hold_duty? a loose \
+                             connector?)"
+                        );
+                        self.back_at[k - 1] = Some(t_ns.saturating_add(hold));
+                    }
+                }
                 if back != 0 {
-                    info!(
-                        limbs = back,
-                        "the hardware recovered: re-planning on the full graph"
-                    );
-                    if self.status.last_error.as_deref() == Some(ALL_FAULTED) {
-                        self.status.last_error = None;
-                    }
-                    self.hw_stuck &= !back;
-                    self.stuck &= !back;
-                    self.update_faulty();
-                    if self.mode == Mode::Exploring {
-                        self.explore(offer, "hardware recovered");
-                    } else {
-                        self.replan(offer, "hardware recovered");
-                    }
+                    self.hardware_back(back, "hardware recovered", offer);
                 }
             }
             LoopEvent::Refused {
@@ -518,6 +564,29 @@ impl Supervisor {
                 self.last_state = state;
                 self.replan(offer, "refused");
             }
+        }
+    }
+
+    /// Limbs whose hardware recovered return to the graph: re-explore or re-plan.
+    fn hardware_back(&mut self, back: u32, why: &str, offer: &mut Offer<GaitProgram>) {
+        let back = back & self.hw_stuck;
+        if back == 0 {
+            return;
+        }
+        info!(
+            limbs = back,
+            why, "the hardware recovered: re-planning on the full graph"
+        );
+        if self.status.last_error.as_deref() == Some(ALL_FAULTED) {
+            self.status.last_error = None;
+        }
+        self.hw_stuck &= !back;
+        self.stuck &= !back;
+        self.update_faulty();
+        if self.mode == Mode::Exploring {
+            self.explore(offer, why);
+        } else {
+            self.replan(offer, why);
         }
     }
 
@@ -556,6 +625,11 @@ impl Supervisor {
         self.stuck |= f.limbs & ((1u32 << m) - 1);
         if f.kind == FaultKind::Hardware {
             self.hw_stuck |= f.limbs & ((1u32 << m) - 1);
+            for &k in &limbs {
+                let (n, last) = self.flaps[k - 1];
+                let again = n > 0 && f.t_ns.saturating_sub(last) < FLAP_WINDOW_NS;
+                self.flaps[k - 1] = (if again { n + 1 } else { 1 }, f.t_ns);
+            }
         }
         self.update_faulty();
         // The loop cools everything and waits; it enters the new gait from the relaxed state.

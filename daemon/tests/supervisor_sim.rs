@@ -453,3 +453,52 @@ fn every_limb_faulted_stops_cool_and_walking_resumes_when_they_recover() {
     assert!(w.ex.stats.transitions > t0 + 3, "walking again");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_flapping_limb_is_held_out_of_the_gait_longer_each_time() {
+    use softgait::supervisor::{FLAP_HOLD_MAX_NS, FLAP_HOLD_NS, flap_hold_ns};
+    assert_eq!((flap_hold_ns(1), flap_hold_ns(2)), (0, FLAP_HOLD_NS));
+    assert_eq!(flap_hold_ns(3), 2 * FLAP_HOLD_NS);
+    assert_eq!(flap_hold_ns(40), FLAP_HOLD_MAX_NS);
+
+    let dir = temp_dir("flap");
+    let mut w = World::new(config(&dir, true));
+    w.run_until(3.0, |_| false);
+    let trip = |w: &mut World| {
+        w.robot.faulted = 0b001;
+        assert!(w.run_until(1.0, |s| s.status().faulty_limbs == vec![3]));
+        w.run_until(1.0, |_| false);
+        w.robot.faulted = 0;
+    };
+    // The first fault: back as soon as the board says so.
+    trip(&mut w);
+    assert!(w.run_until(0.5, |s| s.status().faulty_limbs.is_empty()));
+    // Again within a minute: held out for FLAP_HOLD_NS (5 s), then back.
+    w.run_until(2.0, |_| false);
+    trip(&mut w);
+    assert!(
+        !w.run_until(4.5, |s| s.status().faulty_limbs.is_empty()),
+        "a limb that faulted twice in a row came back at once"
+    );
+    assert!(w.sup.status().plan.as_ref().unwrap().stuck_limbs == vec![3]);
+    assert!(
+        w.run_until(1.0, |s| s.status().faulty_limbs.is_empty()
+            && s.status()
+                .plan
+                .as_ref()
+                .is_some_and(|p| p.stuck_limbs.is_empty())),
+        "not back after its hold-off: {:?}",
+        w.sup.status()
+    );
+    // A third time: 10 s.
+    trip(&mut w);
+    assert!(!w.run_until(9.5, |s| s.status().faulty_limbs.is_empty()));
+    assert!(w.run_until(1.0, |s| s.status().faulty_limbs.is_empty()));
+    // The operator's `fault clear` ends a hold-off at once.
+    trip(&mut w);
+    w.run_until(0.5, |_| false);
+    assert_eq!(w.sup.status().faulty_limbs, vec![3], "held off (20 s)");
+    w.sup.clear_fault(3, &mut w.offer);
+    assert!(w.sup.status().faulty_limbs.is_empty());
+    std::fs::remove_dir_all(&dir).ok();
+}
