@@ -221,6 +221,8 @@ def test_limb_2_repaired_comes_back(robot: Robot):
 def test_camera_dies_and_comes_back(robot: Robot):
     robot.signal("camera", signal.SIGKILL)
     robot.procs["camera"].wait(30)
+    # Dead: no pose can be captured after this (the poses' clock, CLOCK_MONOTONIC, as here).
+    killed_ns = time.monotonic_ns()
     s0 = robot.status()
     s = robot.wait_status(
         lambda s: not s["vision_fresh"] and s["without_pose"] > s0["without_pose"] + 2,
@@ -235,6 +237,7 @@ def test_camera_dies_and_comes_back(robot: Robot):
     # The camera comes back where the robot really is (the boards kept walking it).
     last = robot.transitions()
     start = (last[-1]["x"], last[-1]["y"], last[-1]["theta_deg"]) if last else None
+    restarted_ns = time.monotonic_ns()
     robot.start_camera(*NOISE, truth=robot.dir / "truth-2.csv", start=start)
     s = robot.wait_status(
         lambda s: s["vision_fresh"] and s["accepted"] > accepted + 2,
@@ -243,15 +246,26 @@ def test_camera_dies_and_comes_back(robot: Robot):
     died = robot.log("softgaitd").count("a pose publisher died or left")
     assert died == 1, f"the killed camera is said {died} times in the daemon's log, not once"
     robot.truth = robot.dir / "truth-2.csv"
-    # The jump from the last seen pose to the restarted camera's pose must not be learned as a
-    # reward: the learned table stays close to the truth.
+    # The jump from the last pose of the killed camera to the first of the new one must not be
+    # learned as a reward. The daemon's observation log says which poses each sample came from:
+    # no learned sample may start before the kill and end after it.
+    with (robot.state / "observations.csv").open() as f:
+        samples = [r for r in csv.DictReader(f) if r["outcome"] in ("learned", "restarted")]
+    spanning = [
+        r for r in samples
+        if int(r["start_capture_ns"]) < killed_ns < int(r["end_capture_ns"])
+    ]  # fmt: skip
+    assert not spanning, f"learned across the camera restart: {spanning}"
+    after = [r for r in samples if int(r["end_capture_ns"]) > killed_ns]
+    assert len(after) >= 3, f"only {len(after)} samples learned after the restart"
+    assert all(int(r["start_capture_ns"]) > restarted_ns for r in after), after
+    # And the table as a whole stays close to the truth. Not every arc: a commanded transition
+    # whose limbs switch further apart than the camera's coincidence window (a limb held long
+    # relaxes later) is, correctly, learned as the two arcs the camera saw (e.g. 111 -> 100 ->
+    # 000 for 111 -> 000), which test_learns_from_scratch_then_walks_plus_x allows as well.
     learned = read_rewards(robot.rewards())
-    arc = max(TRUE, key=lambda a: abs(learned[a][0] - TRUE[a][0]))
-    worst = abs(learned[arc][0] - TRUE[arc][0])
-    assert worst < 0.5, (
-        f"a reward was corrupted by the camera restart: {arc} dx learned {learned[arc][0]:.2f}, "
-        f"true {TRUE[arc][0]:.2f}"
-    )
+    off = sorted((abs(learned[a][0] - TRUE[a][0]), a) for a in TRUE)
+    assert sum(e < 0.3 for e, _ in off) >= 52, f"dx errors, worst: {off[-5:]}"
 
 
 def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
