@@ -304,16 +304,16 @@ impl Supervisor {
             self.handle(e, offer);
         }
         self.status.dropped_events = events.dropped();
+        // Flapping limbs whose hold-off is over return.
         let m = self.model.limbs();
-        let due = (1..=m)
-            .filter(|&k| self.back_at[k - 1].is_some_and(|t| now_ns >= t))
-            .fold(0, |acc, k| acc | limb_bit(m, k));
+        let mut due = 0;
+        for k in 1..=m {
+            if self.back_at[k - 1].is_some_and(|t| now_ns >= t) {
+                self.back_at[k - 1] = None;
+                due |= limb_bit(m, k);
+            }
+        }
         if due != 0 {
-            self.back_at.iter_mut().for_each(|t| {
-                if t.is_some_and(|t| now_ns >= t) {
-                    *t = None;
-                }
-            });
             self.hardware_back(due, "held-off limb returns", offer);
         }
         if self.dirty && now_ns.saturating_sub(self.last_save_ns) >= self.save_interval_ns {
