@@ -311,6 +311,11 @@ pub struct Learning {
     pub explore_repetitions: u32,
     /// A reward CSV (`from,to,dx,dy,dtheta`) that seeds the estimates when no learned state exists.
     pub prior: Option<PathBuf>,
+    /// The most one transition can move the robot: [|dx|, |dy|, |dtheta|] (length units of the
+    /// pose, degrees). A sample beyond it is not learned, a table holding more is refused.
+    /// Absent: pose.max_speed x (transition.timeout_s + transition.settle_s) for dx and dy, and
+    /// 180 degrees (see [`Config::max_step`]).
+    pub max_step: Option<[f64; 3]>,
 }
 
 /// Drift detection: has the surface changed?
@@ -417,6 +422,7 @@ impl Default for Learning {
             min_sigma: [0.1, 0.1, 1.0],
             explore_repetitions: 3,
             prior: None,
+            max_step: None,
         }
     }
 }
@@ -551,6 +557,19 @@ impl Config {
         }
         fix(&mut self.state.dir);
         fix(&mut self.control.socket);
+    }
+
+    /// The most one transition can move the robot, [|dx|, |dy|, |dtheta|]: `learning.max_step`,
+    /// else the farthest the teleport check lets a pose go in the longest a transition may take
+    /// (pose.max_speed x (timeout_s + settle_s)), and a half turn; never past
+    /// [`crate::learning::MAX_STEP_LIMIT`].
+    pub fn max_step(&self) -> [f64; 3] {
+        let limit = crate::learning::MAX_STEP_LIMIT;
+        let m = self.learning.max_step.unwrap_or_else(|| {
+            let d = self.pose.max_speed * (self.transition.timeout_s + self.transition.settle_s);
+            [d, d, 180.0]
+        });
+        [0, 1, 2].map(|c| m[c].min(limit[c]))
     }
 
     /// Number of limbs m.
@@ -903,6 +922,20 @@ impl Validator<'_> {
         }
         if l.explore_repetitions == 0 {
             return Err(self.err("learning.explore_repetitions", "must be at least 1"));
+        }
+        if let Some(m) = l.max_step {
+            let limit = crate::learning::MAX_STEP_LIMIT;
+            for (c, (v, max)) in m.iter().zip(limit).enumerate() {
+                if !(v.is_finite() && *v > 0.0 && *v <= max) {
+                    return Err(self.err(
+                        "learning.max_step",
+                        format!(
+                            "{} = {v} must be a positive number of at most {max}",
+                            ["dx", "dy", "dtheta"][c]
+                        ),
+                    ));
+                }
+            }
         }
 
         let d = &c.drift;

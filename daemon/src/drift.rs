@@ -270,7 +270,8 @@ impl GaitDriftTest {
                 Some(sample)
             }
             Update::Rejected { sample, .. } => Some(sample),
-            Update::Skipped => None,
+            // No step of this robot: the period has no reward to test, as with a missing pose.
+            Update::Implausible { .. } | Update::Skipped => None,
         };
         let observed = self.periods.push(self.generation, o, sample)?;
         let p = self.prediction.take()?;
@@ -472,6 +473,7 @@ mod tests {
             min_sigma: [0.1, 0.1, 1.0],
             explore_repetitions: 1,
             prior: None,
+            max_step: None,
         };
         let mut learner = Learner::new(model, &lcfg);
         // One sample per arc, 0.1 off for 000 -> 100 (as after one exploration pass).

@@ -41,6 +41,7 @@ pub fn outcome(update: &Update) -> &'static str {
         Update::Accepted { .. } => "learned",
         Update::Rejected { .. } => "rejected",
         Update::Restarted { .. } => "restarted",
+        Update::Implausible { .. } => "implausible",
         Update::Skipped => "no_pose",
     }
 }
@@ -139,6 +140,7 @@ impl ObservationLog {
         let (sample, sigmas) = match *update {
             Update::Accepted { sample } | Update::Restarted { sample } => (Some(sample), None),
             Update::Rejected { sample, sigmas } => (Some(sample), Some(sigmas)),
+            Update::Implausible { sample, .. } => (Some(sample), None),
             Update::Skipped => (None, None),
         };
         match sample {

@@ -26,6 +26,13 @@ use std::path::{Path, PathBuf};
 
 /// Name of the learned-state file in the state directory.
 pub const LEARNED_FILE: &str = "learned-rewards.csv";
+/// Largest learned-state file read (a 256-state robot's full table is about 10 MB): a bigger
+/// one is not ours, and reading it whole could exhaust memory.
+pub const MAX_LEARNED_FILE_BYTES: u64 = 32 << 20;
+/// The widest bound a transition's reward may have, whatever the config says: |dx|, |dy| in the
+/// pose's length units, |dtheta| in degrees. Beyond it a number is no physical step of a robot,
+/// and sums of such numbers lose the precision the planner needs.
+pub const MAX_STEP_LIMIT: [f64; 3] = [1e6, 1e6, 180.0];
 const HEADER: &str = "from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta,weight,seconds";
 
 /// Heading change wrapped to (-180, 180] degrees.
@@ -89,7 +96,8 @@ impl ArcEstimate {
             return [0.0; 3];
         }
         let d = self.weight - 1.0;
-        [self.m2[0] / d, self.m2[1] / d, self.m2[2] / d]
+        // Rounding can leave m2 a hair below zero; a variance never is.
+        [self.m2[0] / d, self.m2[1] / d, self.m2[2] / d].map(|v| v.max(0.0))
     }
 
     /// How much the mean itself is uncertain, relative to one sample: weight2 / weight^2, the
@@ -132,6 +140,10 @@ pub enum Update {
     Rejected { sample: [f64; 3], sigmas: f64 },
     /// So many samples in a row were off that the arc restarted from the newest.
     Restarted { sample: [f64; 3] },
+    /// The sample is more than one transition can do (beyond [`Learner::max_step`]): a pose
+    /// from somewhere else (a second publisher, a re-anchored outlier). Never learned, and it
+    /// does not count towards restarting the arc.
+    Implausible { sample: [f64; 3], component: usize },
     /// No sample: a pose was missing (vision stale) or the arc is not a transition.
     Skipped,
 }
@@ -140,6 +152,31 @@ pub enum Update {
 pub enum LearnError {
     #[error("{path}: {message}")]
     Io { path: String, message: String },
+    #[error("{path}: {source}")]
+    File {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: {size} bytes is more than a learned table can be ({MAX_LEARNED_FILE_BYTES})")]
+    TooLarge { path: String, size: u64 },
+    #[error(
+        "arc {from} -> {to}: {component} = {value} is more than one transition can do (limit {limit})"
+    )]
+    Implausible {
+        from: String,
+        to: String,
+        component: &'static str,
+        value: f64,
+        limit: f64,
+    },
+    /// The table about to be saved would not read back: nothing was written.
+    #[error("not saved to {path}: it would not read back ({source})")]
+    WouldNotReadBack {
+        path: String,
+        #[source]
+        source: Box<LearnError>,
+    },
     #[error("{path}:{line}: field `{field}`: {message}")]
     Parse {
         path: String,
@@ -161,7 +198,12 @@ pub struct Learner {
     outlier_sigma: f64,
     min_samples: u32,
     min_sigma: [f64; 3],
+    /// Largest |dx|, |dy|, |dtheta| one transition can produce: a sample beyond is implausible,
+    /// and a table holding such a value is refused.
+    max_step: [f64; 3],
 }
+
+const COMPONENTS: [&str; 3] = ["dx", "dy", "dtheta"];
 
 impl Learner {
     pub fn new(model: Model, cfg: &LearningConfig) -> Learner {
@@ -174,6 +216,37 @@ impl Learner {
             outlier_sigma: cfg.outlier_sigma,
             min_samples: cfg.min_samples,
             min_sigma: cfg.min_sigma,
+            max_step: MAX_STEP_LIMIT,
+        }
+    }
+
+    /// Bounds every sample and every loaded or seeded value to what one transition can do
+    /// (at most [`MAX_STEP_LIMIT`] per component).
+    pub fn with_max_step(mut self, max_step: [f64; 3]) -> Learner {
+        for c in 0..3 {
+            self.max_step[c] = max_step[c].abs().min(MAX_STEP_LIMIT[c]);
+        }
+        self
+    }
+
+    /// The per-transition bound on |dx|, |dy|, |dtheta|.
+    pub fn max_step(&self) -> [f64; 3] {
+        self.max_step
+    }
+
+    /// The first component of `x` beyond the per-transition bound, if any.
+    fn implausible(&self, x: &[f64; 3]) -> Option<usize> {
+        (0..3).find(|&c| !x[c].is_finite() || x[c].abs() > self.max_step[c])
+    }
+
+    fn implausible_error(&self, from: usize, to: usize, c: usize, value: f64) -> LearnError {
+        let m = self.model.limbs();
+        LearnError::Implausible {
+            from: state_string(from as u32, m),
+            to: state_string(to as u32, m),
+            component: COMPONENTS[c],
+            value,
+            limit: self.max_step[c],
         }
     }
 
@@ -190,8 +263,16 @@ impl Learner {
     }
 
     /// Seeds arcs that have no estimate from a prior table (e.g. the paper's), each as one
-    /// sample, so this robot's own samples soon outweigh it.
-    pub fn seed(&mut self, prior: &Rewards, default_seconds: f64) {
+    /// sample, so this robot's own samples soon outweigh it. A prior with a value beyond the
+    /// per-transition bound is refused whole (nothing is seeded).
+    pub fn seed(&mut self, prior: &Rewards, default_seconds: f64) -> Result<(), LearnError> {
+        for (t, s) in prior.iter() {
+            let m = s.mean();
+            let x = [m.dx, m.dy, m.dtheta];
+            if let Some(c) = self.implausible(&x) {
+                return Err(self.implausible_error(t.from.index(), t.to.index(), c, x[c]));
+            }
+        }
         for (t, s) in prior.iter() {
             if let Some(i) = self.slot(t.from.index(), t.to.index())
                 && self.arcs[i].is_none()
@@ -203,6 +284,7 @@ impl Learner {
                 self.arcs[i] = Some(e);
             }
         }
+        Ok(())
     }
 
     /// Learns from one observation.
@@ -210,6 +292,15 @@ impl Learner {
         let Some((i, x, seconds)) = self.sample_of(o) else {
             return Update::Skipped;
         };
+        if let Some(component) = self.implausible(&x) {
+            if let Some(e) = self.arcs[i].as_mut() {
+                e.rejected += 1;
+            }
+            return Update::Implausible {
+                sample: x,
+                component,
+            };
+        }
         let lambda = self.lambda;
         let Some(e) = self.arcs[i].as_mut() else {
             self.arcs[i] = Some(ArcEstimate::new(x, seconds));
@@ -261,6 +352,9 @@ impl Learner {
         let Some((i, x, seconds)) = self.sample_of(o) else {
             return false;
         };
+        if self.implausible(&x).is_some() {
+            return false;
+        }
         let lambda = self.lambda;
         match self.arcs[i].as_mut() {
             Some(e) if !e.prior_only => e.add(x, seconds, lambda),
@@ -369,7 +463,9 @@ impl Learner {
         self.save_as(dir, LEARNED_FILE)
     }
 
-    /// Writes the estimates to `dir`/`name` atomically (same format as [`Learner::save`]).
+    /// Writes the estimates to `dir`/`name` atomically (same format as [`Learner::save`]). The
+    /// text is read back with [`Learner::load`]'s own checks before it is written: a table the
+    /// daemon would refuse at its next start is never written (the old file stays).
     pub fn save_as(&self, dir: &Path, name: &str) -> Result<PathBuf, LearnError> {
         let m = self.model.limbs();
         let mut out = String::from(HEADER);
@@ -396,35 +492,67 @@ impl Learner {
                 }
             }
         }
+        let path = dir.join(name);
+        self.parse_table(&out, &path.display().to_string())
+            .map_err(|e| LearnError::WouldNotReadBack {
+                path: path.display().to_string(),
+                source: Box::new(e),
+            })?;
         std::fs::create_dir_all(dir).map_err(|e| LearnError::Io {
             path: dir.display().to_string(),
             message: e.to_string(),
         })?;
-        let path = dir.join(name);
         atomic_write(&path, out.as_bytes())?;
         Ok(path)
     }
 
-    /// Loads `dir`/learned-rewards.csv if it exists (Ok(false) if not).
+    /// Loads `dir`/learned-rewards.csv if it exists (Ok(false) if not). On an error nothing
+    /// changes: the caller decides what to do with the file (the daemon keeps it aside).
     pub fn load(&mut self, dir: &Path) -> Result<bool, LearnError> {
         let path = dir.join(LEARNED_FILE);
-        let text = match std::fs::read_to_string(&path) {
-            Ok(t) => t,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
-            Err(e) => {
-                return Err(LearnError::Io {
-                    path: path.display().to_string(),
-                    message: e.to_string(),
-                });
-            }
-        };
         let p = path.display().to_string();
+        let file = match std::fs::File::open(&path) {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+            Err(source) => return Err(LearnError::File { path: p, source }),
+        };
+        // Bounded: a learned table is at most a few MB; /dev/zero or a huge file is refused.
+        let mut bytes = Vec::new();
+        use std::io::Read as _;
+        file.take(MAX_LEARNED_FILE_BYTES + 1)
+            .read_to_end(&mut bytes)
+            .map_err(|source| LearnError::File {
+                path: p.clone(),
+                source,
+            })?;
+        if bytes.len() as u64 > MAX_LEARNED_FILE_BYTES {
+            return Err(LearnError::TooLarge {
+                path: p,
+                size: bytes.len() as u64,
+            });
+        }
+        let text = String::from_utf8(bytes).map_err(|e| LearnError::Parse {
+            path: p.clone(),
+            line: 1 + e.as_bytes()[..e.utf8_error().valid_up_to()]
+                .iter()
+                .filter(|&&b| b == b'\n')
+                .count(),
+            field: "from",
+            message: "the file is not UTF-8 text".into(),
+        })?;
+        self.arcs = self.parse_table(&text, &p)?;
+        Ok(true)
+    }
+
+    /// Parses a learned table (the text of `learned-rewards.csv`): every value must be finite,
+    /// variances, weights and durations non-negative, and means within the per-transition bound.
+    fn parse_table(&self, text: &str, p: &str) -> Result<Vec<Option<ArcEstimate>>, LearnError> {
         let mut lines = text.lines().enumerate();
         match lines.next() {
             Some((_, h)) if h.trim() == HEADER => {}
             _ => {
                 return Err(LearnError::Parse {
-                    path: p,
+                    path: p.to_string(),
                     line: 1,
                     field: "header",
                     message: format!("expected `{HEADER}`"),
@@ -452,7 +580,7 @@ impl Learner {
             }
             let f: Vec<&str> = line.split(',').map(str::trim).collect();
             let err = |k: usize, message: String| LearnError::Parse {
-                path: p.clone(),
+                path: p.to_string(),
                 line: line_no,
                 field: FIELDS[k.min(FIELDS.len() - 1)],
                 message,
@@ -477,6 +605,21 @@ impl Learner {
                     .filter(|v| v.is_finite())
                     .ok_or_else(|| err(k, format!("`{}` is not a finite number", f[k])))?;
             }
+            for c in 0..3 {
+                if num[2 + c].abs() > self.max_step[c] {
+                    return Err(err(
+                        2 + c,
+                        format!(
+                            "{} is more than one transition can do (limit {})",
+                            num[2 + c],
+                            self.max_step[c]
+                        ),
+                    ));
+                }
+            }
+            if let Some(k) = (6..11).find(|&k| num[k] < 0.0) {
+                return Err(err(k, format!("{} is negative", num[k])));
+            }
             let count: u64 = f[5]
                 .parse()
                 .map_err(|_| err(5, format!("`{}` is not a count", f[5])))?;
@@ -497,8 +640,7 @@ impl Learner {
                 prior_only: weight == 0.0,
             });
         }
-        self.arcs = arcs;
-        Ok(true)
+        Ok(arcs)
     }
 }
 
@@ -600,6 +742,7 @@ mod tests {
             min_sigma: [0.1, 0.1, 1.0],
             explore_repetitions: 2,
             prior: None,
+            max_step: None,
         }
     }
 
@@ -726,6 +869,118 @@ mod tests {
     }
 
     #[test]
+    fn a_sample_beyond_one_transition_is_never_learned_and_never_restarts_the_arc() {
+        let model = Model::sma(3).unwrap();
+        let mut l = Learner::new(model, &cfg()).with_max_step([20.0, 20.0, 180.0]);
+        for i in 0..10 {
+            let x = 1.0 + 0.01 * f64::from(i % 2);
+            l.observe(&obs(1, 7, pose(0.0, 0.0, 0.0), pose(x, 0.0, 0.0)));
+        }
+        let before = *l.get(1, 7).unwrap();
+        // A second publisher alternating between 0 and 1e300 (the attack), and values
+        // merely far off: none is learned, however many come.
+        for k in 0..50 {
+            let far = [1e300, -2.9e302, 21.0, 1e6][k % 4];
+            let u = l.observe(&obs(1, 7, pose(0.0, 0.0, 0.0), pose(far, 0.0, 0.0)));
+            assert!(
+                matches!(u, Update::Implausible { component: 0, .. }),
+                "{far}: {u:?}"
+            );
+            let u = l.observe(&obs(1, 7, pose(far, 0.0, 0.0), pose(0.0, far, 0.0)));
+            assert!(matches!(u, Update::Implausible { .. }), "{far}: {u:?}");
+        }
+        let after = l.get(1, 7).unwrap();
+        assert_eq!((after.mean, after.count), (before.mean, before.count));
+        // The drift test's reference copy skips them too.
+        assert!(!l.add_sample(&obs(1, 7, pose(0.0, 0.0, 0.0), pose(1e300, 0.0, 0.0))));
+        // A good sample still counts as one.
+        assert!(matches!(
+            l.observe(&obs(1, 7, pose(0.0, 0.0, 0.0), pose(1.0, 0.0, 0.0))),
+            Update::Accepted { .. }
+        ));
+    }
+
+    #[test]
+    fn a_prior_beyond_one_transition_is_refused_naming_the_arc() {
+        let model = Model::sma(3).unwrap();
+        let mut prior = Rewards::new(model);
+        let t = Transition::new(model.state(0).unwrap(), model.state(4).unwrap());
+        prior
+            .set(t, ArcStats::from_mean(Reward::new(1e12, 0.0, 0.0), 1))
+            .unwrap();
+        let mut l = Learner::new(model, &cfg());
+        let e = l.seed(&prior, 3.0).unwrap_err().to_string();
+        assert!(
+            e.contains("000 -> 100") && e.contains("dx = 1000000000000"),
+            "{e}"
+        );
+        assert!(l.get(0, 4).is_none(), "nothing seeded");
+    }
+
+    #[test]
+    fn a_learned_file_with_absurd_or_negative_values_is_an_error_naming_line_and_field() {
+        let dir = std::env::temp_dir().join(format!("softgait-learn-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let model = Model::sma(3).unwrap();
+        let mut l = Learner::new(model, &cfg()).with_max_step([20.0, 20.0, 180.0]);
+        let header = HEADER;
+        for (row, want) in [
+            ("000,001,-2.9e302,0,0,3,1,1,1,3,1", ":2: field `dx`"),
+            ("000,001,1,0,0,3,inf,1,1,3,1", ":2: field `var_dx`"),
+            ("000,001,1,0,0,3,1,-1,1,3,1", ":2: field `var_dy`"),
+            ("000,001,1,0,0,3,1,1,1,3,-2", ":2: field `seconds`"),
+            ("000,001,1,25,0,3,1,1,1,3,1", ":2: field `dy`"),
+        ] {
+            std::fs::write(dir.join(LEARNED_FILE), format!("{header}\n{row}\n")).unwrap();
+            let e = l.load(&dir).unwrap_err().to_string();
+            assert!(e.contains(want), "{row}: {e}");
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// Whatever the poses (any finite values, absurd ones included), what the learner saves
+        /// it loads back, with the same estimates.
+        #[test]
+        fn whatever_is_learned_is_saved_and_read_back(
+            samples in proptest::collection::vec(
+                (0u16..8, 0u16..8,
+                 proptest::prop_oneof![
+                     -1e308f64..1e308,
+                     -1e7f64..1e7,
+                     -30f64..30.0,
+                     proptest::strategy::Just(0.0),
+                 ],
+                 -30f64..30.0, -720f64..720.0, -4f64..4.0),
+                1..120),
+        ) {
+            let model = Model::sma(3).unwrap();
+            let c = LearningConfig { forgetting: 0.9, min_samples: 2, ..cfg() };
+            let mut l = Learner::new(model, &c).with_max_step([40.0, 40.0, 180.0]);
+            for (from, to, x, y, th, start_th) in samples {
+                l.observe(&obs(from, to, pose(0.0, 0.0, start_th), pose(x, y, start_th + th)));
+            }
+            let dir = std::env::temp_dir().join(format!(
+                "softgait-learn-prop-{}-{:?}", std::process::id(), std::thread::current().id()));
+            l.save(&dir).unwrap();
+            let mut back = Learner::new(model, &c).with_max_step([40.0, 40.0, 180.0]);
+            proptest::prop_assert!(back.load(&dir).unwrap());
+            for from in 0..8 {
+                for to in 0..8 {
+                    let (a, b) = (l.get(from, to), back.get(from, to));
+                    proptest::prop_assert_eq!(a.is_some(), b.is_some());
+                    if let (Some(a), Some(b)) = (a, b) {
+                        proptest::prop_assert_eq!(a.mean, b.mean);
+                        proptest::prop_assert_eq!(a.count, b.count);
+                    }
+                }
+            }
+            std::fs::remove_dir_all(&dir).ok();
+        }
+    }
+
+    #[test]
     fn forgetting_follows_a_changed_surface() {
         let model = Model::sma(3).unwrap();
         let mut l = Learner::new(
@@ -791,7 +1046,7 @@ mod tests {
             model,
         )
         .unwrap();
-        l.seed(&prior, 3.0);
+        l.seed(&prior, 3.0).unwrap();
         assert!(l.complete_on(&Graph::complete(model)));
         assert_eq!(l.coverage(&Graph::complete(model), 1), (1, 56));
         let path = l.save(&dir).unwrap();

@@ -177,7 +177,11 @@ pub struct PoseValidation {
     /// an outlier. `None` disables the check.
     pub max_speed: Option<f64>,
     /// After this many teleports in a row the next pose is accepted as a new anchor, so that one
-    /// accepted outlier cannot lock out every true pose after it.
+    /// accepted outlier cannot lock out every true pose after it (the robot was carried, the
+    /// camera moved). Only a run that agrees with itself counts (each pose within `max_speed` of
+    /// the run's previous one), and only once it has lasted `max_age` with no pose agreeing with
+    /// the anchor: a second publisher cannot re-anchor while the real camera is live, and poses
+    /// jumping about (0, 1e300, 0, ...) never do.
     pub reanchor_after: u32,
 }
 
@@ -529,7 +533,11 @@ pub struct PoseSubscriber {
     newest_capture_ns: Option<u64>,
     last_sequence: Option<u64>,
     last_accepted: Option<Pose>,
+    /// The run of teleports that may become a new anchor: its length, its first capture time
+    /// and its newest pose.
     teleport_run: u32,
+    run_since_ns: u64,
+    run_last: Option<Pose>,
 }
 
 impl PoseSubscriber {
@@ -557,6 +565,8 @@ impl PoseSubscriber {
             last_sequence: None,
             last_accepted: None,
             teleport_run: 0,
+            run_since_ns: 0,
+            run_last: None,
         })
     }
 
@@ -687,18 +697,29 @@ impl PoseSubscriber {
             return Err(PoseRejection::Stale { age_ns });
         }
         if let (Some(max_speed), Some(last)) = (self.validation.max_speed, self.last_accepted) {
-            let dt = (pose.capture_ns - last.capture_ns) as f64 * 1e-9;
-            let distance = (pose.x - last.x).hypot(pose.y - last.y);
-            let speed = distance / dt;
+            let speed = speed_between(&last, pose);
             if speed > max_speed {
-                self.teleport_run += 1;
-                if self.teleport_run <= self.validation.reanchor_after {
+                let follows_run = self
+                    .run_last
+                    .is_some_and(|r| speed_between(&r, pose) <= max_speed);
+                if follows_run {
+                    self.teleport_run += 1;
+                } else {
+                    self.teleport_run = 1;
+                    self.run_since_ns = pose.capture_ns;
+                }
+                self.run_last = Some(*pose);
+                let lasted_ns = pose.capture_ns - self.run_since_ns;
+                if self.teleport_run <= self.validation.reanchor_after
+                    || lasted_ns < duration_ns(self.validation.max_age)
+                {
                     return Err(PoseRejection::Teleport { speed });
                 }
                 self.stats.reanchors += 1;
             }
         }
         self.teleport_run = 0;
+        self.run_last = None;
         self.last_accepted = Some(*pose);
         Ok(*pose)
     }
@@ -769,6 +790,13 @@ impl PoseMonitor {
     pub fn publisher_count(&self) -> usize {
         self.service.pubsub.dynamic_config().number_of_publishers()
     }
+}
+
+/// Table units per second from `a` to `b` (`b` captured later). Positions far apart give a huge
+/// finite speed or infinity, both of which fail any speed check.
+fn speed_between(a: &Pose, b: &Pose) -> f64 {
+    let dt = b.capture_ns.saturating_sub(a.capture_ns) as f64 * 1e-9;
+    (b.x - a.x).hypot(b.y - a.y) / dt
 }
 
 fn duration_ns(d: Duration) -> u64 {
@@ -1047,39 +1075,75 @@ mod tests {
         assert!(matches!(verdicts[1], Err(PoseRejection::FromFuture { .. })));
     }
 
-    #[test]
-    fn a_run_of_teleports_reanchors() {
-        let config = unique_service("reanchor");
-        let validation = PoseValidation {
-            max_speed: Some(1.0),
-            max_age: Duration::from_secs(3600),
-            ..PoseValidation::default()
-        };
-        let mut subscriber = PoseSubscriber::new(&config, validation).unwrap();
-        let now = monotonic_now_ns();
-        let mut accepted = 0;
-        let mut rejected = 0;
-        for (i, p) in [
-            pose(now - 5_000, 0, 0.0),
-            pose(now - 4_000, 1, 50.0),
-            pose(now - 3_000, 2, 50.0),
-            pose(now - 2_000, 3, 50.0),
-            pose(now - 1_000, 4, 50.0),
-        ]
-        .iter()
-        .enumerate()
-        {
-            match subscriber.validate(p, now) {
-                Ok(_) => accepted += 1,
-                Err(PoseRejection::Teleport { .. }) => {
-                    assert!((1..=3).contains(&i));
-                    rejected += 1
-                }
-                Err(e) => panic!("unexpected {e}"),
+    /// Validates `poses` (capture time in ms, x) in order, each drained 1 ms after capture;
+    /// returns the x of every accepted one.
+    fn accepted_x(subscriber: &mut PoseSubscriber, poses: &[(u64, f64)]) -> Vec<f64> {
+        let base = monotonic_now_ns();
+        let mut out = Vec::new();
+        for (seq, &(ms, x)) in poses.iter().enumerate() {
+            let p = pose(base + ms * 1_000_000, seq as u64, x);
+            match subscriber.validate(&p, p.capture_ns + 1_000_000) {
+                Ok(p) => out.push(p.x),
+                Err(PoseRejection::Teleport { .. }) => {}
+                Err(e) => panic!("pose {seq} at {ms} ms: unexpected {e}"),
             }
         }
-        assert_eq!((accepted, rejected), (2, 3));
+        out
+    }
+
+    fn teleport_checked(tag: &str) -> PoseSubscriber {
+        let validation = PoseValidation {
+            max_speed: Some(1.0),
+            max_age: Duration::from_millis(500),
+            ..PoseValidation::default()
+        };
+        PoseSubscriber::new(&unique_service(tag), validation).unwrap()
+    }
+
+    #[test]
+    fn a_run_of_teleports_that_agrees_with_itself_reanchors_once_it_outlasts_the_stale_time() {
+        let mut subscriber = teleport_checked("reanchor");
+        // The robot at 0, then carried to 50 and seen there every 100 ms.
+        let mut poses = vec![(0, 0.0)];
+        poses.extend((1..=8).map(|k| (100 * k, 50.0)));
+        let accepted = accepted_x(&mut subscriber, &poses);
+        // Rejected for 500 ms (the stale time): 100..500 ms; from 600 ms on the new anchor.
+        assert_eq!(accepted, vec![0.0, 50.0, 50.0, 50.0], "{accepted:?}");
         assert_eq!(subscriber.stats().reanchors, 1);
+        assert_eq!(subscriber.stats().teleports, 5);
+    }
+
+    #[test]
+    fn a_second_publisher_cannot_reanchor_while_the_camera_is_live() {
+        let mut subscriber = teleport_checked("second-publisher");
+        let mut poses = Vec::new();
+        for ms in 0..3_000u64 {
+            if ms % 100 == 0 {
+                // The real camera: the robot creeps along at 0.1 units/s.
+                poses.push((ms, ms as f64 * 1e-4));
+            } else if ms % 2 == 0 {
+                // The attacker at 1 kHz: a steady fake robot at 50 (agrees with itself)...
+                poses.push((ms, 50.0));
+            } else {
+                // ...and values jumping between 0 and 1e300.
+                poses.push((ms, if ms % 4 == 1 { 0.0 } else { 1e300 }));
+            }
+        }
+        let accepted = accepted_x(&mut subscriber, &poses);
+        assert_eq!(subscriber.stats().reanchors, 0);
+        assert!(accepted.iter().all(|x| x.abs() < 1.0), "{accepted:?}");
+        assert!(accepted.len() >= 30, "{}", accepted.len());
+    }
+
+    #[test]
+    fn poses_that_jump_about_never_reanchor() {
+        let mut subscriber = teleport_checked("jumping");
+        let mut poses = vec![(0, 0.0)];
+        let values = [1e300, -1e300, 50.0, 1e300, 0.0 + 40.0];
+        poses.extend((1..3_000u64).map(|ms| (ms, values[ms as usize % values.len()])));
+        let accepted = accepted_x(&mut subscriber, &poses);
+        assert_eq!(accepted, vec![0.0]);
+        assert_eq!(subscriber.stats().reanchors, 0);
     }
 
     #[test]

@@ -72,6 +72,8 @@ pub struct Status {
     pub observations: u64,
     pub accepted: u64,
     pub rejected: u64,
+    /// Samples beyond what one transition can do (learning.max_step): never learned.
+    pub implausible: u64,
     pub without_pose: u64,
     pub last_period: Option<PeriodSummary>,
     pub drifts: u64,
@@ -163,6 +165,9 @@ pub struct Supervisor {
     flaps: [(u32, u64); MAX_LIMBS],
     /// Per limb: recovered hardware held out of the gait until then (a flapping limb).
     back_at: [Option<u64>; MAX_LIMBS],
+    /// Implausible samples are warned about at most every few seconds (an attacker's poses
+    /// must not flood the journal).
+    implausible_warned: crate::rt::RateLimiter,
 }
 
 /// A hardware fault this soon after the same limb's previous one makes it a flapping limb (a coil
@@ -191,9 +196,26 @@ impl Supervisor {
         let model =
             Model::sma(cfg.limbs.len()).map_err(|e| SupervisorError::Model(e.to_string()))?;
         task_of(&cfg)?;
-        let mut learner = Learner::new(model, &cfg.learning);
+        let mut learner = Learner::new(model, &cfg.learning).with_max_step(cfg.max_step());
         let state_dir = cfg.state.dir.clone();
-        let loaded = learner.load(&state_dir)?;
+        let mut start_warning = None;
+        let loaded = match learner.load(&state_dir) {
+            Ok(loaded) => loaded,
+            // A table the daemon cannot use must not keep it from starting (under systemd that
+            // is a crash loop), and it is data the user paid for: keep it aside, say so, go on
+            // from the prior or by exploring.
+            Err(e) => {
+                let kept = keep_aside(&state_dir.join(crate::learning::LEARNED_FILE))
+                    .map_err(SupervisorError::Learn)?;
+                let why = format!(
+                    "learned rewards not used: {e}; the file is kept as {}",
+                    kept.display()
+                );
+                warn!("{why}");
+                start_warning = Some(why);
+                false
+            }
+        };
         if loaded {
             info!(dir = %state_dir.display(), "learned rewards reloaded");
         } else if let Some(prior) = &cfg.learning.prior {
@@ -205,7 +227,12 @@ impl Supervisor {
                 path: prior.display().to_string(),
                 message: e.to_string(),
             })?;
-            learner.seed(&rewards, cfg.transition.default_s);
+            learner
+                .seed(&rewards, cfg.transition.default_s)
+                .map_err(|e| SupervisorError::Prior {
+                    path: prior.display().to_string(),
+                    message: e.to_string(),
+                })?;
             info!(prior = %prior.display(), "rewards seeded from the prior table");
         }
         let journal = match cfg.state.observation_log_mib {
@@ -240,6 +267,7 @@ impl Supervisor {
                 observations: 0,
                 accepted: 0,
                 rejected: 0,
+                implausible: 0,
                 without_pose: 0,
                 last_period: None,
                 drifts: 0,
@@ -248,9 +276,10 @@ impl Supervisor {
                 vision_fresh: false,
                 last_fault_ns: None,
                 adopted_ns: None,
-                last_error: None,
+                last_error: start_warning,
                 dropped_events: 0,
             },
+            implausible_warned: crate::rt::RateLimiter::new(5_000_000_000),
             state_dir,
             cfg,
         })
@@ -462,6 +491,20 @@ impl Supervisor {
                         self.dirty = true;
                     }
                     Update::Rejected { .. } => self.status.rejected += 1,
+                    Update::Implausible { sample, component } => {
+                        self.status.implausible += 1;
+                        let m = self.model.limbs();
+                        if self.implausible_warned.allow(o.ended_ns).is_some() {
+                            warn!(
+                                from = %crate::config::state_string(u32::from(o.from), m),
+                                to = %crate::config::state_string(u32::from(o.to), m),
+                                sample = ?sample,
+                                limit = self.learner.max_step()[component],
+                                "a transition's sample is more than one transition can do: not \
+                                 learned (a second pose publisher, or a pose from elsewhere)"
+                            );
+                        }
+                    }
                     Update::Skipped => self.status.without_pose += 1,
                 }
                 let graph = self.graph();
@@ -676,7 +719,21 @@ impl Supervisor {
             Err(e) => return self.stop(e),
         };
         let t0 = std::time::Instant::now();
-        match plan(&graph, &rewards, &req) {
+        // The solver is a dependency: should it ever panic, this becomes a failed plan (the
+        // robot stops cool, the status says why) instead of a dead supervisor thread.
+        let planned = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            plan(&graph, &rewards, &req)
+        }));
+        let planned = match planned {
+            Ok(r) => r,
+            Err(panic) => {
+                return self.stop(format!(
+                    "planning failed: the planner panicked: {}",
+                    panic_message(panic.as_ref())
+                ));
+            }
+        };
+        match planned {
             Ok(p) if p.gait.is_empty() => {
                 self.stop("the best gait for the task is standing still".into());
             }
@@ -797,6 +854,44 @@ impl Supervisor {
         self.status.mode = Mode::Stopped;
         self.status.last_error = Some(why);
     }
+}
+
+/// The text of a panic's payload (a `&str` or a `String`; anything else is unnamed).
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "(no message)".to_string()
+    }
+}
+
+/// Moves an unusable state file aside as `NAME.rejected-K.csv` (K the first free number), so
+/// nothing the robot learned is ever deleted; returns the new path.
+fn keep_aside(path: &std::path::Path) -> Result<PathBuf, crate::learning::LearnError> {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "state".into());
+    let dir = path.parent().unwrap_or(std::path::Path::new("."));
+    for k in 1..10_000u32 {
+        let to = dir.join(format!("{stem}.rejected-{k}.csv"));
+        if to.exists() {
+            continue;
+        }
+        return std::fs::rename(path, &to).map(|()| to).map_err(|source| {
+            crate::learning::LearnError::File {
+                path: path.display().to_string(),
+                source,
+            }
+        });
+    }
+    Err(crate::learning::LearnError::Io {
+        path: path.display().to_string(),
+        message: "10,000 rejected copies already kept beside it: clean up the state directory"
+            .into(),
+    })
 }
 
 /// The config's objective as the planner's task.

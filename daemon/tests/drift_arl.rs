@@ -134,6 +134,7 @@ fn learning(reps: u32) -> LearningConfig {
         min_sigma: [0.1, 0.1, 1.0],
         explore_repetitions: reps,
         prior: None,
+        max_step: None,
     }
 }
 

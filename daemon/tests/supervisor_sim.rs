@@ -284,6 +284,45 @@ fn learned_rewards_survive_a_restart() {
 }
 
 #[test]
+fn a_learned_file_the_daemon_cannot_use_is_kept_aside_and_the_robot_starts_anyway() {
+    let dir = temp_dir("poisoned");
+    std::fs::create_dir_all(&dir).unwrap();
+    // What the issue's attack left on disk: a variance that overflowed, a mean far off.
+    let poisoned = "from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta,weight,seconds\n\
+                    000,001,-2.9e302,0,0,4,inf,0,0,4,1\n";
+    std::fs::write(dir.join(LEARNED_FILE), poisoned).unwrap();
+    // With the paper's prior: the prior is used.
+    let w = World::new(config(&dir, true));
+    assert_eq!(w.sup.mode(), Mode::Walking, "planned from the prior");
+    let kept = dir.join("learned-rewards.rejected-1.csv");
+    assert_eq!(
+        std::fs::read_to_string(&kept).unwrap(),
+        poisoned,
+        "kept, unchanged"
+    );
+    assert!(!dir.join(LEARNED_FILE).exists());
+    let why = w.sup.status().last_error.clone().unwrap_or_default();
+    assert!(
+        why.contains("learned-rewards.csv:2: field `var_dx`: `inf` is not a finite number")
+            && why.contains("rejected-1.csv"),
+        "{why}"
+    );
+    // Again with no prior: it explores; a second bad file is kept beside the first.
+    std::fs::write(dir.join(LEARNED_FILE), "not a table\n").unwrap();
+    let mut w = World::new(config(&dir, false));
+    assert_eq!(w.sup.mode(), Mode::Exploring);
+    assert!(dir.join("learned-rewards.rejected-2.csv").exists());
+    assert_eq!(std::fs::read_to_string(&kept).unwrap(), poisoned);
+    // What it learns and saves, it reads back at the next start.
+    assert!(w.run_until(120.0, |s| s.mode() == Mode::Walking));
+    w.sup.save(w.now);
+    let w2 = World::new(config(&dir, false));
+    assert_eq!(w2.sup.mode(), Mode::Walking);
+    assert_eq!(w2.sup.status().last_error, None);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn the_control_socket_drives_the_supervisor() {
     use serde_json::{Value, json};
     use softgait::control::{ControlServer, dispatch};

@@ -162,6 +162,18 @@ fn init_tracing() {
     } else {
         builder.init();
     }
+    // A panic on any thread is logged like every other error, with the thread and the place
+    // (the default hook's line would bypass the log's format and filters). The main thread
+    // then sees the thread gone, stops the loop (every channel to zero) and exits non-zero.
+    std::panic::set_hook(Box::new(|info| {
+        let thread = std::thread::current();
+        tracing::error!(
+            thread = thread.name().unwrap_or("unnamed"),
+            at = %info.location().map_or_else(|| "?".to_string(), |l| l.to_string()),
+            "panic: {}",
+            softgait::supervisor::panic_message(info.payload())
+        );
+    }));
 }
 
 /// The daemon: see the module docs.
@@ -307,7 +319,12 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
     while !stop_loop.load(Ordering::Acquire) {
         std::thread::sleep(Duration::from_millis(20));
         if rt.is_finished() || sv.is_finished() {
-            warn!("a daemon thread ended unexpectedly; stopping");
+            let which = if rt.is_finished() {
+                "the real-time"
+            } else {
+                "the supervisor"
+            };
+            tracing::error!("{which} thread ended unexpectedly: every channel to zero, stopping");
             stop_loop.store(true, Ordering::Release);
             break;
         }
@@ -405,11 +422,19 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
     stop_loop.store(true, Ordering::Release);
     let loop_result = rt.join();
     stop_sup.store(true, Ordering::Release);
-    let sup = sv
-        .join()
-        .map_err(|_| anyhow::anyhow!("the supervisor thread panicked"))?;
+    let sup = sv.join().map_err(|p| {
+        anyhow::anyhow!(
+            "the supervisor thread panicked: {}",
+            softgait::supervisor::panic_message(p.as_ref())
+        )
+    })?;
     let hist = loop_result
-        .map_err(|_| anyhow::anyhow!("the real-time thread panicked"))?
+        .map_err(|p| {
+            anyhow::anyhow!(
+                "the real-time thread panicked: {}",
+                softgait::supervisor::panic_message(p.as_ref())
+            )
+        })?
         .context("the real-time thread did not start")?;
     info!(
         ticks = hist.count(),
