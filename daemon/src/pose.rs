@@ -166,6 +166,9 @@ impl Default for PoseServiceConfig {
     }
 }
 
+/// The default [`PoseValidation::max_abs_position`]: a million length units (a kilometre in mm).
+pub const MAX_ABS_POSITION: f64 = 1e6;
+
 /// What the subscriber accepts.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PoseValidation {
@@ -183,6 +186,9 @@ pub struct PoseValidation {
     /// the anchor: a second publisher cannot re-anchor while the real camera is live, and poses
     /// jumping about (0, 1e300, 0, ...) never do.
     pub reanchor_after: u32,
+    /// |x| or |y| beyond this (table units) is no place on any table: rejected as malformed
+    /// before any other check, so such a pose can neither anchor nor be learned from.
+    pub max_abs_position: f64,
 }
 
 impl Default for PoseValidation {
@@ -192,6 +198,7 @@ impl Default for PoseValidation {
             max_future: Duration::from_millis(5),
             max_speed: None,
             reanchor_after: 3,
+            max_abs_position: MAX_ABS_POSITION,
         }
     }
 }
@@ -204,6 +211,14 @@ pub enum PoseRejection {
     NonFinite {
         /// The offending field.
         field: &'static str,
+    },
+    /// x or y beyond [`PoseValidation::max_abs_position`].
+    #[error("pose field {field} = {value} is beyond any table")]
+    OutOfRange {
+        /// The offending field.
+        field: &'static str,
+        /// Its value.
+        value: f64,
     },
     /// quality outside [0, 1].
     #[error("pose quality {quality} is outside [0, 1]")]
@@ -529,7 +544,7 @@ pub struct PoseSubscriber {
     listener: Listener<ipc::Service>,
     validation: PoseValidation,
     stats: PoseStats,
-    /// Newest capture time seen (accepted or not), for the monotonicity check.
+    /// Newest capture time of an accepted pose or a no-robot frame, for the monotonicity check.
     newest_capture_ns: Option<u64>,
     last_sequence: Option<u64>,
     last_accepted: Option<Pose>,
@@ -631,9 +646,11 @@ impl PoseSubscriber {
         let verdict = self.check(pose, now_ns);
         match verdict {
             Ok(_) => self.stats.accepted += 1,
-            Err(PoseRejection::NonFinite { .. } | PoseRejection::QualityOutOfRange { .. }) => {
-                self.stats.malformed += 1
-            }
+            Err(
+                PoseRejection::NonFinite { .. }
+                | PoseRejection::OutOfRange { .. }
+                | PoseRejection::QualityOutOfRange { .. },
+            ) => self.stats.malformed += 1,
             Err(PoseRejection::NotDetected { .. }) => self.stats.not_detected += 1,
             Err(PoseRejection::NonMonotonic { .. }) => self.stats.non_monotonic += 1,
             Err(PoseRejection::FromFuture { .. }) => self.stats.from_future += 1,
@@ -668,6 +685,11 @@ impl PoseSubscriber {
         if !pose.quality.is_finite() {
             return Err(PoseRejection::NonFinite { field: "quality" });
         }
+        for (field, value) in [("x", pose.x), ("y", pose.y)] {
+            if value.abs() > self.validation.max_abs_position {
+                return Err(PoseRejection::OutOfRange { field, value });
+            }
+        }
         if !(0.0..=1.0).contains(&pose.quality) {
             return Err(PoseRejection::QualityOutOfRange {
                 quality: pose.quality,
@@ -685,9 +707,8 @@ impl PoseSubscriber {
         if ahead_ns > duration_ns(self.validation.max_future) {
             return Err(PoseRejection::FromFuture { ahead_ns });
         }
-        self.newest_capture_ns = Some(pose.capture_ns);
-
         if !pose.is_valid() {
+            self.newest_capture_ns = Some(pose.capture_ns);
             return Err(PoseRejection::NotDetected {
                 sequence: pose.sequence,
             });
@@ -718,6 +739,10 @@ impl PoseSubscriber {
                 self.stats.reanchors += 1;
             }
         }
+        // Only a pose taken (or a frame that saw no robot) moves the order on: a stale or
+        // teleporting one from a second publisher must not make the camera's next frame look
+        // out of order.
+        self.newest_capture_ns = Some(pose.capture_ns);
         self.teleport_run = 0;
         self.run_last = None;
         self.last_accepted = Some(*pose);
@@ -1084,7 +1109,11 @@ mod tests {
             let p = pose(base + ms * 1_000_000, seq as u64, x);
             match subscriber.validate(&p, p.capture_ns + 1_000_000) {
                 Ok(p) => out.push(p.x),
-                Err(PoseRejection::Teleport { .. }) => {}
+                Err(
+                    PoseRejection::Teleport { .. }
+                    | PoseRejection::NonMonotonic { .. }
+                    | PoseRejection::OutOfRange { .. },
+                ) => {}
                 Err(e) => panic!("pose {seq} at {ms} ms: unexpected {e}"),
             }
         }
@@ -1114,25 +1143,34 @@ mod tests {
     }
 
     #[test]
-    fn a_second_publisher_cannot_reanchor_while_the_camera_is_live() {
+    fn a_second_publisher_cannot_reanchor_or_crowd_out_the_camera_while_it_is_live() {
         let mut subscriber = teleport_checked("second-publisher");
         let mut poses = Vec::new();
-        for ms in 0..3_000u64 {
+        for ms in (0..3_000u64).step_by(2) {
             if ms % 100 == 0 {
+                // The attacker's pose stamped just after the camera's frame, drained before it:
+                // it must not make the camera's frame look out of order. (The camera came first:
+                // whoever publishes first anchors, as iceoryx2 cannot tell publishers apart.)
+                if ms > 0 {
+                    poses.push((ms + 1, 50.0));
+                }
                 // The real camera: the robot creeps along at 0.1 units/s.
                 poses.push((ms, ms as f64 * 1e-4));
-            } else if ms % 2 == 0 {
-                // The attacker at 1 kHz: a steady fake robot at 50 (agrees with itself)...
+            } else if ms % 4 == 0 {
+                // The attacker at 500 Hz: a steady fake robot at 50 (agrees with itself)...
                 poses.push((ms, 50.0));
             } else {
-                // ...and values jumping between 0 and 1e300.
-                poses.push((ms, if ms % 4 == 1 { 0.0 } else { 1e300 }));
+                // ...and values jumping between -50 and 1e300.
+                poses.push((ms, if ms % 8 == 2 { -50.0 } else { 1e300 }));
             }
         }
         let accepted = accepted_x(&mut subscriber, &poses);
         assert_eq!(subscriber.stats().reanchors, 0);
         assert!(accepted.iter().all(|x| x.abs() < 1.0), "{accepted:?}");
-        assert!(accepted.len() >= 30, "{}", accepted.len());
+        // Every camera frame taken, and nothing else.
+        let camera = (0..3_000u64).step_by(100).map(|ms| ms as f64 * 1e-4);
+        assert_eq!(accepted, camera.collect::<Vec<_>>());
+        assert_eq!(subscriber.stats().non_monotonic, 0);
     }
 
     #[test]

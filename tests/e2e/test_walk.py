@@ -326,6 +326,39 @@ def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
     assert close >= close0 - 1, f"{close0} arcs within 0.3 of the truth before, {close} after"
 
 
+def test_a_second_publisher_alternating_0_and_1e300_poisons_nothing(robot: Robot):
+    """The issue's attack: a second pose publisher on the daemon's service alternating between 0
+    and 1e300. Before, it re-anchored the teleport check, the learner restarted arcs from it, and
+    the saved table (dx -2.9e302, var_dx inf) made the daemon refuse to start. Now: no re-anchor,
+    the camera's poses still learned, every reward finite and as close to the truth as before; the
+    SIGTERM scenario after this one restarts from the file saved here."""
+    from softgait_vision import PosePublisher
+
+    s0 = robot.status()
+    rewards0 = read_rewards(robot.rewards())
+    v0 = s0["loop"]["io"]["vision"]
+    deadline = time.monotonic() + 6.0 * SLOW
+    sent = 0
+    with PosePublisher(robot.service, source_id=7, node_name="e2e-second-publisher") as bad:
+        while time.monotonic() < deadline:
+            x = 0.0 if sent % 2 == 0 else 1e300
+            bad.publish(x, x, 0.0, capture_ns=time.monotonic_ns())
+            sent += 1
+            time.sleep(0.01)
+    s = robot.status()
+    vision = s["loop"]["io"]["vision"]
+    assert vision["reanchors"] == v0.get("reanchors", 0), f"re-anchored on the attacker: {vision}"
+    assert vision["rejected_malformed"] - v0["rejected_malformed"] >= sent // 3, vision
+    assert s["accepted"] > s0["accepted"], "the camera's poses were still learned from"
+    assert s["mode"] == "walking" and s["plan"]["walk"] == s0["plan"]["walk"], "the gait stays"
+    rewards = read_rewards(robot.rewards())
+    assert all(math.isfinite(v) and abs(v) < 1e3 for r in rewards.values() for v in r), rewards
+    close0 = sum(abs(rewards0[a][0] - TRUE[a][0]) < 0.3 for a in TRUE)
+    close = sum(abs(rewards[a][0] - TRUE[a][0]) < 0.3 for a in TRUE)
+    assert close >= close0 - 1, f"{close0} arcs within 0.3 of the truth before, {close} after"
+    print(f"second publisher: {sent} poses; vision {vision}")
+
+
 def test_sigterm_zeroes_every_channel_and_restarts_without_exploring(robot: Robot):
     s0 = robot.status()
     assert walking(s0)

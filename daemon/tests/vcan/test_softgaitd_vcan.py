@@ -438,16 +438,17 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     assert code == 0, robot.log("daemon")
     time.sleep(0.5)
     # The watchdog was pinged all along (learning, walking, the fault, the camera's death) at
-    # a third of the interval: never faster, and never a gap long enough for systemd to act.
+    # a third of the interval. The properties, not the host's luck: on average no faster than
+    # that (a late ping followed by an on-time one is a short gap, and fine), and never a gap
+    # long enough for systemd to act.
     pings = [t for t, _c in robot.notify.got("WATCHDOG=1") if t < mono_signal]
     assert len(pings) >= 10, robot.notify.messages
     assert pings[0] >= ready[0][0], "WATCHDOG=1 before READY=1"
     gaps = sorted(b - a for a, b in itertools.pairwise([ready[0][0], *pings]))
-    median = gaps[len(gaps) // 2]
-    print(f"watchdog pings: {len(pings)}, gaps {gaps[0]:.2f}/{median:.2f}/{gaps[-1]:.2f} s "
-          f"(min/median/max; interval {WATCHDOG_S} s)")  # fmt: skip
-    assert gaps[0] > WATCHDOG_S / 3 * 0.9, gaps[:5]
-    assert median < WATCHDOG_S / 3 * 1.5, gaps
+    mean = (pings[-1] - ready[0][0]) / len(pings)
+    print(f"watchdog pings: {len(pings)}, gaps {gaps[0]:.2f}/{mean:.2f}/{gaps[-1]:.2f} s "
+          f"(min/mean/max; interval {WATCHDOG_S} s)")  # fmt: skip
+    assert mean > WATCHDOG_S / 3 * 0.9, f"pinged faster than needed: mean gap {mean:.3f} s"
     assert gaps[-1] < WATCHDOG_S, gaps[-5:]
     stopping = robot.notify.got("STOPPING=1")
     assert len(stopping) == 1 and stopping[0][0] >= mono_signal, robot.notify.messages

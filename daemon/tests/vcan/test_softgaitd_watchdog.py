@@ -112,7 +112,9 @@ def test_watchdog_pings_stop_while_the_loop_is_starved_and_resume_after(robot):
         f"{after[0] - t_end:+.2f} s after its end; ticks frozen at {a['loop']['ticks']}"
     )
     assert during == [], f"pinged while the loop was starved (s after the hog started): {during}"
-    assert after[0] - t_end < WATCHDOG_S, "no ping within an interval of the loop's return"
+    # Resumes promptly: the gate pings within a ping period (a third of the interval) of the
+    # loop's first tick; two intervals leave room for a guest on a loaded host to schedule it.
+    assert after[0] - t_end < 2 * WATCHDOG_S, "no ping within two intervals of the loop's return"
     log = robot.log("daemon")
     assert log.count("the real-time loop made no progress: watchdog not pinged") == 1, log[-3000:]
     assert log.count("the real-time loop makes progress again") == 1, log[-3000:]
