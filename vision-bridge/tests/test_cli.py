@@ -292,3 +292,37 @@ def test_sim_takes_limbs_service_and_iceoryx2_config_from_the_daemon_config(
     (tmp_path / "iox.toml").unlink()
     done = cli("sim", "--rewards", PAPER, "--robot-config", robot, "--can-interface", "virtual")
     assert done.returncode == 2 and "iox.toml: no such file" in done.stderr, done.stderr
+
+
+@pytest.mark.parametrize("command", ["sim", "aruco"])
+def test_a_camera_that_cannot_publish_says_why_and_exits_1(service, tmp_path, command):
+    """Every publisher slot of the pose service taken (real iceoryx2): the camera must not run
+    silently publishing nothing; it names the service and the limit and exits 1."""
+    from softgait_vision import SERVICE_SETTINGS
+
+    if command == "sim":
+        args = ["sim", "--rewards", PAPER, "--can-interface", "virtual", "--initial-state", "000"]
+    else:
+        import cv2
+        import numpy as np
+
+        video = tmp_path / "one.avi"
+        writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (64, 48))
+        writer.write(np.full((48, 64, 3), 200, np.uint8))
+        writer.release()
+        refs = ["1:0:0", "2:600:0", "3:600:400", "4:0:400"]
+        args = ["aruco", "--source", video, *[f"--reference={r}" for r in refs]]
+    taken = [PosePublisher(service) for _ in range(SERVICE_SETTINGS.max_publishers)]
+    try:
+        with PoseSubscriber(service) as sub:
+            assert sub.publisher_count() == SERVICE_SETTINGS.max_publishers
+            done = cli(*args, "--service", service, timeout=60)
+    finally:
+        for p in taken:
+            p.close()
+    assert done.returncode == 1, done.stderr
+    limit = SERVICE_SETTINGS.max_publishers
+    assert f"cannot publish on service {service!r}" in done.stderr, done.stderr
+    assert f"all {limit} publisher slots are taken" in done.stderr, done.stderr
+    assert f"max_publishers is {limit}" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr

@@ -11,6 +11,7 @@ from pathlib import Path
 from .pose import DEFAULT_SERVICE
 
 EXIT_USAGE = 2
+EXIT_FAILURE = 1
 
 
 class UsageError(Exception):
@@ -361,7 +362,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from .rewards import RewardTableError
     from .sim import SimConfigError
-    from .transport import PoseTransportError, Shutdown, install_termination_handler
+    from .transport import (
+        PoseTransportError,
+        PublisherSlotsFull,
+        Shutdown,
+        install_termination_handler,
+    )
 
     install_termination_handler()
     if args.command != "sim" and args.service is None:
@@ -388,6 +394,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 every=args.every,
                 as_json=args.json,
             )
+    except PublisherSlotsFull as e:
+        # Not a usage error: the arguments are fine, the service is full (e.g. a second camera).
+        print(f"softgait-vision {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_FAILURE
     except (UsageError, RewardTableError, SimConfigError, PoseTransportError, ValueError) as e:
         print(f"softgait-vision {args.command}: error: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -33,6 +33,13 @@ class PoseTransportError(RuntimeError):
     """Setting up or using the pose service failed; the message names the step and the service."""
 
 
+class PublisherSlotsFull(PoseTransportError):
+    """Every publisher slot of the pose service is taken: nothing this process sends would arrive.
+
+    A runtime condition, not a bad argument: the commands exit 1 with this message.
+    """
+
+
 def _fail(what: str, service: str, error: BaseException) -> PoseTransportError:
     return PoseTransportError(f"iceoryx2: cannot {what} on service {service!r}: {error!r}")
 
@@ -211,8 +218,12 @@ class PosePublisher(_Port):
         try:
             self._publisher = self._own(self._pubsub.publisher_builder().create())
         except Exception as e:
+            if "ExceedsMaxSupportedPublishers" in repr(e):
+                error: PoseTransportError = self._slots_full(e)
+            else:
+                error = _fail("create a publisher", service, e)
             self.close()
-            raise _fail("create a publisher", service, e) from None
+            raise error from None
         try:
             self._notifier = self._own(self._event.notifier_builder().create())
         except Exception as e:
@@ -220,6 +231,18 @@ class PosePublisher(_Port):
             raise _fail("create a notifier", service, e) from None
         self.source_id = source_id
         self.sequence = 0
+
+    def _slots_full(self, error: BaseException) -> PublisherSlotsFull:
+        try:
+            limit = int(self._pubsub.static_config.max_publishers)
+            taken = int(self._pubsub.dynamic_config.number_of_publishers)
+        except Exception:  # only for the message: the service is usable enough to say this much
+            limit = taken = -1
+        return PublisherSlotsFull(
+            f"iceoryx2: cannot publish on service {self.service!r}: all {limit} publisher "
+            f"slots are taken ({taken} publishers connected, the service's max_publishers is "
+            f"{limit}); another camera or tool already publishes there ({error!r})"
+        )
 
     def publish(
         self,
