@@ -1,4 +1,4 @@
-"""`softgait-vision`: sim (synthetic camera), aruco (real camera), echo (print poses)."""
+"""`softgait-vision`: sim (synthetic camera), aruco (real camera), calibrate, echo."""
 
 from __future__ import annotations
 
@@ -203,7 +203,50 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         required=True,
         metavar="ID:X:Y",
-        help="a reference marker's id and the table position of its centre (four or more)",
+        help="a reference marker's id, the table position of its centre and the angle of its x "
+        "axis from the table's (default 0); three or more with --reference-size, else four",
+    )
+    aruco.add_argument(
+        "--reference-size",
+        type=_positive_float("--reference-size"),
+        metavar="SIDE",
+        help="side of the reference markers' black square, table units: the homography is then "
+        "fitted to every visible reference corner, so any three references do",
+    )
+    aruco.add_argument(
+        "--calibration",
+        type=Path,
+        metavar="FILE",
+        help="OpenCV camera calibration (camera_matrix, distortion_coefficients), e.g. from "
+        "`softgait-vision calibrate`: the detected corners are undistorted",
+    )
+    aruco.add_argument(
+        "--corner-refinement",
+        default="contour",
+        choices=["none", "subpix", "contour", "apriltag"],
+        help="ArUco corner refinement (default contour: measured best under blur)",
+    )
+    aruco.add_argument(
+        "--max-homography-age",
+        type=_nonneg_float,
+        default=5.0,
+        metavar="SECONDS",
+        help="with too few references in view, keep using the last homography this long "
+        "(default 5), while the references still seen agree with it",
+    )
+    aruco.add_argument(
+        "--max-reference-error",
+        type=_positive_float("--max-reference-error"),
+        default=2.0,
+        metavar="PX",
+        help="a reference corner further than this from the homography is off it: left out of "
+        "the fit, or the kept homography dropped (default 2 pixels)",
+    )
+    aruco.add_argument(
+        "--no-roi",
+        dest="roi",
+        action="store_false",
+        help="search the whole frame every time, not first near the markers' last positions",
     )
     aruco.add_argument(
         "--heading-offset",
@@ -217,6 +260,49 @@ def build_parser() -> argparse.ArgumentParser:
     aruco.add_argument(
         "--print", dest="print_poses", action="store_true", help="also print each pose"
     )
+
+    cal = sub.add_parser(
+        "calibrate",
+        help="calibrate a camera from views of a printed ChArUco board",
+        description="Shows a ChArUco board to the camera (or reads a video of one), collects "
+        "views in which enough of it is seen, and writes OpenCV's calibration file for "
+        "`aruco --calibration`. Move the board around the image, tilted, between views.",
+    )
+    cal.add_argument("--source", help="camera index (0), device (/dev/video0) or video file")
+    cal.add_argument(
+        "--board", default="7x5", metavar="COLSxROWS", help="squares of the board (default 7x5)"
+    )
+    cal.add_argument(
+        "--square",
+        type=_positive_float("--square"),
+        default=30.0,
+        metavar="MM",
+        help="printed side of a square (default 30)",
+    )
+    cal.add_argument(
+        "--marker",
+        type=_positive_float("--marker"),
+        default=22.0,
+        metavar="MM",
+        help="printed side of a marker (default 22)",
+    )
+    cal.add_argument("--dictionary", default="DICT_4X4_50", help="the board's ArUco dictionary")
+    cal.add_argument("--output", type=Path, metavar="FILE", help="calibration file to write")
+    cal.add_argument("--views", type=int, default=20, help="views to collect (default 20)")
+    cal.add_argument(
+        "--every",
+        type=_nonneg_float,
+        default=0.5,
+        metavar="SECONDS",
+        help="at least this long between views from a camera (default 0.5)",
+    )
+    cal.add_argument(
+        "--board-image",
+        type=Path,
+        metavar="PNG",
+        help="write the board to print to this file and exit (print at 100 %% scale)",
+    )
+    cal.add_argument("--px-per-square", type=int, default=200, help="for --board-image")
 
     echo = sub.add_parser("echo", help="print the poses on the service, their rate and latency")
     _add_service_options(echo)
@@ -341,11 +427,16 @@ def _run_sim(args: argparse.Namespace) -> int:
 
 def _run_aruco(args: argparse.Namespace) -> int:
     from .aruco import ArucoTracker, parse_reference, run_tracker
+    from .calibration import CameraCalibration
 
     refs = [parse_reference(r) for r in args.reference]
+    calibration = CameraCalibration.load(args.calibration) if args.calibration else None
     tracker = ArucoTracker(
-        args.dictionary, args.robot_id, refs, heading_offset_deg=args.heading_offset
-    )
+        args.dictionary, args.robot_id, refs, reference_size=args.reference_size,
+        heading_offset_deg=args.heading_offset, calibration=calibration,
+        corner_refinement=args.corner_refinement, max_homography_age_s=args.max_homography_age,
+        max_reference_error_px=args.max_reference_error, roi=args.roi,
+    )  # fmt: skip
     return run_tracker(
         tracker,
         args.source,
@@ -355,6 +446,78 @@ def _run_aruco(args: argparse.Namespace) -> int:
         max_frames=args.max_frames,
         print_poses=args.print_poses,
     )
+
+
+def _run_calibrate(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from .aruco import FrameSource
+    from .calibration import BoardSpec, calibrate_from_frames, parse_board, write_board_image
+
+    cols, rows = parse_board(args.board)
+    spec = BoardSpec(cols, rows, args.square, args.marker, args.dictionary)
+    spec.board()  # a bad dictionary or size fails before any camera is opened
+
+    def log(message: str) -> None:
+        print(f"softgait-vision calibrate: {message}", file=sys.stderr, flush=True)
+
+    if args.board_image:
+        write_board_image(spec, args.board_image, args.px_per_square)
+        log(
+            f"wrote {args.board_image}: a {cols}x{rows} board; print it so that a square is "
+            f"{args.square:g} mm and a marker {args.marker:g} mm, and glue it flat"
+        )
+        return 0
+    if not args.source or not args.output:
+        raise UsageError("--source and --output are needed (or --board-image to print a board)")
+    if args.views < 3:
+        raise UsageError(f"--views must be >= 3, got {args.views}")
+    if not args.output.parent.is_dir():
+        raise UsageError(f"--output {args.output}: no such folder {args.output.parent}")
+    cam = FrameSource(args.source, log)
+    last_view = -math.inf
+
+    def next_frame() -> np.ndarray | None:
+        nonlocal last_view
+        while True:
+            got = cam.read()
+            if got is None:
+                return None
+            frame, capture_ns = got
+            # A camera gives many near-identical frames: take one every --every seconds.
+            if cam.is_file or capture_ns / 1e9 - last_view >= args.every:
+                last_view = capture_ns / 1e9
+                return frame
+
+    started = time.monotonic()
+    try:
+        result = calibrate_from_frames(
+            spec, next_frame, views=args.views, min_views=min(6, args.views), log=log
+        )
+    except KeyboardInterrupt:
+        log("interrupted: nothing written")
+        return 1
+    finally:
+        cam.release()
+    c = result.calibration
+    c.save(
+        args.output,
+        nr_of_frames=result.views,
+        board=f"{cols}x{rows} ChArUco {args.dictionary}",
+        square_size=float(args.square),
+        marker_size=float(args.marker),
+    )
+    k, d = c.camera_matrix, c.distortion.ravel()
+    log(
+        f"{result.views} views of {result.frames} frames in {time.monotonic() - started:.0f} s: "
+        f"reprojection error {c.rms_px:.3f} px, fx {k[0, 0]:.1f} fy {k[1, 1]:.1f} "
+        f"cx {k[0, 2]:.1f} cy {k[1, 2]:.1f}, k1 {d[0]:.4f} k2 {d[1]:.4f}; wrote {args.output}"
+    )
+    if c.rms_px is not None and c.rms_px > 1.0:
+        log("a reprojection error above 1 px: blurred views, or a board that is not flat?")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -381,6 +544,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run_sim(args)
         if args.command == "aruco":
             return _run_aruco(args)
+        if args.command == "calibrate":
+            return _run_calibrate(args)
         if args.command == "echo":
             from .echo import run_echo
 
