@@ -293,3 +293,61 @@ def test_the_command_says_why_frames_have_no_pose(tmp_path, service):
     assert "frame 1: no pose: too few reference markers seen" in err, err
     assert "3 of 4 seen (ids 1, 2, 3), 4 needed" in err
     assert "robot found in 0; without a pose: 4 too_few_references" in err
+
+
+def test_calibrate_a_charuco_board_video_then_track_with_it(tmp_path):
+    """The calibrate command on views of a printed board through a k1 = -0.05 lens; the file it
+    writes is OpenCV's, reads back, and takes the tracker back to its undistorted accuracy."""
+    from softgait_vision.calibration import BoardSpec
+
+    dist = np.array([[-0.05, 0.0, 0.0, 0.0, 0.0]])
+    board = BoardSpec(7, 5, 30.0, 22.0).board().generateImage((700, 500), marginSize=0)
+    rng = np.random.default_rng(1)
+    views = []
+    for _ in range(12):
+        r = synth.rotation(rng.uniform(-30, 30), rng.uniform(-30, 30), rng.uniform(-20, 20))
+        centre = [rng.uniform(-120, 120), rng.uniform(-80, 80), rng.uniform(380, 480)]
+        views.append(synth.distort(synth.planar_view(board, 0.3, SIZE, K, r, centre), K, dist))
+    video = tmp_path / "board.avi"
+    write_video(video, [*views, scene(300, 200, 0)], fps=10)  # the last frame: no board
+    out = tmp_path / "camera.yaml"
+    cli = [Path(sys.executable).parent / "softgait-vision", "calibrate"]
+    done = subprocess.run(
+        [*cli, "--source", video, "--board", "7x5", "--square", "30", "--marker", "22",
+         "--output", out],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "12 views of 13 frames" in done.stderr and f"wrote {out}" in done.stderr
+    cal = CameraCalibration.load(out)
+    assert cal.image_size == SIZE and cal.rms_px < 0.5
+    assert cal.camera_matrix[0, 0] == pytest.approx(K[0, 0], rel=0.01)
+    assert cal.camera_matrix[:2, 2] == pytest.approx(K[:2, 2], abs=3)
+    tracker = ArucoTracker("DICT_4X4_50", 0, REFS, reference_size=SIDE, calibration=cal)
+    for (x, y, theta), image in distorted_scenes(-0.05):
+        assert_close(tracker.measure(image), x, y, theta, pos_tol=0.6)
+
+    # No board in view: a clear error, and no file the tracker would then refuse.
+    empty = tmp_path / "empty.avi"
+    write_video(empty, [scene(300, 200, 0)] * 3, fps=10)
+    done = subprocess.run(
+        [*cli, "--source", empty, "--output", tmp_path / "none.yaml"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert "found (>= 8 corners) in 0 of 3 frames" in done.stderr, done.stderr
+    assert not (tmp_path / "none.yaml").exists() and list(tmp_path.glob(".*tmp*")) == []
+
+
+def test_bad_calibration_files_are_refused_with_the_reason(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("%YAML:1.0\n---\nimage_width: 1280\n")
+    with pytest.raises(ValueError, match="bad.yaml: no camera_matrix"):
+        CameraCalibration.load(bad)
+    bad.write_text("not: [yaml")
+    with pytest.raises(ValueError, match="bad.yaml"):
+        CameraCalibration.load(bad)
+    with pytest.raises(ValueError, match="no such file"):
+        CameraCalibration.load(tmp_path / "missing.yaml")
+    with pytest.raises(ValueError, match="distortion_coefficients must be"):
+        CameraCalibration(K, np.array([[0.1, float("nan"), 0, 0, 0]]))

@@ -64,10 +64,11 @@ class CameraCalibration:
             raise CalibrationError(f"calibration file {path}: no such file")
         try:
             fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        except cv2.error as e:
-            raise CalibrationError(
-                f"calibration file {path}: not an OpenCV file: {e.err}"
-            ) from None
+        except (cv2.error, SystemError) as e:  # OpenCV's parser error arrives as either
+            cause = e.__cause__ or e
+            # "... in function '/path(LINE): what'": the file, line and what is the news.
+            why = str(cause).strip().rsplit("in function ", 1)[-1].strip("'")
+            raise CalibrationError(f"calibration file {path}: not an OpenCV file: {why}") from None
         try:
             if not fs.isOpened():
                 raise CalibrationError(f"calibration file {path}: OpenCV cannot read it")

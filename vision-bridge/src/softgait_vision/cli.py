@@ -533,7 +533,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
 
     install_termination_handler()
-    if args.command != "sim" and args.service is None:
+    if args.command in ("aruco", "echo") and args.service is None:
         args.service = DEFAULT_SERVICE  # sim may take it from --robot-config first
     import iceoryx2
 

@@ -140,3 +140,36 @@ def nudge(table_to_image: np.ndarray, dx_px: float, dy_px: float) -> np.ndarray:
     """The same view after the camera was knocked: the image shifted by (dx, dy) pixels."""
     shift = np.array([[1, 0, dx_px], [0, 1, dy_px], [0, 0, 1]], dtype=np.float64)
     return shift @ table_to_image
+
+
+def rotation(rx_deg: float, ry_deg: float, rz_deg: float) -> np.ndarray:
+    rvec = np.radians([rx_deg, ry_deg, 0.0])
+    tilt = np.asarray(cv2.Rodrigues(rvec)[0])
+    c, s = math.cos(math.radians(rz_deg)), math.sin(math.radians(rz_deg))
+    return tilt @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def planar_view(
+    plane_image: np.ndarray,
+    units_per_px: float,
+    size: tuple[int, int],
+    k: np.ndarray,
+    r: np.ndarray,
+    centre: np.ndarray,
+    background: int = 128,
+) -> np.ndarray:
+    """A flat printed image (e.g. a ChArUco board, units_per_px of its size a pixel) seen by an
+    ideal pinhole camera k, the plane rotated by r with its middle at `centre` (camera frame)."""
+    h, w = plane_image.shape[:2]
+    middle = np.array([w * units_per_px / 2, h * units_per_px / 2, 0.0])
+    t = np.asarray(centre, dtype=np.float64) - r @ middle
+    # Plane pixel u (centre of [u, u+1)) is at plane coordinate (u + 0.5) * units_per_px.
+    s = np.array(
+        [[units_per_px, 0, units_per_px / 2], [0, units_per_px, units_per_px / 2], [0, 0, 1]]
+    )
+    homography = k @ np.c_[r[:, :2], t] @ s
+    return np.asarray(
+        cv2.warpPerspective(
+            plane_image, homography, size, flags=cv2.INTER_AREA, borderValue=background
+        )
+    )
