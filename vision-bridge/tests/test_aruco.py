@@ -342,10 +342,10 @@ def test_calibrate_a_charuco_board_video_then_track_with_it(tmp_path):
 def test_bad_calibration_files_are_refused_with_the_reason(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("%YAML:1.0\n---\nimage_width: 1280\n")
-    with pytest.raises(ValueError, match="bad.yaml: no camera_matrix"):
+    with pytest.raises(ValueError, match=r"bad\.yaml: no camera_matrix"):
         CameraCalibration.load(bad)
     bad.write_text("not: [yaml")
-    with pytest.raises(ValueError, match="bad.yaml"):
+    with pytest.raises(ValueError, match=r"bad\.yaml\(1\): Missing"):
         CameraCalibration.load(bad)
     with pytest.raises(ValueError, match="no such file"):
         CameraCalibration.load(tmp_path / "missing.yaml")
