@@ -17,13 +17,15 @@ def render_scene(
     table_to_image: np.ndarray,
     markers: list[tuple[int, float, float, float, float]],
     dictionary_name: str = "DICT_4X4_50",
+    base: np.ndarray | None = None,
 ) -> np.ndarray:
     """A grey image of the table with markers drawn at known table poses.
 
-    markers: (id, x, y, theta_rad, side) in table units; table_to_image: a 3x3 homography.
+    markers: (id, x, y, theta_rad, side) in table units; table_to_image: a 3x3 homography;
+    base: an image to draw on (a copy is drawn on), e.g. the still reference markers.
     """
     width, height = size
-    image = np.full((height, width), 200, dtype=np.uint8)
+    image = np.full((height, width), 200, dtype=np.uint8) if base is None else base.copy()
     d = dictionary(dictionary_name)
     for marker_id, x, y, theta, side in markers:
         px = 200
@@ -71,17 +73,30 @@ def camera_matrix(size: tuple[int, int], focal: float = 1.0) -> np.ndarray:
     return np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1]], dtype=np.float64)
 
 
+_distortion_maps: dict[bytes, np.ndarray] = {}
+
+
 def distort(image: np.ndarray, k: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """The image an ideal pinhole image becomes through a lens with these distortion
     coefficients: each output (distorted) pixel samples the ideal image where it came from."""
     height, width = image.shape[:2]
-    xs, ys = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
-    pts = np.stack([xs.ravel(), ys.ravel()], axis=1).reshape(-1, 1, 2)
-    ideal = cv2.undistortPoints(
-        pts, k, dist, R=None, P=k,
-        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-6),
-    ).reshape(height, width, 2).astype(np.float32)  # fmt: skip
-    return cv2.remap(image, ideal[..., 0], ideal[..., 1], cv2.INTER_LINEAR, borderValue=200)
+    key = np.asarray(k).tobytes() + np.asarray(dist).tobytes() + bytes(f"{width}x{height}", "ascii")
+    ideal = _distortion_maps.get(key)
+    if ideal is None:
+        xs, ys = np.meshgrid(
+            np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64)
+        )
+        pts = np.stack([xs.ravel(), ys.ravel()], axis=1).reshape(-1, 1, 2)
+        ideal = np.asarray(cv2.undistortPoints(
+            pts, k, dist, R=None, P=k,
+            criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-6),
+        )).reshape(height, width, 2).astype(np.float32)  # fmt: skip
+        if len(_distortion_maps) > 8:  # a few lenses at a few sizes; bounded
+            _distortion_maps.clear()
+        _distortion_maps[key] = ideal
+    return np.asarray(
+        cv2.remap(image, ideal[..., 0], ideal[..., 1], cv2.INTER_LINEAR, borderValue=200)
+    )
 
 
 def defocus(image: np.ndarray, radius: float) -> np.ndarray:
