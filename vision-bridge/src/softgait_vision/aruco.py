@@ -493,7 +493,7 @@ class FrameSource:
         self._t0_ns: int | None = None
         self._pts0_ms = 0.0
         self._warned_stamp = False
-        self.stamp_kind = "file" if self.is_file else "driver"
+        self.driver_stamps = self.read_stamps = 0
         self.read_minus_capture_ns: list[int] = []
         """read() return minus the capture time used, per frame (kept bounded)"""
 
@@ -523,18 +523,28 @@ class FrameSource:
         return capture_ns
 
     def _driver_time(self, pos_ms: float, read_ns: int) -> int:
-        stamp_ns = int(pos_ms * 1e6) if math.isfinite(pos_ms) and pos_ms > 0 else 0
-        if 0 <= read_ns - stamp_ns <= 5_000_000_000:
-            return stamp_ns
+        if not (math.isfinite(pos_ms) and pos_ms > 0):
+            return read_ns  # OpenCV gives no stamp for the first frame (or the backend none)
+        stamp_ns = int(pos_ms * 1e6)
+        # Some drivers (vivid) stamp a frame a little ahead of the dequeue: never after read().
+        if -100_000_000 <= read_ns - stamp_ns <= 5_000_000_000:
+            self.driver_stamps += 1
+            return min(stamp_ns, read_ns)
+        self.read_stamps += 1
         if not self._warned_stamp:
             self._warned_stamp = True
-            self.stamp_kind = "read"
             self.log(
                 f"{self.source}: the driver's frame timestamps are not on CLOCK_MONOTONIC "
                 f"({pos_ms:.0f} ms); stamping frames when they are read (queued frames will "
                 "look younger than they are)"
             )
         return read_ns
+
+    @property
+    def stamp_kind(self) -> str:
+        if self.is_file:
+            return "file"
+        return f"driver {self.driver_stamps}, read {self.read_stamps}"
 
     @property
     def size(self) -> tuple[int, int]:
@@ -648,7 +658,7 @@ def run_tracker(
         cam.release()
     lag = sorted(cam.read_minus_capture_ns)
     lag_text = (
-        f"; capture to read {lag[len(lag) // 2] / 1e6:.1f} ms median ({cam.stamp_kind} times)"
+        f"; capture to read {lag[len(lag) // 2] / 1e6:.1f} ms median (stamps: {cam.stamp_kind})"
         if lag
         else ""
     )
