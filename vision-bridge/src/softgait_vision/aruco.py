@@ -508,7 +508,9 @@ class FrameSource:
         else:
             capture_ns = self._driver_time(pos_ms, read_ns)
         if len(self.read_minus_capture_ns) < 100_000:
-            self.read_minus_capture_ns.append(read_ns - capture_ns)
+            # A file's frame is had at its due time at the earliest (read ahead, then paced).
+            had_ns = time.monotonic_ns() if self.is_file else read_ns
+            self.read_minus_capture_ns.append(had_ns - capture_ns)
         return frame, capture_ns
 
     def _file_time(self, pos_ms: float, read_ns: int) -> int:
