@@ -569,10 +569,12 @@ class NoPoseLog:
     total: Counter[NoPoseReason] = field(default_factory=Counter)
     _last: NoPoseReason | None = None
     _without: int = 0
-    _next_summary: float = 0.0
+    _next_summary: float | None = None
 
     def frame(self, number: int, result: TableMeasurement | NoPose) -> None:
         now = time.monotonic()
+        if self._next_summary is None:
+            self._next_summary = now + self.every_s
         if isinstance(result, NoPose):
             self.counts[result.reason] += 1
             self.total[result.reason] += 1
