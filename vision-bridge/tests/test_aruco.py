@@ -24,6 +24,7 @@ from softgait_vision.aruco import (
     NoPoseReason,
     Reference,
     TableMeasurement,
+    driver_capture_ns,
     render_scene,
 )
 from softgait_vision.calibration import CameraCalibration
@@ -351,3 +352,16 @@ def test_bad_calibration_files_are_refused_with_the_reason(tmp_path):
         CameraCalibration.load(tmp_path / "missing.yaml")
     with pytest.raises(ValueError, match="distortion_coefficients must be"):
         CameraCalibration(K, np.array([[0.1, float("nan"), 0, 0, 0]]))
+
+
+def test_v4l2_driver_timestamps_are_used_when_on_the_monotonic_clock():
+    """A V4L2 frame's buffer timestamp (OpenCV's POS_MSEC) is its capture time when it is
+    plausibly CLOCK_MONOTONIC; measured on vivid in the guest (README): queued frames are
+    0.4-0.8 s older than read() says."""
+    read_ns = 3_600_000_000_000  # an hour of uptime
+    assert driver_capture_ns(3_599_600.0, read_ns) == read_ns - 400_000_000  # 400 ms queued
+    assert driver_capture_ns(3_600_030.0, read_ns) == read_ns  # stamped just ahead: clamped
+    assert driver_capture_ns(1_700_000_000_000.0, read_ns) is None  # wall clock, not monotonic
+    assert driver_capture_ns(3_590_000.0, read_ns) is None  # 10 s old: not this clock either
+    assert driver_capture_ns(0.0, read_ns) is None  # no stamp (OpenCV's first frame)
+    assert driver_capture_ns(float("nan"), read_ns) is None

@@ -98,6 +98,26 @@ def test_console_script_is_installed():
             ],
             "unknown ArUco dictionary",
         ),
+        (["aruco", "--source", "x", "--reference", "1:0:0:nan"], "must be finite"),
+        (
+            ["aruco", "--source", "x", "--reference-size", "0", "--reference", "1:0:0"],
+            "--reference-size must be > 0",
+        ),
+        (
+            [
+                "aruco",
+                "--source",
+                "x",
+                "--calibration",
+                "/nonexistent.yaml",
+                "--reference",
+                "1:0:0",
+            ],
+            "calibration file /nonexistent.yaml: no such file",
+        ),
+        (["calibrate", "--board", "7by5", "--source", "x", "--output", "c.yaml"], "COLSxROWS"),
+        (["calibrate", "--source", "/nonexistent.avi", "--output", "c.yaml"], "no such camera"),
+        (["calibrate", "--output", "c.yaml"], "--source and --output are needed"),
         (["frobnicate"], "invalid choice"),
     ],
 )

@@ -466,6 +466,18 @@ def render_scene(
 # --- the camera ---------------------------------------------------------------------------------
 
 
+def driver_capture_ns(pos_ms: float, read_ns: int) -> int | None:
+    """The capture time from OpenCV's CAP_PROP_POS_MSEC of a V4L2 frame (the driver's buffer
+    timestamp), or None when it is not plausibly CLOCK_MONOTONIC: within 5 s before read()."""
+    if not (math.isfinite(pos_ms) and pos_ms > 0):
+        return None
+    stamp_ns = int(pos_ms * 1e6)
+    # Some drivers (vivid) stamp a frame a little ahead of the dequeue: never after read().
+    if -100_000_000 <= read_ns - stamp_ns <= 5_000_000_000:
+        return min(stamp_ns, read_ns)
+    return None
+
+
 class FrameSource:
     """A camera or a video file, with each frame's capture time on CLOCK_MONOTONIC.
 
@@ -527,11 +539,10 @@ class FrameSource:
     def _driver_time(self, pos_ms: float, read_ns: int) -> int:
         if not (math.isfinite(pos_ms) and pos_ms > 0):
             return read_ns  # OpenCV gives no stamp for the first frame (or the backend none)
-        stamp_ns = int(pos_ms * 1e6)
-        # Some drivers (vivid) stamp a frame a little ahead of the dequeue: never after read().
-        if -100_000_000 <= read_ns - stamp_ns <= 5_000_000_000:
+        stamp_ns = driver_capture_ns(pos_ms, read_ns)
+        if stamp_ns is not None:
             self.driver_stamps += 1
-            return min(stamp_ns, read_ns)
+            return stamp_ns
         self.read_stamps += 1
         if not self._warned_stamp:
             self._warned_stamp = True
