@@ -206,6 +206,11 @@ class ArucoTracker:
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = CORNER_REFINEMENTS[corner_refinement]
         self.detector = cv2.aruco.ArucoDetector(self.dictionary, params)
+        # For the search windows: OpenCV's minimum marker perimeter is relative to the image, so
+        # in a small window every speck of sensor noise would be a candidate; it is set per
+        # window from the marker's last size instead.
+        self._window_params = params
+        self._window_detector = cv2.aruco.ArucoDetector(self.dictionary, params)
         self.robot_id = robot_id
         self.references = {r.marker_id: r for r in references}
         self.reference_size = reference_size
@@ -260,8 +265,17 @@ class ArucoTracker:
         self._last_seen = {i: c for i, c in found.items() if i in wanted}
         return found
 
-    def _detect_in(self, gray: np.ndarray, x0: int, y0: int) -> dict[int, np.ndarray]:
-        corners, ids, _ = self.detector.detectMarkers(gray)
+    def _detect_in(
+        self, gray: np.ndarray, x0: int, y0: int, min_perimeter_px: float | None = None
+    ) -> dict[int, np.ndarray]:
+        detector = self.detector
+        if min_perimeter_px is not None:
+            self._window_params.minMarkerPerimeterRate = min(
+                1.0, min_perimeter_px / max(gray.shape[:2])
+            )
+            self._window_detector.setDetectorParameters(self._window_params)
+            detector = self._window_detector
+        corners, ids, _ = detector.detectMarkers(gray)
         if ids is None:
             return {}
         offset = np.array([x0, y0], dtype=np.float64)
@@ -277,7 +291,8 @@ class ArucoTracker:
             last = self._last_seen.get(marker_id)
             if last is None or marker_id in found:
                 continue
-            side = float(np.max(np.linalg.norm(last - np.roll(last, 1, axis=0), axis=1)))
+            edges = np.linalg.norm(last - np.roll(last, 1, axis=0), axis=1)
+            side = float(edges.max())
             # The robot may have moved since: a wider margin than for the still references.
             margin = side * (1.5 if marker_id == self.robot_id else 0.6) + 8
             x0 = max(0, int(last[:, 0].min() - margin))
@@ -286,7 +301,9 @@ class ArucoTracker:
             y1 = min(height, int(last[:, 1].max() + margin) + 1)
             if x1 - x0 < 8 or y1 - y0 < 8:
                 continue
-            for i, c in self._detect_in(gray[y0:y1, x0:x1], x0, y0).items():
+            # Half its last perimeter: no marker shrinks that much from one frame to the next.
+            window = gray[y0:y1, x0:x1]
+            for i, c in self._detect_in(window, x0, y0, 0.5 * float(edges.sum())).items():
                 found.setdefault(i, c)
         return found
 
