@@ -289,10 +289,12 @@ def test_a_camera_behind_its_can_socket_shows_the_robot_as_it_was_at_capture(ser
         itertools.pairwise(script)
     )
     # Each transition is dated when its first frame reached the camera's socket, not when the
-    # camera got round to it (all within a few ms of its start).
+    # camera got round to it: a few ms off its start on a quiet machine. Dated by the reading,
+    # the last one would be at least 200 ms late (read >= 0.6 s after the first send, sent at
+    # 0.4 s); 100 ms tells the two apart and leaves room for a preempted test on a loaded host.
     for t, sent in zip(truth.transitions, sent_ns[1:], strict=True):
         off_ms = (t.t_ns - sent) / 1e6
-        assert abs(off_ms) < 15, f"{t.from_state}->{t.to_state} dated {off_ms:.1f} ms off"
+        assert abs(off_ms) < 100, f"{t.from_state}->{t.to_state} dated {off_ms:.1f} ms off"
     # The first pose published already has every queued change applied.
     x, y, _ = expected_pose(table, script)
     first = poses[0].pose
