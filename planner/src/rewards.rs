@@ -22,6 +22,16 @@ pub struct Reward {
     pub dtheta: f64,
 }
 
+/// The most |dx| or |dy| one transition can produce, in the table's length unit (1 km in mm):
+/// far beyond any soft robot's step, and small enough that sums over [`crate::MAX_L_MAX`]
+/// transitions stay well inside what the solvers handle (a table with dx = 1e308 made microlp
+/// panic).
+pub const MAX_DISPLACEMENT: f64 = 1e6;
+
+/// The most |dtheta| one transition can produce, in degrees (learned headings are wrapped to
+/// (-180, 180] degrees per transition).
+pub const MAX_ROTATION_DEG: f64 = 360.0;
+
 /// One component of a reward: x, y or theta.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Component {
@@ -63,6 +73,24 @@ impl Reward {
 
     pub fn is_finite(&self) -> bool {
         self.dx.is_finite() && self.dy.is_finite() && self.dtheta.is_finite()
+    }
+
+    /// The most one transition can move a component: [`MAX_DISPLACEMENT`] for x and y,
+    /// [`MAX_ROTATION_DEG`] for theta.
+    pub fn limit(c: Component) -> f64 {
+        match c {
+            Component::X | Component::Y => MAX_DISPLACEMENT,
+            Component::Theta => MAX_ROTATION_DEG,
+        }
+    }
+
+    /// The first component that is not finite or beyond what one transition can do, with its
+    /// value; None for a physically possible reward.
+    pub fn out_of_range(&self) -> Option<(Component, f64)> {
+        Component::ALL.into_iter().find_map(|c| {
+            let v = self.get(c);
+            (v.is_nan() || v.abs() > Reward::limit(c)).then_some((c, v))
+        })
     }
 
     fn map2(self, o: Reward, f: impl Fn(f64, f64) -> f64) -> Reward {
@@ -198,12 +226,31 @@ pub enum CsvError {
         from: String,
         to: String,
     },
+    #[error(
+        "line {line}: arc {from}->{to}: {field} = {value} is beyond what one transition can do (|{field}| <= {})",
+        field_limit(field)
+    )]
+    OutOfRange {
+        line: usize,
+        from: String,
+        to: String,
+        field: String,
+        value: String,
+    },
     #[error("missing arc {from}->{to}: no line gives it ({missing} arcs missing in all)")]
     Missing {
         from: String,
         to: String,
         missing: usize,
     },
+}
+
+fn field_limit(field: &str) -> f64 {
+    if field == "dtheta" {
+        MAX_ROTATION_DEG
+    } else {
+        MAX_DISPLACEMENT
+    }
 }
 
 /// Errors updating rewards.
@@ -357,6 +404,16 @@ impl Rewards {
                 row.number(3, "dy")?,
                 row.number(4, "dtheta")?,
             );
+            if let Some((c, _)) = mean.out_of_range() {
+                let i = 2 + c as usize;
+                return Err(CsvError::OutOfRange {
+                    line: row.line,
+                    from: model.format_state(from),
+                    to: model.format_state(to),
+                    field: HEADER[i].to_string(),
+                    value: row.text(i).to_string(),
+                });
+            }
             let stats = if table.with_stats {
                 let count = row.count(5, "count")?;
                 let var = Reward::new(
