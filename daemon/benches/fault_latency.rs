@@ -3,7 +3,10 @@
 //! supervisor thread -> the planner's ILP -> slot -> loop), on simulated limbs. The CAN frames'
 //! own latency (EMCY on the bus, the command frame out) is not in it: that needs the bus wiring.
 //!
-//!   cargo bench -p softgait --bench fault_latency [-- REPETITIONS]
+//!   cargo bench -p softgait --bench fault_latency [-- REPETITIONS] [--limbs 6]
+//!
+//! `--limbs 6`: six limbs on two boards with a learned-like prior (continuous, correlated
+//! rewards on every transition, seeded); by default the paper's robot and table.
 //!
 //! Runs at SCHED_FIFO 80 on CPU 1 when permitted (it says which), normal priority otherwise.
 
@@ -58,25 +61,84 @@ fn ask(path: &Path, req: &str) -> Value {
     serde_json::from_str(&line).unwrap_or(Value::Null)
 }
 
+/// A learned-like prior for `limbs` limbs: every transition moves, continuous values, slip and
+/// turn correlated with dx (as planner's benchmark's "learned" family), seeded.
+fn learned_prior(limbs: usize, seed: u64) -> String {
+    let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    let mut unit = move || {
+        x ^= x >> 12;
+        x ^= x << 25;
+        x ^= x >> 27;
+        ((x.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    };
+    let mut normal = move || {
+        let (u, v) = (unit(), unit());
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    };
+    let n = 1usize << limbs;
+    let mut out = String::from("from,to,dx,dy,dtheta\n");
+    for a in 0..n {
+        for b in 0..n {
+            if a != b {
+                let dx = 1.5 * normal();
+                let (dy, dt) = (0.25 * dx + 0.4 * normal(), 3.0 * dx + 3.0 * normal());
+                out.push_str(&format!(
+                    "{a:0w$b},{b:0w$b},{dx:.4},{dy:.4},{dt:.4}\n",
+                    w = limbs
+                ));
+            }
+        }
+    }
+    out
+}
+
 fn main() {
-    let reps: usize = std::env::args()
-        .skip(1)
-        .find_map(|a| a.parse().ok())
-        .unwrap_or(20);
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let reps: usize = args.iter().find_map(|a| a.parse().ok()).unwrap_or(20);
+    // --limbs 6: six limbs on two boards with a learned-like prior; default the paper's robot.
+    let limbs: usize = args
+        .iter()
+        .position(|a| a == "--limbs")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
     let dir = std::env::temp_dir().join(format!("softgait-fault-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::create_dir_all(&dir);
+    let names = [
+        "front", "left", "right", "back", "fifth", "sixth", "seventh", "eighth",
+    ];
+    let mut limb_text = String::new();
+    for k in 0..limbs.clamp(1, 8) {
+        limb_text.push_str(&format!(
+            "[[limb]]\nname = \"{}\"\nnode = {}\nchannel = {}\n",
+            names[k],
+            1 + k / 4,
+            k % 4
+        ));
+    }
+    let prior = if limbs == 3 {
+        format!(
+            "{}/../examples/paper-rewards.csv",
+            env!("CARGO_MANIFEST_DIR")
+        )
+    } else {
+        let p = dir.join("learned-prior.csv");
+        if let Err(e) = std::fs::write(&p, learned_prior(limbs, 1)) {
+            eprintln!("cannot write the prior: {e}");
+            std::process::exit(1);
+        }
+        p.display().to_string()
+    };
     let text = format!(
         "[bus]\ninterface = \"vcan0\"\n\
-         [[limb]]\nname = \"front\"\nnode = 1\nchannel = 0\n\
-         [[limb]]\nname = \"left\"\nnode = 1\nchannel = 1\n\
-         [[limb]]\nname = \"right\"\nnode = 1\nchannel = 2\n\
+         {limb_text}\
          [transition]\ntimeout_s = 2.0\nsettle_s = 0.02\n\
          [task]\nobjective = \"+x\"\neps_y = 1\neps_theta = 5\nl_max = 15\n\
-         [learning]\nprior = \"{}/../examples/paper-rewards.csv\"\n\
+         [learning]\nprior = \"{prior}\"\n\
          [drift]\nthreshold_sigma = 1e9\n\
          [state]\ndir = \"{}\"\n",
-        env!("CARGO_MANIFEST_DIR"),
-        dir.display()
+        dir.join("state").display()
     );
     let cfg = match Config::parse(&text, "bench.toml", Path::new("/")) {
         Ok(c) => c,
@@ -85,7 +147,8 @@ fn main() {
             std::process::exit(1);
         }
     };
-    let mut robot = SimRobot::new(3, vec![[0.5, 0.0, 0.0]; 64]);
+    let n = 1usize << limbs;
+    let mut robot = SimRobot::new(limbs, vec![[0.5, 0.0, 0.0]; n * n]);
     robot.heat_ns = 30 * MS;
     robot.cool_ns = 60 * MS;
     robot.frame_ns = 5 * MS;
@@ -138,7 +201,7 @@ fn main() {
         None
     };
     for _ in 0..reps {
-        inject.store(0b010, Ordering::Relaxed); // limb 2: e.g. an EMCY open circuit
+        inject.store(1 << (limbs - 2), Ordering::Relaxed); // limb 2: e.g. an EMCY open circuit
         // The loop stamps the fault and the adoption of the re-planned gait: the adoption tick
         // is the one that writes the new gait's first commands.
         let Some(st) = wait_status(&|s| {
@@ -186,7 +249,7 @@ fn main() {
     let max = lat_ms.iter().copied().fold(f64::NAN, f64::max);
     let (ml, ms) = (med(&mut lat_ms), med(&mut solve_ms));
     println!(
-        "fault -> first command of the new gait ({} repetitions, 1 kHz loop, fifo={}): \
+        "{limbs} limbs: fault -> first command of the new gait ({} repetitions, 1 kHz loop, fifo={}): \
          median {ml:.2} ms, max {max:.2} ms; plan (ILP + walk) median {ms:.2} ms; \
          target 2 ticks + plan = {:.2} ms; loop wake-up p99 {:.0} us",
         lat_ms.len(),

@@ -353,3 +353,107 @@ fn solver_choice_good_lp_microlp() {
         "{err}"
     );
 }
+
+/// A table a careless prior or a poisoned learner could hold: one arc's reward far beyond any
+/// transition. It used to make microlp panic (exit 101); now the reading rejects it by name.
+#[test]
+fn a_physically_impossible_reward_is_rejected_by_arc_and_component() {
+    let good = std::fs::read_to_string(paper()).unwrap();
+    for (row, want) in [
+        (
+            "000,010,1e308,0,0",
+            "line 3: arc 000->010: dx = 1e308 is beyond what one transition can do (|dx| <= 1000000)",
+        ),
+        (
+            "000,010,0,-2000000,0",
+            "line 3: arc 000->010: dy = -2000000 is beyond what one transition can do",
+        ),
+        (
+            "000,010,0,0,720",
+            "line 3: arc 000->010: dtheta = 720 is beyond what one transition can do (|dtheta| <= 360)",
+        ),
+    ] {
+        let bad = good.replacen("000,010,0,0,0", row, 1);
+        assert_ne!(bad, good);
+        let f = tmp("huge.csv", &bad);
+        let o = softgait(&[
+            "plan",
+            "--rewards",
+            f.to_str().unwrap(),
+            "--task",
+            "+x",
+            "--l-max",
+            "15",
+            "--eps-y",
+            "1",
+            "--eps-theta",
+            "5",
+        ]);
+        let (out, err) = text(&o);
+        assert_eq!(o.status.code(), Some(1), "{row}: {out} {err}");
+        assert!(err.contains(want), "want `{want}` in `{err}`");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
+
+/// Budgets past the agreed bounds (l_max <= 1000, t_max <= 3600 s) are refused with a clear
+/// message, exit 1; they used to abort with an allocation failure. At the bounds a plan keeps
+/// to its time limit.
+#[test]
+fn budgets_beyond_the_bounds_are_refused_and_the_bounds_plan_in_time() {
+    let o = plan(&["--task", "+x", "--l-max", "4294967295"]);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{out} {err}");
+    assert!(
+        err.contains("l_max = 4294967295 is above the most a plan takes, 1000 transitions"),
+        "{err}"
+    );
+    let mut times = String::from("from,to,seconds\n");
+    for a in 0..8 {
+        for b in 0..8 {
+            if a != b {
+                times.push_str(&format!("{a:03b},{b:03b},1\n"));
+            }
+        }
+    }
+    let times = tmp("times-1s.csv", &times);
+    let rewards = paper();
+    let budget = |t_max: &str, extra: &[&str]| {
+        let mut args = vec![
+            "plan",
+            "--rewards",
+            rewards.to_str().unwrap(),
+            "--task",
+            "+x",
+            "--eps-y",
+            "1",
+            "--eps-theta",
+            "5",
+            "--t-max",
+            t_max,
+            "--times",
+            times.to_str().unwrap(),
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        softgait(&args)
+    };
+    let o = budget("1e300", &[]);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{out} {err}");
+    assert!(
+        err.contains("t_max = 1e300 s is not a number of seconds in (0, 3600]"),
+        "{err}"
+    );
+    // At the bounds: a gait (proven or not) within the time limit plus the walk's building.
+    for (t_max, extra) in [("3600", vec![]), ("10", vec!["--l-max", "1000"])] {
+        let mut args = extra.clone();
+        args.extend(["--time-limit", "2"]);
+        let t0 = std::time::Instant::now();
+        let v = json(&budget(t_max, &args));
+        let took = t0.elapsed().as_secs_f64();
+        assert!(took < 20.0, "t_max {t_max} {extra:?}: {took} s");
+        assert!(v["objective"]["x"].as_f64().unwrap() > 0.0);
+        assert!(v["length"].as_u64().unwrap() <= 1000);
+    }
+}

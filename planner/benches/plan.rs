@@ -3,7 +3,8 @@
 //! `cargo bench -p planner` (or `planner/bench/run`, which also prepares the Python anchor);
 //! `cargo bench -p planner --features highs` adds HiGHS rows to the random-rewards table.
 //! Sections: the paper's robot (both formulations), microlp direct vs through good_lp, random
-//! rewards at m = 3..6 limbs, simple cycle counts and enumeration time, and the paper's own
+//! rewards at m = 3..6 limbs in three families (grid, learned-like, the paper's table with a
+//! camera's noise) against HiGHS on the arc-flow ILP (highspy), simple cycle counts and enumeration time, and the paper's own
 //! Python pipeline as the anchor.
 //! Environment: SOFTGAIT_BENCH_QUICK=1 for fewer runs; SOFTGAIT_BENCH_PYTHON to pick the Python
 //! (default: the repository's .venv); SOFTGAIT_BENCH_NO_ANCHOR=1 to skip it.
@@ -58,6 +59,15 @@ impl Rng {
     fn int(&mut self, lo: i64, hi: i64) -> i64 {
         lo + (self.next() % (hi - lo + 1) as u64) as i64
     }
+    /// Uniform in (0, 1).
+    fn unit(&mut self) -> f64 {
+        ((self.next() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    /// Standard normal (Box-Muller).
+    fn normal(&mut self) -> f64 {
+        let (u, v) = (self.unit(), self.unit());
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    }
 }
 
 /// Rewards shaped like the paper's table: about a third of the transitions do nothing, the
@@ -84,6 +94,314 @@ fn random_rewards(m: Model, seed: u64) -> Rewards {
         }
     }
     r
+}
+
+/// Rewards as a camera learns them: every transition moves (continuous values, no common
+/// step), dx with sd 1.5, and slip (dy) and turn (dtheta) correlated with dx as a real limb's.
+fn learned_rewards(m: Model, seed: u64) -> Rewards {
+    let mut rng = Rng(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
+    let mut r = Rewards::new(m);
+    for a in m.states() {
+        for b in m.states() {
+            if a == b {
+                continue;
+            }
+            let dx = 1.5 * rng.normal();
+            let mean = Reward::new(
+                dx,
+                0.25 * dx + 0.4 * rng.normal(),
+                3.0 * dx + 3.0 * rng.normal(),
+            );
+            r.set(Transition::new(a, b), ArcStats::from_mean(mean, 1))
+                .expect("a transition of the model");
+        }
+    }
+    r
+}
+
+/// The paper's table as the demo learns it: each arc's mean off by a camera's noise (sd 0.15
+/// length units, 1.5 degrees), as in the demo's learned-rewards.csv.
+fn paper_learned(paper: &Rewards, seed: u64) -> Rewards {
+    let mut rng = Rng(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
+    let mut r = paper.clone();
+    for (t, s) in paper.iter() {
+        let m = s.mean();
+        let noisy = Reward::new(
+            m.dx + 0.15 * rng.normal(),
+            m.dy + 0.15 * rng.normal(),
+            m.dtheta + 1.5 * rng.normal(),
+        );
+        r.set(t, ArcStats::from_mean(noisy, 20))
+            .expect("a transition of the model");
+    }
+    r
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Family {
+    Grid,
+    Learned,
+    PaperLearned,
+}
+
+impl Family {
+    fn name(self) -> &'static str {
+        match self {
+            Family::Grid => "grid",
+            Family::Learned => "learned",
+            Family::PaperLearned => "paper+noise",
+        }
+    }
+    fn rewards(self, m: Model, seed: u64) -> Rewards {
+        match self {
+            Family::Grid => random_rewards(m, seed),
+            Family::Learned => learned_rewards(m, seed),
+            Family::PaperLearned => paper_learned(
+                &Rewards::from_csv_inferred(PAPER, 2).expect("the paper's table"),
+                seed,
+            ),
+        }
+    }
+}
+
+/// The budget of one row: l_max, or t_max with every transition 1 s (activating limb 1: 2 s).
+#[derive(Clone, Copy)]
+enum Budget {
+    L(u32),
+    T(f64),
+}
+
+fn times_for(m: Model) -> TransitionTimes {
+    let mut t = TransitionTimes::uniform(m, 1.0);
+    let top = m.state_count() / 2;
+    for a in m.states() {
+        for b in m.states() {
+            if a != b && b.index() >= top && a.index() < top {
+                t.set(Transition::new(a, b), 2.0);
+            }
+        }
+    }
+    t
+}
+
+fn times_csv(m: Model, t: &TransitionTimes) -> String {
+    let mut out = String::from("from,to,seconds\n");
+    for a in m.states() {
+        for b in m.states() {
+            if a != b {
+                let s = t.get(Transition::new(a, b)).unwrap_or(1.0);
+                out.push_str(&format!(
+                    "{},{},{s}\n",
+                    m.format_state(a),
+                    m.format_state(b)
+                ));
+            }
+        }
+    }
+    out
+}
+
+fn percentile(v: &[f64], q: f64) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    if s.is_empty() {
+        return f64::NAN;
+    }
+    s[((s.len() as f64 * q).ceil() as usize).clamp(1, s.len()) - 1]
+}
+
+fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The softgait command line, for whole-process figures: SOFTGAIT_BIN, else target/release.
+fn softgait_bin() -> Option<PathBuf> {
+    let p = std::env::var_os("SOFTGAIT_BIN")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join("target/release/softgait"));
+    p.is_file().then_some(p)
+}
+
+fn python() -> PathBuf {
+    std::env::var_os("SOFTGAIT_BENCH_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join(".venv/bin/python"))
+}
+
+/// HiGHS on the arc-flow ILP of each table (planner/bench/highs_flow.py): ms per table, or
+/// None when highspy cannot run.
+fn highs_times(tables: &[PathBuf], budget: Budget, times: Option<&PathBuf>) -> Option<Vec<f64>> {
+    let mut cmd = Command::new(python());
+    cmd.arg(repo_root().join("planner/bench/highs_flow.py"));
+    match budget {
+        Budget::L(l) => {
+            cmd.args(["--l-max", &l.to_string()]);
+        }
+        Budget::T(t) => {
+            cmd.args(["--l-max", &MAX_L_MAX.to_string(), "--t-max", &t.to_string()]);
+            cmd.arg("--times").arg(times?);
+        }
+    }
+    cmd.args(["--eps-y", "1", "--eps-theta", "5"]).args(tables);
+    let out = cmd.output().ok().filter(|o| o.status.success())?;
+    let v: Vec<f64> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["ms"].as_f64())
+        .collect();
+    (v.len() == tables.len()).then_some(v)
+}
+
+/// `softgait plan` on one table, whole process: wall ms and whether it proved the gait optimal.
+fn process_time(
+    bin: &PathBuf,
+    table: &PathBuf,
+    budget: Budget,
+    times: Option<&PathBuf>,
+) -> Option<(f64, bool)> {
+    let mut cmd = Command::new(bin);
+    cmd.arg("plan").arg("--rewards").arg(table);
+    cmd.args(["--task", "+x", "--eps-y", "1", "--eps-theta", "5", "--json"]);
+    match budget {
+        Budget::L(l) => {
+            cmd.args(["--l-max", &l.to_string()]);
+        }
+        Budget::T(t) => {
+            cmd.args(["--t-max", &t.to_string()])
+                .arg("--times")
+                .arg(times?);
+        }
+    }
+    let t0 = Instant::now();
+    let out = cmd.output().ok().filter(|o| o.status.success())?;
+    let took = ms(t0.elapsed());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
+    Some((took, v["optimal"].as_bool().unwrap_or(false)))
+}
+
+/// Per family, size and budget over 20 seeds: the walk search in process (median, p90, max,
+/// proven optimal) and whole process (`softgait plan`), and HiGHS on the arc-flow ILP of the same
+/// tables in the same run, with the ratio of the sums.
+fn random_section(runs: usize) {
+    let seeds: u64 = if quick() { 5 } else { 20 };
+    let bin = softgait_bin();
+    println!(
+        "\n## Random robots, +x, |y| <= 1, |theta| <= 5, {seeds} seeds per row, walk search (the default); time limit 10 s"
+    );
+    println!(
+        "(in process: plan() from the table in memory to the walk; process: `softgait plan --json` wall time{}; HiGHS: highspy 1 thread on the arc-flow ILP without connectivity, in process, model building included; ratio = sum HiGHS / sum process)",
+        if bin.is_none() {
+            ", not run: build target/release/softgait or set SOFTGAIT_BIN"
+        } else {
+            ""
+        }
+    );
+    println!(
+        "{:<12} {:<6} {:<8} {:>9} {:>9} {:>9} {:>8} {:>10} {:>10} {:>9} {:>10} {:>7}",
+        "family",
+        "limbs",
+        "budget",
+        "median",
+        "p90",
+        "max",
+        "proven",
+        "proc med",
+        "proc max",
+        "nodes",
+        "HiGHS sum",
+        "ratio"
+    );
+    let dir = std::env::temp_dir().join(format!("planner-bench-{}", std::process::id()));
+    let _ = std::fs::create_dir_all(&dir);
+    let mut rows: Vec<(Family, usize, Budget)> = vec![(Family::PaperLearned, 3, Budget::L(15))];
+    for fam in [Family::Learned, Family::Grid] {
+        for limbs in 3..=6 {
+            rows.push((fam, limbs, Budget::L(15)));
+        }
+    }
+    for limbs in 4..=6 {
+        rows.push((Family::Learned, limbs, Budget::L(30)));
+        rows.push((Family::Learned, limbs, Budget::T(20.0)));
+    }
+    let _ = runs;
+    for (fam, limbs, budget) in rows {
+        let model = Model::sma(limbs).expect("a small robot");
+        let g = Graph::complete(model);
+        let times = times_for(model);
+        let times_path = dir.join(format!("times-{limbs}.csv"));
+        let _ = std::fs::write(&times_path, times_csv(model, &times));
+        let (mut inproc, mut procs, mut tables, mut nodes) =
+            (Vec::new(), Vec::new(), Vec::new(), 0);
+        let mut proven = 0;
+        for seed in 1..=seeds {
+            let r = fam.rewards(model, seed);
+            let mut req = PlanRequest::paper(Task::PlusX);
+            match budget {
+                Budget::L(l) => req.l_max = Some(l),
+                Budget::T(t) => {
+                    req.l_max = None;
+                    req.time_budget = Some(TimeBudget {
+                        t_max: t,
+                        times: times.clone(),
+                    });
+                }
+            }
+            let t0 = Instant::now();
+            let p = plan(&g, &r, &req).expect("feasible: standing still always is");
+            inproc.push(ms(t0.elapsed()));
+            nodes += p.stats.nodes;
+            if p.optimal {
+                proven += 1;
+            }
+            let path = dir.join(format!("{}-{limbs}-{seed}.csv", fam.name()));
+            let _ = std::fs::write(&path, r.to_csv());
+            if let Some(b) = &bin
+                && let Some((t, _)) = process_time(b, &path, budget, Some(&times_path))
+            {
+                procs.push(t);
+            }
+            tables.push(path);
+        }
+        let highs = highs_times(&tables, budget, Some(&times_path));
+        let bname = match budget {
+            Budget::L(l) => format!("l {l}"),
+            Budget::T(t) => format!("t {t} s"),
+        };
+        let ours: f64 = if procs.len() == tables.len() {
+            procs.iter().sum()
+        } else {
+            inproc.iter().sum()
+        };
+        println!(
+            "{:<12} {:<6} {:<8} {:>9.2} {:>9.2} {:>9.2} {:>8} {:>10} {:>10} {:>9} {:>10} {:>7}",
+            fam.name(),
+            limbs,
+            bname,
+            median(inproc.clone()),
+            percentile(&inproc, 0.9),
+            inproc.iter().copied().fold(0.0, f64::max),
+            format!("{proven}/{seeds}"),
+            if procs.is_empty() {
+                "-".into()
+            } else {
+                format!("{:.2}", median(procs.clone()))
+            },
+            if procs.is_empty() {
+                "-".into()
+            } else {
+                format!("{:.2}", procs.iter().copied().fold(0.0, f64::max))
+            },
+            nodes / seeds as usize,
+            highs
+                .as_ref()
+                .map_or("-".into(), |h| format!("{:.0}", h.iter().sum::<f64>())),
+            highs.as_ref().map_or("-".into(), |h| format!(
+                "{:.1}x",
+                h.iter().sum::<f64>() / ours
+            )),
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn quick() -> bool {
@@ -120,8 +438,9 @@ fn main() {
         );
         println!(
             "{:<28} {:>8} {:>10} {:>10} {:>8} {:>8}",
-            "case", "J^x", "median ms", "max ms", "optimal", "solves"
+            "case", "J^x", "median ms", "max ms", "optimal", "work"
         );
+        println!("(work: search nodes for the search, ILP solves otherwise)");
         for (name, g) in [("intact", &intact), ("limb 2 failed", &failed)] {
             for task in [Task::PlusX, Task::MinusX] {
                 let req = PlanRequest::paper(task);
@@ -131,7 +450,19 @@ fn main() {
                 }
                 println!(
                     "{:<28} {:>8} {:>10.3} {:>10.3} {:>8} {:>8}",
-                    format!("flow {} {name}", task.name()),
+                    format!("search {} {name}", task.name()),
+                    p.objective.dx,
+                    med,
+                    max,
+                    p.optimal,
+                    p.stats.nodes
+                );
+                let mut req = req.clone();
+                req.formulation = Formulation::Flow;
+                let (med, max, p) = time_plan(g, &rewards, &req, runs);
+                println!(
+                    "{:<28} {:>8} {:>10.3} {:>10.3} {:>8} {:>8}",
+                    format!("flow ILP {} {name}", task.name()),
                     p.objective.dx,
                     med,
                     max,
@@ -217,6 +548,7 @@ fn main() {
         let (mut sum_d, mut sum_g) = (0.0, 0.0);
         for (name, g, r, task) in &cases {
             let mut req = PlanRequest::paper(*task);
+            req.formulation = Formulation::Flow;
             let (d, _, pd) = time_plan(g, r, &req, n);
             req.backend = Backend::GoodLpMicroLp;
             let (v, _, pv) = time_plan(g, r, &req, n);
@@ -248,90 +580,7 @@ fn main() {
     }
 
     if wanted("random") {
-        println!(
-            "\n## Random rewards, flow formulation, +x, l_max 15, |y| <= 1, |theta| <= 5; time limit per plan 2 s (m <= 4), 0.45 s (m >= 5); cuts = instances needing connectivity cuts"
-        );
-        println!(
-            "{:<8} {:<6} {:>7} {:>9} {:>10} {:>10} {:>10} {:>9} {:>8} {:>6}",
-            "solver",
-            "limbs",
-            "states",
-            "arcs",
-            "median ms",
-            "p90 ms",
-            "max ms",
-            "optimal",
-            "max gap",
-            "cuts"
-        );
-        for (backend, limbs) in backends()
-            .into_iter()
-            .flat_map(|b| (3..=6usize).map(move |l| (b, l)))
-        {
-            let model = Model::sma(limbs).expect("a small robot");
-            let g = Graph::complete(model);
-            let instances = if quick() { 3 } else { 10 };
-            let per = match limbs {
-                3 => runs / 4,
-                4 => 11,
-                5 => 5,
-                _ => 3,
-            }
-            .max(1);
-            // m = 5, 6: the limit (per plan, every round included) under the 500 ms target.
-            let limit = if limbs <= 4 { 2.0 } else { 0.45 };
-            let mut all = Vec::new();
-            let mut optimal = 0;
-            let mut gap: f64 = 0.0;
-            let mut with_cuts = 0;
-            let mut gap_unknown = false;
-            for seed in 0..instances {
-                let r = random_rewards(model, seed as u64 + 1);
-                let mut req = PlanRequest::paper(Task::PlusX);
-                req.time_limit_s = limit;
-                req.backend = backend;
-                let p = plan(&g, &r, &req).expect("feasible: standing still always is");
-                for _ in 0..per {
-                    let t0 = Instant::now();
-                    let _ = plan(&g, &r, &req);
-                    all.push(ms(t0.elapsed()));
-                }
-                if p.stats.cuts > 0 {
-                    with_cuts += 1;
-                }
-                if p.optimal {
-                    optimal += 1;
-                } else {
-                    match p.gap {
-                        Some(g) => gap = gap.max(g),
-                        None => gap_unknown = true,
-                    }
-                }
-            }
-            let max = all.iter().copied().fold(0.0, f64::max);
-            let mut sorted = all.clone();
-            sorted.sort_by(f64::total_cmp);
-            let p90 = sorted[(sorted.len() * 9 / 10).min(sorted.len() - 1)];
-            println!(
-                "{:<8} {:<6} {:>7} {:>9} {:>10.3} {:>10.3} {:>10.3} {:>9} {:>8} {:>6}",
-                format!("{backend:?}"),
-                limbs,
-                model.state_count(),
-                g.transition_count(),
-                median(all),
-                p90,
-                max,
-                format!("{optimal}/{instances}"),
-                if optimal == instances {
-                    "-".to_string()
-                } else if gap_unknown {
-                    "?".to_string()
-                } else {
-                    format!("{:.1}%", gap * 100.0)
-                },
-                format!("{with_cuts}/{instances}")
-            );
-        }
+        random_section(runs);
     }
 
     if wanted("cycles") {
@@ -415,9 +664,9 @@ fn main() {
             "task",
             "J^x",
             "python ms",
-            "rust flow ms",
+            "rust search ms",
             "rust cycles ms",
-            "flow ratio",
+            "search ratio",
             "cycles ratio"
         );
         for line in String::from_utf8_lossy(&out.stdout).lines() {

@@ -5,7 +5,8 @@
 //! - [`graph`]: the allowed transitions (petgraph), removing states and arcs, pruning.
 //! - [`rewards`]: each transition's reward [dx, dy, dtheta] with its statistics, CSV in and out.
 //! - [`cycles`]: Johnson's enumeration of simple cycles, with optional length bounds.
-//! - [`optimize`]: the gait ILP (cycle and arc-flow formulations, connectivity cuts), [`plan`].
+//! - [`optimize`]: [`plan`]: the exact search over closed walks, the gait ILP (cycle and
+//!   arc-flow formulations, connectivity branching) as its cross-check.
 //! - [`gait`]: circulation -> closed walk (Eulerian circuit), simple-cycle decomposition, transit.
 //! - [`render`]: DOT and SVG of the graph with a gait, gait strips.
 
@@ -22,7 +23,10 @@ pub use gait::{Circulation, CycleCount, Gait, GaitError, transit_path};
 pub use graph::{Graph, GraphError, Transition};
 pub use model::{MAX_STATES, Model, ModelError, State, StuckLimb};
 pub use optimize::{
-    Backend, Bound, Bounds, Formulation, Plan, PlanError, PlanRequest, PlanStats, Task, TimeBudget,
-    plan,
+    Backend, Bound, Bounds, Formulation, MAX_L_MAX, MAX_T_MAX_S, Plan, PlanError, PlanRequest,
+    PlanStats, Task, TimeBudget, plan,
 };
-pub use rewards::{ArcStats, Component, CsvError, Reward, Rewards, RewardsError, TransitionTimes};
+pub use rewards::{
+    ArcStats, Component, CsvError, MAX_DISPLACEMENT, MAX_ROTATION_DEG, Reward, Rewards,
+    RewardsError, TransitionTimes,
+};

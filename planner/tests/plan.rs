@@ -536,6 +536,7 @@ fn good_lp_microlp_reports_a_time_limited_plan() {
         let r = random_rewards(m, seed);
         let mut req = PlanRequest::paper(Task::PlusX);
         req.backend = Backend::GoodLpMicroLp;
+        req.formulation = Formulation::Flow;
         req.time_limit_s = 0.2;
         let t0 = std::time::Instant::now();
         let p = plan(&g, &r, &req).unwrap();
@@ -552,4 +553,235 @@ fn good_lp_microlp_reports_a_time_limited_plan() {
     }
     // The direct backend cannot prove these in 0.2 s; through good_lp it is slower still.
     assert!(not_proven > 0, "every 5-limb plan proven optimal in 0.2 s");
+}
+
+/// Continuous rewards with correlated components, as a camera learns them: every arc moves,
+/// slip (dy) and turn (dtheta) follow dx.
+fn learned_like(model: Model, values: &[(f64, f64, f64)]) -> Rewards {
+    let mut r = Rewards::new(model);
+    let mut k = 0;
+    for a in model.states() {
+        for b in model.states() {
+            if a != b {
+                let (x, ey, et) = values[k % values.len()];
+                k += 1;
+                let mean = Reward::new(x, 0.3 * x + ey, 2.0 * x + et);
+                r.set(Transition::new(a, b), ArcStats::from_mean(mean, 1))
+                    .unwrap();
+            }
+        }
+    }
+    r
+}
+
+/// Transition times in tenths of a second, 0.5-2 s.
+fn times_from(model: Model, tenths: &[u8]) -> TransitionTimes {
+    let mut t = TransitionTimes::uniform(model, 1.0);
+    let mut k = 0;
+    for a in model.states() {
+        for b in model.states() {
+            if a != b {
+                t.set(
+                    Transition::new(a, b),
+                    tenths[k % tenths.len()] as f64 / 10.0,
+                );
+                k += 1;
+            }
+        }
+    }
+    t
+}
+
+/// The walk search and the flow ILP (with its connectivity branching) on the same request:
+/// the same optimum, and with ties to the shorter gait, the same length.
+fn search_equals_ilp(
+    g: &Graph,
+    r: &Rewards,
+    req: &PlanRequest,
+    grid: bool,
+) -> Result<(), TestCaseError> {
+    let mut req = req.clone();
+    req.formulation = Formulation::Search;
+    let search = plan(g, r, &req);
+    let mut ilp_req = req.clone();
+    ilp_req.formulation = Formulation::Flow;
+    let ilp = plan(g, r, &ilp_req);
+    match (search, ilp) {
+        (Ok(s), Ok(i)) => {
+            prop_assert!(
+                s.optimal && i.optimal,
+                "search optimal {} ilp optimal {} {:?} {:?}",
+                s.optimal,
+                i.optimal,
+                s.objective,
+                i.objective
+            );
+            let (vs, vi) = (s.value(req.task), i.value(req.task));
+            prop_assert!(
+                (vs - vi).abs() <= 1e-6 * vi.abs().max(1.0),
+                "search {} ilp {}",
+                vs,
+                vi
+            );
+            if grid {
+                prop_assert_eq!(s.length, i.length, "shortest among equal optima");
+            }
+            check_plan(&s, g, r, &req)?;
+            if let Some(tb) = &req.time_budget {
+                prop_assert!(s.time.unwrap() <= tb.t_max + 1e-6);
+            }
+        }
+        (Err(PlanError::Infeasible), Err(PlanError::Infeasible)) => {}
+        (s, i) => prop_assert!(
+            false,
+            "search {:?} ilp {:?}",
+            s.map(|p| p.objective),
+            i.map(|p| p.objective)
+        ),
+    }
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+    #[test]
+    fn search_equals_ilp_on_grid_rewards(c in case(2..=4, 0.6), with_time in prop::bool::weighted(0.3),
+                                         tenths in prop::collection::vec(5u8..=20, 16), t_max in 2u8..=12) {
+        let m = Model::sma(c.limbs).unwrap();
+        let g = graph_from(m, &c.keep);
+        let r = rewards_from(m, &c.values);
+        let mut req = request(&c, m);
+        req.l_max = Some(c.l_max.min(if c.limbs == 4 { 8 } else { 12 }));
+        if with_time {
+            req.time_budget = Some(TimeBudget { t_max: t_max as f64, times: times_from(m, &tenths) });
+        }
+        search_equals_ilp(&g, &r, &req, true)?;
+    }
+
+    #[test]
+    fn search_equals_ilp_on_learned_like_rewards(
+        limbs in 2usize..=3,
+        values in prop::collection::vec((-3.0f64..3.0, -0.5f64..0.5, -4.0f64..4.0), 56),
+        keep in prop::collection::vec(prop::bool::weighted(0.8), 56),
+        task in prop::sample::select(Task::ALL.to_vec()),
+        eps_y in 0.2f64..2.0,
+        eps_theta in 1.0f64..8.0,
+        l_max in 2u32..=12,
+        start in 0usize..64,
+    ) {
+        let m = Model::sma(limbs).unwrap();
+        let g = graph_from(m, &keep);
+        let r = learned_like(m, &values);
+        let mut req = PlanRequest::new(task, l_max);
+        req.bounds.y = Bound::symmetric(eps_y);
+        req.bounds.theta = Bound::symmetric(eps_theta);
+        req.start = Some(m.state(start % m.state_count()).unwrap());
+        search_equals_ilp(&g, &r, &req, false)?;
+    }
+}
+
+#[test]
+fn rewards_beyond_one_transition_and_budgets_beyond_the_bounds_are_typed_errors() {
+    let m = Model::sma(2).unwrap();
+    let g = Graph::complete(m);
+    // Built in memory, as the daemon does: the CSV reader's check is not on this path.
+    let mut r = rewards_from(m, &[(1, 0, 0)]);
+    let t = Transition::new(st(&m, "00"), st(&m, "01"));
+    for (mean, component, value) in [
+        (Reward::new(1e308, 0.0, 0.0), Component::X, 1e308),
+        (Reward::new(0.0, -1e7, 0.0), Component::Y, -1e7),
+        (Reward::new(0.0, 0.0, 400.0), Component::Theta, 400.0),
+    ] {
+        r.set(t, ArcStats::from_mean(mean, 1)).unwrap();
+        for f in [Formulation::Search, Formulation::Flow] {
+            let mut req = PlanRequest::paper(Task::PlusX);
+            req.formulation = f;
+            let e = plan(&g, &r, &req).unwrap_err();
+            assert_eq!(
+                e,
+                PlanError::RewardOutOfRange {
+                    arc: "00->01".into(),
+                    component,
+                    value
+                }
+            );
+            assert!(e.to_string().starts_with("transition 00->01: d"), "{e}");
+        }
+    }
+    let r = rewards_from(m, &[(1, 0, 0)]);
+    let req = PlanRequest::new(Task::PlusX, MAX_L_MAX + 1);
+    assert_eq!(
+        plan(&g, &r, &req).unwrap_err(),
+        PlanError::LMaxTooLarge(MAX_L_MAX + 1)
+    );
+    for t_max in [
+        MAX_T_MAX_S * 1.01,
+        1e300,
+        0.0,
+        -1.0,
+        f64::NAN,
+        f64::INFINITY,
+    ] {
+        let mut req = PlanRequest::new(Task::PlusX, 4);
+        req.l_max = None;
+        req.time_budget = Some(TimeBudget {
+            t_max,
+            times: TransitionTimes::uniform(m, 1.0),
+        });
+        assert!(
+            matches!(plan(&g, &r, &req), Err(PlanError::TMaxOutOfRange(_))),
+            "{t_max}"
+        );
+    }
+    // Bounds beyond anything a gait can reach are no bounds (no huge rows for the solvers).
+    let mut req = PlanRequest::new(Task::PlusX, 4);
+    req.bounds.y = Bound::symmetric(1e300);
+    assert_eq!(plan(&g, &r, &req).unwrap().value(Task::PlusX), 4.0 / 2.0);
+    req.bounds.y = Bound {
+        lo: 1e300,
+        hi: f64::INFINITY,
+    };
+    assert_eq!(plan(&g, &r, &req).unwrap_err(), PlanError::Infeasible);
+}
+
+#[test]
+fn the_csv_reader_names_an_impossible_reward() {
+    let text = include_str!("../../examples/paper-rewards.csv").replacen(
+        "000,010,0,0,0",
+        "000,010,1e308,0,0",
+        1,
+    );
+    let e = Rewards::from_csv_inferred(&text, 2).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "line 3: arc 000->010: dx = 1e308 is beyond what one transition can do (|dx| <= 1000000)"
+    );
+}
+
+/// At the request's bounds a plan still keeps to its time limit: the longest gait when only
+/// t_max bounds it is MAX_L_MAX transitions, and l_max = MAX_L_MAX goes to the flow ILP.
+#[test]
+fn requests_at_the_bounds_keep_to_the_time_limit() {
+    let m = Model::sma(3).unwrap();
+    let g = Graph::complete(m);
+    let r = random_rewards(m, 7);
+    let mut reqs = Vec::new();
+    let mut req = PlanRequest::paper(Task::PlusX);
+    req.l_max = Some(MAX_L_MAX);
+    reqs.push(req.clone());
+    req.l_max = None;
+    req.time_budget = Some(TimeBudget {
+        t_max: MAX_T_MAX_S,
+        times: TransitionTimes::uniform(m, 0.01),
+    });
+    reqs.push(req);
+    for mut req in reqs {
+        req.time_limit_s = 0.5;
+        let t0 = std::time::Instant::now();
+        let p = plan(&g, &r, &req).unwrap();
+        // The limit plus building the walk, with a loaded machine's margin.
+        assert!(t0.elapsed().as_secs_f64() < 5.0, "{:?}", t0.elapsed());
+        assert!(p.length <= MAX_L_MAX as usize);
+    }
 }

@@ -59,7 +59,8 @@ struct PlanArgs {
     /// Use only simple cycles of MIN..MAX transitions (implies --formulation cycles).
     #[arg(long, value_name = "MIN..MAX")]
     cycle_len: Option<String>,
-    /// flow (integer flow per arc, the default) or cycles (the paper's, per simple cycle).
+    /// search (exact search over closed walks, the default), flow (the ILP with an integer
+    /// flow per arc) or cycles (the paper's ILP, per simple cycle).
     #[arg(long)]
     formulation: Option<String>,
     /// Most seconds in one period, t(L) <= t_max, with per-transition times from --times.
@@ -195,10 +196,10 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
     req.formulation = match &a.formulation {
         Some(f) => f.parse().map_err(|e| anyhow!("--formulation: {e}"))?,
         None if a.cycle_len.is_some() => Formulation::Cycles,
-        None => Formulation::Flow,
+        None => Formulation::default(),
     };
     if let Some(cl) = &a.cycle_len {
-        if req.formulation == Formulation::Flow {
+        if req.formulation != Formulation::Cycles {
             bail!("--cycle-len restricts the simple cycles: it needs --formulation cycles");
         }
         req.cycle_bounds = parse_cycle_len(cl)?;
@@ -297,10 +298,7 @@ fn names(model: &Model, states: &[planner::State]) -> Vec<String> {
 }
 
 fn formulation_name(f: Formulation) -> &'static str {
-    match f {
-        Formulation::Flow => "flow",
-        Formulation::Cycles => "cycles",
-    }
+    f.name()
 }
 
 fn to_json(

@@ -23,6 +23,7 @@ mod arcs;
 mod backends;
 mod ilp;
 mod request;
+mod walks;
 
 pub use request::*;
 
@@ -34,6 +35,7 @@ use crate::rewards::{Reward, Rewards};
 use arcs::*;
 use ilp::*;
 use std::time::Instant;
+use walks::{SEARCH_MAX_LEN, WalkSearch};
 
 /// Plans a gait: solves the ILP, enforces connectivity, and turns the circulation into a walk.
 ///
@@ -80,8 +82,56 @@ fn plan_until(
         None => graph,
     };
     let arcs = collect_arcs(graph, rewards, req)?;
+    // The longest gait the budgets allow: l_max, and t_max over the quickest transition.
+    let longest = {
+        let mut l = f64::from(req.l_max.unwrap_or(MAX_L_MAX));
+        if let Some(tb) = &req.time_budget {
+            let t_min = arcs.time.iter().copied().fold(f64::INFINITY, f64::min);
+            l = l.min((tb.t_max / t_min + 1e-9).floor());
+        }
+        l.max(0.0) as u32
+    };
+    // Walks too long for the search's tables go to the flow ILP.
+    let fallback;
+    let req = match req.formulation {
+        Formulation::Search if longest > SEARCH_MAX_LEN => {
+            let mut r = req.clone();
+            r.formulation = Formulation::Flow;
+            fallback = r;
+            &fallback
+        }
+        _ => req,
+    };
+    if req.formulation == Formulation::Search {
+        let hint = short_cycle_gait(graph, &arcs, req);
+        let found = WalkSearch::new(&arcs, req, longest, deadline).run(hint.as_deref());
+        let stats = PlanStats {
+            nodes: found.nodes,
+            tables: found.duals,
+            ..PlanStats::default()
+        };
+        let Some(flows) = found.flows else {
+            return Err(if found.optimal {
+                PlanError::Infeasible
+            } else {
+                PlanError::NoSolutionInTime(req.time_limit_s)
+            });
+        };
+        let mut circ = Circulation::new();
+        for (a, &f) in flows.iter().enumerate() {
+            circ.add(arcs.list[a], f);
+        }
+        let out = RoundOut {
+            cycle_counts: Vec::new(),
+            flows,
+            optimal: found.optimal,
+            bound: found.bound,
+            variables: 0,
+        };
+        return finish(graph, rewards, req, &arcs, circ, out, None, stats);
+    }
     let cycles = match req.formulation {
-        Formulation::Flow => None,
+        Formulation::Search | Formulation::Flow => None,
         Formulation::Cycles => Some(simple_cycles(graph, req.cycle_bounds, req.max_cycles)?),
     };
     let cycle_arcs: Option<Vec<Vec<usize>>> = cycles.as_ref().map(|cs| {

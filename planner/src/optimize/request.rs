@@ -140,24 +140,41 @@ impl Bounds {
     }
 }
 
-/// Which exact ILP to solve.
+/// Which exact method to solve with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Formulation {
-    /// Integer flow per arc with conservation at every state (scales; the default).
+    /// The dedicated search over closed walks (branch and bound with Lagrangian bounds by
+    /// dynamic programming over (state, transitions left)): the default. Requests whose longest
+    /// gait exceeds 100 transitions go to the flow ILP.
     #[default]
+    Search,
+    /// The ILP with one integer flow per arc and conservation at every state, branched on
+    /// connectivity (the cross-check; scales in l_max).
     Flow,
-    /// The paper's: one integer per enumerated simple cycle.
+    /// The paper's ILP: one integer per enumerated simple cycle.
     Cycles,
+}
+
+impl Formulation {
+    /// "search", "flow" or "cycles".
+    pub fn name(self) -> &'static str {
+        match self {
+            Formulation::Search => "search",
+            Formulation::Flow => "flow",
+            Formulation::Cycles => "cycles",
+        }
+    }
 }
 
 impl FromStr for Formulation {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
+            "search" => Ok(Formulation::Search),
             "flow" => Ok(Formulation::Flow),
             "cycles" => Ok(Formulation::Cycles),
             _ => Err(format!(
-                "unknown formulation `{s}`: expected flow or cycles"
+                "unknown formulation `{s}`: expected search, flow or cycles"
             )),
         }
     }
@@ -226,7 +243,7 @@ impl PlanRequest {
             bounds: Bounds::default(),
             l_max: Some(l_max),
             time_budget: None,
-            formulation: Formulation::Flow,
+            formulation: Formulation::Search,
             cycle_bounds: CycleBounds::default(),
             start: None,
             time_limit_s: 10.0,
@@ -303,6 +320,10 @@ pub struct PlanStats {
     pub simple_cycles: Option<usize>,
     /// Integer variables of the first solve.
     pub variables: usize,
+    /// Search nodes (partial walks) the walk search expanded.
+    pub nodes: usize,
+    /// Completion tables (one dynamic programme over (state, transitions left) each) it built.
+    pub tables: usize,
 }
 
 /// An optimal (or best found) gait.

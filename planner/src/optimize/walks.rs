@@ -1,0 +1,685 @@
+//! The dedicated exact search ([`Formulation::Search`]): the best closed walk of at most l_max
+//! transitions with side bounds, by branch and bound over walks with Lagrangian bounds.
+//!
+//! A gait is a closed walk, so it is connected by construction: no connectivity branching. Every
+//! closed walk is searched once from its lowest state s, over states >= s only. For one start s
+//! and multipliers lambda on the side bounds (J^y, J^theta, the task's own component when it is
+//! bounded, t(L)), dynamic programming over (state, transitions left) gives the best
+//! lambda-weighted completion back to s: f(a) - sum_i lambda_i g_i(a) per arc, where f is the
+//! task's component (signed) and g_i the bounded quantities. Any feasible walk W satisfies
+//! f(W) <= f(W) - lambda.g(W) + sum_i h_i(lambda_i) (h_i = lambda_i hi_i for lambda_i > 0,
+//! lambda_i lo_i for lambda_i < 0), so prefix + best completion + h bounds every walk through a
+//! node of the search, and the length bound is exact in the DP. The multipliers come from a
+//! subgradient descent on the start's Lagrangian dual (Polyak steps toward the incumbent); the
+//! search keeps the best few multipliers' tables and takes the smallest bound at each node,
+//! plus per-quantity reachability (the most and least of g_i any completion adds) and the
+//! return to s within the transitions left.
+//!
+//! Among walks worth the same (within half the rewards' common step, or float noise without
+//! one), the shorter wins, as in the ILP's tie-break: a node that can only tie is explored only
+//! while its shortest completion is shorter than the incumbent. Exact: the ILP (flow
+//! formulation with connectivity branching) is the cross-check in the property tests.
+
+// Tables are indexed [transitions left * n + state]; index loops read clearest here.
+#![allow(clippy::needless_range_loop)]
+
+use super::arcs::*;
+use super::request::*;
+use std::time::Instant;
+
+/// Walks longer than this are left to the ILP: the tables grow with l_max and the walks' count
+/// with it, while the flow ILP's size does not depend on l_max.
+pub(crate) const SEARCH_MAX_LEN: u32 = 100;
+
+/// Subgradient iterations per start, and multiplier tables kept for the node bounds.
+const DUAL_ITERATIONS: usize = 12;
+const KEPT_TABLES: usize = 4;
+
+/// The outcome, in user space like the ILP search's.
+pub(crate) struct WalkFound {
+    pub(crate) flows: Option<Vec<u32>>,
+    pub(crate) optimal: bool,
+    pub(crate) bound: Option<f64>,
+    pub(crate) nodes: usize,
+    pub(crate) duals: usize,
+}
+
+/// One bounded quantity: g(a) per arc within [lo, hi] (either end may be infinite).
+struct Side {
+    g: Vec<f64>,
+    lo: f64,
+    hi: f64,
+    tol: f64,
+}
+
+/// A table of best completions for one weight vector: value[r * n + v] is the best weight of a
+/// walk from v back to the start with at most r transitions (-inf when none), choice the first
+/// arc of one such walk (u32::MAX when it has fewer than r).
+struct Table {
+    value: Vec<f64>,
+    choice: Vec<u32>,
+}
+
+const NONE: u32 = u32::MAX;
+
+struct Dual {
+    lambda: Vec<f64>,
+    h: f64,
+    table: Table,
+    /// The start's dual value with these multipliers: a bound on every walk from it.
+    phi: f64,
+}
+
+pub(crate) struct WalkSearch<'a> {
+    arcs: &'a Arcs,
+    req: &'a PlanRequest,
+    deadline: Instant,
+    n: usize,
+    l: usize,
+    /// The task's component per arc, signed so that higher is better.
+    f: Vec<f64>,
+    sides: Vec<Side>,
+    /// Arcs out of each state, sorted by their head.
+    out: Vec<Vec<usize>>,
+    /// A walk must beat the incumbent by more than this to count as better.
+    improve: f64,
+    step: Option<f64>,
+    ties: bool,
+    // The incumbent: score, length, arcs of the walk.
+    best: Option<(f64, usize, Vec<usize>)>,
+    nodes: usize,
+    duals: usize,
+    timed_out: bool,
+    /// The quanta of f and of each g_i for the memo's keys.
+    quanta: Vec<f64>,
+    memo: Memo,
+}
+
+impl<'a> WalkSearch<'a> {
+    /// The search for walks of at most `longest` transitions (the budgets' longest gait).
+    pub(crate) fn new(
+        arcs: &'a Arcs,
+        req: &'a PlanRequest,
+        longest: u32,
+        deadline: Instant,
+    ) -> Self {
+        let n = arcs.states.len();
+        let na = arcs.list.len();
+        let comp = req.task.component();
+        let sign = if req.task.maximise() { 1.0 } else { -1.0 };
+        let f: Vec<f64> = arcs.reward.iter().map(|r| sign * r.get(comp)).collect();
+        let mut sides = Vec::new();
+        for c in crate::rewards::Component::ALL {
+            let b = req.bounds.get(c);
+            if b.lo.is_finite() || b.hi.is_finite() {
+                let scale = |v: f64| if v.is_finite() { v.abs().max(1.0) } else { 1.0 };
+                sides.push(Side {
+                    g: arcs.reward.iter().map(|r| r.get(c)).collect(),
+                    lo: b.lo,
+                    hi: b.hi,
+                    tol: 1e-9 * scale(b.lo).max(scale(b.hi)),
+                });
+            }
+        }
+        if let Some(tb) = &req.time_budget {
+            sides.push(Side {
+                g: arcs.time.clone(),
+                lo: f64::NEG_INFINITY,
+                hi: tb.t_max,
+                tol: TOLERANCE,
+            });
+        }
+        let mut out = vec![Vec::new(); n];
+        for a in 0..na {
+            out[arcs.ends[a].0].push(a);
+        }
+        for o in &mut out {
+            o.sort_by_key(|&a| arcs.ends[a].1);
+        }
+        let step = resolution_of(arcs.reward.iter().map(|r| r.get(comp)));
+        let l = longest.max(1) as usize;
+        let quantum =
+            |v: &[f64]| 1e-9 * (v.iter().fold(0.0, |m: f64, x| m.max(x.abs())) * l as f64).max(1.0);
+        let mut quanta = vec![quantum(&f)];
+        quanta.extend(sides.iter().map(|s| quantum(&s.g)));
+        WalkSearch {
+            arcs,
+            req,
+            deadline,
+            n,
+            l,
+            f,
+            sides,
+            out,
+            improve: step.map_or(0.0, |q| q / 2.0),
+            step,
+            ties: req.shortest_among_ties,
+            best: None,
+            nodes: 0,
+            duals: 0,
+            timed_out: false,
+            quanta,
+            memo: Memo::default(),
+        }
+    }
+
+    fn margin(&self, v: f64) -> f64 {
+        match self.step {
+            Some(_) => self.improve,
+            None => 1e-9 * v.abs().max(1.0),
+        }
+    }
+
+    /// Whether a walk worth `v` with `len` transitions beats the incumbent.
+    fn better(&self, v: f64, len: usize) -> bool {
+        match &self.best {
+            None => true,
+            Some((bv, bl, _)) => {
+                let m = self.margin(*bv);
+                v > bv + m || (self.ties && v >= bv - m && len < *bl)
+            }
+        }
+    }
+
+    /// The least bound a node needs to hold anything better: it may tie the incumbent only
+    /// while its shortest completion is shorter.
+    fn threshold(&self, min_len: usize) -> f64 {
+        match &self.best {
+            None => f64::NEG_INFINITY,
+            Some((bv, bl, _)) => {
+                let m = self.margin(*bv);
+                if self.ties && min_len < *bl {
+                    bv - m
+                } else {
+                    bv + m
+                }
+            }
+        }
+    }
+
+    fn offer(&mut self, walk: &[usize]) {
+        let v: f64 = walk.iter().map(|&a| self.f[a]).sum();
+        if !self.sides.iter().all(|s| {
+            let g: f64 = walk.iter().map(|&a| s.g[a]).sum();
+            g >= s.lo - s.tol && g <= s.hi + s.tol
+        }) {
+            return;
+        }
+        if self.better(v, walk.len()) {
+            self.best = Some((v, walk.len(), walk.to_vec()));
+        }
+    }
+
+    /// Best completions back to `s` over states >= s for arc weights `w`.
+    fn table(&self, s: usize, w: &[f64]) -> Table {
+        let (n, l) = (self.n, self.l);
+        let mut value = vec![f64::NEG_INFINITY; (l + 1) * n];
+        let mut choice = vec![NONE; (l + 1) * n];
+        value[s] = 0.0;
+        let first: Vec<usize> = (0..n)
+            .map(|v| self.out[v].partition_point(|&a| self.arcs.ends[a].1 < s))
+            .collect();
+        for r in 1..=l {
+            let (done, rest) = value.split_at_mut(r * n);
+            let prev = &done[(r - 1) * n..];
+            let cur = &mut rest[..n];
+            for v in s..n {
+                let mut best = prev[v];
+                let mut ch = NONE;
+                for &a in &self.out[v][first[v]..] {
+                    let x = w[a] + prev[self.arcs.ends[a].1];
+                    if x > best {
+                        best = x;
+                        ch = a as u32;
+                    }
+                }
+                cur[v] = best;
+                choice[r * n + v] = ch;
+            }
+        }
+        Table { value, choice }
+    }
+
+    /// The best nonempty walk from `s` under a table: its value and arcs.
+    fn root(&self, s: usize, t: &Table, w: &[f64]) -> Option<(f64, Vec<usize>)> {
+        let n = self.n;
+        let (mut best, mut arg) = (f64::NEG_INFINITY, None);
+        for &a in &self.out[s] {
+            let u = self.arcs.ends[a].1;
+            if u < s {
+                continue;
+            }
+            let x = w[a] + t.value[(self.l - 1) * n + u];
+            if x > best {
+                best = x;
+                arg = Some(a);
+            }
+        }
+        let a0 = arg?;
+        let mut walk = vec![a0];
+        let (mut u, mut r) = (self.arcs.ends[a0].1, self.l - 1);
+        while u != s || r > 0 {
+            while r > 0 && t.choice[r * n + u] == NONE {
+                r -= 1;
+            }
+            if r == 0 {
+                break;
+            }
+            let a = t.choice[r * n + u] as usize;
+            walk.push(a);
+            u = self.arcs.ends[a].1;
+            r -= 1;
+        }
+        Some((best, walk))
+    }
+
+    fn weights(&self, lambda: &[f64]) -> (Vec<f64>, f64) {
+        let mut w = self.f.clone();
+        let mut h = 0.0;
+        for (s, &lam) in self.sides.iter().zip(lambda) {
+            if lam == 0.0 {
+                continue;
+            }
+            for a in 0..w.len() {
+                w[a] -= lam * s.g[a];
+            }
+            h += if lam > 0.0 { lam * s.hi } else { lam * s.lo };
+        }
+        (w, h)
+    }
+
+    fn out_of_time(&mut self) -> bool {
+        if !self.timed_out && Instant::now() >= self.deadline {
+            self.timed_out = true;
+        }
+        self.timed_out
+    }
+
+    /// Subgradient descent on start s's Lagrangian dual, from `lambda`: the tables kept for the
+    /// node bounds (best dual value first), or none when the start cannot beat the incumbent.
+    fn duals(&mut self, s: usize, lambda: &mut Vec<f64>) -> Vec<Dual> {
+        let k = self.sides.len();
+        let mut kept: Vec<Dual> = Vec::new();
+        let mut theta = 1.0;
+        let mut stall = 0;
+        let mut lam = lambda.clone();
+        for it in 0..DUAL_ITERATIONS {
+            if self.out_of_time() {
+                break;
+            }
+            let (w, h) = self.weights(&lam);
+            let table = self.table(s, &w);
+            self.duals += 1;
+            let Some((root, walk)) = self.root(s, &table, &w) else {
+                return Vec::new();
+            };
+            let phi = root + h;
+            self.offer(&walk);
+            let improved = kept.first().is_none_or(|d| phi < d.phi - 1e-12 * phi.abs());
+            if improved {
+                *lambda = lam.clone();
+                stall = 0;
+            } else {
+                stall += 1;
+                if stall >= 3 {
+                    theta /= 2.0;
+                    stall = 0;
+                }
+            }
+            kept.push(Dual {
+                lambda: lam.clone(),
+                h,
+                table,
+                phi,
+            });
+            kept.sort_by(|a, b| a.phi.total_cmp(&b.phi));
+            kept.truncate(KEPT_TABLES);
+            let best_phi = kept[0].phi;
+            // The shortest walk from s has at least 2 transitions.
+            if best_phi <= self.threshold(2) {
+                return Vec::new();
+            }
+            if k == 0 || it + 1 == DUAL_ITERATIONS {
+                break;
+            }
+            // Subgradient of phi at lam: h'(lam) - g(W).
+            let mut d = vec![0.0; k];
+            for (i, side) in self.sides.iter().enumerate() {
+                let g: f64 = walk.iter().map(|&a| side.g[a]).sum();
+                let target = if lam[i] > 0.0 {
+                    side.hi
+                } else if lam[i] < 0.0 {
+                    side.lo
+                } else {
+                    g.clamp(side.lo, side.hi)
+                };
+                d[i] = target - g;
+            }
+            let norm2: f64 = d.iter().map(|x| x * x).sum();
+            if norm2 <= 1e-18 {
+                // W is feasible and complementary: the bound is reached.
+                break;
+            }
+            let goal = match &self.best {
+                Some((bv, _, _)) => *bv,
+                None => best_phi - best_phi.abs().max(1.0) * 0.1,
+            };
+            let alpha = theta * (phi - goal).max(1e-9 * phi.abs().max(1.0)) / norm2;
+            for (i, side) in self.sides.iter().enumerate() {
+                let mut v = lam[i] - alpha * d[i];
+                if !side.hi.is_finite() {
+                    v = v.min(0.0);
+                }
+                if !side.lo.is_finite() {
+                    v = v.max(0.0);
+                }
+                lam[i] = v;
+            }
+        }
+        // Multipliers around the best, one side at a time in both directions: a prefix far off
+        // in g_i is bounded best by a different lambda_i than the root (the node's own dual),
+        // and the smallest bound over these approximates it.
+        if let Some(best) = kept.first().map(|d| d.lambda.clone()) {
+            let fmax = self.f.iter().fold(0.0, |m: f64, x| m.max(x.abs()));
+            for i in 0..k {
+                let gmax = self.sides[i].g.iter().fold(0.0, |m: f64, x| m.max(x.abs()));
+                let delta = 0.5 * best[i].abs() + 0.25 * fmax / gmax.max(1e-12);
+                for dir in [1.0, -1.0] {
+                    let mut lam = best.clone();
+                    lam[i] += dir * delta;
+                    if !self.sides[i].hi.is_finite() {
+                        lam[i] = lam[i].min(0.0);
+                    }
+                    if !self.sides[i].lo.is_finite() {
+                        lam[i] = lam[i].max(0.0);
+                    }
+                    if lam[i] == best[i] {
+                        continue;
+                    }
+                    let (w, h) = self.weights(&lam);
+                    let table = self.table(s, &w);
+                    self.duals += 1;
+                    let phi = self
+                        .root(s, &table, &w)
+                        .map_or(f64::NEG_INFINITY, |r| r.0 + h);
+                    kept.push(Dual {
+                        lambda: lam,
+                        h,
+                        table,
+                        phi,
+                    });
+                }
+            }
+        }
+        kept
+    }
+
+    /// Runs the search from the given incumbent.
+    pub(crate) fn run(mut self, start: Option<&[u32]>) -> WalkFound {
+        let (n, l) = (self.n, self.l);
+        if self.sides.iter().all(|s| s.lo <= 0.0 && s.hi >= 0.0) {
+            self.best = Some((0.0, 0, Vec::new()));
+        }
+        if let Some(flows) = start
+            && let Some(walk) = walk_of(self.arcs, flows)
+        {
+            self.offer(&walk);
+        }
+        // Per start, the multiplier-free bound first: starts in its order, best first.
+        let zero = vec![0.0; self.sides.len()];
+        let mut order: Vec<(f64, usize)> = Vec::new();
+        for s in 0..n {
+            let t = self.table(s, &self.f);
+            self.duals += 1;
+            if let Some((b, walk)) = self.root(s, &t, &self.f) {
+                self.offer(&walk);
+                order.push((b, s));
+            }
+        }
+        order.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut lambda = zero;
+        let mut open_bound = f64::NEG_INFINITY;
+        for (i, &(b0, s)) in order.iter().enumerate() {
+            if b0 <= self.threshold(2) {
+                continue;
+            }
+            if self.out_of_time() {
+                open_bound = order[i..].iter().map(|x| x.0).fold(open_bound, f64::max);
+                break;
+            }
+            let duals = self.duals(s, &mut lambda);
+            if duals.is_empty() {
+                continue;
+            }
+            // Reachability per side: the most and the least g_i any completion adds.
+            let mut reach = Vec::with_capacity(self.sides.len());
+            for side in &self.sides {
+                let hi = self.table(s, &side.g);
+                let neg: Vec<f64> = side.g.iter().map(|x| -x).collect();
+                let lo = self.table(s, &neg);
+                self.duals += 2;
+                reach.push((hi.value, lo.value));
+            }
+            // Shortest return to s from each state.
+            let dist: Vec<usize> = (0..n)
+                .map(|v| {
+                    (0..=l)
+                        .find(|&r| duals[0].table.value[r * n + v] > f64::NEG_INFINITY)
+                        .unwrap_or(usize::MAX)
+                })
+                .collect();
+            self.memo.clear();
+            let mut node = Node {
+                s,
+                walk: Vec::with_capacity(l),
+                fp: 0.0,
+                gp: vec![0.0; self.sides.len()],
+                duals: &duals,
+                reach: &reach,
+                dist: &dist,
+                bufs: vec![Vec::new(); l + 1],
+            };
+            self.dfs(&mut node, s);
+            if self.timed_out {
+                let rest = duals[0].phi;
+                open_bound = order[i + 1..].iter().map(|x| x.0).fold(rest, f64::max);
+                break;
+            }
+        }
+        let sign = if self.req.task.maximise() { 1.0 } else { -1.0 };
+        let best_v = self.best.as_ref().map(|b| b.0);
+        let flows = self.best.as_ref().map(|(_, _, walk)| {
+            let mut f = vec![0u32; self.arcs.list.len()];
+            for &a in walk {
+                f[a] += 1;
+            }
+            f
+        });
+        let optimal = !self.timed_out;
+        let bound = if optimal {
+            best_v
+        } else {
+            Some(open_bound.max(best_v.unwrap_or(f64::NEG_INFINITY))).filter(|b| b.is_finite())
+        };
+        WalkFound {
+            flows,
+            optimal,
+            bound: bound.map(|b| sign * b),
+            nodes: self.nodes,
+            duals: self.duals,
+        }
+    }
+
+    fn dfs(&mut self, node: &mut Node<'_>, v: usize) {
+        self.nodes += 1;
+        if self.nodes.is_multiple_of(4096) && self.out_of_time() {
+            return;
+        }
+        if self.timed_out {
+            return;
+        }
+        let n = self.n;
+        let k = node.walk.len();
+        if k >= self.l {
+            return;
+        }
+        if k > 0 && self.sides.len() < 5 {
+            let mut key: Key = [0; 6];
+            key[0] = v as i64;
+            key[1] = (node.fp / self.quanta[0]).round() as i64;
+            for i in 0..self.sides.len() {
+                key[2 + i] = (node.gp[i] / self.quanta[1 + i]).round() as i64;
+            }
+            let full = self.memo.len() >= MEMO_CAP;
+            match self.memo.get_mut(&key) {
+                Some(seen) if (*seen as usize) <= k => return,
+                Some(seen) => *seen = k as u16,
+                None if !full => {
+                    self.memo.insert(key, k as u16);
+                }
+                None => {}
+            }
+        }
+        let left = self.l - k - 1;
+        let mut kids = std::mem::take(&mut node.bufs[k]);
+        kids.clear();
+        for &a in &self.out[v] {
+            let u = self.arcs.ends[a].1;
+            if u < node.s {
+                continue;
+            }
+            if node.dist[u] > left {
+                continue;
+            }
+            let fp = node.fp + self.f[a];
+            let mut ok = true;
+            for (i, side) in self.sides.iter().enumerate() {
+                let g = node.gp[i] + side.g[a];
+                let (hi, lo) = (&node.reach[i].0, &node.reach[i].1);
+                if g + hi[left * n + u] < side.lo - side.tol
+                    || g - lo[left * n + u] > side.hi + side.tol
+                {
+                    ok = false;
+                    break;
+                }
+            }
+            if !ok {
+                continue;
+            }
+            let thr = self.threshold(k + 1 + node.dist[u]);
+            let mut bound = f64::INFINITY;
+            for d in node.duals {
+                let mut b = fp + d.h + d.table.value[left * n + u];
+                for (i, side) in self.sides.iter().enumerate() {
+                    b -= d.lambda[i] * (node.gp[i] + side.g[a]);
+                }
+                bound = bound.min(b);
+                if bound <= thr {
+                    break;
+                }
+            }
+            if bound <= thr {
+                continue;
+            }
+            kids.push((bound, a));
+        }
+        kids.sort_by(|x, y| y.0.total_cmp(&x.0));
+        for j in 0..kids.len() {
+            let (bound, a) = kids[j];
+            let u = self.arcs.ends[a].1;
+            // The incumbent may have improved since the bound was taken.
+            if bound <= self.threshold(k + 1 + node.dist[u]) {
+                continue;
+            }
+            node.walk.push(a);
+            node.fp += self.f[a];
+            for (i, side) in self.sides.iter().enumerate() {
+                node.gp[i] += side.g[a];
+            }
+            if u == node.s {
+                let walk = node.walk.clone();
+                self.offer(&walk);
+            }
+            self.dfs(node, u);
+            node.walk.pop();
+            node.fp -= self.f[a];
+            for (i, side) in self.sides.iter().enumerate() {
+                node.gp[i] -= side.g[a];
+            }
+            if self.timed_out {
+                break;
+            }
+        }
+        node.bufs[k] = kids;
+    }
+}
+
+struct Node<'t> {
+    s: usize,
+    walk: Vec<usize>,
+    fp: f64,
+    gp: Vec<f64>,
+    duals: &'t [Dual],
+    reach: &'t [(Vec<f64>, Vec<f64>)],
+    dist: &'t [usize],
+    bufs: Vec<Vec<(f64, usize)>>,
+}
+
+/// Partial walks from the same start that end in the same state with the same sums (f and every
+/// g_i, to a billionth of their range) have the same completions, whatever their order: the
+/// same cycles walked in another order, most often. The first one explored, with no more
+/// transitions used, has already offered every completion that beats the incumbent (which only
+/// improves), so the others are skipped. Bounded: past `MEMO_CAP` entries nothing is added.
+const MEMO_CAP: usize = 1 << 19;
+
+type Key = [i64; 6];
+
+#[derive(Default)]
+struct KeyHasher(u64);
+
+impl std::hash::Hasher for KeyHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(5) ^ b as u64).wrapping_mul(0x51_7cc1_b727_220a_95);
+        }
+    }
+    fn write_i64(&mut self, v: i64) {
+        self.0 = (self.0.rotate_left(5) ^ v as u64).wrapping_mul(0x51_7cc1_b727_220a_95);
+    }
+    fn write_usize(&mut self, v: usize) {
+        self.write_i64(v as i64);
+    }
+}
+
+type Memo = std::collections::HashMap<Key, u16, std::hash::BuildHasherDefault<KeyHasher>>;
+
+/// A closed walk through the arcs of connected flows (Hierholzer), or None if they are not one
+/// connected circulation.
+fn walk_of(arcs: &Arcs, flows: &[u32]) -> Option<Vec<usize>> {
+    let total: u32 = flows.iter().sum();
+    let first = (0..flows.len()).find(|&a| flows[a] > 0)?;
+    let n = arcs.states.len();
+    let mut left: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for (a, &k) in flows.iter().enumerate() {
+        for _ in 0..k {
+            left[arcs.ends[a].0].push(a);
+        }
+    }
+    let mut stack = vec![(arcs.ends[first].0, usize::MAX)];
+    let mut walk = Vec::with_capacity(total as usize);
+    while let Some(&(v, via)) = stack.last() {
+        if let Some(a) = left[v].pop() {
+            stack.push((arcs.ends[a].1, a));
+        } else {
+            stack.pop();
+            if via != usize::MAX {
+                walk.push(via);
+            }
+        }
+    }
+    walk.reverse();
+    (walk.len() == total as usize).then_some(walk)
+}
