@@ -286,7 +286,8 @@ fn random_section(runs: usize) {
     let seeds: u64 = if quick() { 5 } else { 20 };
     let bin = softgait_bin();
     println!(
-        "\n## Random robots, +x, |y| <= 1, |theta| <= 5, {seeds} seeds per row, walk search (the default); time limit 10 s"
+        "\n## Random robots, +x, |y| <= 1, |theta| <= 5, walk search (the default): {seeds} seeds per row at l_max 15 (time limit 10 s), {} for l_max 30 and t_max 20 s (limit 2 s; every transition 1 s, activating limb 1 2 s)",
+        seeds.div_ceil(2)
     );
     println!(
         "(in process: plan() from the table in memory to the walk; process: `softgait plan --json` wall time{}; HiGHS: highspy 1 thread on the arc-flow ILP without connectivity, in process, model building included; ratio = sum HiGHS / sum process)",
@@ -336,6 +337,7 @@ fn random_section(runs: usize) {
         for seed in 1..=seeds {
             let r = fam.rewards(model, seed);
             let mut req = PlanRequest::paper(Task::PlusX);
+            req.time_limit_s = limit;
             match budget {
                 Budget::L(l) => req.l_max = Some(l),
                 Budget::T(t) => {
@@ -356,7 +358,7 @@ fn random_section(runs: usize) {
             let path = dir.join(format!("{}-{limbs}-{seed}.csv", fam.name()));
             let _ = std::fs::write(&path, r.to_csv());
             if let Some(b) = &bin
-                && let Some((t, _)) = process_time(b, &path, budget, Some(&times_path))
+                && let Some((t, _)) = process_time(b, &path, budget, Some(&times_path), limit)
             {
                 procs.push(t);
             }
@@ -380,7 +382,7 @@ fn random_section(runs: usize) {
             median(inproc.clone()),
             percentile(&inproc, 0.9),
             inproc.iter().copied().fold(0.0, f64::max),
-            format!("{proven}/{seeds}"),
+            format!("{proven}/{row_seeds}"),
             if procs.is_empty() {
                 "-".into()
             } else {
@@ -391,7 +393,7 @@ fn random_section(runs: usize) {
             } else {
                 format!("{:.2}", procs.iter().copied().fold(0.0, f64::max))
             },
-            nodes / seeds as usize,
+            nodes / row_seeds as usize,
             highs
                 .as_ref()
                 .map_or("-".into(), |h| format!("{:.0}", h.iter().sum::<f64>())),
