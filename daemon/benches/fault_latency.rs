@@ -109,10 +109,10 @@ fn main() {
         "front", "left", "right", "back", "fifth", "sixth", "seventh", "eighth",
     ];
     let mut limb_text = String::new();
-    for k in 0..limbs.clamp(1, 8) {
+    for (k, name) in names.iter().enumerate().take(limbs.clamp(1, 8)) {
         limb_text.push_str(&format!(
             "[[limb]]\nname = \"{}\"\nnode = {}\nchannel = {}\n",
-            names[k],
+            name,
             1 + k / 4,
             k % 4
         ));

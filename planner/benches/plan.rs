@@ -258,9 +258,11 @@ fn process_time(
     table: &PathBuf,
     budget: Budget,
     times: Option<&PathBuf>,
+    limit: f64,
 ) -> Option<(f64, bool)> {
     let mut cmd = Command::new(bin);
     cmd.arg("plan").arg("--rewards").arg(table);
+    cmd.args(["--time-limit", &limit.to_string()]);
     cmd.args(["--task", "+x", "--eps-y", "1", "--eps-theta", "5", "--json"]);
     match budget {
         Budget::L(l) => {
@@ -334,7 +336,13 @@ fn random_section(runs: usize) {
         let (mut inproc, mut procs, mut tables, mut nodes) =
             (Vec::new(), Vec::new(), Vec::new(), 0);
         let mut proven = 0;
-        for seed in 1..=seeds {
+        // l_max 30 and t_max: reported, no target yet; fewer seeds and a 2 s limit keep the
+        // run short.
+        let (row_seeds, limit) = match budget {
+            Budget::L(15) => (seeds, 10.0),
+            _ => (seeds.div_ceil(2), 2.0),
+        };
+        for seed in 1..=row_seeds {
             let r = fam.rewards(model, seed);
             let mut req = PlanRequest::paper(Task::PlusX);
             req.time_limit_s = limit;
