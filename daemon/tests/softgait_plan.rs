@@ -401,7 +401,16 @@ fn a_physically_impossible_reward_is_rejected_by_arc_and_component() {
 /// to its time limit.
 #[test]
 fn budgets_beyond_the_bounds_are_refused_and_the_bounds_plan_in_time() {
-    let o = plan(&["--task", "+x", "--l-max", "4294967295"]);
+    let rewards = paper();
+    let o = softgait(&[
+        "plan",
+        "--rewards",
+        rewards.to_str().unwrap(),
+        "--task",
+        "+x",
+        "--l-max",
+        "4294967295",
+    ]);
     let (out, err) = text(&o);
     assert_eq!(o.status.code(), Some(1), "{out} {err}");
     assert!(
@@ -417,7 +426,6 @@ fn budgets_beyond_the_bounds_are_refused_and_the_bounds_plan_in_time() {
         }
     }
     let times = tmp("times-1s.csv", &times);
-    let rewards = paper();
     let budget = |t_max: &str, extra: &[&str]| {
         let mut args = vec![
             "plan",

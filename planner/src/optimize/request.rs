@@ -388,11 +388,11 @@ pub enum PlanError {
     )]
     LMaxTooLarge(u32),
     #[error(
-        "bad request: t_max = {0} s is not a number of seconds in (0, {max}]",
+        "bad request: t_max = {0:?} s is not a number of seconds in (0, {max}]",
         max = MAX_T_MAX_S
     )]
     TMaxOutOfRange(f64),
-    #[error("transition {arc}: its time {seconds} s is not a number of seconds in (0, {max}]", max = MAX_T_MAX_S)]
+    #[error("transition {arc}: its time {seconds:?} s is not a number of seconds in (0, {max}]", max = MAX_T_MAX_S)]
     TimeOutOfRange { arc: String, seconds: f64 },
     #[error("transition {arc}: {}", reward_problem(*component, *value))]
     RewardOutOfRange {
@@ -404,7 +404,7 @@ pub enum PlanError {
 
 fn reward_problem(c: Component, v: f64) -> String {
     format!(
-        "d{} = {v} is beyond what one transition can do (|d{}| <= {})",
+        "d{} = {v:?} is beyond what one transition can do (|d{}| <= {})",
         c.name(),
         c.name(),
         Reward::limit(c)
