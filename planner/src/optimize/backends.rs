@@ -104,7 +104,12 @@ pub(crate) fn run_microlp(ilp: &Ilp, limit: f64) -> Result<Solved, PlanError> {
     if let Some(q) = ilp.resolution {
         opts.tolerances.prune_epsilon = 0.9 * q / ilp.magnitude.max(1.0);
     }
-    let sol = match p.solve_with(opts) {
+    // Bounded inputs keep microlp's numerics sane; should it still panic on some input, that is
+    // a solver error for this plan, not the caller's thread gone (the daemon plans in its
+    // supervisor thread).
+    let solved = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| p.solve_with(opts)))
+        .map_err(|_| PlanError::Solver("microlp panicked on this problem".into()))?;
+    let sol = match solved {
         Ok(SolveOutcome::Solution(s)) => s,
         Ok(SolveOutcome::Interrupted(_)) => return Err(PlanError::NoSolutionInTime(limit)),
         Err(microlp::Error::Infeasible) => return Err(PlanError::Infeasible),
