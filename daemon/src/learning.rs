@@ -30,9 +30,13 @@ pub const LEARNED_FILE: &str = "learned-rewards.csv";
 /// one is not ours, and reading it whole could exhaust memory.
 pub const MAX_LEARNED_FILE_BYTES: u64 = 32 << 20;
 /// The widest bound a transition's reward may have, whatever the config says: |dx|, |dy| in the
-/// pose's length units, |dtheta| in degrees. Beyond it a number is no physical step of a robot,
-/// and sums of such numbers lose the precision the planner needs.
-pub const MAX_STEP_LIMIT: [f64; 3] = [1e6, 1e6, 180.0];
+/// pose's length units (the planner's own limit, so a learned table always plans), |dtheta| in
+/// degrees (a sample's heading change is wrapped to (-180, 180]).
+pub const MAX_STEP_LIMIT: [f64; 3] = [
+    planner::rewards::MAX_DISPLACEMENT,
+    planner::rewards::MAX_DISPLACEMENT,
+    180.0,
+];
 const HEADER: &str = "from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta,weight,seconds";
 
 /// Heading change wrapped to (-180, 180] degrees.

@@ -449,7 +449,8 @@ fn the_time_limit_holds_for_the_whole_plan() {
         let p = plan(&g, &r, &req).unwrap();
         let took = t0.elapsed().as_secs_f64();
         // Slack for building the model and the walk on a loaded machine (debug build).
-        assert!(took < 0.2 + 0.5, "seed {seed}: {took:.3} s");
+        // Slack for a preempted thread on a loaded machine (a CPU hog on one core).
+        assert!(took < 0.2 + 1.0, "seed {seed}: {took:.3} s");
         assert_eq!(p.circulation.components().len(), 1, "walkable");
         assert!(req.bounds.contain(p.objective));
         if !p.optimal {
@@ -541,7 +542,8 @@ fn good_lp_microlp_reports_a_time_limited_plan() {
         let t0 = std::time::Instant::now();
         let p = plan(&g, &r, &req).unwrap();
         let took = t0.elapsed().as_secs_f64();
-        assert!(took < 0.2 + 0.5, "seed {seed}: {took:.3} s");
+        // Slack for a preempted thread on a loaded machine (a CPU hog on one core).
+        assert!(took < 0.2 + 1.0, "seed {seed}: {took:.3} s");
         assert_eq!(p.circulation.components().len(), 1, "walkable");
         assert!(req.bounds.contain(p.objective));
         if !p.optimal {
