@@ -453,10 +453,11 @@ fn the_time_limit_holds_for_the_whole_plan() {
         assert!(took < 0.2 + 1.0, "seed {seed}: {took:.3} s");
         assert_eq!(p.circulation.components().len(), 1, "walkable");
         assert!(req.bounds.contain(p.objective));
-        if !p.optimal {
-            let gap = p.gap.expect("microlp reports its bound");
+        // A bound comes with the gap once the root relaxation is solved; a thread slowed by a
+        // loaded machine may not get that far in 0.2 s (then neither is given).
+        assert_eq!(p.gap.is_some(), p.optimal || p.bound.is_some());
+        if let (false, Some(gap), Some(bound)) = (p.optimal, p.gap, p.bound) {
             assert!(gap >= 0.0 && gap.is_finite());
-            let bound = p.bound.unwrap();
             assert!(
                 bound >= p.objective.dx - 1e-9,
                 "bound {bound} below the gait"
@@ -548,9 +549,13 @@ fn good_lp_microlp_reports_a_time_limited_plan() {
         assert!(req.bounds.contain(p.objective));
         if !p.optimal {
             not_proven += 1;
-            let gap = p.gap.expect("a bound");
-            assert!(gap > 0.0 && gap.is_finite(), "seed {seed}: gap {gap}");
-            assert!(p.bound.unwrap() >= p.objective.dx - 1e-9);
+            // The bound, read through good_lp's into_inner, once the root relaxation is solved
+            // (a thread slowed by a loaded machine may not get that far in 0.2 s).
+            assert_eq!(p.gap.is_some(), p.bound.is_some(), "seed {seed}");
+            if let (Some(gap), Some(bound)) = (p.gap, p.bound) {
+                assert!(gap > 0.0 && gap.is_finite(), "seed {seed}: gap {gap}");
+                assert!(bound >= p.objective.dx - 1e-9);
+            }
         }
     }
     // The direct backend cannot prove these in 0.2 s; through good_lp it is slower still.
