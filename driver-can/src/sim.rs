@@ -178,6 +178,9 @@ pub struct Board {
     next_status_ns: u64,
     next_hb_ns: u64,
     boot_sent: bool,
+    /// Faults the last reset cleared, to report by EMCY no_error after the boot-up heartbeat:
+    /// bit i channel i, bit 7 the board-wide command timeout.
+    reset_cleared: u8,
     out: Vec<Message>,
     /// How many of `out` the last step returned.
     returned: usize,
@@ -216,6 +219,7 @@ impl Board {
             next_status_ns: now_ns,
             next_hb_ns: now_ns,
             boot_sent: false,
+            reset_cleared: 0,
             out: Vec::new(),
             returned: 0,
         })
@@ -303,15 +307,26 @@ impl Board {
         }
     }
 
+    /// Reset node and reset communication (the same on this board: it keeps no separate
+    /// communication parameters): every fault flag and command forgotten, back to boot-up.
     fn reset(&mut self) {
-        for c in &mut self.ch {
+        for (i, c) in self.ch.iter_mut().enumerate() {
+            let mut own = c.faults;
+            own.remove(Faults::COMMAND_TIMEOUT);
+            if !own.is_empty() {
+                self.reset_cleared |= 1 << i;
+            }
             c.faults = Faults::NONE;
             c.commanded = Duty::OFF;
             c.applied = Duty::OFF;
             c.on_ns = 0;
         }
+        if self.timed_out {
+            self.reset_cleared |= 1 << 7;
+        }
         self.timed_out = false;
         self.last_daemon_hb_ns = None;
+        self.seq_seen = 0;
         self.state = NmtState::BootUp;
         self.boot_sent = false;
     }
@@ -340,12 +355,26 @@ impl Board {
                     NmtCommand::ResetNode | NmtCommand::ResetCommunication => self.reset(),
                 }
             }
-            Message::Heartbeat { node, .. } if node == self.p.daemon_node => {
-                self.last_daemon_hb_ns = Some(at_ns);
+            // Only a daemon that says it is operational is driving: its other states (boot-up,
+            // stopped, pre-operational) do not keep the outputs alive.
+            Message::Heartbeat { node, state } if node == self.p.daemon_node => {
+                if state == NmtState::Operational {
+                    self.last_daemon_hb_ns = Some(at_ns);
+                }
             }
             Message::Command(Command { node, seq, duty }) if node == self.node => {
-                if self.state != NmtState::Operational || self.timed_out {
-                    return; // PDOs only while operational; no commands without the daemon
+                // PDOs only while operational, and only from a live daemon: a command during
+                // heartbeat loss (or before the first heartbeat) is dropped, not kept for later.
+                if self.state != NmtState::Operational
+                    || self.timed_out
+                    || !self.heartbeat_fresh(at_ns)
+                {
+                    return;
+                }
+                // A duty for a channel this board does not have means the sender's wiring is
+                // wrong: the whole command is refused (seq_seen does not move).
+                if duty[self.ch.len()..].iter().any(|d| !d.is_off()) {
+                    return;
                 }
                 self.seq_seen = seq;
                 for (i, c) in self.ch.iter_mut().enumerate() {
@@ -398,10 +427,24 @@ impl Board {
             });
             self.state = NmtState::PreOperational;
             self.next_hb_ns = now_ns + self.p.heartbeat_period.as_nanos() as u64;
+            // Then what the reset cleared, as EMCY no_error (faults report their clearing).
+            let cleared = std::mem::take(&mut self.reset_cleared);
+            for i in 0..self.ch.len() {
+                if cleared & (1 << i) != 0 {
+                    self.emcy(EmcyCode::NoError, Some(i));
+                }
+            }
+            if cleared & (1 << 7) != 0 {
+                self.emcy(EmcyCode::NoError, None);
+            }
         }
 
-        // Consumer heartbeat: only watched while operational (outputs are off otherwise).
-        if self.state == NmtState::Operational {
+        // Consumer heartbeat: watched while operational (outputs are off otherwise), from the
+        // first daemon heartbeat received since power-on or reset (CiA 301: consumption starts
+        // at the first heartbeat); before it the outputs stay off without a timeout.
+        if self.state == NmtState::Operational && self.last_daemon_hb_ns.is_none() {
+            self.all_off(false);
+        } else if self.state == NmtState::Operational {
             let fresh = self.heartbeat_fresh(now_ns);
             if !fresh && !self.timed_out {
                 self.timed_out = true;
@@ -423,7 +466,9 @@ impl Board {
 
         // The outputs for the next interval.
         let limit_ns = self.p.on_time_limit.as_nanos() as u64;
-        let operational = self.state == NmtState::Operational && !self.timed_out;
+        let operational = self.state == NmtState::Operational
+            && !self.timed_out
+            && self.last_daemon_hb_ns.is_some();
         let mut events: Vec<(EmcyCode, usize)> = Vec::new();
         for (i, c) in self.ch.iter_mut().enumerate() {
             let mut duty = if operational { c.commanded } else { Duty::OFF };
@@ -753,5 +798,211 @@ mod tests {
         b.step(2 * MS);
         assert_eq!(b.channel(0).unwrap().2, Duty::OFF);
         assert_eq!(b.nmt_state(), NmtState::PreOperational);
+    }
+
+    fn emcys(out: &[Message]) -> Vec<(EmcyCode, Option<Channel>, u8)> {
+        out.iter()
+            .filter_map(|m| match m {
+                Message::Emcy(e) => Some((e.code, e.channel, e.register.bits())),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn status0(out: &[Message]) -> Option<Status> {
+        out.iter().find_map(|m| match m {
+            Message::Status(s) if s.channel.index() == 0 => Some(*s),
+            _ => None,
+        })
+    }
+
+    fn nmt(b: &mut Board, command: NmtCommand, now: u64) {
+        b.on_message(
+            &Message::Nmt {
+                command,
+                node: Some(node(1)),
+            },
+            now,
+        );
+    }
+
+    /// A reset that clears a latched overcurrent says so: the boot-up heartbeat, then EMCY
+    /// no_error for the channel with an empty error register; seq_seen starts over at 0.
+    #[test]
+    fn a_reset_reports_the_faults_it_cleared_and_forgets_seq_seen() {
+        let mut b = started_board();
+        b.inject(Injection::Overcurrent, Some(0)).unwrap();
+        command(&mut b, 100, MS);
+        let out = b.step(2 * MS).to_vec();
+        assert_eq!(
+            emcys(&out),
+            [(EmcyCode::Overcurrent, Channel::new(0), 0b11)],
+            "generic + current"
+        );
+        command(&mut b, 100, 20 * MS);
+        let st = status0(b.step(30 * MS)).expect("status");
+        assert_eq!((st.seq_seen, st.duty), (1, Duty::OFF), "latched off");
+        for reset in [NmtCommand::ResetNode, NmtCommand::ResetCommunication] {
+            b.inject(Injection::Clear, None).unwrap();
+            b.inject(Injection::Overcurrent, Some(0)).unwrap();
+            nmt(&mut b, NmtCommand::Start, 40 * MS);
+            command(&mut b, 100, 40 * MS);
+            b.step(41 * MS);
+            assert!(b.ch[0].faults.contains(Faults::OVERCURRENT), "{reset:?}");
+            nmt(&mut b, reset, 42 * MS);
+            let out = b.step(43 * MS).to_vec();
+            assert!(
+                matches!(
+                    out.first(),
+                    Some(Message::Heartbeat {
+                        state: NmtState::BootUp,
+                        ..
+                    })
+                ),
+                "{reset:?}: {out:?}"
+            );
+            assert_eq!(
+                emcys(&out),
+                [(EmcyCode::NoError, Channel::new(0), 0)],
+                "{reset:?}"
+            );
+            assert_eq!(b.seq_seen, 0, "{reset:?}");
+            assert_eq!(b.nmt_state(), NmtState::PreOperational);
+            assert!(emcys(b.step(44 * MS)).is_empty(), "once");
+        }
+        // A reset with nothing to clear sends no EMCY.
+        nmt(&mut b, NmtCommand::ResetNode, 50 * MS);
+        assert!(emcys(b.step(51 * MS)).is_empty());
+    }
+
+    /// Consumer monitoring starts with the first operational daemon heartbeat: a board started
+    /// before it waits with its outputs off, reports no timeout, and drops commands.
+    #[test]
+    fn heartbeat_monitoring_starts_at_the_first_operational_daemon_heartbeat() {
+        let mut b = Board::new(node(1), BoardParams::default(), 0).unwrap();
+        b.step(0);
+        nmt(&mut b, NmtCommand::Start, MS);
+        let cmd = Message::Command(Command {
+            node: node(1),
+            seq: 9,
+            duty: [Duty::FULL, Duty::OFF, Duty::OFF, Duty::OFF],
+        });
+        b.on_message(&cmd, 2 * MS);
+        let mut out = Vec::new();
+        for t in (3..500).step_by(10) {
+            out.extend_from_slice(b.step(t * MS));
+        }
+        assert!(
+            emcys(&out).is_empty(),
+            "no timeout before monitoring: {out:?}"
+        );
+        let st = status0(&out).expect("operational: status sent");
+        assert_eq!((st.seq_seen, st.duty), (0, Duty::OFF), "command dropped");
+        // A daemon heartbeat that says stopped (or pre-operational, boot-up) is not a live
+        // daemon: monitoring does not start, commands are still dropped.
+        for state in [
+            NmtState::Stopped,
+            NmtState::PreOperational,
+            NmtState::BootUp,
+        ] {
+            let hb = Message::Heartbeat {
+                node: NodeId::DAEMON_DEFAULT,
+                state,
+            };
+            b.on_message(&hb, 500 * MS);
+            b.on_message(&cmd, 500 * MS);
+            assert!(emcys(b.step(501 * MS)).is_empty());
+            assert_eq!(b.channel(0).unwrap().2, Duty::OFF, "{state:?}");
+        }
+        // The first operational one starts it: the command is taken, and silence then times out.
+        command(&mut b, 100, 600 * MS);
+        b.step(601 * MS);
+        assert_eq!(b.channel(0).unwrap().2, Duty::FULL);
+        let out = b.step(750 * MS).to_vec();
+        assert_eq!(emcys(&out), [(EmcyCode::CommandTimeout, None, 0b1_0001)]);
+        assert_eq!(b.channel(0).unwrap().2, Duty::OFF);
+        // A command during the loss is dropped, not kept: when the heartbeat returns (EMCY
+        // no_error) the output stays off until the next command.
+        b.on_message(&cmd, 760 * MS);
+        let hb = Message::Heartbeat {
+            node: NodeId::DAEMON_DEFAULT,
+            state: NmtState::Operational,
+        };
+        b.on_message(&hb, 770 * MS);
+        let out = b.step(771 * MS).to_vec();
+        assert_eq!(emcys(&out), [(EmcyCode::NoError, None, 0)]);
+        assert_eq!(b.channel(0).unwrap().2, Duty::OFF);
+        assert_eq!(b.seq_seen, 1, "the command during the loss was not applied");
+    }
+
+    /// Entering the safe state (heartbeat loss), NMT stop or pre-operational forgets the
+    /// commanded duties, which clears an on-time-limit lock (EMCY no_error): a stale duty never
+    /// comes back by itself.
+    #[test]
+    fn the_safe_state_stop_and_pre_operational_forget_duties_and_clear_the_on_time_lock() {
+        for how in ["heartbeat loss", "stop", "pre-operational"] {
+            let mut b = started_board();
+            let mut t = MS;
+            while !b.ch[0].faults.contains(Faults::ON_TIME_LIMIT) {
+                command(&mut b, 100, t);
+                b.step(t);
+                t += MS;
+                assert!(t < 3000 * MS, "{how}: no on-time limit");
+            }
+            match how {
+                "heartbeat loss" => t += 150 * MS,
+                "stop" => nmt(&mut b, NmtCommand::Stop, t),
+                _ => nmt(&mut b, NmtCommand::EnterPreOperational, t),
+            }
+            let out = b.step(t).to_vec();
+            assert!(
+                emcys(&out)
+                    .iter()
+                    .any(|e| (e.0, e.1) == (EmcyCode::NoError, Channel::new(0))),
+                "{how}: {out:?}"
+            );
+            assert!(!b.ch[0].faults.contains(Faults::ON_TIME_LIMIT), "{how}");
+            assert!(b.ch[0].commanded.is_off(), "{how}: duty forgotten");
+            // Back (heartbeat / NMT start): the output stays off until commanded again.
+            nmt(&mut b, NmtCommand::Start, t + MS);
+            b.on_message(
+                &Message::Heartbeat {
+                    node: NodeId::DAEMON_DEFAULT,
+                    state: NmtState::Operational,
+                },
+                t + MS,
+            );
+            b.step(t + 2 * MS);
+            assert_eq!(b.channel(0).unwrap().2, Duty::OFF, "{how}");
+        }
+    }
+
+    /// A command with a duty for a channel the board does not have is refused whole.
+    #[test]
+    fn a_duty_for_a_missing_channel_refuses_the_command() {
+        let p = BoardParams {
+            channels: 2,
+            ..BoardParams::default()
+        };
+        let mut b = Board::new(node(1), p, 0).unwrap();
+        b.step(0);
+        nmt(&mut b, NmtCommand::Start, 0);
+        command(&mut b, 50, MS);
+        b.step(2 * MS);
+        assert_eq!((b.seq_seen, b.channel(0).unwrap().2.pct()), (1, 50));
+        b.on_message(
+            &Message::Command(Command {
+                node: node(1),
+                seq: 2,
+                duty: [Duty::FULL, Duty::OFF, Duty::saturating(10), Duty::OFF],
+            }),
+            3 * MS,
+        );
+        b.step(4 * MS);
+        assert_eq!(
+            (b.seq_seen, b.channel(0).unwrap().2.pct()),
+            (1, 50),
+            "refused"
+        );
     }
 }
