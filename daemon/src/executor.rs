@@ -73,6 +73,10 @@ pub struct Feedback {
     pub known: u32,
     /// Limbs with a hardware fault: EMCY, a silent board, an open or shorted coil.
     pub faulted: u32,
+    /// Limbs whose board has not reported them for a while (well before `known` lapses): their
+    /// activation feedback cannot be trusted, so heating them past the limit is the link's
+    /// fault, not the limb's; their cause bits say why (board silent, no status).
+    pub quiet: u32,
     /// Why each faulted limb is (index limb - 1): [`cause`] bits, so the operator reads "open
     /// circuit" rather than "hardware fault".
     pub causes: [u8; MAX_LIMBS],
@@ -88,14 +92,21 @@ pub mod cause {
     pub const BOARD_SILENT: u8 = 1 << 4;
     /// The CAN controller is bus-off: no board can be heard or commanded.
     pub const BUS_OFF: u8 = 1 << 5;
+    /// The board heartbeats but sends no status for the limb (not operational: rebooted, or
+    /// not started).
+    pub const NO_STATUS: u8 = 1 << 6;
+    /// The CAN interface is gone or down (`ip link`, an unplugged USB adapter).
+    pub const BUS_DOWN: u8 = 1 << 7;
 
-    pub const NAMES: [(u8, &str); 6] = [
+    pub const NAMES: [(u8, &str); 8] = [
         (OPEN_CIRCUIT, "open circuit"),
         (OVERCURRENT, "overcurrent"),
         (OVERTEMPERATURE, "overtemperature"),
         (ON_TIME_LIMIT, "on-time limit"),
         (BOARD_SILENT, "board silent"),
         (BUS_OFF, "CAN bus-off"),
+        (NO_STATUS, "no status from its board"),
+        (BUS_DOWN, "CAN interface down"),
     ];
 
     /// "open circuit, overtemperature"; "unknown" when no bit is set.
@@ -522,14 +533,17 @@ impl Executor {
         self.release_limbo(slot);
         let stuck = self.gait.as_ref().map_or(0, |g| g.stuck_mask);
         let reported = fb.faulted & self.all_limbs;
-        let recovered = self.last_hw_faults & !reported;
+        // A limb the hardware faulted stays faulted while its board is quiet: it has recovered
+        // when it is reported again, healthy.
+        let still = reported | (self.last_hw_faults & fb.quiet);
+        let recovered = self.last_hw_faults & !still;
         if recovered != 0 {
             events.emit(LoopEvent::HardwareRecovered {
                 t_ns: now_ns,
                 limbs: recovered,
             });
         }
-        self.last_hw_faults = reported;
+        self.last_hw_faults = still;
         let hw_faults = reported & !stuck;
         if hw_faults != 0 && self.phase != Phase::Faulted {
             self.fault_with(now_ns, FaultKind::Hardware, hw_faults, fb.causes, events);
@@ -598,7 +612,7 @@ impl Executor {
                 }
             }
         }
-        self.check_on_time(now_ns, events);
+        self.check_on_time(now_ns, fb, events);
         &self.commands
     }
 
@@ -782,7 +796,7 @@ impl Executor {
         }
     }
 
-    fn check_on_time<S: EventSink>(&mut self, now_ns: u64, events: &mut S) {
+    fn check_on_time<S: EventSink>(&mut self, now_ns: u64, fb: Feedback, events: &mut S) {
         let m = self.p.limbs;
         let mut over = 0u32;
         for k in 1..=m {
@@ -795,7 +809,16 @@ impl Executor {
             }
         }
         if over != 0 {
-            self.fault(now_ns, FaultKind::OnTimeLimit, over, events);
+            // A limb whose board went quiet while it heated never had the chance to report its
+            // activation: the cause is the board (it returns when the board reports again).
+            let link = over & fb.quiet & self.all_limbs;
+            if link != 0 {
+                self.fault_with(now_ns, FaultKind::Hardware, link, fb.causes, events);
+                self.last_hw_faults |= link;
+            }
+            if over & !link != 0 {
+                self.fault(now_ns, FaultKind::OnTimeLimit, over & !link, events);
+            }
             self.on_since = [0; MAX_LIMBS];
         }
     }
@@ -879,6 +902,8 @@ pub mod sim {
         sequence: u64,
         /// Latest camera frame.
         pub camera: Option<Pose>,
+        /// Limbs whose board is quiet (reported as board silent).
+        pub quiet: u32,
         /// Commands last written.
         pub last_commands: Commands,
         /// How often the commanded duty of any limb changed.
@@ -905,6 +930,7 @@ pub mod sim {
                 last_frame_ns: 0,
                 sequence: 0,
                 camera: None,
+                quiet: 0,
                 last_commands: Commands::all_cool(limbs),
                 writes: 0,
             }
@@ -976,11 +1002,15 @@ pub mod sim {
                 if self.faulted & limb_bit(self.limbs, k + 1) != 0 {
                     *c = cause::OPEN_CIRCUIT;
                 }
+                if self.quiet & limb_bit(self.limbs, k + 1) != 0 {
+                    *c |= cause::BOARD_SILENT;
+                }
             }
             Feedback {
                 activated: self.activated,
                 known: all,
                 faulted: self.faulted,
+                quiet: self.quiet,
                 causes,
             }
         }
@@ -1320,6 +1350,47 @@ mod tests {
             })
         )));
         assert!(b.robot.last_commands.is_safe());
+    }
+
+    /// A limb heated past the limit while its board was quiet (killed while the limb heated:
+    /// its status stopped, so no activation could be seen) is the board's fault, not an on-time
+    /// limit: a hardware fault naming the board, which recovers once the board reports again.
+    #[test]
+    fn heat_past_the_limit_while_the_board_is_quiet_is_a_hardware_fault_that_recovers() {
+        let mut b = Bench::new();
+        b.ex = Executor::new(ExecParams {
+            max_heat_ns: 1_500 * MS,
+            ..params()
+        });
+        b.robot.open_coil = limb_bit(3, 3);
+        b.offer
+            .offer(program(1, &["001", "011", "001"], &graph(), 0));
+        b.run(500);
+        b.robot.quiet = limb_bit(3, 3);
+        let ev = b.run(1_500);
+        let faults: Vec<_> = ev
+            .iter()
+            .filter_map(|e| match e {
+                LoopEvent::Fault(f) => Some(*f),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(faults.len(), 1, "{faults:?}");
+        assert_eq!(
+            (faults[0].kind, faults[0].limbs, faults[0].causes[2]),
+            (FaultKind::Hardware, limb_bit(3, 3), cause::BOARD_SILENT),
+            "{faults:?}"
+        );
+        assert!(b.robot.last_commands.is_safe());
+        // Still quiet: not back. Reporting again: recovered, once.
+        let recovered = |ev: &[LoopEvent]| {
+            ev.iter()
+                .filter(|e| matches!(e, LoopEvent::HardwareRecovered { limbs: 1, .. }))
+                .count()
+        };
+        assert_eq!(recovered(&b.run(1_000)), 0);
+        b.robot.quiet = 0;
+        assert_eq!(recovered(&b.run(100)), 1);
     }
 
     #[test]

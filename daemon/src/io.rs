@@ -231,7 +231,15 @@ struct Robot {
     wiring: [(NodeId, Channel); MAX_LIMBS],
     boards: [Option<Board>; MAX_LIMBS],
     board_timeout_ns: u64,
+    /// A limb unreported this long is quiet ([`Feedback::quiet`]).
+    quiet_ns: u64,
     started_ns: u64,
+}
+
+/// A limb's board is quiet after a quarter of `bus.board_timeout_ms` without its status (at
+/// least 100 ms, five status periods; at most the timeout itself).
+fn quiet_ns(board_timeout_ns: u64) -> u64 {
+    (board_timeout_ns / 4).max(100 * MS).min(board_timeout_ns)
 }
 
 impl Robot {
@@ -269,6 +277,7 @@ impl Robot {
             wiring,
             boards,
             board_timeout_ns: u64::from(cfg.bus.board_timeout_ms) * MS,
+            quiet_ns: quiet_ns(u64::from(cfg.bus.board_timeout_ms) * MS),
             started_ns: now_ns,
         })
     }
@@ -278,14 +287,21 @@ impl Robot {
         self.health.observe(ev);
     }
 
-    /// The limbs as the boards report them at `now_ns`. While the bus is off nothing can be
-    /// heard or commanded: every limb is unknown and faulted.
-    fn feedback(&self, now_ns: u64) -> Feedback {
+    /// The limbs as the boards report them at `now_ns`. While the bus is off or the interface
+    /// is down (`bus_up` false) nothing can be heard or commanded: every limb is unknown and
+    /// faulted.
+    fn feedback(&self, now_ns: u64, bus_up: bool) -> Feedback {
         let mut fb = Feedback::default();
         let all = ((1u64 << self.limbs) - 1) as u32;
-        if self.health.bus_off() {
+        if self.health.bus_off() || !bus_up {
             fb.faulted = all;
-            fb.causes[..self.limbs].fill(cause::BUS_OFF);
+            fb.quiet = all;
+            let why = if bus_up {
+                cause::BUS_OFF
+            } else {
+                cause::BUS_DOWN
+            };
+            fb.causes[..self.limbs].fill(why);
             return fb;
         }
         let in_grace = now_ns.saturating_sub(self.started_ns) < self.board_timeout_ns + 1_000 * MS;
@@ -293,6 +309,15 @@ impl Robot {
             let (node, ch) = self.wiring[k];
             let bit = limb_bit(self.limbs, k + 1);
             let view = self.monitor.board(node);
+            let status_age = view.status[ch.index()].map(|(_, t)| now_ns.saturating_sub(t));
+            if status_age.is_none_or(|a| a > self.quiet_ns) {
+                fb.quiet |= bit;
+                fb.causes[k] |= if self.monitor.is_silent(node, now_ns, self.quiet_ns) {
+                    cause::BOARD_SILENT
+                } else {
+                    cause::NO_STATUS
+                };
+            }
             if let Some((s, t)) = view.status[ch.index()]
                 && now_ns.saturating_sub(t) <= self.board_timeout_ns
             {
@@ -363,11 +388,21 @@ pub struct CanHardware {
     heartbeat_ns: u64,
     command_ns: u64,
     last_heartbeat_ns: u64,
+    /// Heartbeats the loop sent in a row without a send failing (saturating).
+    heartbeats_in_a_row: u32,
+    /// Every board is to be NMT-started once the heartbeat runs (at start, after a reopen).
+    start_all: bool,
     stats: std::sync::Arc<crate::rt::LoopStats>,
 }
 
+/// The boards are NMT-started only after this many heartbeats in a row from the loop: then the
+/// heartbeat they start watching is the loop's steady one, not a lone frame sent at open.
+const HEARTBEATS_BEFORE_START: u32 = 2;
+
 impl CanHardware {
-    /// Opens the configured interface (it must exist) and NMT-starts every board.
+    /// Opens the configured interface (it must exist). Nothing is sent yet: the loop's first
+    /// `write`s send the heartbeat, and the boards are NMT-started once it runs (a board
+    /// started before the loop would time the daemon out while the loop starts).
     pub fn open(
         cfg: &Config,
         stats: std::sync::Arc<crate::rt::LoopStats>,
@@ -379,18 +414,18 @@ impl CanHardware {
         let mut bus_cfg = BusConfig::new(&cfg.bus.interface, Filters::DAEMON);
         bus_cfg.max_frames_per_drain = 1024;
         let bus = Bus::open(bus_cfg)?;
-        let mut hw = CanHardware {
+        let hw = CanHardware {
             bus,
             robot,
             daemon_node,
             heartbeat_ns: u64::from(cfg.bus.heartbeat_ms) * MS,
             command_ns: u64::from(cfg.bus.command_ms) * MS,
             last_heartbeat_ns: 0,
+            heartbeats_in_a_row: 0,
+            start_all: true,
             stats,
         };
-        // Heartbeat first, so a board that starts does not time us out at once.
-        hw.send_heartbeat(now);
-        hw.nmt_all(NmtCommand::Start, now);
+        hw.publish();
         Ok(hw)
     }
 
@@ -428,11 +463,40 @@ impl CanHardware {
     }
 
     fn send_heartbeat(&mut self, now_ns: u64) {
-        let _ = self.bus.send(&Message::Heartbeat {
+        let sent = self.bus.send(&Message::Heartbeat {
             node: self.daemon_node,
             state: NmtState::Operational,
         });
+        self.heartbeats_in_a_row = match sent {
+            Ok(()) => self.heartbeats_in_a_row.saturating_add(1),
+            Err(_) => 0,
+        };
         self.last_heartbeat_ns = now_ns;
+    }
+
+    /// Right after a heartbeat, once the loop's heartbeat runs: NMT start for every board at
+    /// first and after a reopen, and for a board heard in another state than operational
+    /// (rebooted, or it missed the start), at most every 500 ms.
+    fn start_boards(&mut self, now_ns: u64) {
+        if self.heartbeats_in_a_row < HEARTBEATS_BEFORE_START {
+            return;
+        }
+        if std::mem::take(&mut self.start_all) {
+            self.nmt_all(NmtCommand::Start, now_ns);
+            return;
+        }
+        for b in self.robot.boards.iter_mut().flatten() {
+            let state = self.robot.monitor.board(b.node).state;
+            if matches!(state, Some(s) if s != NmtState::Operational)
+                && now_ns.saturating_sub(b.last_start_ns) >= 500 * MS
+            {
+                let _ = self.bus.send(&Message::Nmt {
+                    command: NmtCommand::Start,
+                    node: Some(b.node),
+                });
+                b.last_start_ns = now_ns;
+            }
+        }
     }
 
     fn send_all(&mut self, now_ns: u64, force: bool) {
@@ -499,24 +563,11 @@ impl Hardware for CanHardware {
             reopened |= matches!(ev, BusEvent::Reopened);
         });
         if reopened {
-            // A re-created interface may mean rebooted boards.
-            self.nmt_all(NmtCommand::Start, now_ns);
+            // A re-created interface may mean rebooted boards: start them all once the
+            // heartbeat runs again.
+            self.start_all = true;
         }
-        let fb = self.robot.feedback(now_ns);
-        // A board that is heard but not operational (rebooted, or not started yet) is started
-        // again, at most every 500 ms.
-        for b in self.robot.boards.iter_mut().flatten() {
-            let state = self.robot.monitor.board(b.node).state;
-            if matches!(state, Some(s) if s != NmtState::Operational)
-                && now_ns.saturating_sub(b.last_start_ns) >= 500 * MS
-            {
-                let _ = self.bus.send(&Message::Nmt {
-                    command: NmtCommand::Start,
-                    node: Some(b.node),
-                });
-                b.last_start_ns = now_ns;
-            }
-        }
+        let fb = self.robot.feedback(now_ns, self.bus.is_up());
         self.stats
             .io
             .hw_faulted
@@ -530,8 +581,11 @@ impl Hardware for CanHardware {
     }
 
     fn write(&mut self, now_ns: u64, commands: &Commands) {
-        if now_ns.saturating_sub(self.last_heartbeat_ns) >= self.heartbeat_ns {
+        if self.heartbeats_in_a_row == 0
+            || now_ns.saturating_sub(self.last_heartbeat_ns) >= self.heartbeat_ns
+        {
             self.send_heartbeat(now_ns);
+            self.start_boards(now_ns);
         }
         self.robot.set_duties(commands);
         self.send_all(now_ns, false);
@@ -671,7 +725,7 @@ mod tests {
         let mut r = robot();
         let t = 2_000 * MS;
         boards_report(&mut r, t);
-        let fb = r.feedback(t);
+        let fb = r.feedback(t, true);
         assert_eq!((fb.known, fb.faulted), (0b111, 0), "{fb:?}");
         assert_eq!(fb.activated, limb_bit(3, 1));
         assert_eq!(heat_all(&mut r)[..3], [Duty::saturating(100); 3]);
@@ -679,7 +733,7 @@ mod tests {
         // The controller goes bus-off (its driver's error frame: CAN_ERR_BUSOFF).
         r.observe(&error_event(err::BUS_OFF, [0; 8], t + MS));
         assert_eq!(r.health.state, BusState::BusOff);
-        let fb = r.feedback(t + 2 * MS);
+        let fb = r.feedback(t + 2 * MS, true);
         assert_eq!(fb.faulted, 0b111, "every limb faulted: {fb:?}");
         assert_eq!(fb.causes[..3], [cause::BUS_OFF; 3], "and says why");
         assert_eq!(fb.known, 0, "no limb's state is known while off the bus");
@@ -700,7 +754,7 @@ mod tests {
         r.observe(&error_event(err::RESTARTED, [0; 8], t + 5 * MS));
         assert_eq!(r.health.state, BusState::ErrorActive);
         boards_report(&mut r, t + 6 * MS);
-        let fb = r.feedback(t + 7 * MS);
+        let fb = r.feedback(t + 7 * MS, true);
         assert_eq!((fb.known, fb.faulted), (0b111, 0), "{fb:?}");
         assert_eq!(heat_all(&mut r)[..3], [Duty::saturating(100); 3]);
     }
@@ -746,7 +800,7 @@ mod tests {
             (1, 3)
         );
         // Error-passive still sends and receives: the limbs are commanded as usual.
-        let fb = r.feedback(t + MS);
+        let fb = r.feedback(t + MS, true);
         assert_eq!((fb.known, fb.faulted), (0b111, 0));
         assert_eq!(heat_all(&mut r)[..3], [Duty::saturating(100); 3]);
         // Frames flowing do not say the error counters went down; CAN_ERR_CRTL_ACTIVE does.
@@ -772,9 +826,9 @@ mod tests {
         let mut r = robot();
         boards_report(&mut r, 0);
         // Within the start-up grace (timeout + 1 s) silence is not a fault...
-        assert_eq!(r.feedback(1_400 * MS).faulted, 0);
+        assert_eq!(r.feedback(1_400 * MS, true).faulted, 0);
         // ...after it, a board unheard for board_timeout_ms faults every limb it drives.
-        let fb = r.feedback(1_600 * MS);
+        let fb = r.feedback(1_600 * MS, true);
         assert_eq!((fb.known, fb.faulted), (0, 0b111), "{fb:?}");
         assert_eq!(fb.causes[..3], [cause::BOARD_SILENT; 3]);
         assert!(!r.health.bus_off());
@@ -808,7 +862,7 @@ mod tests {
             }),
             at: RxTime { mono_ns: t + MS },
         });
-        let fb = r.feedback(t + 2 * MS);
+        let fb = r.feedback(t + 2 * MS, true);
         assert_eq!(fb.faulted, 0b011, "{fb:?}");
         assert_eq!(
             fb.causes[..3],
@@ -820,6 +874,50 @@ mod tests {
             "overcurrent, board silent"
         );
         assert_eq!(cause::describe(0), "unknown");
+    }
+
+    /// A board killed while its limbs heat: a quarter of the board timeout later (500 ms here:
+    /// 125 ms, at least 100) its limbs are quiet, with the board named as the cause, well
+    /// before the timeout makes them faulted. A board that heartbeats without status (rebooted,
+    /// pre-operational) is quiet as "no status"; an interface that is down faults every limb.
+    #[test]
+    fn quiet_boards_say_why_and_a_down_interface_faults_every_limb() {
+        let mut r = robot();
+        let t = 2_000 * MS;
+        boards_report(&mut r, t);
+        let fb = r.feedback(t + 90 * MS, true);
+        assert_eq!((fb.quiet, fb.faulted), (0, 0), "{fb:?}");
+        let fb = r.feedback(t + 130 * MS, true);
+        assert_eq!(
+            (fb.quiet, fb.faulted, fb.known),
+            (0b111, 0, 0b111),
+            "{fb:?}"
+        );
+        assert_eq!(fb.causes[..3], [cause::BOARD_SILENT; 3]);
+        // The board is back, heartbeating pre-operational, no status yet.
+        r.observe(&BusEvent::Message {
+            msg: Message::Heartbeat {
+                node: NodeId::new(1).unwrap(),
+                state: NmtState::PreOperational,
+            },
+            at: RxTime {
+                mono_ns: t + 600 * MS,
+            },
+        });
+        let fb = r.feedback(t + 610 * MS, true);
+        assert_eq!((fb.quiet, fb.faulted, fb.known), (0b111, 0, 0), "{fb:?}");
+        assert_eq!(fb.causes[..3], [cause::NO_STATUS; 3]);
+        assert_eq!(
+            cause::describe(cause::NO_STATUS),
+            "no status from its board"
+        );
+        boards_report(&mut r, t + 700 * MS);
+        assert_eq!(r.feedback(t + 710 * MS, true).quiet, 0);
+
+        let fb = r.feedback(t + 720 * MS, false);
+        assert_eq!((fb.faulted, fb.known), (0b111, 0), "{fb:?}");
+        assert_eq!(fb.causes[..3], [cause::BUS_DOWN; 3]);
+        assert_eq!(cause::describe(cause::BUS_DOWN), "CAN interface down");
     }
 
     #[test]
