@@ -960,3 +960,72 @@ fn a_coil_held_too_hot_trips_overtemperature_and_comes_back_when_cool() {
         "the hottest status showed {hottest} degC; the limit is 120"
     );
 }
+
+/// A reset that clears a latched overcurrent reports it: the boot-up heartbeat, then EMCY
+/// no_error for the channel with an empty error register (PROTOCOL.md: faults send one when
+/// they clear); after the restart the status says seq_seen 0 until a command is applied.
+#[test]
+#[ignore = "needs vcan: run through tests/vm/vcan-run (tests/run does)"]
+fn a_reset_that_clears_a_latched_overcurrent_sends_emcy_no_error() {
+    let _g = serial();
+    let s = slow();
+    let _sim = Sim::spawn(&[
+        "--board",
+        "15:4",
+        "--daemon-node",
+        "124",
+        "--heartbeat-timeout-ms",
+        &format!("{}", (200.0 * s) as u64),
+        "--fault",
+        "0:15.1:overcurrent",
+    ]);
+    let mut d = Daemon::new(124);
+    start(&mut d, 15);
+    d.command(15, 7, [0, 100, 0, 0]);
+    d.until(ms(2000.0 * s), |e| {
+        emcy_of(e, 15).is_some_and(|x| x.code == EmcyCode::Overcurrent)
+    })
+    .expect("EMCY overcurrent");
+    d.until(ms(1000.0 * s), |e| {
+        status_of(e, 15, 1)
+            .is_some_and(|x| x.faults.contains(Faults::OVERCURRENT) && x.seq_seen == 7)
+    })
+    .expect("latched, in the status");
+
+    d.commands.clear();
+    d.send(Message::Nmt {
+        command: NmtCommand::ResetNode,
+        node: Some(node(15)),
+    });
+    let mut seen = Vec::new();
+    d.until(ms(2000.0 * s), |e| {
+        if let Some(st) = heartbeat_of(e, 15) {
+            seen.push(format!("heartbeat {st:?}"));
+        }
+        if let Some(x) = emcy_of(e, 15) {
+            seen.push(format!(
+                "emcy {:?} {:?} {:#04x}",
+                x.code,
+                x.channel,
+                x.register.bits()
+            ));
+        }
+        let boot = seen.iter().position(|s| s == "heartbeat BootUp");
+        boot.is_some_and(|b| seen[b..].iter().any(|s| s.starts_with("emcy")))
+    })
+    .unwrap_or_else(|| panic!("no EMCY after the reset: {seen:?}"));
+    let boot = seen.iter().position(|s| s == "heartbeat BootUp");
+    let cleared = seen
+        .iter()
+        .position(|s| s == "emcy NoError Some(Channel(1)) 0x00");
+    assert!(
+        matches!((boot, cleared), (Some(b), Some(c)) if b < c),
+        "boot-up, then EMCY no_error for channel 1 with register 0: {seen:?}"
+    );
+    // Started again: the status of a fresh board, nothing applied yet.
+    start(&mut d, 15);
+    d.until(ms(1000.0 * s), |e| {
+        status_of(e, 15, 1).is_some_and(|x| x.faults == Faults::NONE && x.seq_seen == 0)
+    })
+    .expect("after the reset: no fault, seq_seen 0");
+}
