@@ -1013,7 +1013,7 @@ fn a_reset_that_clears_a_latched_overcurrent_sends_emcy_no_error() {
         let boot = seen.iter().position(|s| s == "heartbeat BootUp");
         boot.is_some_and(|b| seen[b..].iter().any(|s| s.starts_with("emcy")))
     })
-    .unwrap_or_else(|| panic!("no EMCY after the reset: {seen:?}"));
+    .unwrap_or_else(|| panic!("no EMCY after the reset: {:?}", &seen[..seen.len().min(8)]));
     let boot = seen.iter().position(|s| s == "heartbeat BootUp");
     let cleared = seen
         .iter()
