@@ -29,8 +29,11 @@ fn render() -> String {
         let b = format!("Board{n}");
         writeln!(w, "BO_ {} EMCY_{n}: {LEN_EMCY} {b}", FC_EMCY + u16::from(n)).unwrap();
         writeln!(w, " SG_ ErrorCode : 0|16@1+ (1,0) [0|65535] \"\" Daemon").unwrap();
-        writeln!(w, " SG_ ErrorRegister : 16|8@1+ (1,0) [0|255] \"\" Daemon").unwrap();
-        writeln!(w, " SG_ Channel : 24|8@1+ (1,0) [0|255] \"\" Daemon\n").unwrap();
+        // The defined register bits 0, 1, 3, 4, 7 are at most 155; a reserved bit below that
+        // (voltage, 4) is inside the byte, which a range cannot see.
+        writeln!(w, " SG_ ErrorRegister : 16|8@1+ (1,0) [0|155] \"\" Daemon").unwrap();
+        writeln!(w, " SG_ Channel : 24|8@1+ (1,0) [0|255] \"\" Daemon").unwrap();
+        writeln!(w, " SG_ Reserved : 32|32@1+ (1,0) [0|0] \"\" Daemon\n").unwrap();
 
         writeln!(
             w,
@@ -61,7 +64,7 @@ fn render() -> String {
         {
             writeln!(w, " SG_ {name} : {}|1@1+ (1,0) [0|1] \"\" Daemon", 56 + bit).unwrap();
         }
-        writeln!(w).unwrap();
+        writeln!(w, " SG_ Reserved : 62|2@1+ (1,0) [0|0] \"\" Daemon\n").unwrap();
 
         writeln!(
             w,
@@ -86,7 +89,8 @@ fn render() -> String {
             FC_HEARTBEAT + u16::from(n)
         )
         .unwrap();
-        writeln!(w, " SG_ State : 0|8@1+ (1,0) [0|127] \"\" Daemon\n").unwrap();
+        writeln!(w, " SG_ State : 0|7@1+ (1,0) [0|127] \"\" Daemon").unwrap();
+        writeln!(w, " SG_ Toggle : 7|1@1+ (1,0) [0|0] \"\" Daemon\n").unwrap();
     }
     let hb_daemon = FC_HEARTBEAT + u16::from(daemon);
     writeln!(
@@ -94,9 +98,10 @@ fn render() -> String {
         "BO_ {hb_daemon} Heartbeat_Daemon: {LEN_HEARTBEAT} Daemon"
     )
     .unwrap();
-    writeln!(w, " SG_ State : 0|8@1+ (1,0) [0|127] \"\" {all_boards}\n").unwrap();
+    writeln!(w, " SG_ State : 0|7@1+ (1,0) [0|127] \"\" {all_boards}").unwrap();
+    writeln!(w, " SG_ Toggle : 7|1@1+ (1,0) [0|0] \"\" {all_boards}\n").unwrap();
 
-    writeln!(w, "CM_ \"softgait SMA driver protocol: see driver-can/PROTOCOL.md. CiA 301 identifiers; boards 1-16 listed, the protocol allows nodes 1-127.\";").unwrap();
+    writeln!(w, "CM_ \"softgait SMA driver protocol: see driver-can/PROTOCOL.md. CiA 301 identifiers; boards 1-16 listed, the protocol allows nodes 1-127. A frame is valid only if every signal is within its range and every signal with value descriptions takes one of them (Reserved and Toggle: 0 only).\";").unwrap();
     writeln!(
         w,
         "CM_ BO_ 0 \"NMT from the daemon; Node 0 addresses every board.\";"
@@ -160,10 +165,19 @@ fn render() -> String {
     .iter()
     .map(|c| format!("{} \"{}\"", *c as u16, c.name()))
     .collect();
+    // [0|0] reads as "no range" to DBC tools: the one value description says 0 is the only one.
+    let zero = "0 \"reserved_zero\" ;";
     for n in BOARDS {
         let e = FC_EMCY + u16::from(n);
         writeln!(w, "VAL_ {e} ErrorCode {} ;", codes.join(" ")).unwrap();
-        writeln!(w, "VAL_ {e} Channel 255 \"board_wide\" ;").unwrap();
+        writeln!(w, "VAL_ {e} Reserved {zero}").unwrap();
+        writeln!(w, "VAL_ {} Reserved {zero}", FC_STATUS + u16::from(n)).unwrap();
+        writeln!(w, "VAL_ {} Toggle {zero}", FC_HEARTBEAT + u16::from(n)).unwrap();
+        writeln!(
+            w,
+            "VAL_ {e} Channel 0 \"channel_0\" 1 \"channel_1\" 2 \"channel_2\" 3 \"channel_3\" 255 \"board_wide\" ;"
+        )
+        .unwrap();
         writeln!(
             w,
             "VAL_ {} State {} ;",
@@ -173,6 +187,7 @@ fn render() -> String {
         .unwrap();
     }
     writeln!(w, "VAL_ {hb_daemon} State {} ;", states.join(" ")).unwrap();
+    writeln!(w, "VAL_ {hb_daemon} Toggle {zero}").unwrap();
     s
 }
 
