@@ -357,10 +357,10 @@ impl Board {
             }
             // Only a daemon that says it is operational is driving: its other states (boot-up,
             // stopped, pre-operational) do not keep the outputs alive.
-            Message::Heartbeat { node, state } if node == self.p.daemon_node => {
-                if state == NmtState::Operational {
-                    self.last_daemon_hb_ns = Some(at_ns);
-                }
+            Message::Heartbeat { node, state }
+                if node == self.p.daemon_node && state == NmtState::Operational =>
+            {
+                self.last_daemon_hb_ns = Some(at_ns);
             }
             Message::Command(Command { node, seq, duty }) if node == self.node => {
                 // PDOs only while operational, and only from a live daemon: a command during
