@@ -580,12 +580,20 @@ impl Executor {
                     };
                 } else if now_ns.saturating_sub(started_ns) > self.p.timeout_ns {
                     let wrong = ((fb.activated ^ u32::from(to)) | !fb.known) & self.all_limbs;
-                    self.fault(
-                        now_ns,
-                        FaultKind::TransitionTimeout { from, to },
-                        wrong,
-                        events,
-                    );
+                    // As for the heat limit: a limb whose board is quiet could not report.
+                    let link = wrong & fb.quiet;
+                    if link != 0 {
+                        self.fault_with(now_ns, FaultKind::Hardware, link, fb.causes, events);
+                        self.last_hw_faults |= link;
+                    }
+                    if wrong & !link != 0 {
+                        self.fault(
+                            now_ns,
+                            FaultKind::TransitionTimeout { from, to },
+                            wrong & !link,
+                            events,
+                        );
+                    }
                 }
             }
             Phase::Settling {
@@ -1391,6 +1399,24 @@ mod tests {
         assert_eq!(recovered(&b.run(1_000)), 0);
         b.robot.quiet = 0;
         assert_eq!(recovered(&b.run(100)), 1);
+
+        // The same for a transition that times out while the board is quiet (here every limb
+        // unknown): a hardware fault, not a timeout that would keep the limbs out for good.
+        let mut b = Bench::new();
+        b.offer
+            .offer(program(1, &["000", "001", "000"], &graph(), 0));
+        b.run(100);
+        b.robot.quiet = 0b111;
+        b.robot.open_coil = limb_bit(3, 3);
+        let ev = b.run(6_000);
+        let kinds: Vec<_> = ev
+            .iter()
+            .filter_map(|e| match e {
+                LoopEvent::Fault(f) => Some((f.kind, f.limbs)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(kinds, [(FaultKind::Hardware, limb_bit(3, 3))], "{kinds:?}");
     }
 
     #[test]
