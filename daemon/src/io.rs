@@ -457,6 +457,9 @@ impl CanHardware {
     /// the daemon does on its way out.
     pub fn shut_down(&mut self) {
         let now = crate::rt::monotonic_ns();
+        // No NMT start on the way out: the last heartbeat must not start a board just stopped.
+        self.start_all = false;
+        self.heartbeats_in_a_row = 0;
         self.write(now, &Commands::all_cool(self.robot.limbs));
         self.send_all(now, true);
         self.nmt_all(NmtCommand::Stop, now);
