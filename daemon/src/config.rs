@@ -21,6 +21,21 @@ pub const MAX_LIMBS: usize = 8;
 /// Highest SMA channel index on a board: driver-can's protocol gives a board four channels
 /// (one duty byte each in the command frame).
 pub const MAX_CHANNEL: u8 = (driver_can::MAX_CHANNELS - 1) as u8;
+/// Most transitions per gait period a task may ask for (`task.l_max`). Mirrors the planner's
+/// `MAX_L_MAX` (agreed with it, added on another branch; the merge points this at it): far
+/// beyond any useful gait, and small enough that the ILP stays fast.
+pub const MAX_L_MAX: u32 = 1000;
+/// Longest gait period a task may ask for (`task.t_max`), seconds; mirrors the planner's
+/// `MAX_T_MAX_S` in the same way.
+pub const MAX_T_MAX_S: f64 = 3600.0;
+/// Largest config file read: a config is a few KiB, and `--check-config /dev/zero` must end.
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+/// Largest CSV the daemon or the command line reads: a complete table with statistics for
+/// [`MAX_LIMBS`] limbs (65,280 arcs, each row well under 256 bytes) fits.
+pub const MAX_CSV_BYTES: u64 = 16 << 20;
+/// Longest control socket path in bytes: a Unix socket address holds 108 bytes including the
+/// terminating NUL.
+pub const MAX_SOCKET_PATH: usize = 107;
 
 /// The whole configuration, validated.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -193,9 +208,17 @@ impl Task {
             (None, None) => Err(("", "give task.l_max or task.t_max".into())),
             (Some(_), Some(_)) => Err(("t_max", "give task.l_max or task.t_max, not both".into())),
             (Some(0), None) => Err(("l_max", "must be at least 1".into())),
+            (Some(l), None) if l > MAX_L_MAX => Err((
+                "l_max",
+                format!("{l} transitions per period is more than the {MAX_L_MAX} allowed"),
+            )),
             (None, Some(t)) if !(t.is_finite() && t > 0.0) => {
                 Err(("t_max", format!("must be a positive number, not {t}")))
             }
+            (None, Some(t)) if t > MAX_T_MAX_S => Err((
+                "t_max",
+                format!("{t} s per period is more than the {MAX_T_MAX_S} s allowed"),
+            )),
             _ => Ok(()),
         }
     }
@@ -284,6 +307,11 @@ impl<'de> Deserialize<'de> for Bound {
             Pair([f64; 2]),
         }
         match Raw::deserialize(d) {
+            // Said as what it is: -1 would otherwise become the empty interval [1, -1].
+            Ok(Raw::Sym(e)) if e < 0.0 => Err(serde::de::Error::custom(format!(
+                "{e} is negative: a number e means [-e, e], so it must be >= 0 (give [lo, hi] \
+                 for an interval that excludes 0)"
+            ))),
             Ok(Raw::Sym(e)) => Ok(Bound { lo: -e, hi: e }),
             Ok(Raw::Pair([lo, hi])) => Ok(Bound { lo, hi }),
             Err(_) => Err(serde::de::Error::custom(
@@ -464,7 +492,10 @@ impl Default for Control {
 pub enum ConfigError {
     #[error("{path}: cannot read: {message}")]
     Read { path: String, message: String },
-    #[error("{file}:{line}:{column}: {key}: {message}")]
+    #[error(
+        "{file}:{line}:{column}: {}{message}",
+        if key.is_empty() { String::new() } else { format!("{key}: ") }
+    )]
     Invalid {
         file: String,
         /// 1-based.
@@ -478,28 +509,58 @@ pub enum ConfigError {
 }
 
 impl Config {
-    /// Reads and validates a config file.
+    /// Reads and validates a config file (at most [`MAX_CONFIG_BYTES`]).
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+        Config::load_with(path, false)
+    }
+
+    /// As [`Config::load`], and also checks what the daemon needs from the file system before it
+    /// can run: the prior table readable and valid, `state.dir` a directory (or creatable), the
+    /// control socket's folder usable and no other file in its place, the iceoryx2 config
+    /// readable. `softgaitd --check-config` and the daemon's start both use it, so a config that
+    /// passes the check does not then stop the daemon.
+    pub fn load_for_daemon(path: &Path) -> Result<Config, ConfigError> {
+        Config::load_with(path, true)
+    }
+
+    fn load_with(path: &Path, environment: bool) -> Result<Config, ConfigError> {
+        let text = read_text_bounded(path, MAX_CONFIG_BYTES).map_err(|e| ConfigError::Read {
             path: path.display().to_string(),
             message: e.to_string(),
         })?;
         let base = path.parent().unwrap_or(Path::new("."));
-        Config::parse(&text, &path.display().to_string(), base)
+        Config::parse_with(&text, &path.display().to_string(), base, environment)
     }
 
     /// Parses and validates config text. `file` names it in errors; `base` resolves relative paths.
     pub fn parse(text: &str, file: &str, base: &Path) -> Result<Config, ConfigError> {
+        Config::parse_with(text, file, base, false)
+    }
+
+    fn parse_with(
+        text: &str,
+        file: &str,
+        base: &Path,
+        environment: bool,
+    ) -> Result<Config, ConfigError> {
         let doc = match DeTable::parse(text) {
             Ok(d) => d,
             Err(e) => {
-                let (line, column) = line_col(text, e.span().map_or(0, |s| s.start));
+                let pos = e.span().map_or(0, |s| s.start);
+                let (line, column) = line_col(text, pos);
+                let message = e.message().trim().to_string();
+                // toml names neither the key nor its table: say which.
+                let key = if message.starts_with("duplicate key") {
+                    duplicate_key_at(text, e.span().unwrap_or(0..0))
+                } else {
+                    String::new()
+                };
                 return Err(ConfigError::Invalid {
                     file: file.into(),
                     line,
                     column,
-                    key: String::new(),
-                    message: e.message().trim().to_string(),
+                    key,
+                    message,
                 });
             }
         };
@@ -534,6 +595,10 @@ impl Config {
         };
         v.check(&cfg)?;
         cfg.resolve_paths(base);
+        v.check_resolved(&cfg)?;
+        if environment {
+            v.check_environment(&cfg)?;
+        }
         Ok(cfg)
     }
 
@@ -604,6 +669,66 @@ pub fn state_string(s: u32, limbs: usize) -> String {
             }
         })
         .collect()
+}
+
+/// Reads a text file of at most `limit` bytes: a device or a huge file is refused after
+/// reading `limit + 1` bytes, never read until memory runs out.
+pub fn read_text_bounded(path: &Path, limit: u64) -> std::io::Result<String> {
+    use std::io::{Error, ErrorKind, Read};
+    let file = std::fs::File::open(path)?;
+    let mut buf = Vec::new();
+    file.take(limit.saturating_add(1)).read_to_end(&mut buf)?;
+    if buf.len() as u64 > limit {
+        return Err(Error::new(
+            ErrorKind::InvalidData,
+            format!("larger than {} bytes: not the expected text file", limit),
+        ));
+    }
+    String::from_utf8(buf).map_err(|e| {
+        Error::new(
+            ErrorKind::InvalidData,
+            format!(
+                "not UTF-8 text (invalid byte at offset {})",
+                e.utf8_error().valid_up_to()
+            ),
+        )
+    })
+}
+
+/// The dotted key a `duplicate key` syntax error points at: the key written at `span`, under
+/// the last `[table]` or `[[array]]` header before it.
+fn duplicate_key_at(text: &str, span: std::ops::Range<usize>) -> String {
+    let start = span.start.min(text.len());
+    let end = span.end.clamp(start, text.len());
+    let raw = text.get(start..end).unwrap_or("");
+    let name = raw
+        .split(['=', '\n'])
+        .next()
+        .unwrap_or("")
+        .trim()
+        .trim_matches(['[', ']'])
+        .trim();
+    let before = text.get(..start).unwrap_or("");
+    // The key's own header line (a duplicated [table]) is not its parent.
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    let header = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| {
+            l.trim_start_matches('[')
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_string()
+        });
+    let in_header = text[line_start..].trim_start().starts_with('[');
+    match header {
+        Some(h) if !h.is_empty() && !in_header && !name.is_empty() => format!("{h}.{name}"),
+        _ => name.to_string(),
+    }
 }
 
 fn missing_field(msg: &str) -> Option<&str> {
@@ -935,6 +1060,81 @@ impl Validator<'_> {
         }
         Ok(())
     }
+
+    /// Checks of the paths as the daemon will use them (resolved against the config's folder).
+    fn check_resolved(&self, c: &Config) -> Result<(), ConfigError> {
+        use std::os::unix::ffi::OsStrExt;
+        let len = c.control.socket.as_os_str().as_bytes().len();
+        if len > MAX_SOCKET_PATH {
+            return Err(self.err(
+                "control.socket",
+                format!(
+                    "{} is {len} bytes long; a Unix socket path has at most {MAX_SOCKET_PATH}",
+                    c.control.socket.display()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// What the daemon needs from the file system to start (see [`Config::load_for_daemon`]).
+    fn check_environment(&self, c: &Config) -> Result<(), ConfigError> {
+        if let Some(prior) = &c.learning.prior {
+            let text = read_text_bounded(prior, MAX_CSV_BYTES)
+                .map_err(|e| self.err("learning.prior", format!("{}: {e}", prior.display())))?;
+            let model = planner::model::Model::sma(c.limbs.len())
+                .map_err(|e| self.err("limb", e.to_string()))?;
+            planner::rewards::Rewards::from_csv(&text, model)
+                .map_err(|e| self.err("learning.prior", format!("{}: {e}", prior.display())))?;
+        }
+        if let Some(ice) = &c.pose.iceoryx2_config {
+            read_text_bounded(ice, MAX_CONFIG_BYTES)
+                .map_err(|e| self.err("pose.iceoryx2_config", format!("{}: {e}", ice.display())))?;
+        }
+        directory_usable(&c.state.dir).map_err(|e| self.err("state.dir", e))?;
+        let sock = &c.control.socket;
+        if let Some(dir) = sock.parent().filter(|d| !d.as_os_str().is_empty()) {
+            directory_usable(dir).map_err(|e| self.err("control.socket", e))?;
+        }
+        if let Ok(meta) = std::fs::symlink_metadata(sock) {
+            use std::os::unix::fs::FileTypeExt;
+            if !meta.file_type().is_socket() {
+                return Err(self.err(
+                    "control.socket",
+                    format!(
+                        "{} exists and is not a socket (the daemon replaces only a stale socket)",
+                        sock.display()
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `dir` is a directory, or can be made one: its nearest existing ancestor is a directory.
+fn directory_usable(dir: &Path) -> Result<(), String> {
+    for p in dir.ancestors().filter(|p| !p.as_os_str().is_empty()) {
+        match std::fs::metadata(p) {
+            Ok(m) if m.is_dir() => return Ok(()),
+            Ok(_) if p == dir => {
+                return Err(format!("{} exists and is not a directory", dir.display()));
+            }
+            Ok(_) => {
+                return Err(format!(
+                    "{} cannot be created: {} is not a directory",
+                    dir.display(),
+                    p.display()
+                ));
+            }
+            // Not there (or under a file: found as such further up).
+            Err(e)
+                if e.kind() == std::io::ErrorKind::NotFound
+                    || e.raw_os_error() == Some(libc::ENOTDIR) => {}
+            Err(e) => return Err(format!("{}: {e}", p.display())),
+        }
+    }
+    Ok(())
 }
 
 fn lookup<'a, 'i>(t: &'a DeTable<'i>, key: &str) -> Option<&'a Spanned<DeValue<'i>>> {
@@ -1123,6 +1323,151 @@ prior = "rewards.csv"
         assert_eq!(c.limbs.len(), 3);
         assert_eq!(c.bus.interface, "vcan0");
         assert!(c.learning.prior.unwrap().ends_with("paper-rewards.csv"));
+    }
+
+    #[test]
+    fn a_duplicate_key_is_named_with_its_table() {
+        let text = GOOD.replace(
+            "interface = \"vcan0\"",
+            "interface = \"vcan0\"\ninterface = \"can0\"",
+        );
+        let e = parse(&text).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            format!(
+                "test.toml:{}:1: bus.interface: duplicate key",
+                line_of(&text, "interface = \"can0\"")
+            )
+        );
+    }
+
+    #[test]
+    fn a_negative_tolerance_is_called_negative() {
+        let text = GOOD.replace("eps_y = 1", "eps_y = -1");
+        let (line, key, msg) = invalid(&text);
+        assert_eq!(
+            (line, key.as_str()),
+            (line_of(&text, "eps_y"), "task.eps_y")
+        );
+        assert!(msg.contains("-1 is negative"), "{msg}");
+        assert!(!msg.contains("above upper"), "{msg}");
+    }
+
+    #[test]
+    fn huge_length_limits_are_refused_naming_the_key() {
+        let (line, key, msg) = invalid(&GOOD.replace("l_max = 15", "l_max = 4294967295"));
+        assert_eq!((line, key.as_str()), (line_of(GOOD, "l_max"), "task.l_max"));
+        assert!(msg.contains("more than the 1000"), "{msg}");
+        let (_, key, msg) = invalid(&GOOD.replace("l_max = 15", "t_max = 1e300"));
+        assert_eq!(key, "task.t_max");
+        assert!(msg.contains("more than the 3600 s"), "{msg}");
+        // The limits themselves are allowed.
+        parse(&GOOD.replace("l_max = 15", "l_max = 1000")).unwrap();
+        parse(&GOOD.replace("l_max = 15", "t_max = 3600.0")).unwrap();
+    }
+
+    #[test]
+    fn a_socket_path_too_long_for_a_unix_address_is_refused() {
+        let long = format!("/run/{}.sock", "s".repeat(100));
+        let text = format!("{GOOD}\n[control]\nsocket = \"{long}\"\n");
+        let (line, key, msg) = invalid(&text);
+        assert_eq!(
+            (line, key.as_str()),
+            (line_of(&text, "socket ="), "control.socket")
+        );
+        assert!(msg.contains("110 bytes long"), "{msg}");
+        // Relative paths count as resolved: /etc/softgait/ + 95 bytes is over.
+        let text = format!("{GOOD}\n[control]\nsocket = \"{}\"\n", "s".repeat(95));
+        assert_eq!(invalid(&text).1, "control.socket");
+    }
+
+    #[test]
+    fn reads_are_bounded() {
+        let e = read_text_bounded(Path::new("/dev/zero"), 4096).unwrap_err();
+        assert!(e.to_string().contains("larger than 4096 bytes"), "{e}");
+        let e = Config::load(Path::new("/dev/zero"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("/dev/zero: cannot read: larger than"), "{e}");
+    }
+
+    /// A config in a fresh folder with the paper's prior, for the start-up checks.
+    fn daemon_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("softgait-cfg-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::copy(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-rewards.csv"),
+            dir.join("rewards.csv"),
+        )
+        .unwrap();
+        dir
+    }
+
+    fn load_daemon(dir: &Path, extra: &str) -> Result<Config, ConfigError> {
+        let path = dir.join("robot.toml");
+        std::fs::write(&path, format!("{GOOD}\n{extra}")).unwrap();
+        Config::load_for_daemon(&path)
+    }
+
+    #[test]
+    fn the_daemon_checks_find_what_would_stop_it() {
+        let dir = daemon_dir("env");
+        let ok = "[state]\ndir = \"state\"\n[control]\nsocket = \"run/control.sock\"\n";
+        load_daemon(&dir, ok).unwrap();
+        // Parsing alone does not look at the file system.
+        std::fs::remove_file(dir.join("rewards.csv")).unwrap();
+        Config::load(&dir.join("robot.toml")).unwrap();
+        let e = load_daemon(&dir, ok).unwrap_err().to_string();
+        assert!(
+            e.contains("learning.prior: ") && e.contains("rewards.csv: No such file"),
+            "{e}"
+        );
+        std::fs::write(
+            dir.join("rewards.csv"),
+            "from,to,dx,dy,dtheta\n000,001,1,2,3\n",
+        )
+        .unwrap();
+        let e = load_daemon(&dir, ok).unwrap_err().to_string();
+        assert!(
+            e.contains("learning.prior: ") && e.contains("missing"),
+            "{e}"
+        );
+        std::fs::remove_file(dir.join("rewards.csv")).unwrap();
+        let no_prior = GOOD.replace("prior = \"rewards.csv\"", "");
+        std::fs::write(dir.join("robot.toml"), format!("{no_prior}\n{ok}")).unwrap();
+        Config::load_for_daemon(&dir.join("robot.toml")).unwrap();
+        // state.dir that is a file, or under one.
+        std::fs::write(dir.join("state"), "").unwrap();
+        let e = Config::load_for_daemon(&dir.join("robot.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("state.dir: ") && e.contains("is not a directory"),
+            "{e}"
+        );
+        let text = format!("{no_prior}\n[state]\ndir = \"state/sub\"\n");
+        std::fs::write(dir.join("robot.toml"), text).unwrap();
+        let e = Config::load_for_daemon(&dir.join("robot.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("state.dir: ") && e.contains("cannot be created"),
+            "{e}"
+        );
+        // A plain file where the socket goes.
+        std::fs::remove_file(dir.join("state")).unwrap();
+        std::fs::write(dir.join("plain"), "").unwrap();
+        let text = format!("{no_prior}\n[state]\ndir = \"state\"\n[control]\nsocket = \"plain\"\n");
+        std::fs::write(dir.join("robot.toml"), text).unwrap();
+        let e = Config::load_for_daemon(&dir.join("robot.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("control.socket: ") && e.contains("not a socket"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

@@ -197,10 +197,11 @@ impl Supervisor {
         if loaded {
             info!(dir = %state_dir.display(), "learned rewards reloaded");
         } else if let Some(prior) = &cfg.learning.prior {
-            let text = std::fs::read_to_string(prior).map_err(|e| SupervisorError::Prior {
-                path: prior.display().to_string(),
-                message: e.to_string(),
-            })?;
+            let text = crate::config::read_text_bounded(prior, crate::config::MAX_CSV_BYTES)
+                .map_err(|e| SupervisorError::Prior {
+                    path: prior.display().to_string(),
+                    message: e.to_string(),
+                })?;
             let rewards = Rewards::from_csv(&text, model).map_err(|e| SupervisorError::Prior {
                 path: prior.display().to_string(),
                 message: e.to_string(),

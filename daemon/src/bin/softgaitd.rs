@@ -15,7 +15,8 @@ use std::process::ExitCode;
 #[derive(Parser, Debug)]
 #[command(name = "softgaitd", version, about = "The softgait gait daemon")]
 struct Args {
-    /// Validate a config file and exit (0 when valid; errors name key and line).
+    /// Validate a config file and exit (0 when valid; errors name key and line), with the
+    /// daemon's own start-up checks of the files it names (prior, state dir, socket path).
     #[arg(long, value_name = "FILE", conflicts_with_all = ["bench_loop", "config"])]
     check_config: Option<PathBuf>,
 
@@ -61,7 +62,7 @@ struct Args {
 fn main() -> ExitCode {
     let args = Args::parse();
     if let Some(path) = args.check_config {
-        return match Config::load(&path) {
+        return match Config::load_for_daemon(&path) {
             Ok(c) => {
                 println!(
                     "{}: ok ({} limbs on {}, {} Hz, task {})",
@@ -180,7 +181,8 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
     use std::time::{Duration, Instant};
     use tracing::{info, warn};
 
-    let cfg = Config::load(path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    // The same checks as --check-config, so that a config it passes does start.
+    let cfg = Config::load_for_daemon(path).map_err(|e| anyhow::anyhow!("{e}"))?;
     // SIGTERM/SIGINT set the loop's own stop flag: the loop sees it on its next tick and writes
     // the safe state, so every channel is at zero within one tick of the signal.
     let stop_loop = Arc::new(AtomicBool::new(false));
