@@ -1,5 +1,5 @@
 //! The control socket: a Unix stream socket (mode 0660) speaking newline-delimited JSON, one
-//! request object per line, one reply object per line.
+//! request object per line, one reply object per line, in order.
 //!
 //! Requests (`cmd` names the command):
 //!
@@ -13,22 +13,55 @@
 //! ```
 //!
 //! Every reply has `"ok"`: true with the command's data, or false with `"error"`. A malformed
-//! request gets an error reply and the connection (and the daemon) go on. The server is
-//! non-blocking and is polled by the supervisor thread, never the real-time loop.
+//! request gets an error reply and the connection (and the daemon) go on.
+//!
+//! In the daemon the socket is served by its own thread ([`serve`]), never by the supervisor
+//! (which plans) nor the real-time loop, so that no client can delay planning or another client:
+//! - Reads (`status`, `rewards`, `gait`, `graph`) are answered from a [`Snapshot`] the
+//!   supervisor publishes after every poll (the heavy parts at most every 0.25 s while only
+//!   learning changes them).
+//! - Commands (`task`, `fault`) go to the supervisor through a bounded [`Mailbox`]: one pending
+//!   task and one pending action per limb. A newer task replaces a pending one, whose reply says
+//!   `"superseded": true` (so 200 pipelined tasks make one or two re-plans, not 200); likewise a
+//!   limb's newer fault action. The supervisor drains the loop's events (faults) before each
+//!   command.
+//! - Each client has a bounded input buffer ([`MAX_REQUEST`]) and its replies wait in its own
+//!   output buffer, written without blocking. A client's further requests wait while it has
+//!   [`SOFT_UNSENT`] bytes unsent; one whose unsent output passes [`MAX_UNSENT`] or makes no
+//!   progress for [`STALL`] is dropped with a log line. At [`MAX_CLIENTS`] the longest idle
+//!   client makes room for a new one.
+//! - Replies come in request order; a read pipelined behind a command waits for its reply, so
+//!   it shows the command's effect.
 
 use crate::executor::GaitProgram;
 use crate::slot::Offer;
 use crate::supervisor::Supervisor;
 use serde::Deserialize;
 use serde_json::{Value, json};
+use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
+use std::os::fd::AsRawFd;
 use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tracing::{info, warn};
 
 /// Longest request line accepted.
 pub const MAX_REQUEST: usize = 64 * 1024;
+/// A client's further requests wait while this much of its output is unsent.
+pub const SOFT_UNSENT: usize = 64 * 1024;
+/// A client with more unsent output than this is dropped (only a single huge reply gets there).
+pub const MAX_UNSENT: usize = 16 << 20;
+/// A client whose unsent output makes no progress for this long is dropped: it stopped reading.
+pub const STALL: Duration = Duration::from_secs(10);
+/// Most connected clients; a new one beyond it replaces the longest idle.
+pub const MAX_CLIENTS: usize = 256;
+/// Most commands one client may have waiting for the supervisor before its further requests
+/// wait.
+pub const MAX_PENDING: usize = 32;
 
 /// A control request.
 #[derive(Debug, Clone, PartialEq)]
@@ -81,6 +114,15 @@ impl Request {
             "task" => {
                 none_of(false, true, true)?;
                 let task = w.task.ok_or("`task` needs a `task` object")?;
+                // The same bounds as the config's (l_max, t_max, the tolerances), checked
+                // before the supervisor ever sees the task.
+                task.validate().map_err(|(k, m)| {
+                    if k.is_empty() {
+                        m
+                    } else {
+                        format!("task.{k}: {m}")
+                    }
+                })?;
                 Ok(Request::Task { task })
             }
             "fault" => {
@@ -95,6 +137,10 @@ impl Request {
             )),
         }
     }
+
+    fn is_read(&self) -> bool {
+        !matches!(self, Request::Task { .. } | Request::Fault { .. })
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -108,7 +154,62 @@ pub enum FaultAction {
 /// the status reply under `"loop"`.
 pub type LoopStatus = Value;
 
-/// Answers one request line.
+fn bad_request(e: impl std::fmt::Display) -> Value {
+    json!({"ok": false, "error": format!("bad request: {e}")})
+}
+
+fn limb_error(limb: usize, m: usize) -> Value {
+    json!({"ok": false, "error": format!("limb {limb}: the robot has limbs 1..={m}")})
+}
+
+/// A command the supervisor carries out (a task change or a fault action).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Command {
+    Task(crate::config::Task),
+    Fault { action: FaultAction, limb: usize },
+}
+
+/// Carries out one command on the supervisor; the reply for its client.
+pub fn execute(cmd: Command, sup: &mut Supervisor, offer: &mut Offer<GaitProgram>) -> Value {
+    match cmd {
+        Command::Task(task) => match sup.set_task(task, offer) {
+            Ok(()) => json!({"ok": true, "applied": true, "plan": sup.status().plan}),
+            Err(e) => json!({"ok": false, "error": e}),
+        },
+        Command::Fault { action, limb } => {
+            let m = sup.learner().model().limbs();
+            if !(1..=m).contains(&limb) {
+                return limb_error(limb, m);
+            }
+            match action {
+                FaultAction::Set => sup.set_fault(limb, offer),
+                FaultAction::Clear => sup.clear_fault(limb, offer),
+            }
+            json!({"ok": true, "faulty_limbs": sup.status().faulty_limbs, "plan": sup.status().plan})
+        }
+    }
+}
+
+fn rewards_reply(sup: &Supervisor) -> Value {
+    json!({"ok": true, "csv": sup.rewards_csv()})
+}
+
+fn gait_reply(sup: &Supervisor) -> Value {
+    match (sup.status().plan.as_ref(), sup.gait_strip()) {
+        (Some(p), Some(strip)) => json!({"ok": true, "walk": p.walk, "strip": strip}),
+        _ => json!({"ok": false, "error": "no gait yet"}),
+    }
+}
+
+fn graph_reply(sup: &Supervisor) -> Value {
+    match sup.graph_svg() {
+        Some(svg) => json!({"ok": true, "svg": svg}),
+        None => json!({"ok": false, "error": "no gait yet"}),
+    }
+}
+
+/// Answers one request line at once on the supervisor (simulations on a simulated clock; the
+/// daemon uses [`serve`] and [`Mailbox`] instead, with the same replies).
 pub fn dispatch(
     line: &str,
     sup: &mut Supervisor,
@@ -117,40 +218,250 @@ pub fn dispatch(
 ) -> Value {
     let req = match Request::parse(line) {
         Ok(r) => r,
-        Err(e) => return json!({"ok": false, "error": format!("bad request: {e}")}),
+        Err(e) => return bad_request(e),
     };
     match req {
         Request::Status => json!({"ok": true, "status": sup.status(), "loop": loop_status}),
-        Request::Task { task } => match sup.set_task(task, offer) {
-            Ok(()) => json!({"ok": true, "plan": sup.status().plan}),
-            Err(e) => json!({"ok": false, "error": e}),
-        },
-        Request::Fault { action, limb } => {
-            let m = sup.learner().model().limbs();
-            if !(1..=m).contains(&limb) {
-                return json!({"ok": false, "error": format!("limb {limb}: the robot has limbs 1..={m}")});
-            }
-            match action {
-                FaultAction::Set => sup.set_fault(limb, offer),
-                FaultAction::Clear => sup.clear_fault(limb, offer),
-            }
-            json!({"ok": true, "faulty_limbs": sup.status().faulty_limbs, "plan": sup.status().plan})
-        }
-        Request::Rewards => json!({"ok": true, "csv": sup.rewards_csv()}),
-        Request::Gait => match (sup.status().plan.as_ref(), sup.gait_strip()) {
-            (Some(p), Some(strip)) => json!({"ok": true, "walk": p.walk, "strip": strip}),
-            _ => json!({"ok": false, "error": "no gait yet"}),
-        },
-        Request::Graph => match sup.graph_svg() {
-            Some(svg) => json!({"ok": true, "svg": svg}),
-            None => json!({"ok": false, "error": "no gait yet"}),
-        },
+        Request::Task { task } => execute(Command::Task(task), sup, offer),
+        Request::Fault { action, limb } => execute(Command::Fault { action, limb }, sup, offer),
+        Request::Rewards => rewards_reply(sup),
+        Request::Gait => gait_reply(sup),
+        Request::Graph => graph_reply(sup),
     }
+}
+
+/// What the socket thread answers reads from: published by the supervisor thread.
+#[derive(Debug, Clone)]
+pub struct Snapshot {
+    pub status: Value,
+    pub rate_hz: u32,
+    pub limbs: usize,
+    /// Whole reply lines (newline included), shared by every client that asks.
+    pub rewards: Arc<[u8]>,
+    pub gait: Arc<[u8]>,
+    pub graph: Arc<[u8]>,
+}
+
+fn line_of(v: &Value) -> Arc<[u8]> {
+    let mut text = v.to_string();
+    text.push('\n');
+    Arc::from(text.into_bytes())
+}
+
+/// The commands waiting for the supervisor, and the replies waiting for their clients. Every
+/// part is bounded: one task, one action per limb, and the replies of those.
+#[derive(Debug, Default)]
+struct MailState {
+    task: Option<(crate::config::Task, u64)>,
+    faults: Vec<(usize, FaultAction, u64)>,
+    done: Vec<(u64, Value)>,
+}
+
+/// The bounded mailbox from the socket thread to the supervisor (see the module docs).
+#[derive(Debug, Default)]
+pub struct Mailbox {
+    state: Mutex<MailState>,
+    /// Tasks replaced before they were planned (for the status and tests).
+    superseded: std::sync::atomic::AtomicU64,
+}
+
+/// The reply of a task (or fault action) replaced by a newer one before the supervisor took it.
+fn superseded_reply(what: &str) -> Value {
+    json!({
+        "ok": true,
+        "applied": false,
+        "superseded": true,
+        "message": format!("a later {what} replaced this one before it was carried out: only the latest counts"),
+    })
+}
+
+impl Mailbox {
+    fn lock(&self) -> std::sync::MutexGuard<'_, MailState> {
+        // A panic while holding this lock leaves plain data behind: keep using it.
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Queues a command under `ticket`; a pending one it replaces is answered as superseded.
+    pub fn submit(&self, cmd: Command, ticket: u64) {
+        let mut st = self.lock();
+        match cmd {
+            Command::Task(task) => {
+                if let Some((_, old)) = st.task.replace((task, ticket)) {
+                    st.done.push((old, superseded_reply("task request")));
+                    self.superseded.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            Command::Fault { action, limb } => {
+                if let Some(i) = st.faults.iter().position(|f| f.0 == limb) {
+                    let old = std::mem::replace(&mut st.faults[i], (limb, action, ticket)).2;
+                    st.done
+                        .push((old, superseded_reply("fault action for this limb")));
+                } else {
+                    st.faults.push((limb, action, ticket));
+                }
+            }
+        }
+    }
+
+    /// The next command for the supervisor: fault actions first (in the order given), then
+    /// the latest task.
+    pub fn take(&self) -> Option<(Command, u64)> {
+        let mut st = self.lock();
+        if !st.faults.is_empty() {
+            let (limb, action, t) = st.faults.remove(0);
+            return Some((Command::Fault { action, limb }, t));
+        }
+        st.task.take().map(|(task, t)| (Command::Task(task), t))
+    }
+
+    /// The supervisor's reply to the command of `ticket`.
+    pub fn reply(&self, ticket: u64, v: Value) {
+        self.lock().done.push((ticket, v));
+    }
+
+    fn take_replies(&self, out: &mut Vec<(u64, Value)>) {
+        out.append(&mut self.lock().done);
+    }
+
+    /// How many tasks were replaced by newer ones before they were planned.
+    pub fn superseded(&self) -> u64 {
+        self.superseded.load(Ordering::Relaxed)
+    }
+}
+
+/// What the supervisor thread and the socket thread share.
+#[derive(Debug)]
+pub struct Shared {
+    snapshot: Mutex<Arc<Snapshot>>,
+    pub mailbox: Mailbox,
+}
+
+impl Shared {
+    pub fn new(sup: &Supervisor) -> Shared {
+        Shared {
+            snapshot: Mutex::new(Arc::new(Snapshot {
+                status: status_value(sup),
+                rate_hz: sup.rate_hz(),
+                limbs: sup.learner().model().limbs(),
+                rewards: line_of(&rewards_reply(sup)),
+                gait: line_of(&gait_reply(sup)),
+                graph: line_of(&graph_reply(sup)),
+            })),
+            mailbox: Mailbox::default(),
+        }
+    }
+
+    fn snapshot(&self) -> Arc<Snapshot> {
+        Arc::clone(&self.snapshot.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+}
+
+fn status_value(sup: &Supervisor) -> Value {
+    serde_json::to_value(sup.status()).unwrap_or_else(|e| json!({"error": e.to_string()}))
+}
+
+/// The supervisor side of the snapshot: the status after every poll, the rendered parts
+/// (rewards, strip, SVG) when the plan, the faults or the mode change, and at most every
+/// [`Publisher::HEAVY_EVERY`] while only learning changes them.
+#[derive(Debug, Default)]
+pub struct Publisher {
+    major: Option<(Option<u64>, Vec<usize>, String, String)>,
+    observations: u64,
+    last_heavy: Option<Instant>,
+}
+
+impl Publisher {
+    pub const HEAVY_EVERY: Duration = Duration::from_millis(250);
+
+    pub fn publish(&mut self, sup: &Supervisor, shared: &Shared) {
+        let st = sup.status();
+        let major = (
+            st.plan.as_ref().map(|p| p.generation),
+            st.faulty_limbs.clone(),
+            format!("{:?}", st.mode),
+            sup.task().objective.to_string(),
+        );
+        let old = shared.snapshot();
+        let heavy = self.major.as_ref() != Some(&major)
+            || (st.observations != self.observations
+                && self
+                    .last_heavy
+                    .is_none_or(|t| t.elapsed() >= Self::HEAVY_EVERY));
+        let next = if heavy {
+            self.major = Some(major);
+            self.observations = st.observations;
+            self.last_heavy = Some(Instant::now());
+            Snapshot {
+                status: status_value(sup),
+                rate_hz: sup.rate_hz(),
+                limbs: old.limbs,
+                rewards: line_of(&rewards_reply(sup)),
+                gait: line_of(&gait_reply(sup)),
+                graph: line_of(&graph_reply(sup)),
+            }
+        } else {
+            Snapshot {
+                status: status_value(sup),
+                ..(*old).clone()
+            }
+        };
+        *shared.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Arc::new(next);
+    }
+}
+
+/// What a request line became: a reply now (as JSON or an already rendered line), or the ticket
+/// of a command whose reply comes later.
+pub enum Reply {
+    Now(Value),
+    Line(Arc<[u8]>),
+    Later(u64),
+}
+
+enum Pending {
+    Ready(Arc<[u8]>),
+    Waiting(u64),
 }
 
 struct Client {
     stream: UnixStream,
-    buf: Vec<u8>,
+    inbuf: Vec<u8>,
+    /// Replies in request order; the ready ones at the front move to `out`.
+    pending: VecDeque<Pending>,
+    out: Vec<u8>,
+    /// Bytes of `out` already written.
+    sent: usize,
+    /// When `out` last made progress (or became non-empty), and when the client last did
+    /// anything.
+    progress: Instant,
+    active: Instant,
+    eof: bool,
+    /// Dropped: a reason to log, or None for a plain close.
+    gone: Option<Option<String>>,
+}
+
+impl Client {
+    fn unsent(&self) -> usize {
+        self.out.len() - self.sent
+    }
+
+    fn waiting(&self) -> bool {
+        self.pending
+            .iter()
+            .any(|p| matches!(p, Pending::Waiting(_)))
+    }
+
+    /// Further lines wait while replies are backed up: their bytes (unsent, or answered behind
+    /// a command still being carried out), or too many commands outstanding.
+    fn blocked(&self) -> bool {
+        let (mut queued, mut waiting) = (0, 0);
+        for p in &self.pending {
+            match p {
+                Pending::Ready(b) => queued += b.len(),
+                Pending::Waiting(_) => waiting += 1,
+            }
+        }
+        self.unsent() + queued >= SOFT_UNSENT || waiting >= MAX_PENDING
+    }
 }
 
 /// The listening socket and its connected clients.
@@ -203,24 +514,125 @@ impl ControlServer {
         &self.path
     }
 
-    /// Accepts new clients and answers every complete request line with `handle`. Never
-    /// blocks on reading; a reply write may wait up to 200 ms for a slow client.
+    /// Connected clients (for tests and the log).
+    pub fn client_count(&self) -> usize {
+        self.clients.len()
+    }
+
+    /// One non-blocking pass, answering every request line at once with `handle` (simulations
+    /// that drive the supervisor on their own clock).
     pub fn poll(&mut self, mut handle: impl FnMut(&str) -> Value) {
+        self.pump(|line, _| Some(Reply::Now(handle(line))), &mut |_| {});
+    }
+
+    /// One non-blocking pass: accepts clients, delivers the replies of commands (by ticket,
+    /// from `replies`, which is asked again after every command so that a superseded one is
+    /// answered at once), reads, hands complete lines to `handle` (which gets whether the client
+    /// still waits for an earlier command, and may return None to keep the line for later), and
+    /// writes what it can.
+    pub fn pump(
+        &mut self,
+        mut handle: impl FnMut(&str, bool) -> Option<Reply>,
+        replies: &mut impl FnMut(&mut Vec<(u64, Value)>),
+    ) {
+        self.accept();
+        let mut done = Vec::new();
+        replies(&mut done);
+        for c in &mut self.clients {
+            deliver(c, &mut done);
+        }
+        for c in &mut self.clients {
+            serve_client(c, &mut handle, &mut |c: &mut Client| {
+                replies(&mut done);
+                deliver(c, &mut done);
+            });
+        }
+        // Replies for other clients (or the gone), made while serving.
+        for c in &mut self.clients {
+            deliver(c, &mut done);
+            flush(c);
+        }
+        self.clients.retain(|c| match &c.gone {
+            None => true,
+            Some(Some(why)) => {
+                warn!(reason = %why, "control client dropped");
+                false
+            }
+            Some(None) => false,
+        });
+    }
+
+    fn accept(&mut self) {
         loop {
             match self.listener.accept() {
                 Ok((stream, _)) => {
-                    if stream.set_nonblocking(true).is_ok() {
-                        self.clients.push(Client {
-                            stream,
-                            buf: Vec::new(),
-                        });
+                    if stream.set_nonblocking(true).is_err() {
+                        continue;
                     }
+                    if self.clients.len() >= MAX_CLIENTS
+                        && let Some((i, _)) = self
+                            .clients
+                            .iter()
+                            .enumerate()
+                            .min_by_key(|(_, c)| c.active)
+                    {
+                        warn!(
+                            clients = self.clients.len(),
+                            "control socket: too many clients; dropping the longest idle"
+                        );
+                        self.clients.swap_remove(i);
+                    }
+                    let now = Instant::now();
+                    self.clients.push(Client {
+                        stream,
+                        inbuf: Vec::new(),
+                        pending: VecDeque::new(),
+                        out: Vec::new(),
+                        sent: 0,
+                        progress: now,
+                        active: now,
+                        eof: false,
+                        gone: None,
+                    });
                 }
-                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                // WouldBlock: no one else; other errors (out of fds): try next time.
                 Err(_) => break,
             }
         }
-        self.clients.retain_mut(|c| serve(c, &mut handle));
+    }
+
+    /// Waits up to `timeout` until a client or the listener is ready (poll(2)).
+    pub fn wait(&self, timeout: Duration) {
+        let mut fds = Vec::with_capacity(self.clients.len() + 1);
+        fds.push(libc::pollfd {
+            fd: self.listener.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        });
+        for c in &self.clients {
+            let mut events = 0;
+            if !c.blocked() && !c.eof && c.inbuf.len() <= MAX_REQUEST {
+                events |= libc::POLLIN;
+            }
+            if c.unsent() > 0 {
+                events |= libc::POLLOUT;
+            }
+            fds.push(libc::pollfd {
+                // Nothing wanted: ignored, or a hung-up client waiting for its command's reply
+                // would wake this thread (POLLHUP) at once, over and over.
+                fd: if events == 0 {
+                    -1
+                } else {
+                    c.stream.as_raw_fd()
+                },
+                events,
+                revents: 0,
+            });
+        }
+        let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
+        // SAFETY: fds is a valid array of pollfd of the given length for the call's duration.
+        unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, ms) };
     }
 }
 
@@ -230,57 +642,214 @@ impl Drop for ControlServer {
     }
 }
 
-/// Reads what the client sent and answers complete lines; false when the client is gone.
-fn serve(c: &mut Client, handle: &mut impl FnMut(&str) -> Value) -> bool {
+/// Fills in the replies in `done` that belong to `c`, removing them.
+fn deliver(c: &mut Client, done: &mut Vec<(u64, Value)>) {
+    if done.is_empty() {
+        return;
+    }
+    for p in c.pending.iter_mut() {
+        if let Pending::Waiting(t) = *p
+            && let Some(i) = done.iter().position(|(d, _)| *d == t)
+        {
+            *p = Pending::Ready(line_of(&done.swap_remove(i).1));
+        }
+    }
+}
+
+/// Reads what the client sent (within its input bound), answers complete lines, moves ready
+/// replies to its output and writes what the socket takes, all without blocking.
+fn serve_client(
+    c: &mut Client,
+    handle: &mut impl FnMut(&str, bool) -> Option<Reply>,
+    after_command: &mut impl FnMut(&mut Client),
+) {
     let mut chunk = [0u8; 4096];
-    let mut open = true;
     loop {
+        process_lines(c, handle, after_command);
+        if c.gone.is_some() {
+            return;
+        }
+        if c.eof || c.blocked() || c.inbuf.len() > MAX_REQUEST {
+            break;
+        }
         match c.stream.read(&mut chunk) {
-            Ok(0) => {
-                open = false;
-                break;
+            Ok(0) => c.eof = true,
+            Ok(n) => {
+                c.inbuf.extend_from_slice(&chunk[..n]);
+                c.active = Instant::now();
             }
-            Ok(n) => c.buf.extend_from_slice(&chunk[..n]),
             Err(e) if e.kind() == ErrorKind::WouldBlock => break,
             Err(e) if e.kind() == ErrorKind::Interrupted => continue,
-            Err(_) => return false,
+            Err(_) => {
+                c.gone = Some(None);
+                return;
+            }
         }
     }
-    while let Some(i) = c.buf.iter().position(|&b| b == b'\n') {
-        let line: Vec<u8> = c.buf.drain(..=i).collect();
-        let reply = match std::str::from_utf8(&line[..line.len() - 1]) {
-            Ok(text) if text.trim().is_empty() => continue,
-            Ok(text) => handle(text.trim()),
-            Err(_) => json!({"ok": false, "error": "bad request: not UTF-8"}),
-        };
-        if !reply_line(&mut c.stream, &reply) {
-            return false;
-        }
-    }
-    if c.buf.len() > MAX_REQUEST {
+    if c.inbuf.len() > MAX_REQUEST && !c.inbuf.contains(&b'\n') {
         let reply =
             json!({"ok": false, "error": format!("request longer than {MAX_REQUEST} bytes")});
-        reply_line(&mut c.stream, &reply);
-        return false;
+        c.pending.push_back(Pending::Ready(line_of(&reply)));
+        c.inbuf.clear();
+        c.eof = true; // answered, then closed
     }
-    open
+    flush(c);
+    let done = c.eof && c.pending.is_empty() && c.unsent() == 0;
+    if done && c.gone.is_none() {
+        c.gone = Some(None);
+    }
 }
 
-fn reply_line(stream: &mut UnixStream, v: &Value) -> bool {
-    let mut text = v.to_string();
-    text.push('\n');
-    // Replies are written blocking with a timeout: a client that does not read is dropped.
-    if stream.set_nonblocking(false).is_err()
-        || stream
-            .set_write_timeout(Some(Duration::from_millis(200)))
-            .is_err()
-    {
-        return false;
+/// Answers complete lines while the client is not blocked.
+fn process_lines(
+    c: &mut Client,
+    handle: &mut impl FnMut(&str, bool) -> Option<Reply>,
+    after_command: &mut impl FnMut(&mut Client),
+) {
+    while !c.blocked() {
+        let Some(i) = c.inbuf.iter().position(|&b| b == b'\n') else {
+            break;
+        };
+        let reply = match std::str::from_utf8(&c.inbuf[..i]) {
+            Ok(text) if text.trim().is_empty() => None,
+            Ok(text) => match handle(text.trim(), c.waiting()) {
+                Some(r) => Some(r),
+                None => break, // keep the line until the earlier command is answered
+            },
+            Err(_) => Some(Reply::Now(bad_request("not UTF-8"))),
+        };
+        c.inbuf.drain(..=i);
+        match reply {
+            Some(Reply::Now(v)) => c.pending.push_back(Pending::Ready(line_of(&v))),
+            Some(Reply::Line(bytes)) => c.pending.push_back(Pending::Ready(bytes)),
+            Some(Reply::Later(t)) => {
+                c.pending.push_back(Pending::Waiting(t));
+                after_command(c);
+            }
+            None => {}
+        }
+        flush(c);
     }
-    let ok = stream.write_all(text.as_bytes()).is_ok();
-    ok && stream.set_nonblocking(true).is_ok()
+    flush(c);
 }
 
+/// Moves ready replies to the output and writes what the socket takes now.
+fn flush(c: &mut Client) {
+    while let Some(Pending::Ready(_)) = c.pending.front() {
+        if let Some(Pending::Ready(bytes)) = c.pending.pop_front() {
+            if c.unsent() == 0 {
+                c.out.clear();
+                c.sent = 0;
+                c.progress = Instant::now();
+            }
+            c.out.extend_from_slice(&bytes);
+        }
+    }
+    while c.unsent() > 0 {
+        match c.stream.write(&c.out[c.sent..]) {
+            Ok(0) => break,
+            Ok(n) => {
+                c.sent += n;
+                c.progress = Instant::now();
+                c.active = c.progress;
+            }
+            Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+            Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+            Err(_) => {
+                c.gone = Some(None);
+                return;
+            }
+        }
+    }
+    if c.unsent() == 0 {
+        c.out.clear();
+        c.sent = 0;
+    } else if c.sent > SOFT_UNSENT {
+        c.out.drain(..c.sent);
+        c.sent = 0;
+    }
+    if c.unsent() > MAX_UNSENT {
+        c.gone = Some(Some(format!(
+            "{} bytes of replies unsent (more than {MAX_UNSENT})",
+            c.unsent()
+        )));
+    } else if c.unsent() > 0 && c.progress.elapsed() >= STALL {
+        c.gone = Some(Some(format!(
+            "it read none of {} bytes of replies for {} s",
+            c.unsent(),
+            STALL.as_secs()
+        )));
+    }
+}
+
+/// The status reply: the supervisor's snapshot and the loop's counters read now.
+fn status_reply(snap: &Snapshot, stats: &crate::rt::LoopStats) -> Value {
+    let now = crate::rt::monotonic_ns();
+    let r = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    json!({
+        "ok": true,
+        "status": snap.status,
+        "loop": {
+            "ticks": r(&stats.ticks),
+            "overruns": r(&stats.overruns),
+            "last_late_us": r(&stats.last_late_ns) as f64 / 1e3,
+            "max_late_us": r(&stats.max_late_ns) as f64 / 1e3,
+            "rate_hz": snap.rate_hz,
+            "io": stats.io.to_json(now),
+        },
+    })
+}
+
+/// The socket thread's body: serves `server` until `stop`, answering reads from the shared
+/// snapshot and passing commands through the mailbox.
+pub fn serve(
+    mut server: ControlServer,
+    shared: &Shared,
+    stats: &crate::rt::LoopStats,
+    stop: &AtomicBool,
+) {
+    let mut next_ticket = 1u64;
+    info!(socket = %server.path().display(), "control socket served");
+    while !stop.load(Ordering::Acquire) {
+        let snap = shared.snapshot();
+        server.pump(
+            |line, waiting| {
+                let req = match Request::parse(line) {
+                    Ok(r) => r,
+                    Err(e) => return Some(Reply::Now(bad_request(e))),
+                };
+                // A read behind a command waits for it, so that it shows its effect.
+                if waiting && req.is_read() {
+                    return None;
+                }
+                Some(match req {
+                    Request::Status => Reply::Now(status_reply(&snap, stats)),
+                    Request::Rewards => Reply::Line(Arc::clone(&snap.rewards)),
+                    Request::Gait => Reply::Line(Arc::clone(&snap.gait)),
+                    Request::Graph => Reply::Line(Arc::clone(&snap.graph)),
+                    Request::Fault { limb, .. } if !(1..=snap.limbs).contains(&limb) => {
+                        Reply::Now(limb_error(limb, snap.limbs))
+                    }
+                    Request::Task { task } => {
+                        next_ticket += 1;
+                        shared.mailbox.submit(Command::Task(task), next_ticket);
+                        Reply::Later(next_ticket)
+                    }
+                    Request::Fault { action, limb } => {
+                        next_ticket += 1;
+                        shared
+                            .mailbox
+                            .submit(Command::Fault { action, limb }, next_ticket);
+                        Reply::Later(next_ticket)
+                    }
+                })
+            },
+            &mut |out: &mut Vec<(u64, Value)>| shared.mailbox.take_replies(out),
+        );
+        // Woken by a client; the supervisor's replies are looked for at least every 5 ms.
+        server.wait(Duration::from_millis(5));
+    }
+}
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -809,45 +809,64 @@ fn task_of(cfg: &Config) -> Result<Task, SupervisorError> {
         .map_err(|e| SupervisorError::Task(e.to_string()))
 }
 
-/// The supervisor thread's body: polls the loop's events, the control socket and the loop
-/// statistics (overrun warnings, rate-limited) every `poll_ms` until `stop`, then saves the
-/// learned rewards and returns the supervisor.
+/// The supervisor thread's body: polls the loop's events and the loop statistics (overrun
+/// warnings, rate-limited) every `poll_ms` until `stop`, then saves the learned rewards and
+/// returns the supervisor. The control socket, when given, is served by a thread of its own
+/// ([`crate::control::serve`]) for as long as this one runs: reads are answered from the
+/// snapshot published here after every poll, commands come through the bounded mailbox and are
+/// carried out here one at a time, each after the loop's pending events (a fault's re-plan goes
+/// first).
 pub fn run_thread<const N: usize>(
     mut sup: Supervisor,
     mut events: Consumer<LoopEvent, N>,
     mut offer: Offer<GaitProgram>,
-    mut control: Option<crate::control::ControlServer>,
+    control: Option<crate::control::ControlServer>,
     stats: std::sync::Arc<crate::rt::LoopStats>,
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     poll_ms: u64,
 ) -> Supervisor {
-    use std::sync::atomic::Ordering;
+    use std::sync::atomic::{AtomicBool, Ordering};
     let mut warn_limit = crate::rt::RateLimiter::new(5_000_000_000);
     let mut overruns_seen = 0u64;
     sup.start(&mut offer);
-    while !stop.load(Ordering::Acquire) {
-        let now = crate::rt::monotonic_ns();
-        sup.poll(now, &mut events, &mut offer);
-        let overruns = stats.overruns.load(Ordering::Relaxed);
-        if overruns > overruns_seen
-            && let Some(suppressed) = warn_limit.allow(now)
-        {
-            warn!(overruns, suppressed, "the real-time loop missed deadlines");
-            overruns_seen = overruns;
+    let shared = crate::control::Shared::new(&sup);
+    let mut publisher = crate::control::Publisher::default();
+    publisher.publish(&sup, &shared);
+    let stop_control = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        if let Some(server) = control {
+            let (shared, stats, stop_control) = (&shared, &*stats, &stop_control);
+            if let Err(e) = std::thread::Builder::new()
+                .name("softgait-control".into())
+                .spawn_scoped(scope, move || {
+                    crate::control::serve(server, shared, stats, stop_control)
+                })
+            {
+                warn!(error = %e, "the control socket thread did not start: no control socket");
+            }
         }
-        if let Some(ctl) = control.as_mut() {
-            let loop_status = serde_json::json!({
-                "ticks": stats.ticks.load(Ordering::Relaxed),
-                "overruns": overruns,
-                "last_late_us": stats.last_late_ns.load(Ordering::Relaxed) as f64 / 1e3,
-                "max_late_us": stats.max_late_ns.load(Ordering::Relaxed) as f64 / 1e3,
-                "rate_hz": sup.rate_hz(),
-                "io": stats.io.to_json(now),
-            });
-            ctl.poll(|line| crate::control::dispatch(line, &mut sup, &mut offer, &loop_status));
+        while !stop.load(Ordering::Acquire) {
+            let now = crate::rt::monotonic_ns();
+            sup.poll(now, &mut events, &mut offer);
+            let overruns = stats.overruns.load(Ordering::Relaxed);
+            if overruns > overruns_seen
+                && let Some(suppressed) = warn_limit.allow(now)
+            {
+                warn!(overruns, suppressed, "the real-time loop missed deadlines");
+                overruns_seen = overruns;
+            }
+            // Each command after the loop's events: a fault's re-plan never waits behind socket
+            // work. The mailbox holds at most one task and one action per limb.
+            while let Some((cmd, ticket)) = shared.mailbox.take() {
+                let reply = crate::control::execute(cmd, &mut sup, &mut offer);
+                shared.mailbox.reply(ticket, reply);
+                sup.poll(crate::rt::monotonic_ns(), &mut events, &mut offer);
+            }
+            publisher.publish(&sup, &shared);
+            std::thread::sleep(std::time::Duration::from_millis(poll_ms.max(1)));
         }
-        std::thread::sleep(std::time::Duration::from_millis(poll_ms.max(1)));
-    }
+        stop_control.store(true, Ordering::Release);
+    });
     // Whatever the loop reported last still counts.
     sup.poll(crate::rt::monotonic_ns(), &mut events, &mut offer);
     sup.save(crate::rt::monotonic_ns());
