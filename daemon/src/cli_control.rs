@@ -3,13 +3,18 @@
 //! [`crate::control`]'s: one JSON request line, one JSON reply line.
 
 use serde_json::{Value, json};
-use std::io::{BufRead, BufReader, Write};
+use std::io::{ErrorKind, Read, Write};
 use std::os::unix::net::UnixStream;
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// Where the socket is when neither `--socket` nor `--config` says.
 pub const DEFAULT_SOCKET: &str = "/run/softgait/control.sock";
+/// Longest reply read: far above any real one (the graph's SVG, the rewards CSV of the largest
+/// robot), so that something streaming without a newline is refused, not collected forever.
+pub const MAX_REPLY: usize = 32 << 20;
+/// How long a whole reply may take by default (a task change waits for its re-plan).
+pub const DEFAULT_TIMEOUT_S: f64 = 30.0;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CliError {
@@ -43,6 +48,9 @@ pub struct SocketArgs {
     /// Take the control socket from this softgaitd config.
     #[arg(long, value_name = "FILE", global = true)]
     pub config: Option<PathBuf>,
+    /// Give up when the daemon's whole reply has not come within this many seconds.
+    #[arg(long, value_name = "SECONDS", global = true, default_value_t = DEFAULT_TIMEOUT_S)]
+    pub timeout: f64,
 }
 
 #[derive(Debug, Clone, clap::Subcommand)]
@@ -135,8 +143,27 @@ impl SocketArgs {
     }
 }
 
-/// Sends one request, returns the reply (an `"ok": false` reply is an error).
+impl SocketArgs {
+    fn timeout(&self) -> Result<Duration, CliError> {
+        Duration::try_from_secs_f64(self.timeout)
+            .ok()
+            .filter(|d| !d.is_zero())
+            .ok_or_else(|| CliError::Usage("--timeout must be a positive number of seconds".into()))
+    }
+}
+
+/// Sends one request, returns the reply (an `"ok": false` reply is an error). The reply is
+/// read up to its newline, at most [`MAX_REPLY`] bytes and within `timeout` in all.
 pub fn request(path: &std::path::Path, req: &Value) -> Result<Value, CliError> {
+    request_within(path, req, Duration::from_secs_f64(DEFAULT_TIMEOUT_S))
+}
+
+/// [`request`] with its own time limit for the whole reply.
+pub fn request_within(
+    path: &std::path::Path,
+    req: &Value,
+    timeout: Duration,
+) -> Result<Value, CliError> {
     let shown = path.display().to_string();
     let io = |what: String| CliError::Io {
         path: shown.clone(),
@@ -146,18 +173,58 @@ pub fn request(path: &std::path::Path, req: &Value) -> Result<Value, CliError> {
         path: shown.clone(),
         source,
     })?;
-    s.set_read_timeout(Some(Duration::from_secs(10)))
+    let deadline = Instant::now() + timeout;
+    s.set_write_timeout(Some(timeout))
         .map_err(|e| io(e.to_string()))?;
     let mut line = req.to_string();
     line.push('\n');
     s.write_all(line.as_bytes())
         .map_err(|e| io(format!("sending: {e}")))?;
-    let mut reply = String::new();
-    BufReader::new(s)
-        .read_line(&mut reply)
-        .map_err(|e| io(format!("no reply: {e}")))?;
-    let v: Value = serde_json::from_str(&reply)
-        .map_err(|e| io(format!("reply is not JSON ({e}): {reply:?}")))?;
+    let late = || {
+        io(format!(
+            "no complete reply within {} s",
+            timeout.as_secs_f64()
+        ))
+    };
+    let mut reply = Vec::new();
+    let mut chunk = vec![0u8; 64 * 1024];
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(late());
+        }
+        s.set_read_timeout(Some(left))
+            .map_err(|e| io(e.to_string()))?;
+        match s.read(&mut chunk) {
+            Ok(0) if reply.is_empty() => {
+                return Err(io("the daemon closed the connection without a reply".into()));
+            }
+            Ok(0) => return Err(io("the reply ended without a newline".into())),
+            Ok(n) => {
+                let end = chunk[..n].iter().position(|&b| b == b'\n');
+                reply.extend_from_slice(&chunk[..end.unwrap_or(n)]);
+                if reply.len() > MAX_REPLY {
+                    return Err(io(format!(
+                        "the reply is longer than {} MiB without a newline: is this a \
+                         softgaitd control socket?",
+                        MAX_REPLY >> 20
+                    )));
+                }
+                if end.is_some() {
+                    break;
+                }
+            }
+            Err(e) if e.kind() == ErrorKind::Interrupted => {}
+            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
+                return Err(late());
+            }
+            Err(e) => return Err(io(format!("no reply: {e}"))),
+        }
+    }
+    let v: Value = serde_json::from_slice(&reply).map_err(|e| {
+        let shown: String = String::from_utf8_lossy(&reply).chars().take(200).collect();
+        io(format!("reply is not JSON ({e}): {shown:?}"))
+    })?;
     if v["ok"] == json!(true) {
         Ok(v)
     } else {
@@ -186,7 +253,7 @@ fn bound(name: &str, text: &str) -> Result<Value, CliError> {
 pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
     match cmd {
         ControlCommand::Status { at, json } => {
-            let v = request(&at.path()?, &json!({"cmd": "status"}))?;
+            let v = request_within(&at.path()?, &json!({"cmd": "status"}), at.timeout()?)?;
             if json {
                 println!("{v}");
             } else {
@@ -214,8 +281,16 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
             if let Some(t) = t_max {
                 task["t_max"] = json!(t);
             }
-            let v = request(&at.path()?, &json!({"cmd": "task", "task": task}))?;
-            println!("task accepted; {}", plan_line(&v["plan"]));
+            let v = request_within(
+                &at.path()?,
+                &json!({"cmd": "task", "task": task}),
+                at.timeout()?,
+            )?;
+            if v["superseded"] == json!(true) {
+                println!("task superseded: a later task request replaced it before it was planned");
+            } else {
+                println!("task accepted; {}", plan_line(&v["plan"]));
+            }
         }
         ControlCommand::Fault { at, action, limb } => {
             if action != "set" && action != "clear" {
@@ -223,10 +298,15 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
                     "fault: `{action}` is not an action: set or clear"
                 )));
             }
-            let v = request(
+            let v = request_within(
                 &at.path()?,
                 &json!({"cmd": "fault", "action": action, "limb": limb}),
+                at.timeout()?,
             )?;
+            if v["superseded"] == json!(true) {
+                println!("fault {action} superseded: a later action for limb {limb} replaced it");
+                return Ok(());
+            }
             println!(
                 "faulty limbs: {}; {}",
                 list(&v["faulty_limbs"]),
@@ -234,7 +314,7 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
             );
         }
         ControlCommand::Rewards { at, output } => {
-            let v = request(&at.path()?, &json!({"cmd": "rewards"}))?;
+            let v = request_within(&at.path()?, &json!({"cmd": "rewards"}), at.timeout()?)?;
             let csv = v["csv"].as_str().unwrap_or_default();
             match output {
                 Some(p) => std::fs::write(&p, csv).map_err(|source| CliError::File {
@@ -245,7 +325,7 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
             }
         }
         ControlCommand::Gait { at, json } => {
-            let v = request(&at.path()?, &json!({"cmd": "gait"}))?;
+            let v = request_within(&at.path()?, &json!({"cmd": "gait"}), at.timeout()?)?;
             if json {
                 println!("{v}");
             } else {
@@ -258,7 +338,7 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
             }
         }
         ControlCommand::Graph { at, svg } => {
-            let v = request(&at.path()?, &json!({"cmd": "graph"}))?;
+            let v = request_within(&at.path()?, &json!({"cmd": "graph"}), at.timeout()?)?;
             std::fs::write(&svg, v["svg"].as_str().unwrap_or_default()).map_err(|source| {
                 CliError::File {
                     path: svg.display().to_string(),
@@ -277,10 +357,10 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
                     "--interval must be a positive number of seconds".into(),
                 ));
             }
-            let path = at.path()?;
+            let (path, timeout) = (at.path()?, at.timeout()?);
             let mut n = 0u64;
             loop {
-                let text = match request(&path, &json!({"cmd": "status"})) {
+                let text = match request_within(&path, &json!({"cmd": "status"}), timeout) {
                     Ok(v) => render_status(&v),
                     Err(e) => format!("{e}\n"),
                 };

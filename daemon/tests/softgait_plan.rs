@@ -353,3 +353,139 @@ fn solver_choice_good_lp_microlp() {
         "{err}"
     );
 }
+
+/// Runs the command to its end; its output and its peak resident memory in KiB (wait4).
+// The child is reaped by wait4, which also gives its peak memory.
+#[allow(clippy::zombie_processes)]
+fn run_measured(cmd: &mut std::process::Command) -> (Output, u64) {
+    use std::io::Read;
+    use std::process::Stdio;
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = child.stdout.take().unwrap();
+    let mut err = child.stderr.take().unwrap();
+    let o = std::thread::spawn(move || {
+        let mut b = Vec::new();
+        out.read_to_end(&mut b).map(|_| b).unwrap_or_default()
+    });
+    let e = std::thread::spawn(move || {
+        let mut b = Vec::new();
+        err.read_to_end(&mut b).map(|_| b).unwrap_or_default()
+    });
+    let mut status = 0;
+    // SAFETY: plain wait4 on our own child with valid out-pointers.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let pid = unsafe { libc::wait4(child.id() as i32, &mut status, 0, &mut usage) };
+    assert_eq!(pid, child.id() as i32);
+    use std::os::unix::process::ExitStatusExt;
+    let output = Output {
+        status: std::process::ExitStatus::from_raw(status),
+        stdout: o.join().unwrap(),
+        stderr: e.join().unwrap(),
+    };
+    (output, usage.ru_maxrss as u64)
+}
+
+#[test]
+fn a_ten_megabyte_table_is_rejected_at_its_bad_line_in_little_memory() {
+    // The paper's table with line 17 broken, then 10 MB of further rows.
+    let paper = std::fs::read_to_string(paper()).unwrap();
+    let mut lines: Vec<String> = paper.lines().map(String::from).collect();
+    lines[16] = "010,011,not-a-number,0,0".into();
+    let mut csv = lines.join("\n") + "\n";
+    while csv.len() < 10_000_000 {
+        csv += "001,010,1.5,0.25,-3\n";
+    }
+    let path = tmp("ten-mb.csv", &csv);
+    let (o, rss_kib) = run_measured(Command::new(env!("CARGO_BIN_EXE_softgait")).args([
+        "plan",
+        "--rewards",
+        path.to_str().unwrap(),
+        "--task",
+        "+x",
+        "--l-max",
+        "15",
+    ]));
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("ten-mb.csv") && err.contains("17"), "{err}");
+    assert!(err.contains("not-a-number"), "{err}");
+    // The text itself is 10 MB; the old parser took 521 MB for it.
+    assert!(rss_kib < 64 * 1024, "peak RSS {rss_kib} KiB");
+    // A valid table followed by more rows than a robot has transitions: said as such.
+    let mut csv = paper.clone();
+    for _ in 0..1000 {
+        csv += "001,010,1.5,0.25,-3\n";
+    }
+    let path = tmp("too-many.csv", &csv);
+    let o = softgait(&[
+        "plan",
+        "--rewards",
+        path.to_str().unwrap(),
+        "--task",
+        "+x",
+        "--l-max",
+        "15",
+    ]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("line 58: more rows than the 56 transitions"),
+        "{err}"
+    );
+    let _ = std::fs::remove_file(path);
+}
+
+#[test]
+fn huge_l_max_and_t_max_are_refused_not_allocated() {
+    let rewards = paper();
+    let o = softgait(&[
+        "plan",
+        "--rewards",
+        rewards.to_str().unwrap(),
+        "--task",
+        "+x",
+        "--l-max",
+        "4294967295",
+    ]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("--l-max: 4294967295 transitions per period is more than the 1000"),
+        "{err}"
+    );
+    let times = tmp("times.csv", "from,to,seconds\n");
+    let o = softgait(&[
+        "plan",
+        "--rewards",
+        rewards.to_str().unwrap(),
+        "--task",
+        "+x",
+        "--t-max",
+        "1e300",
+        "--times",
+        times.to_str().unwrap(),
+    ]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("--t-max: ") && err.contains("more than the 3600 s"),
+        "{err}"
+    );
+    // /dev/zero as a table is refused after a bounded read.
+    let o = softgait(&[
+        "plan",
+        "--rewards",
+        "/dev/zero",
+        "--task",
+        "+x",
+        "--l-max",
+        "15",
+    ]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("larger than 16777216 bytes"), "{err}");
+}

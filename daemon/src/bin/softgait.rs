@@ -152,15 +152,75 @@ fn parse_cycle_len(text: &str) -> Result<CycleBounds> {
     Ok(CycleBounds::between(lo, hi))
 }
 
-fn read(path: &PathBuf, what: &str) -> Result<String> {
-    std::fs::read_to_string(path).with_context(|| format!("cannot read {what} {}", path.display()))
+/// A CSV file, at most `softgait::config::MAX_CSV_BYTES` (a device or a huge file is refused
+/// after that much, not read until memory runs out).
+fn read(path: &std::path::Path, what: &str) -> Result<String> {
+    softgait::config::read_text_bounded(path, softgait::config::MAX_CSV_BYTES)
+        .with_context(|| format!("cannot read {what} {}", path.display()))
+}
+
+/// The start of a table `text` up to its `max_rows`-th data row (blank and `#` lines are not
+/// rows, the first row is the header), and the line of the first row past them if there is
+/// one. Parsing only that start keeps memory to what the table can hold: the parser builds
+/// every row before it checks them, about 50 bytes per byte of text.
+fn rows_within(text: &str, max_rows: usize) -> (&str, Option<usize>) {
+    let mut rows = 0usize;
+    let mut offset = 0;
+    for (i, line) in text.split_inclusive('\n').enumerate() {
+        let l = line.trim().trim_start_matches('\u{feff}');
+        if !l.is_empty() && !l.starts_with('#') {
+            rows += 1;
+            // The header, then the rows.
+            if rows > max_rows.saturating_add(1) {
+                return (&text[..offset], Some(i + 1));
+            }
+        }
+        offset += line.len();
+    }
+    (text, None)
+}
+
+/// The most data rows a table for `limbs` digits of `behaviours` can have: one per transition.
+fn max_rows(text: &str, behaviours: usize) -> usize {
+    let width = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .nth(1)
+        .and_then(|l| l.split(',').next())
+        .map_or(0, |f| f.trim().chars().count());
+    match Model::new(width, behaviours) {
+        Ok(m) => m.state_count() * (m.state_count() - 1),
+        // Too wide or no rows: the first row alone shows the error.
+        Err(_) => 1,
+    }
+}
+
+/// Checks `text` with `parse` on no more rows than a complete table has.
+fn parse_bounded<T, E: std::fmt::Display>(
+    path: &std::path::Path,
+    text: &str,
+    max: usize,
+    parse: impl Fn(&str) -> std::result::Result<T, E>,
+) -> Result<T> {
+    let (head, extra) = rows_within(text, max);
+    match (parse(head), extra) {
+        (Err(e), _) => bail!("{}: {e}", path.display()),
+        (Ok(_), Some(line)) => bail!(
+            "{}: line {line}: more rows than the {max} transitions of this robot (a table has one \
+             row per transition)",
+            path.display()
+        ),
+        (Ok(t), None) => Ok(t),
+    }
 }
 
 fn plan_command(a: PlanArgs) -> Result<ExitCode> {
     let task: Task = a.task.parse().map_err(|e| anyhow!("--task: {e}"))?;
     let text = read(&a.rewards, "the reward table")?;
-    let rewards = Rewards::from_csv_inferred(&text, a.behaviours)
-        .map_err(|e| anyhow!("{}: {e}", a.rewards.display()))?;
+    let rewards = parse_bounded(&a.rewards, &text, max_rows(&text, a.behaviours), |t| {
+        Rewards::from_csv_inferred(t, a.behaviours)
+    })?;
     let model = rewards.model();
     let mut graph = Graph::complete(model);
     let mut stuck = None;
@@ -178,6 +238,13 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
         graph.prune_below(&rewards, th);
     }
 
+    use softgait::config::{MAX_L_MAX, MAX_T_MAX_S};
+    if let Some(l) = a.l_max.filter(|&l| l > MAX_L_MAX) {
+        bail!("--l-max: {l} transitions per period is more than the {MAX_L_MAX} allowed");
+    }
+    if let Some(t) = a.t_max.filter(|&t| t > MAX_T_MAX_S) {
+        bail!("--t-max: {t} s per period is more than the {MAX_T_MAX_S} s allowed");
+    }
     let mut req = PlanRequest::new(task, 0);
     req.l_max = a.l_max;
     if a.l_max.is_none() && a.t_max.is_none() {
@@ -208,8 +275,10 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
             bail!("--t-max: must be a positive number of seconds");
         }
         let text = read(path, "the transition times")?;
-        let times = TransitionTimes::from_csv(&text, model)
-            .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        let n = model.state_count();
+        let times = parse_bounded(path, &text, n * (n - 1), |t| {
+            TransitionTimes::from_csv(t, model)
+        })?;
         req.time_budget = Some(TimeBudget { t_max, times });
     }
     if let Some(s) = &a.from {

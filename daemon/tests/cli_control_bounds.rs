@@ -1,0 +1,155 @@
+//! `softgait status` against sockets that are not a healthy softgaitd: the real binary, a real
+//! Unix socket. Its memory and its wait are bounded, and it says what went wrong.
+
+use std::io::{Read, Write};
+use std::os::unix::net::UnixListener;
+use std::os::unix::process::CommandExt;
+use std::path::PathBuf;
+use std::process::{Command, Output, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+fn socket(name: &str) -> PathBuf {
+    let p = std::env::temp_dir().join(format!("softgait-cli-{name}-{}.sock", std::process::id()));
+    let _ = std::fs::remove_file(&p);
+    p
+}
+
+/// Runs softgait with `args`, its address space capped at 2 GiB (so an unbounded read fails
+/// fast instead of filling a shared machine) and killed after 60 s; its output, peak RSS in
+/// KiB, and how long it ran.
+// The child is reaped by wait4, which also gives its peak memory.
+#[allow(clippy::zombie_processes)]
+fn run(args: &[&str]) -> (Output, u64, Duration) {
+    let t0 = Instant::now();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_softgait"));
+    cmd.args(args).stdout(Stdio::piped()).stderr(Stdio::piped());
+    // SAFETY: setrlimit only, between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            let lim = libc::rlimit {
+                rlim_cur: 2 << 30,
+                rlim_max: 2 << 30,
+            };
+            libc::setrlimit(libc::RLIMIT_AS, &lim);
+            Ok(())
+        });
+    }
+    let mut child = cmd.spawn().unwrap();
+    let pid = child.id() as i32;
+    let mut out = child.stdout.take().unwrap();
+    let mut err = child.stderr.take().unwrap();
+    let o = std::thread::spawn(move || {
+        let mut b = Vec::new();
+        let _ = out.read_to_end(&mut b);
+        b
+    });
+    let e = std::thread::spawn(move || {
+        let mut b = Vec::new();
+        let _ = err.read_to_end(&mut b);
+        b
+    });
+    let killer = {
+        let done = Arc::new(AtomicBool::new(false));
+        let d = Arc::clone(&done);
+        std::thread::spawn(move || {
+            let t0 = Instant::now();
+            while !d.load(Ordering::Relaxed) {
+                if t0.elapsed() > Duration::from_secs(60) {
+                    // SAFETY: signalling our own child, not yet reaped.
+                    unsafe { libc::kill(pid, libc::SIGKILL) };
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        });
+        done
+    };
+    let mut status = 0;
+    // SAFETY: wait4 on our own child with valid out-pointers.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    assert_eq!(unsafe { libc::wait4(pid, &mut status, 0, &mut usage) }, pid);
+    killer.store(true, Ordering::Relaxed);
+    use std::os::unix::process::ExitStatusExt;
+    let output = Output {
+        status: std::process::ExitStatus::from_raw(status),
+        stdout: o.join().unwrap(),
+        stderr: e.join().unwrap(),
+    };
+    (output, usage.ru_maxrss as u64, t0.elapsed())
+}
+
+/// A server that accepts one client, reads its request and then does `then` with it.
+fn server(path: &PathBuf, then: impl FnOnce(std::os::unix::net::UnixStream) + Send + 'static) {
+    let l = UnixListener::bind(path).unwrap();
+    std::thread::spawn(move || {
+        if let Ok((mut s, _)) = l.accept() {
+            let mut b = [0u8; 256];
+            let _ = s.read(&mut b);
+            then(s);
+        }
+    });
+}
+
+#[test]
+fn a_reply_streaming_without_a_newline_is_refused_in_bounded_memory() {
+    let path = socket("stream");
+    server(&path, |mut s| {
+        let junk = vec![b'x'; 1 << 16];
+        while s.write_all(&junk).is_ok() {}
+    });
+    let (o, rss_kib, took) = run(&["status", "--socket", path.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err} after {took:?}");
+    assert!(
+        err.contains("longer than 32 MiB without a newline"),
+        "{err}"
+    );
+    // 32 MiB of reply at most, and the program around it.
+    assert!(rss_kib < 128 * 1024, "peak RSS {rss_kib} KiB");
+    std::fs::remove_file(&path).ok();
+}
+
+#[test]
+fn a_silent_socket_times_out_with_a_clear_error() {
+    let path = socket("silent");
+    server(&path, |s| {
+        std::thread::sleep(Duration::from_secs(20));
+        drop(s);
+    });
+    let (o, _, took) = run(&[
+        "status",
+        "--socket",
+        path.to_str().unwrap(),
+        "--timeout",
+        "1",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("no complete reply within 1 s"), "{err}");
+    assert!(took < Duration::from_secs(15), "{took:?}");
+    // A reply that trickles in a byte at a time is held to the same whole-reply limit.
+    let path2 = socket("trickle");
+    server(&path2, |mut s| {
+        for _ in 0..100 {
+            if s.write_all(b"{").is_err() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    });
+    let (o, _, took) = run(&[
+        "status",
+        "--socket",
+        path2.to_str().unwrap(),
+        "--timeout",
+        "1",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("no complete reply within 1 s"), "{err}");
+    assert!(took < Duration::from_secs(8), "{took:?}");
+    std::fs::remove_file(&path).ok();
+    std::fs::remove_file(&path2).ok();
+}
