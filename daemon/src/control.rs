@@ -664,14 +664,18 @@ fn serve_client(
     after_command: &mut impl FnMut(&mut Client),
 ) {
     let mut chunk = [0u8; 4096];
+    // At most MAX_REQUEST read per pass: a client that never stops writing gets its turn like
+    // the others, not the whole thread.
+    let mut budget = MAX_REQUEST / chunk.len();
     loop {
         process_lines(c, handle, after_command);
         if c.gone.is_some() {
             return;
         }
-        if c.eof || c.blocked() || c.inbuf.len() > MAX_REQUEST {
+        if c.eof || c.blocked() || c.inbuf.len() > MAX_REQUEST || budget == 0 {
             break;
         }
+        budget -= 1;
         match c.stream.read(&mut chunk) {
             Ok(0) => c.eof = true,
             Ok(n) => {

@@ -856,9 +856,16 @@ pub fn run_thread<const N: usize>(
                 overruns_seen = overruns;
             }
             // Each command after the loop's events: a fault's re-plan never waits behind socket
-            // work. The mailbox holds at most one task and one action per limb.
-            while let Some((cmd, ticket)) = shared.mailbox.take() {
+            // work. At most what the mailbox can hold (one task, one action per limb) per round,
+            // each published, so that a flood of commands cannot keep the snapshot old.
+            publisher.publish(&sup, &shared);
+            for _ in 0..=MAX_LIMBS {
+                let Some((cmd, ticket)) = shared.mailbox.take() else {
+                    break;
+                };
                 let reply = crate::control::execute(cmd, &mut sup, &mut offer);
+                // Published before the reply goes out: a status asked after it shows its effect.
+                publisher.publish(&sup, &shared);
                 shared.mailbox.reply(ticket, reply);
                 sup.poll(crate::rt::monotonic_ns(), &mut events, &mut offer);
             }
