@@ -435,6 +435,7 @@ struct Client {
     progress: Instant,
     active: Instant,
     eof: bool,
+    stall: Duration,
     /// Dropped: a reason to log, or None for a plain close.
     gone: Option<Option<String>>,
 }
@@ -469,6 +470,11 @@ pub struct ControlServer {
     listener: UnixListener,
     path: PathBuf,
     clients: Vec<Client>,
+    /// How long unsent replies may make no progress ([`STALL`]).
+    stall: Duration,
+    /// Drops are logged at most every 5 s (with how many were not), so an attacker's
+    /// connections cannot flood the journal.
+    drop_log: crate::rt::RateLimiter,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -507,11 +513,18 @@ impl ControlServer {
             listener,
             path: path.to_path_buf(),
             clients: Vec::new(),
+            drop_log: crate::rt::RateLimiter::new(5_000_000_000),
+            stall: STALL,
         })
     }
 
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Sets how long a client's unsent replies may make no progress before it is dropped.
+    pub fn set_stall(&mut self, stall: Duration) {
+        self.stall = stall;
     }
 
     /// Connected clients (for tests and the log).
@@ -541,7 +554,9 @@ impl ControlServer {
         for c in &mut self.clients {
             deliver(c, &mut done);
         }
+        let stall = self.stall;
         for c in &mut self.clients {
+            c.stall = stall;
             serve_client(c, &mut handle, &mut |c: &mut Client| {
                 replies(&mut done);
                 deliver(c, &mut done);
@@ -552,10 +567,13 @@ impl ControlServer {
             deliver(c, &mut done);
             flush(c);
         }
+        let log = &mut self.drop_log;
         self.clients.retain(|c| match &c.gone {
             None => true,
             Some(Some(why)) => {
-                warn!(reason = %why, "control client dropped");
+                if let Some(suppressed) = log.allow(crate::rt::monotonic_ns()) {
+                    warn!(reason = %why, suppressed, "control client dropped");
+                }
                 false
             }
             Some(None) => false,
@@ -576,10 +594,13 @@ impl ControlServer {
                             .enumerate()
                             .min_by_key(|(_, c)| c.active)
                     {
-                        warn!(
-                            clients = self.clients.len(),
-                            "control socket: too many clients; dropping the longest idle"
-                        );
+                        if let Some(suppressed) = self.drop_log.allow(crate::rt::monotonic_ns()) {
+                            warn!(
+                                clients = self.clients.len(),
+                                suppressed,
+                                "control socket: too many clients; dropping the longest idle"
+                            );
+                        }
                         self.clients.swap_remove(i);
                     }
                     let now = Instant::now();
@@ -592,6 +613,7 @@ impl ControlServer {
                         progress: now,
                         active: now,
                         eof: false,
+                        stall: STALL,
                         gone: None,
                     });
                 }
@@ -777,11 +799,11 @@ fn flush(c: &mut Client) {
             "{} bytes of replies unsent (more than {MAX_UNSENT})",
             c.unsent()
         )));
-    } else if c.unsent() > 0 && c.progress.elapsed() >= STALL {
+    } else if c.unsent() > 0 && c.progress.elapsed() >= c.stall {
         c.gone = Some(Some(format!(
-            "it read none of {} bytes of replies for {} s",
+            "it read none of {} bytes of replies for {:.1} s",
             c.unsent(),
-            STALL.as_secs()
+            c.stall.as_secs_f64()
         )));
     }
 }
@@ -932,6 +954,149 @@ mod tests {
         let e = ControlServer::bind(&path).err().unwrap().to_string();
         assert!(e.contains("not a socket"), "{e}");
         std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn the_mailbox_coalesces_tasks_and_a_limbs_actions_and_gives_faults_first() {
+        let mb = Mailbox::default();
+        let task = |l: u32| match Request::parse(&format!(
+            r#"{{"cmd":"task","task":{{"objective":"+x","l_max":{l}}}}}"#
+        )) {
+            Ok(Request::Task { task }) => task,
+            other => panic!("{other:?}"),
+        };
+        mb.submit(Command::Task(task(3)), 1);
+        mb.submit(Command::Task(task(4)), 2);
+        mb.submit(
+            Command::Fault {
+                action: FaultAction::Set,
+                limb: 2,
+            },
+            3,
+        );
+        mb.submit(
+            Command::Fault {
+                action: FaultAction::Clear,
+                limb: 2,
+            },
+            4,
+        );
+        mb.submit(
+            Command::Fault {
+                action: FaultAction::Set,
+                limb: 1,
+            },
+            5,
+        );
+        let mut done = Vec::new();
+        mb.take_replies(&mut done);
+        let tickets: Vec<u64> = done.iter().map(|d| d.0).collect();
+        assert_eq!(tickets, [1, 3], "the replaced ones are answered at once");
+        assert!(done.iter().all(|d| d.1["superseded"] == json!(true)));
+        assert_eq!(mb.superseded(), 1);
+        let taken: Vec<(Command, u64)> = std::iter::from_fn(|| mb.take()).collect();
+        assert_eq!(
+            taken,
+            [
+                (
+                    Command::Fault {
+                        action: FaultAction::Clear,
+                        limb: 2
+                    },
+                    4
+                ),
+                (
+                    Command::Fault {
+                        action: FaultAction::Set,
+                        limb: 1
+                    },
+                    5
+                ),
+                (Command::Task(task(4)), 2),
+            ]
+        );
+    }
+
+    #[test]
+    fn a_read_behind_a_command_waits_for_it_and_replies_keep_their_order() {
+        let path = sock("order");
+        let mut server = ControlServer::bind(&path).unwrap();
+        let mut client = UnixStream::connect(server.path()).unwrap();
+        client
+            .write_all(b"{\"cmd\":\"task\"}\n{\"cmd\":\"status\"}\n")
+            .unwrap();
+        client
+            .set_read_timeout(Some(Duration::from_millis(20)))
+            .unwrap();
+        let mut reader = BufReader::new(client);
+        // The command is answered on the 50th pass; the status line must not be answered before.
+        let mut asked = Vec::new();
+        let mut out = Vec::new();
+        for pass in 0..200 {
+            let done = pass == 50;
+            server.pump(
+                |line, waiting| {
+                    if line.contains("task") {
+                        asked.push("task");
+                        Some(Reply::Later(7))
+                    } else if waiting {
+                        None
+                    } else {
+                        asked.push("status");
+                        Some(Reply::Now(json!({"ok": true, "what": "status"})))
+                    }
+                },
+                &mut |d: &mut Vec<(u64, Value)>| {
+                    if done {
+                        d.push((7, json!({"ok": true, "what": "task"})));
+                    }
+                },
+            );
+            let mut s = String::new();
+            if reader.read_line(&mut s).is_ok() && !s.is_empty() {
+                out.push(serde_json::from_str::<Value>(&s).unwrap()["what"].clone());
+                if out.len() == 2 {
+                    break;
+                }
+            }
+            if pass < 50 {
+                assert_eq!(asked, ["task"], "the status was answered before the task");
+            }
+        }
+        assert_eq!(out, [json!("task"), json!("status")]);
+    }
+
+    #[test]
+    fn a_client_that_stops_reading_is_dropped_and_others_are_served() {
+        let path = sock("stall");
+        let mut server = ControlServer::bind(&path).unwrap();
+        server.set_stall(Duration::from_millis(300));
+        let big = json!({"ok": true, "svg": "x".repeat(100_000)});
+        // Never reads; asks for big replies.
+        let mut hog = UnixStream::connect(server.path()).unwrap();
+        hog.set_nonblocking(true).unwrap();
+        let t0 = std::time::Instant::now();
+        let mut polite_answered = 0;
+        while t0.elapsed() < Duration::from_secs(30) {
+            let _ = hog.write(b"{\"cmd\":\"graph\"}\n");
+            server.poll(|_| big.clone());
+            if server.client_count() == 0 {
+                break;
+            }
+            // Meanwhile another client is answered at once.
+            if polite_answered < 3 {
+                let replies = exchange(&mut server, &[r#"{"cmd":"echo","x":1}"#]);
+                assert_eq!(replies.len(), 1);
+                polite_answered += 1;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert_eq!(
+            server.client_count(),
+            0,
+            "the client that stopped reading is still there"
+        );
+        assert_eq!(polite_answered, 3);
     }
 
     #[test]
