@@ -467,3 +467,86 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     assert nmt_stop, "no NMT stop after the safe state"
     assert learned.exists()
     assert "softgaitd stopped" in robot.log("daemon")
+
+
+def test_the_control_socket_answers_whatever_other_clients_do(robot):
+    """30 clients that keep asking for the graph and never read, and 200 task changes in one
+    write: `softgait status` is still answered promptly, and the tasks coalesce."""
+    st = robot.wait_for("a gait", lambda s, _: s["mode"] in ("exploring", "walking"), timeout_s=180)
+    sock_path = str(robot.tmp / "control.sock")
+    stop = threading.Event()
+
+    def never_read() -> None:
+        line = b'{"cmd":"graph"}\n'
+        conn: socket.socket | None = None
+        while not stop.is_set():
+            if conn is None:
+                try:
+                    conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                    conn.connect(sock_path)
+                    conn.setblocking(False)
+                except OSError:
+                    conn = None
+                    time.sleep(0.05)
+                    continue
+            try:
+                conn.send(line)
+            except BlockingIOError:
+                time.sleep(0.05)
+            except OSError:
+                conn.close()
+                conn = None
+        if conn is not None:
+            conn.close()
+
+    attackers = [threading.Thread(target=never_read, daemon=True) for _ in range(30)]
+    for a in attackers:
+        a.start()
+    try:
+        time.sleep(2.0)
+        worst = 0.0
+        for _ in range(5):
+            t0 = time.monotonic()
+            st = robot.status()
+            took = time.monotonic() - t0
+            assert "status" in st, st
+            worst = max(worst, took)
+        # 200 task changes in one write; the last asks for -x.
+        tasks = [
+            {"objective": "+x", "eps_y": 1, "eps_theta": 5, "l_max": 2 + i % 14} for i in range(199)
+        ]
+        tasks.append({"objective": "-x", "eps_y": 1, "eps_theta": 5, "l_max": 15})
+        batch = "".join(json.dumps({"cmd": "task", "task": t}) + "\n" for t in tasks)
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+            s.settimeout(120)
+            s.connect(sock_path)
+            s.sendall(batch.encode())
+            t0 = time.monotonic()
+            st = robot.status()
+            worst = max(worst, time.monotonic() - t0)
+            assert "status" in st, st
+            replies = []
+            buf = b""
+            while len(replies) < 200:
+                chunk = s.recv(65536)
+                assert chunk, f"connection closed after {len(replies)} replies"
+                buf += chunk
+                *lines, buf = buf.split(b"\n")
+                replies += [json.loads(x) for x in lines]
+    finally:
+        stop.set()
+        for a in attackers:
+            a.join(timeout=10)
+    applied = [i for i, r in enumerate(replies) if r.get("applied")]
+    superseded = sum(1 for r in replies if r.get("superseded"))
+    print(f"status under 30 never-reading clients: slowest {worst:.2f} s; 200 pipelined tasks: "
+          f"{len(applied)} carried out {applied}, {superseded} superseded")  # fmt: skip
+    assert all(r["ok"] for r in replies), replies
+    assert len(applied) + superseded == 200
+    assert 1 <= len(applied) <= 3 and applied[-1] == 199, applied
+    # The old socket on the supervisor thread took 6 s and more per round of these clients.
+    assert worst < 5.0, worst
+    assert robot.daemon.poll() is None, robot.log("daemon")
+    # The robot still answers and still has its gait; the last task is the daemon's.
+    st = robot.status()
+    assert st["status"]["mode"] in ("exploring", "walking"), st
