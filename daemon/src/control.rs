@@ -535,17 +535,17 @@ impl ControlServer {
     /// One non-blocking pass, answering every request line at once with `handle` (simulations
     /// that drive the supervisor on their own clock).
     pub fn poll(&mut self, mut handle: impl FnMut(&str) -> Value) {
-        self.pump(|line, _| Some(Reply::Now(handle(line))), &mut |_| {});
+        self.pump(|line, _, _| Some(Reply::Now(handle(line))), &mut |_| {});
     }
 
     /// One non-blocking pass: accepts clients, delivers the replies of commands (by ticket,
     /// from `replies`, which is asked again after every command so that a superseded one is
     /// answered at once), reads, hands complete lines to `handle` (which gets whether the client
-    /// still waits for an earlier command, and may return None to keep the line for later), and
-    /// writes what it can.
+    /// still waits for an earlier command and the client's next complete line if it sent one
+    /// already, and may return None to keep the line for later), and writes what it can.
     pub fn pump(
         &mut self,
-        mut handle: impl FnMut(&str, bool) -> Option<Reply>,
+        mut handle: impl FnMut(&str, bool, Option<&str>) -> Option<Reply>,
         replies: &mut impl FnMut(&mut Vec<(u64, Value)>),
     ) {
         self.accept();
@@ -682,7 +682,7 @@ fn deliver(c: &mut Client, done: &mut Vec<(u64, Value)>) {
 /// replies to its output and writes what the socket takes, all without blocking.
 fn serve_client(
     c: &mut Client,
-    handle: &mut impl FnMut(&str, bool) -> Option<Reply>,
+    handle: &mut impl FnMut(&str, bool, Option<&str>) -> Option<Reply>,
     after_command: &mut impl FnMut(&mut Client),
 ) {
     let mut chunk = [0u8; 4096];
@@ -729,16 +729,22 @@ fn serve_client(
 /// Answers complete lines while the client is not blocked.
 fn process_lines(
     c: &mut Client,
-    handle: &mut impl FnMut(&str, bool) -> Option<Reply>,
+    handle: &mut impl FnMut(&str, bool, Option<&str>) -> Option<Reply>,
     after_command: &mut impl FnMut(&mut Client),
 ) {
     while !c.blocked() {
         let Some(i) = c.inbuf.iter().position(|&b| b == b'\n') else {
             break;
         };
+        // The complete line after this one, if the client sent it already.
+        let rest = &c.inbuf[i + 1..];
+        let next = rest
+            .iter()
+            .position(|&b| b == b'\n')
+            .and_then(|j| std::str::from_utf8(&rest[..j]).ok());
         let reply = match std::str::from_utf8(&c.inbuf[..i]) {
             Ok(text) if text.trim().is_empty() => None,
-            Ok(text) => match handle(text.trim(), c.waiting()) {
+            Ok(text) => match handle(text.trim(), c.waiting(), next) {
                 Some(r) => Some(r),
                 None => break, // keep the line until the earlier command is answered
             },
@@ -839,7 +845,7 @@ pub fn serve(
     while !stop.load(Ordering::Acquire) {
         let snap = shared.snapshot();
         server.pump(
-            |line, waiting| {
+            |line, waiting, next| {
                 let req = match Request::parse(line) {
                     Ok(r) => r,
                     Err(e) => return Some(Reply::Now(bad_request(e))),
@@ -855,6 +861,17 @@ pub fn serve(
                     Request::Graph => Reply::Line(Arc::clone(&snap.graph)),
                     Request::Fault { limb, .. } if !(1..=snap.limbs).contains(&limb) => {
                         Reply::Now(limb_error(limb, snap.limbs))
+                    }
+                    // Followed by another task in what the client sent: replaced at once, so
+                    // that only the last of a pipelined batch is planned, however slowly this
+                    // thread gets through the batch.
+                    Request::Task { .. }
+                        if next.is_some_and(|n| {
+                            matches!(Request::parse(n.trim()), Ok(Request::Task { .. }))
+                        }) =>
+                    {
+                        shared.mailbox.superseded.fetch_add(1, Ordering::Relaxed);
+                        Reply::Now(superseded_reply("task request"))
                     }
                     Request::Task { task } => {
                         next_ticket += 1;
@@ -1035,7 +1052,7 @@ mod tests {
         for pass in 0..200 {
             let done = pass == 50;
             server.pump(
-                |line, waiting| {
+                |line, waiting, _| {
                     if line.contains("task") {
                         asked.push("task");
                         Some(Reply::Later(7))
