@@ -690,26 +690,32 @@ fn serve_client(
     // the others, not the whole thread.
     let mut budget = MAX_REQUEST / chunk.len();
     loop {
+        // What the client has sent (within the budget and the input bound) first, then the
+        // lines: a pipelined batch is seen whole, so its tasks coalesce.
+        let mut got = false;
+        while !c.eof && !c.blocked() && c.inbuf.len() <= MAX_REQUEST && budget > 0 {
+            match c.stream.read(&mut chunk) {
+                Ok(0) => c.eof = true,
+                Ok(n) => {
+                    c.inbuf.extend_from_slice(&chunk[..n]);
+                    c.active = Instant::now();
+                    budget -= 1;
+                    got = true;
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                Err(_) => {
+                    c.gone = Some(None);
+                    return;
+                }
+            }
+        }
         process_lines(c, handle, after_command);
         if c.gone.is_some() {
             return;
         }
-        if c.eof || c.blocked() || c.inbuf.len() > MAX_REQUEST || budget == 0 {
+        if !got || c.eof || c.blocked() || c.inbuf.len() > MAX_REQUEST || budget == 0 {
             break;
-        }
-        budget -= 1;
-        match c.stream.read(&mut chunk) {
-            Ok(0) => c.eof = true,
-            Ok(n) => {
-                c.inbuf.extend_from_slice(&chunk[..n]);
-                c.active = Instant::now();
-            }
-            Err(e) if e.kind() == ErrorKind::WouldBlock => break,
-            Err(e) if e.kind() == ErrorKind::Interrupted => continue,
-            Err(_) => {
-                c.gone = Some(None);
-                return;
-            }
         }
     }
     if c.inbuf.len() > MAX_REQUEST && !c.inbuf.contains(&b'\n') {
