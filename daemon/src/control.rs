@@ -435,6 +435,8 @@ struct Client {
     progress: Instant,
     active: Instant,
     eof: bool,
+    /// Complete lines left for the next pass (the per-pass limit).
+    more: bool,
     stall: Duration,
     /// Dropped: a reason to log, or None for a plain close.
     gone: Option<Option<String>>,
@@ -535,7 +537,7 @@ impl ControlServer {
     /// One non-blocking pass, answering every request line at once with `handle` (simulations
     /// that drive the supervisor on their own clock).
     pub fn poll(&mut self, mut handle: impl FnMut(&str) -> Value) {
-        self.pump(|line, _, _| Some(Reply::Now(handle(line))), &mut |_| {});
+        while self.pump(|line, _, _| Some(Reply::Now(handle(line))), &mut |_| {}) {}
     }
 
     /// One non-blocking pass: accepts clients, delivers the replies of commands (by ticket,
@@ -547,7 +549,7 @@ impl ControlServer {
         &mut self,
         mut handle: impl FnMut(&str, bool, Option<&str>) -> Option<Reply>,
         replies: &mut impl FnMut(&mut Vec<(u64, Value)>),
-    ) {
+    ) -> bool {
         self.accept();
         let mut done = Vec::new();
         replies(&mut done);
@@ -578,6 +580,8 @@ impl ControlServer {
             }
             Some(None) => false,
         });
+        // Lines already read wait for the next pass: no need to wait for the socket then.
+        self.clients.iter().any(|c| c.more)
     }
 
     fn accept(&mut self) {
@@ -613,6 +617,7 @@ impl ControlServer {
                         progress: now,
                         active: now,
                         eof: false,
+                        more: false,
                         stall: STALL,
                         gone: None,
                     });
@@ -714,7 +719,7 @@ fn serve_client(
         if c.gone.is_some() {
             return;
         }
-        if !got || c.eof || c.blocked() || c.inbuf.len() > MAX_REQUEST || budget == 0 {
+        if !got || c.more || c.eof || c.blocked() || c.inbuf.len() > MAX_REQUEST || budget == 0 {
             break;
         }
     }
@@ -732,23 +737,36 @@ fn serve_client(
     }
 }
 
-/// Answers complete lines while the client is not blocked.
+/// Most lines of one client answered per pass: the others get their turn between its batches.
+const LINES_PER_PASS: usize = 32;
+
+/// Answers complete lines while the client is not blocked, at most [`LINES_PER_PASS`]; sets
+/// `c.more` when lines are left for the next pass because of that limit.
 fn process_lines(
     c: &mut Client,
     handle: &mut impl FnMut(&str, bool, Option<&str>) -> Option<Reply>,
     after_command: &mut impl FnMut(&mut Client),
 ) {
+    let mut start = 0;
+    let mut lines = 0;
+    c.more = false;
     while !c.blocked() {
-        let Some(i) = c.inbuf.iter().position(|&b| b == b'\n') else {
+        let Some(i) = c.inbuf[start..].iter().position(|&b| b == b'\n') else {
             break;
         };
+        if lines == LINES_PER_PASS {
+            c.more = true;
+            break;
+        }
+        lines += 1;
+        let end = start + i;
         // The complete line after this one, if the client sent it already.
-        let rest = &c.inbuf[i + 1..];
+        let rest = &c.inbuf[end + 1..];
         let next = rest
             .iter()
             .position(|&b| b == b'\n')
             .and_then(|j| std::str::from_utf8(&rest[..j]).ok());
-        let reply = match std::str::from_utf8(&c.inbuf[..i]) {
+        let reply = match std::str::from_utf8(&c.inbuf[start..end]) {
             Ok(text) if text.trim().is_empty() => None,
             Ok(text) => match handle(text.trim(), c.waiting(), next) {
                 Some(r) => Some(r),
@@ -756,7 +774,7 @@ fn process_lines(
             },
             Err(_) => Some(Reply::Now(bad_request("not UTF-8"))),
         };
-        c.inbuf.drain(..=i);
+        start = end + 1;
         match reply {
             Some(Reply::Now(v)) => c.pending.push_back(Pending::Ready(line_of(&v))),
             Some(Reply::Line(bytes)) => c.pending.push_back(Pending::Ready(bytes)),
@@ -766,8 +784,8 @@ fn process_lines(
             }
             None => {}
         }
-        flush(c);
     }
+    c.inbuf.drain(..start);
     flush(c);
 }
 
@@ -850,7 +868,7 @@ pub fn serve(
     info!(socket = %server.path().display(), "control socket served");
     while !stop.load(Ordering::Acquire) {
         let snap = shared.snapshot();
-        server.pump(
+        let more = server.pump(
             |line, waiting, next| {
                 let req = match Request::parse(line) {
                     Ok(r) => r,
@@ -896,7 +914,9 @@ pub fn serve(
             &mut |out: &mut Vec<(u64, Value)>| shared.mailbox.take_replies(out),
         );
         // Woken by a client; the supervisor's replies are looked for at least every 5 ms.
-        server.wait(Duration::from_millis(5));
+        if !more {
+            server.wait(Duration::from_millis(5));
+        }
     }
 }
 #[cfg(test)]
