@@ -239,11 +239,27 @@ fn thirty_clients_that_send_graph_and_never_read_do_not_delay_status() {
         assert!(g["svg"].as_str().unwrap().starts_with("<svg"), "{g}");
         worst = worst.max(took);
     }
+    // The command line itself, as an operator runs it.
+    let mut cli = Duration::ZERO;
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_softgait"))
+            .args(["status", "--json", "--socket"])
+            .arg(&d.sock)
+            .output()
+            .unwrap();
+        cli = cli.max(t0.elapsed());
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
     stop.store(true, Ordering::Relaxed);
     for a in attackers {
         a.join().unwrap();
     }
-    eprintln!("{answered} status requests under 30 never-reading clients; slowest reply {worst:?}");
+    eprintln!(
+        "{answered} status requests under 30 never-reading clients; slowest reply {worst:?}; \
+         softgait status {cli:?}"
+    );
+    assert!(cli < PROMPT, "softgait status took {cli:?}");
     assert!(worst < PROMPT, "a reply took {worst:?}");
     // The supervisor went on learning meanwhile.
     let after = d.status()["status"]["observations"].as_u64().unwrap();
