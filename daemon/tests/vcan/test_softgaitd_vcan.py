@@ -476,6 +476,23 @@ def test_the_control_socket_answers_whatever_other_clients_do(robot):
     sock_path = str(robot.tmp / "control.sock")
     stop = threading.Event()
 
+    def raw_status() -> float:
+        """How long the daemon takes to answer a status on a new connection (no CLI start-up)."""
+        t0 = time.monotonic()
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+            s.settimeout(120)
+            s.connect(sock_path)
+            s.sendall(b'{"cmd":"status"}\n')
+            reply = b""
+            while not reply.endswith(b"\n"):
+                chunk = s.recv(65536)
+                assert chunk, "closed without a reply"
+                reply += chunk
+        assert json.loads(reply)["ok"]
+        return time.monotonic() - t0
+
+    quiet = raw_status()
+
     def never_read() -> None:
         line = b'{"cmd":"graph"}\n'
         conn: socket.socket | None = None
@@ -504,13 +521,13 @@ def test_the_control_socket_answers_whatever_other_clients_do(robot):
         a.start()
     try:
         time.sleep(2.0)
-        worst = 0.0
-        for _ in range(5):
+        cli = 0.0
+        for _ in range(3):
             t0 = time.monotonic()
             st = robot.status()
-            took = time.monotonic() - t0
+            cli = max(cli, time.monotonic() - t0)
             assert "status" in st, st
-            worst = max(worst, took)
+        attacked = max(raw_status() for _ in range(10))
         # 200 task changes in one write; the last asks for -x.
         tasks = [
             {"objective": "+x", "eps_y": 1, "eps_theta": 5, "l_max": 2 + i % 14} for i in range(199)
@@ -521,10 +538,7 @@ def test_the_control_socket_answers_whatever_other_clients_do(robot):
             s.settimeout(120)
             s.connect(sock_path)
             s.sendall(batch.encode())
-            t0 = time.monotonic()
-            st = robot.status()
-            worst = max(worst, time.monotonic() - t0)
-            assert "status" in st, st
+            behind_tasks = raw_status()
             replies = []
             buf = b""
             while len(replies) < 200:
@@ -539,13 +553,15 @@ def test_the_control_socket_answers_whatever_other_clients_do(robot):
             a.join(timeout=10)
     applied = [i for i, r in enumerate(replies) if r.get("applied")]
     superseded = sum(1 for r in replies if r.get("superseded"))
-    print(f"status under 30 never-reading clients: slowest {worst:.2f} s; 200 pipelined tasks: "
-          f"{len(applied)} carried out {applied}, {superseded} superseded")  # fmt: skip
+    print(f"status replies: quiet {quiet:.3f} s; under 30 never-reading clients: slowest "
+          f"{attacked:.3f} s (softgait status {cli:.2f} s); behind 200 pipelined tasks: "
+          f"{behind_tasks:.3f} s; the tasks: {len(applied)} carried out {applied}, {superseded} "
+          "superseded")  # fmt: skip
     assert all(r["ok"] for r in replies), replies
     assert len(applied) + superseded == 200
     assert 1 <= len(applied) <= 3 and applied[-1] == 199, applied
     # The old socket on the supervisor thread took 6 s and more per round of these clients.
-    assert worst < 5.0, worst
+    assert max(attacked, behind_tasks) < 3.0, (attacked, behind_tasks)
     assert robot.daemon.poll() is None, robot.log("daemon")
     # The robot still answers and still has its gait; the last task is the daemon's.
     st = robot.status()
