@@ -383,6 +383,11 @@ fn huge_l_max_and_t_max_are_refused_at_once_naming_the_field() {
     assert_eq!(r["applied"], json!(true), "{r}");
     eprintln!("task with l_max 1000 planned in {took:?}");
     assert!(took < Duration::from_secs(15), "{took:?}");
+    let (r, took) =
+        d.ask(r#"{"cmd":"task","task":{"objective":"+x","eps_y":1,"eps_theta":5,"t_max":3600}}"#);
+    assert_eq!(r["applied"], json!(true), "{r}");
+    eprintln!("task with t_max 3600 s planned in {took:?}");
+    assert!(took < Duration::from_secs(15), "{took:?}");
 }
 
 #[test]
