@@ -18,8 +18,9 @@
 //! In the daemon the socket is served by its own thread ([`serve`]), never by the supervisor
 //! (which plans) nor the real-time loop, so that no client can delay planning or another client:
 //! - Reads (`status`, `rewards`, `gait`, `graph`) are answered from a [`Snapshot`] the
-//!   supervisor publishes after every poll (the heavy parts at most every 0.25 s while only
-//!   learning changes them).
+//!   supervisor publishes (the status at most every 20 ms and after every command, the heavy
+//!   parts when the plan, faults or mode change, else at most every 0.25 s while only learning
+//!   changes them).
 //! - Commands (`task`, `fault`) go to the supervisor through a bounded [`Mailbox`]: one pending
 //!   task and one pending action per limb. A newer task replaces a pending one, whose reply says
 //!   `"superseded": true` (so 200 pipelined tasks make one or two re-plans, not 200); likewise a
@@ -368,12 +369,26 @@ pub struct Publisher {
     major: Option<(Option<u64>, Vec<usize>, String, String)>,
     observations: u64,
     last_heavy: Option<Instant>,
+    last_status: Option<Instant>,
 }
 
 impl Publisher {
     pub const HEAVY_EVERY: Duration = Duration::from_millis(250);
+    /// The status alone is published at most this often (the supervisor polls every few ms;
+    /// serialising it each time costs the emulated guest's one CPU more than it is worth).
+    pub const STATUS_EVERY: Duration = Duration::from_millis(20);
 
+    /// Publishes what changed, the status at most every [`Publisher::STATUS_EVERY`].
     pub fn publish(&mut self, sup: &Supervisor, shared: &Shared) {
+        self.publish_with(sup, shared, false);
+    }
+
+    /// Publishes now (after a command, before its reply goes out).
+    pub fn publish_now(&mut self, sup: &Supervisor, shared: &Shared) {
+        self.publish_with(sup, shared, true);
+    }
+
+    fn publish_with(&mut self, sup: &Supervisor, shared: &Shared, now: bool) {
         let st = sup.status();
         let major = (
             st.plan.as_ref().map(|p| p.generation),
@@ -387,6 +402,15 @@ impl Publisher {
                 && self
                     .last_heavy
                     .is_none_or(|t| t.elapsed() >= Self::HEAVY_EVERY));
+        if !heavy
+            && !now
+            && self
+                .last_status
+                .is_some_and(|t| t.elapsed() < Self::STATUS_EVERY)
+        {
+            return;
+        }
+        self.last_status = Some(Instant::now());
         let next = if heavy {
             self.major = Some(major);
             self.observations = st.observations;

@@ -813,9 +813,9 @@ fn task_of(cfg: &Config) -> Result<Task, SupervisorError> {
 /// warnings, rate-limited) every `poll_ms` until `stop`, then saves the learned rewards and
 /// returns the supervisor. The control socket, when given, is served by a thread of its own
 /// ([`crate::control::serve`]) for as long as this one runs: reads are answered from the
-/// snapshot published here after every poll, commands come through the bounded mailbox and are
-/// carried out here one at a time, each after the loop's pending events (a fault's re-plan goes
-/// first).
+/// snapshot published here (the status at most every 20 ms and after each command), commands
+/// come through the bounded mailbox and are carried out here one at a time, each after the
+/// loop's pending events (a fault's re-plan goes first).
 pub fn run_thread<const N: usize>(
     mut sup: Supervisor,
     mut events: Consumer<LoopEvent, N>,
@@ -865,7 +865,7 @@ pub fn run_thread<const N: usize>(
                 };
                 let reply = crate::control::execute(cmd, &mut sup, &mut offer);
                 // Published before the reply goes out: a status asked after it shows its effect.
-                publisher.publish(&sup, &shared);
+                publisher.publish_now(&sup, &shared);
                 shared.mailbox.reply(ticket, reply);
                 sup.poll(crate::rt::monotonic_ns(), &mut events, &mut offer);
             }
