@@ -18,7 +18,8 @@
 //! In the daemon the socket is served by its own thread ([`serve`]), never by the supervisor
 //! (which plans) nor the real-time loop, so that no client can delay planning or another client:
 //! - Reads (`status`, `rewards`, `gait`, `graph`) are answered from a [`Snapshot`] the
-//!   supervisor publishes (the status at most every 20 ms and after every command, the heavy
+//!   supervisor publishes (the status when it changes, at most every 20 ms except after a
+//!   command, and once a second; the heavy
 //!   parts when the plan, faults or mode change, else at most every 0.25 s while only learning
 //!   changes them).
 //! - Commands (`task`, `fault`) go to the supervisor through a bounded [`Mailbox`]: one pending
@@ -370,6 +371,7 @@ pub struct Publisher {
     observations: u64,
     last_heavy: Option<Instant>,
     last_status: Option<Instant>,
+    status_key: Option<[u64; 14]>,
 }
 
 impl Publisher {
@@ -402,14 +404,40 @@ impl Publisher {
                 && self
                     .last_heavy
                     .is_none_or(|t| t.elapsed() >= Self::HEAVY_EVERY));
+        // What the status shows changes only with these (and the error text with its
+        // length); it is serialised only then, or once a second, never on every idle poll.
+        let key = [
+            st.observations,
+            st.accepted,
+            st.rejected,
+            st.without_pose,
+            st.drifts,
+            st.dropped_events,
+            st.running_generation.unwrap_or(0),
+            st.adopted_ns.unwrap_or(0),
+            st.last_fault_ns.unwrap_or(0),
+            st.coverage.0 as u64,
+            st.coverage.1 as u64,
+            u64::from(st.vision_fresh),
+            st.last_error.as_ref().map_or(0, |e| e.len() as u64 + 1),
+            st.last_period
+                .as_ref()
+                .map_or(0, |p| u64::from(p.period) + 1),
+        ];
+        let due = self
+            .last_status
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1));
         if !heavy
-            && !now
-            && self
-                .last_status
-                .is_some_and(|t| t.elapsed() < Self::STATUS_EVERY)
+            && !due
+            && (self.status_key == Some(key)
+                || self
+                    .last_status
+                    .is_some_and(|t| t.elapsed() < Self::STATUS_EVERY))
+            && !(now && self.status_key != Some(key))
         {
             return;
         }
+        self.status_key = Some(key);
         self.last_status = Some(Instant::now());
         let next = if heavy {
             self.major = Some(major);
