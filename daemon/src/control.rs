@@ -19,9 +19,8 @@
 //! (which plans) nor the real-time loop, so that no client can delay planning or another client:
 //! - Reads (`status`, `rewards`, `gait`, `graph`) are answered from a [`Snapshot`] the
 //!   supervisor publishes (the status when it changes, at most every 20 ms except after a
-//!   command, and once a second; the heavy
-//!   parts when the plan, faults or mode change, else at most every 0.25 s while only learning
-//!   changes them).
+//!   command, and once a second; the heavy parts when the plan, faults or mode change, else at
+//!   most every 0.25 s while only learning changes them).
 //! - Commands (`task`, `fault`) go to the supervisor through a bounded [`Mailbox`]: one pending
 //!   task and one pending action per limb. A newer task replaces a pending one, whose reply says
 //!   `"superseded": true` (so 200 pipelined tasks make one or two re-plans, not 200); likewise a
