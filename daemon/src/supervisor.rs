@@ -219,10 +219,11 @@ impl Supervisor {
         if loaded {
             info!(dir = %state_dir.display(), "learned rewards reloaded");
         } else if let Some(prior) = &cfg.learning.prior {
-            let text = std::fs::read_to_string(prior).map_err(|e| SupervisorError::Prior {
-                path: prior.display().to_string(),
-                message: e.to_string(),
-            })?;
+            let text = crate::config::read_text_bounded(prior, crate::config::MAX_CSV_BYTES)
+                .map_err(|e| SupervisorError::Prior {
+                    path: prior.display().to_string(),
+                    message: e.to_string(),
+                })?;
             let rewards = Rewards::from_csv(&text, model).map_err(|e| SupervisorError::Prior {
                 path: prior.display().to_string(),
                 message: e.to_string(),
@@ -903,45 +904,71 @@ fn task_of(cfg: &Config) -> Result<Task, SupervisorError> {
         .map_err(|e| SupervisorError::Task(e.to_string()))
 }
 
-/// The supervisor thread's body: polls the loop's events, the control socket and the loop
-/// statistics (overrun warnings, rate-limited) every `poll_ms` until `stop`, then saves the
-/// learned rewards and returns the supervisor.
+/// The supervisor thread's body: polls the loop's events and the loop statistics (overrun
+/// warnings, rate-limited) every `poll_ms` until `stop`, then saves the learned rewards and
+/// returns the supervisor. The control socket, when given, is served by a thread of its own
+/// ([`crate::control::serve`]) for as long as this one runs: reads are answered from the
+/// snapshot published here (the status at most every 20 ms and after each command), commands
+/// come through the bounded mailbox and are carried out here one at a time, each after the
+/// loop's pending events (a fault's re-plan goes first).
 pub fn run_thread<const N: usize>(
     mut sup: Supervisor,
     mut events: Consumer<LoopEvent, N>,
     mut offer: Offer<GaitProgram>,
-    mut control: Option<crate::control::ControlServer>,
+    control: Option<crate::control::ControlServer>,
     stats: std::sync::Arc<crate::rt::LoopStats>,
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     poll_ms: u64,
 ) -> Supervisor {
-    use std::sync::atomic::Ordering;
+    use std::sync::atomic::{AtomicBool, Ordering};
     let mut warn_limit = crate::rt::RateLimiter::new(5_000_000_000);
     let mut overruns_seen = 0u64;
     sup.start(&mut offer);
-    while !stop.load(Ordering::Acquire) {
-        let now = crate::rt::monotonic_ns();
-        sup.poll(now, &mut events, &mut offer);
-        let overruns = stats.overruns.load(Ordering::Relaxed);
-        if overruns > overruns_seen
-            && let Some(suppressed) = warn_limit.allow(now)
-        {
-            warn!(overruns, suppressed, "the real-time loop missed deadlines");
-            overruns_seen = overruns;
+    let shared = crate::control::Shared::new(&sup);
+    let mut publisher = crate::control::Publisher::default();
+    publisher.publish(&sup, &shared);
+    let stop_control = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        if let Some(server) = control {
+            let (shared, stats, stop_control) = (&shared, &*stats, &stop_control);
+            if let Err(e) = std::thread::Builder::new()
+                .name("softgait-control".into())
+                .spawn_scoped(scope, move || {
+                    crate::control::serve(server, shared, stats, stop_control)
+                })
+            {
+                warn!(error = %e, "the control socket thread did not start: no control socket");
+            }
         }
-        if let Some(ctl) = control.as_mut() {
-            let loop_status = serde_json::json!({
-                "ticks": stats.ticks.load(Ordering::Relaxed),
-                "overruns": overruns,
-                "last_late_us": stats.last_late_ns.load(Ordering::Relaxed) as f64 / 1e3,
-                "max_late_us": stats.max_late_ns.load(Ordering::Relaxed) as f64 / 1e3,
-                "rate_hz": sup.rate_hz(),
-                "io": stats.io.to_json(now),
-            });
-            ctl.poll(|line| crate::control::dispatch(line, &mut sup, &mut offer, &loop_status));
+        while !stop.load(Ordering::Acquire) {
+            let now = crate::rt::monotonic_ns();
+            sup.poll(now, &mut events, &mut offer);
+            let overruns = stats.overruns.load(Ordering::Relaxed);
+            if overruns > overruns_seen
+                && let Some(suppressed) = warn_limit.allow(now)
+            {
+                warn!(overruns, suppressed, "the real-time loop missed deadlines");
+                overruns_seen = overruns;
+            }
+            // Each command after the loop's events: a fault's re-plan never waits behind socket
+            // work. At most what the mailbox can hold (one task, one action per limb) per round,
+            // each published, so that a flood of commands cannot keep the snapshot old.
+            publisher.publish(&sup, &shared);
+            for _ in 0..=MAX_LIMBS {
+                let Some((cmd, ticket)) = shared.mailbox.take() else {
+                    break;
+                };
+                let reply = crate::control::execute(cmd, &mut sup, &mut offer);
+                // Published before the reply goes out: a status asked after it shows its effect.
+                publisher.publish_now(&sup, &shared);
+                shared.mailbox.reply(ticket, reply);
+                sup.poll(crate::rt::monotonic_ns(), &mut events, &mut offer);
+            }
+            publisher.publish(&sup, &shared);
+            std::thread::sleep(std::time::Duration::from_millis(poll_ms.max(1)));
         }
-        std::thread::sleep(std::time::Duration::from_millis(poll_ms.max(1)));
-    }
+        stop_control.store(true, Ordering::Release);
+    });
     // Whatever the loop reported last still counts.
     sup.poll(crate::rt::monotonic_ns(), &mut events, &mut offer);
     sup.save(crate::rt::monotonic_ns());
