@@ -57,12 +57,13 @@ def decode_status(
     if len(data) != STATUS_DLC:
         raise FrameError("wrong_length", f"status frame {can_id:#05x} has {len(data)} bytes, not 8")
     channel, seq_seen, duty, current, temp, flags = struct.unpack("<BBBHhB", bytes(data))
-    if flags & 0xC0:
-        raise FrameError("reserved_bits", f"status frame {can_id:#05x} sets reserved flag bits")
+    # Several errors: the first field by byte wins (PROTOCOL.md), as in the Rust codec.
     if channel > 3:
         raise FrameError("channel_out_of_range", f"status channel {channel} is above 3")
     if duty > 100:
         raise FrameError("duty_out_of_range", f"status duty {duty} % is above 100")
+    if flags & 0xC0:
+        raise FrameError("reserved_bits", f"status frame {can_id:#05x} sets reserved flag bits")
     faults = tuple(name for bit, name in FAULT_BITS.items() if flags & (1 << bit))
     return Status(
         node=can_id - STATUS_BASE,
