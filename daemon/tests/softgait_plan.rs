@@ -457,6 +457,7 @@ fn a_ten_megabyte_table_is_rejected_at_its_bad_line_in_little_memory() {
     assert!(err.contains("not-a-number"), "{err}");
     // The text itself is 10 MB; the old parser took 521 MB for it.
     assert!(rss_kib < 64 * 1024, "peak RSS {rss_kib} KiB");
+    let _ = std::fs::remove_file(&path);
     // A valid table followed by more rows than a robot has transitions: said as such.
     let mut csv = paper.clone();
     for _ in 0..1000 {
