@@ -168,6 +168,8 @@ pub struct Supervisor {
     /// Implausible samples are warned about at most every few seconds (an attacker's poses
     /// must not flood the journal).
     implausible_warned: crate::rt::RateLimiter,
+    /// Why the supervisor last stopped (the status's `last_error` while it still says so).
+    stopped_why: Option<String>,
 }
 
 /// A hardware fault this soon after the same limb's previous one makes it a flapping limb (a coil
@@ -281,6 +283,7 @@ impl Supervisor {
                 dropped_events: 0,
             },
             implausible_warned: crate::rt::RateLimiter::new(5_000_000_000),
+            stopped_why: None,
             state_dir,
             cfg,
         })
@@ -844,6 +847,12 @@ impl Supervisor {
                 self.plan = Some(summary.clone());
                 self.status.plan = Some(summary);
                 self.status.mode = self.mode;
+                // Why the robot stood is over once a gait runs again (a limb that came back
+                // after another: the first return planned standing still, the second a gait).
+                if self.status.last_error.is_some() && self.status.last_error == self.stopped_why {
+                    self.status.last_error = None;
+                }
+                self.stopped_why = None;
             }
             Err(e) => self.stop(format!("the gait cannot be run: {e}")),
         }
@@ -853,6 +862,7 @@ impl Supervisor {
         warn!(reason = %why, "no gait to run");
         self.mode = Mode::Stopped;
         self.status.mode = Mode::Stopped;
+        self.stopped_why = Some(why.clone());
         self.status.last_error = Some(why);
     }
 }

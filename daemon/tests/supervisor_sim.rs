@@ -494,6 +494,34 @@ fn every_limb_faulted_stops_cool_and_walking_resumes_when_they_recover() {
 }
 
 #[test]
+fn limbs_that_return_one_by_one_end_in_a_gait_with_no_stale_error() {
+    // After a bus-off the limbs may come back one at a time: with only limb 3 the best +x gait
+    // is standing still, and once all are back the robot walks, and the status no longer says
+    // it stands.
+    let dir = temp_dir("onebyone");
+    let mut w = World::new(config(&dir, true));
+    w.run_until(3.0, |_| false);
+    w.robot.faulted = 0b111;
+    assert!(w.run_until(1.0, |s| s.status().faulty_limbs == vec![1, 2, 3]));
+    let mut seen = Vec::new();
+    for faulted in [0b110, 0b100, 0] {
+        w.robot.faulted = faulted;
+        w.run_until(2.0, |_| false);
+        seen.push(w.sup.status().last_error.clone());
+    }
+    assert!(
+        seen[0]
+            .as_deref()
+            .is_some_and(|e| e.contains("standing still")),
+        "{seen:?}"
+    );
+    let st = w.sup.status();
+    assert_eq!(st.mode, Mode::Walking, "{st:?}");
+    assert_eq!(st.last_error, None, "{seen:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_flapping_limb_is_held_out_of_the_gait_longer_each_time() {
     use softgait::supervisor::{FLAP_HOLD_MAX_NS, FLAP_HOLD_NS, flap_hold_ns};
     assert_eq!((flap_hold_ns(1), flap_hold_ns(2)), (0, FLAP_HOLD_NS));
