@@ -37,7 +37,7 @@ def bin_dir() -> Path:
     explicit = os.environ.get("SOFTGAIT_BIN_DIR")
     if explicit:
         return Path(explicit)
-    return Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")) / "debug"
+    return Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")) / "release"
 
 
 def exe(name: str) -> str:

@@ -309,7 +309,12 @@ def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
         f"4000 garbage frames not counted: {can_io}"
     )
     assert vision.get("rejected_malformed", 0) >= 2, f"NaN/inf poses not rejected: {vision}"
-    assert vision.get("rejected_out_of_order", 0) >= 1, f"an old pose not rejected: {vision}"
+    # The pose 10 s old is out of order, or stale when the camera itself fell 10 s behind (in the
+    # guest the flood above can stall it that long): rejected either way.
+    vision0 = (s0["loop"].get("io") or {}).get("vision") or {}
+    kinds = ("rejected_out_of_order", "rejected_stale")
+    old = sum(vision.get(k, 0) - vision0.get(k, 0) for k in kinds)
+    assert old >= 1, f"an old pose not rejected: {vision}"
     assert vision.get("rejected_teleport", 0) >= 1, f"a teleport not rejected: {vision}"
     ticks = s["loop"]["ticks"] - s0["loop"]["ticks"]
     missed = s["loop"]["overruns"] - s0["loop"]["overruns"]

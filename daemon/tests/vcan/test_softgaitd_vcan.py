@@ -28,7 +28,7 @@ from pathlib import Path
 import pytest
 
 VCAN = os.environ.get("SOFTGAIT_VCAN")
-BIN = Path(os.environ.get("SOFTGAIT_BIN_DIR", "target/debug"))
+BIN = Path(os.environ.get("SOFTGAIT_BIN_DIR", "target/release"))
 ROOT = Path(__file__).resolve().parents[3]
 PAPER = ROOT / "examples" / "paper-rewards.csv"
 VISION = Path(sys.executable).parent / "softgait-vision"
