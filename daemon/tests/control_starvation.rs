@@ -18,8 +18,8 @@ use softgait::supervisor::{Supervisor, run_thread};
 use std::io::{BufRead, BufReader, ErrorKind, Read, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use support::{PAPER_ROBOT_WIRING, paper_truth};
@@ -28,6 +28,11 @@ const MS: u64 = 1_000_000;
 /// What "answered promptly" means here: the new server answers in milliseconds; the old one
 /// took 6 s and more under these clients.
 const PROMPT: Duration = Duration::from_secs(2);
+
+/// These tests time replies, so they run one at a time: four daemons with their 1 kHz loops, a
+/// flooding client and thirty more in parallel on a two-core machine with a CPU hog measured the
+/// host's oversubscription (a fault's re-plan 6.3 s late in one clean-clone run), not the daemon.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// The simulated robot, with a hardware fault the test can set from outside the loop.
 struct Robot {
@@ -59,10 +64,14 @@ struct Daemon {
     stop_sup: Arc<AtomicBool>,
     rt: Option<JoinHandle<()>>,
     sv: Option<JoinHandle<Supervisor>>,
+    /// Dropped last, after the threads have stopped.
+    _one_at_a_time: MutexGuard<'static, ()>,
 }
 
 impl Daemon {
     fn start(name: &str) -> Daemon {
+        // A test that failed holding the lock poisoned it; the next one may still run.
+        let serial = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
         let dir = std::env::temp_dir().join(format!("softgait-ctl-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let text = format!(
@@ -124,6 +133,7 @@ dir = "{}"
             stop_sup,
             rt: Some(rt),
             sv: Some(sv),
+            _one_at_a_time: serial,
         };
         d.wait_for("walking", Duration::from_secs(30), |st| {
             st["status"]["mode"] == json!("walking")
@@ -416,6 +426,9 @@ fn a_fault_is_replanned_ahead_of_queued_socket_work() {
                 if s.write_all(batch.as_bytes()).is_err() {
                     break;
                 }
+                // Over a thousand tasks a millisecond keep the mailbox full; spinning on the
+                // write would only take a core from the daemon under test.
+                std::thread::sleep(Duration::from_millis(1));
             }
             let _ = s.shutdown(std::net::Shutdown::Both);
             drain.join().unwrap();
