@@ -31,8 +31,10 @@ use std::time::Instant;
 /// with it, while the flow ILP's size does not depend on l_max.
 pub(crate) const SEARCH_MAX_LEN: u32 = 100;
 
-/// Subgradient iterations per start, and multiplier tables kept for the node bounds.
-const DUAL_ITERATIONS: usize = 12;
+/// Cutting-plane iterations per start, and multiplier tables kept for the node bounds.
+const DUAL_ITERATIONS: usize = 30;
+/// The multipliers' box in the cutting-plane LP: |lambda_i| <= LAMBDA_CAP max|f| / max|g_i|.
+const LAMBDA_CAP: f64 = 20.0;
 const KEPT_TABLES: usize = 4;
 
 /// The outcome, in user space like the ILP search's.
@@ -295,15 +297,18 @@ impl<'a> WalkSearch<'a> {
         self.timed_out
     }
 
-    /// Subgradient descent on start s's Lagrangian dual, from `lambda`: the tables kept for the
-    /// node bounds (best dual value first), or none when the start cannot beat the incumbent.
+    /// Start s's Lagrangian dual by cutting planes (Kelley), from `lambda`: each DP table's best
+    /// walk W is a cut phi(lambda) >= f(W) - lambda.g(W) + h(lambda), and the next multipliers
+    /// minimise the cuts' maximum (a small LP), until that model's minimum meets the best dual
+    /// value found. The tables kept for the node bounds (best dual value first), or none when the
+    /// start cannot beat the incumbent. Any multipliers give a valid bound (the DP is exact), so
+    /// the LP's accuracy only decides how tight the bounds are.
     fn duals(&mut self, s: usize, lambda: &mut Vec<f64>) -> Vec<Dual> {
         let k = self.sides.len();
         let mut kept: Vec<Dual> = Vec::new();
-        let mut theta = 1.0;
-        let mut stall = 0;
+        let mut cuts: Vec<(f64, Vec<f64>)> = Vec::new();
         let mut lam = lambda.clone();
-        for it in 0..DUAL_ITERATIONS {
+        for _ in 0..DUAL_ITERATIONS {
             if self.out_of_time() {
                 break;
             }
@@ -315,17 +320,13 @@ impl<'a> WalkSearch<'a> {
             };
             let phi = root + h;
             self.offer(&walk);
-            let improved = kept.first().is_none_or(|d| phi < d.phi - 1e-12 * phi.abs());
-            if improved {
-                *lambda = lam.clone();
-                stall = 0;
-            } else {
-                stall += 1;
-                if stall >= 3 {
-                    theta /= 2.0;
-                    stall = 0;
-                }
-            }
+            let fw: f64 = walk.iter().map(|&a| self.f[a]).sum();
+            let gw: Vec<f64> = self
+                .sides
+                .iter()
+                .map(|side| walk.iter().map(|&a| side.g[a]).sum())
+                .collect();
+            cuts.push((fw, gw));
             kept.push(Dual {
                 lambda: lam.clone(),
                 h,
@@ -333,49 +334,24 @@ impl<'a> WalkSearch<'a> {
                 phi,
             });
             kept.sort_by(|a, b| a.phi.total_cmp(&b.phi));
-            kept.truncate(KEPT_TABLES);
             let best_phi = kept[0].phi;
             // The shortest walk from s has at least 2 transitions.
             if best_phi <= self.threshold(2) {
                 return Vec::new();
             }
-            if k == 0 || it + 1 == DUAL_ITERATIONS {
+            if k == 0 {
                 break;
             }
-            // Subgradient of phi at lam: h'(lam) - g(W).
-            let mut d = vec![0.0; k];
-            for (i, side) in self.sides.iter().enumerate() {
-                let g: f64 = walk.iter().map(|&a| side.g[a]).sum();
-                let target = if lam[i] > 0.0 {
-                    side.hi
-                } else if lam[i] < 0.0 {
-                    side.lo
-                } else {
-                    g.clamp(side.lo, side.hi)
-                };
-                d[i] = target - g;
-            }
-            let norm2: f64 = d.iter().map(|x| x * x).sum();
-            if norm2 <= 1e-18 {
-                // W is feasible and complementary: the bound is reached.
+            let Some((next, lb)) = self.kelley(&cuts) else {
                 break;
-            }
-            let goal = match &self.best {
-                Some((bv, _, _)) => *bv,
-                None => best_phi - best_phi.abs().max(1.0) * 0.1,
             };
-            let alpha = theta * (phi - goal).max(1e-9 * phi.abs().max(1.0)) / norm2;
-            for (i, side) in self.sides.iter().enumerate() {
-                let mut v = lam[i] - alpha * d[i];
-                if !side.hi.is_finite() {
-                    v = v.min(0.0);
-                }
-                if !side.lo.is_finite() {
-                    v = v.max(0.0);
-                }
-                lam[i] = v;
+            if best_phi - lb <= 1e-7 * best_phi.abs().max(1.0) || next == lam {
+                break;
             }
+            lam = next;
         }
+        kept.truncate(KEPT_TABLES);
+        *lambda = kept[0].lambda.clone();
         // Multipliers around the best, one side at a time in both directions: a prefix far off
         // in g_i is bounded best by a different lambda_i than the root (the node's own dual),
         // and the smallest bound over these approximates it.
@@ -412,6 +388,55 @@ impl<'a> WalkSearch<'a> {
             }
         }
         kept
+    }
+
+    /// The multipliers minimising the cutting-plane model max_j (f_j - lambda.g_j) + h(lambda)
+    /// within a box, and the model's minimum (a lower bound on the dual within the box).
+    fn kelley(&self, cuts: &[(f64, Vec<f64>)]) -> Option<(Vec<f64>, f64)> {
+        use microlp::{ComparisonOp, LinearExpr, OptimizationDirection, Problem, SolveOutcome};
+        let fmax = self
+            .f
+            .iter()
+            .fold(0.0, |m: f64, x| m.max(x.abs()))
+            .max(1e-12);
+        let mut p = Problem::new(OptimizationDirection::Minimize);
+        let z = p.add_var(1.0, (f64::NEG_INFINITY, f64::INFINITY));
+        let mut vars = Vec::with_capacity(self.sides.len());
+        for side in &self.sides {
+            let gmax = side
+                .g
+                .iter()
+                .fold(0.0, |m: f64, x| m.max(x.abs()))
+                .max(1e-12);
+            let cap = LAMBDA_CAP * fmax / gmax;
+            let plus = side.hi.is_finite().then(|| p.add_var(side.hi, (0.0, cap)));
+            let minus = side.lo.is_finite().then(|| p.add_var(-side.lo, (0.0, cap)));
+            vars.push((plus, minus));
+        }
+        for (fw, gw) in cuts {
+            let mut e = LinearExpr::empty();
+            e.add(z, 1.0);
+            for (i, &(plus, minus)) in vars.iter().enumerate() {
+                if let Some(v) = plus {
+                    e.add(v, gw[i]);
+                }
+                if let Some(v) = minus {
+                    e.add(v, -gw[i]);
+                }
+            }
+            p.add_constraint(e, ComparisonOp::Ge, *fw);
+        }
+        let solved = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| p.solve())).ok()?;
+        let Ok(SolveOutcome::Solution(sol)) = solved else {
+            return None;
+        };
+        let lam = vars
+            .iter()
+            .map(|&(plus, minus)| {
+                plus.map_or(0.0, |v| sol.var_value(v)) - minus.map_or(0.0, |v| sol.var_value(v))
+            })
+            .collect();
+        Some((lam, sol.objective()))
     }
 
     /// Runs the search from the given incumbent.
