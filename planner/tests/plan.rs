@@ -622,8 +622,14 @@ fn search_equals_ilp(
             let tol = 1e-6 * vi.abs().max(1.0);
             if i.optimal {
                 prop_assert!((vs - vi).abs() <= tol, "search {} ilp {}", vs, vi);
-                if grid {
-                    prop_assert_eq!(s.length, i.length, "shortest among equal optima");
+                if grid && s.length != i.length {
+                    // The ILP's tie-break (its second solve) may be cut short by its limit on
+                    // a loaded machine, leaving its first optimum, no shorter than the
+                    // shortest: then it gets a longer limit, once.
+                    prop_assert!(s.length < i.length, "shortest among equal optima");
+                    ilp_req.time_limit_s = 60.0;
+                    let again = plan(g, r, &ilp_req).unwrap();
+                    prop_assert_eq!(s.length, again.length, "shortest among equal optima");
                 }
             } else {
                 // The ILP ran out of time (continuous rewards, no step to prune by): the
