@@ -195,6 +195,33 @@ proptest! {
         prop_assert_eq!(p.length, shortest as usize, "shortest among equal optima");
     }
 
+    /// The walk search's pruning (starts bounded at another start's multipliers, passes with
+    /// a floor under the start's bound) against exhaustive search, on continuous correlated
+    /// rewards where no common step helps.
+    #[test]
+    fn search_equals_brute_force_on_learned_like_rewards(
+        limbs in 2usize..=3,
+        values in prop::collection::vec((-3.0f64..3.0, -0.5f64..0.5, -4.0f64..4.0), 56),
+        keep in prop::collection::vec(prop::bool::weighted(0.8), 56),
+        task in prop::sample::select(Task::ALL.to_vec()),
+        eps_y in 0.2f64..2.0,
+        eps_theta in 1.0f64..8.0,
+        l_max in 2u32..=7,
+    ) {
+        let m = Model::sma(limbs).unwrap();
+        let g = graph_from(m, &keep);
+        let r = learned_like(m, &values);
+        let mut req = PlanRequest::new(task, l_max.min(if limbs == 3 { 5 } else { 7 }));
+        req.bounds.y = Bound::symmetric(eps_y);
+        req.bounds.theta = Bound::symmetric(eps_theta);
+        let p = plan(&g, &r, &req).unwrap();
+        prop_assert!(p.optimal);
+        let (best, _) = brute_force(&g, &r, &req);
+        prop_assert!((p.value(req.task) - best).abs() <= 1e-9 * best.abs().max(1.0),
+            "planned {} brute force {}", p.value(req.task), best);
+        prop_assert!(req.bounds.contain(p.objective) && p.length <= req.l_max.unwrap() as usize);
+    }
+
     #[test]
     fn formulations_agree(c in case(2..=3, 0.35)) {
         let m = Model::sma(c.limbs).unwrap();

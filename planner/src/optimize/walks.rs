@@ -33,6 +33,10 @@ pub(crate) const SEARCH_MAX_LEN: u32 = 100;
 
 /// Cutting-plane iterations per start, and multiplier tables kept for the node bounds.
 const DUAL_ITERATIONS: usize = 30;
+/// The first pass's floor below a start's bound (relative to it), and its growth per pass.
+const FLOOR_FIRST: f64 = 0.01;
+const FLOOR_GROWTH: f64 = 2.0;
+
 /// The multipliers' box in the cutting-plane LP: |lambda_i| <= LAMBDA_CAP max|f| / max|g_i|.
 const LAMBDA_CAP: f64 = 20.0;
 const KEPT_TABLES: usize = 4;
@@ -63,6 +67,12 @@ struct Table {
 }
 
 const NONE: u32 = u32::MAX;
+
+/// A start's table at some multipliers, with its best walk's cutting plane.
+struct Seed {
+    dual: Dual,
+    cut: (f64, Vec<f64>),
+}
 
 struct Dual {
     lambda: Vec<f64>,
@@ -95,6 +105,8 @@ pub(crate) struct WalkSearch<'a> {
     /// The quanta of f and of each g_i for the memo's keys.
     quanta: Vec<f64>,
     memo: Memo,
+    /// A pass's own floor: nodes bounded at or below it are pruned too (see `search_from`).
+    floor: f64,
 }
 
 impl<'a> WalkSearch<'a> {
@@ -162,6 +174,7 @@ impl<'a> WalkSearch<'a> {
             timed_out: false,
             quanta,
             memo: Memo::default(),
+            floor: f64::NEG_INFINITY,
         }
     }
 
@@ -303,36 +316,25 @@ impl<'a> WalkSearch<'a> {
     /// value found. The tables kept for the node bounds (best dual value first), or none when the
     /// start cannot beat the incumbent. Any multipliers give a valid bound (the DP is exact), so
     /// the LP's accuracy only decides how tight the bounds are.
-    fn duals(&mut self, s: usize, lambda: &mut Vec<f64>) -> Vec<Dual> {
+    fn duals(&mut self, s: usize, lambda: &mut Vec<f64>, seed: Option<Seed>) -> Vec<Dual> {
         let k = self.sides.len();
         let mut kept: Vec<Dual> = Vec::new();
         let mut cuts: Vec<(f64, Vec<f64>)> = Vec::new();
         let mut lam = lambda.clone();
+        let mut seed = seed;
         for _ in 0..DUAL_ITERATIONS {
             if self.out_of_time() {
-                break;
-            }
-            let (w, h) = self.weights(&lam);
-            let table = self.table(s, &w);
-            self.duals += 1;
-            let Some((root, walk)) = self.root(s, &table, &w) else {
                 return Vec::new();
+            }
+            let seed = match seed.take() {
+                Some(seed) => seed,
+                None => match self.seed(s, &lam) {
+                    Some(seed) => seed,
+                    None => return Vec::new(),
+                },
             };
-            let phi = root + h;
-            self.offer(&walk);
-            let fw: f64 = walk.iter().map(|&a| self.f[a]).sum();
-            let gw: Vec<f64> = self
-                .sides
-                .iter()
-                .map(|side| walk.iter().map(|&a| side.g[a]).sum())
-                .collect();
-            cuts.push((fw, gw));
-            kept.push(Dual {
-                lambda: lam.clone(),
-                h,
-                table,
-                phi,
-            });
+            cuts.push(seed.cut);
+            kept.push(seed.dual);
             kept.sort_by(|a, b| a.phi.total_cmp(&b.phi));
             let best_phi = kept[0].phi;
             // The shortest walk from s has at least 2 transitions.
@@ -441,7 +443,7 @@ impl<'a> WalkSearch<'a> {
 
     /// Runs the search from the given incumbent.
     pub(crate) fn run(mut self, start: Option<&[u32]>) -> WalkFound {
-        let (n, l) = (self.n, self.l);
+        let n = self.n;
         if self.sides.iter().all(|s| s.lo <= 0.0 && s.hi >= 0.0) {
             self.best = Some((0.0, 0, Vec::new()));
         }
@@ -450,67 +452,174 @@ impl<'a> WalkSearch<'a> {
         {
             self.offer(&walk);
         }
-        // Per start, the multiplier-free bound first: starts in its order, best first.
-        let zero = vec![0.0; self.sides.len()];
-        let mut order: Vec<(f64, usize)> = Vec::new();
+        // The first start, the one with the best multiplier-free bound, has its dual solved
+        // and is searched; every other start is then bounded at those multipliers (one table,
+        // which seeds its own dual) and searched best bound first, while its bound can beat
+        // the incumbent.
+        let mut lambda = vec![0.0; self.sides.len()];
+        // Per start, the best bound known so far, while it is not yet searched or pruned
+        // (None then): what the walks not searched may be worth when the time runs out.
+        let mut open: Vec<Option<f64>> = vec![None; n];
         for s in 0..n {
             let t = self.table(s, &self.f);
             self.duals += 1;
             if let Some((b, walk)) = self.root(s, &t, &self.f) {
                 self.offer(&walk);
-                order.push((b, s));
+                open[s] = Some(b);
             }
         }
-        order.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let mut lambda = zero;
-        let mut open_bound = f64::NEG_INFINITY;
-        for (i, &(b0, s)) in order.iter().enumerate() {
-            if b0 <= self.threshold(2) {
+        let open_bound = |open: &[Option<f64>]| {
+            open.iter()
+                .flatten()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max)
+        };
+        let Some(s_first) = (0..n)
+            .filter(|&s| open[s].is_some())
+            .max_by(|&a, &b| open[a].unwrap().total_cmp(&open[b].unwrap()))
+        else {
+            return self.found(f64::NEG_INFINITY);
+        };
+        let duals = self.duals(s_first, &mut lambda, None);
+        if self.timed_out {
+            return self.found(open_bound(&open));
+        }
+        if !duals.is_empty() {
+            open[s_first] = Some(duals[0].phi);
+            self.search_from(s_first, &duals);
+            if self.timed_out {
+                return self.found(open_bound(&open));
+            }
+        }
+        open[s_first] = None;
+        let mut order: Vec<(f64, usize, Seed)> = Vec::new();
+        for s in 0..n {
+            if open[s].is_none() {
                 continue;
             }
             if self.out_of_time() {
-                open_bound = order[i..].iter().map(|x| x.0).fold(open_bound, f64::max);
-                break;
+                return self.found(open_bound(&open));
             }
-            let duals = self.duals(s, &mut lambda);
-            if duals.is_empty() {
-                continue;
+            match self.seed(s, &lambda) {
+                Some(seed) => {
+                    open[s] = Some(seed.dual.phi);
+                    order.push((seed.dual.phi, s, seed));
+                }
+                None => open[s] = None,
             }
-            // Reachability per side: the most and the least g_i any completion adds.
-            let mut reach = Vec::with_capacity(self.sides.len());
-            for side in &self.sides {
-                let hi = self.table(s, &side.g);
-                let neg: Vec<f64> = side.g.iter().map(|x| -x).collect();
-                let lo = self.table(s, &neg);
-                self.duals += 2;
-                reach.push((hi.value, lo.value));
+        }
+        order.sort_by(|a, b| b.0.total_cmp(&a.0));
+        for (phi, s, seed) in order {
+            if phi > self.threshold(2) {
+                let mut lam = lambda.clone();
+                let duals = self.duals(s, &mut lam, Some(seed));
+                if self.timed_out {
+                    return self.found(open_bound(&open));
+                }
+                if !duals.is_empty() {
+                    open[s] = Some(duals[0].phi);
+                    self.search_from(s, &duals);
+                    if self.timed_out {
+                        return self.found(open_bound(&open));
+                    }
+                }
             }
-            // Shortest return to s from each state.
-            let dist: Vec<usize> = (0..n)
-                .map(|v| {
-                    (0..=l)
-                        .find(|&r| duals[0].table.value[r * n + v] > f64::NEG_INFINITY)
-                        .unwrap_or(usize::MAX)
-                })
-                .collect();
+            open[s] = None;
+        }
+        self.found(f64::NEG_INFINITY)
+    }
+
+    /// Start s's table at the multipliers `lambda`: its dual value there bounds every walk
+    /// from s, and seeds its cutting planes.
+    fn seed(&mut self, s: usize, lambda: &[f64]) -> Option<Seed> {
+        let (w, h) = self.weights(lambda);
+        let table = self.table(s, &w);
+        self.duals += 1;
+        let (root, walk) = self.root(s, &table, &w)?;
+        self.offer(&walk);
+        Some(Seed {
+            cut: self.cut(&walk),
+            dual: Dual {
+                lambda: lambda.to_vec(),
+                h,
+                table,
+                phi: root + h,
+            },
+        })
+    }
+
+    /// A walk's f and g_i sums: its cutting plane.
+    fn cut(&self, walk: &[usize]) -> (f64, Vec<f64>) {
+        let fw: f64 = walk.iter().map(|&a| self.f[a]).sum();
+        let gw: Vec<f64> = self
+            .sides
+            .iter()
+            .map(|side| walk.iter().map(|&a| side.g[a]).sum())
+            .collect();
+        (fw, gw)
+    }
+
+    /// The branch and bound over the walks from s with its tables.
+    fn search_from(&mut self, s: usize, duals: &[Dual]) {
+        let (n, l) = (self.n, self.l);
+        // Reachability per side: the most and the least g_i any completion adds.
+        let mut reach = Vec::with_capacity(self.sides.len());
+        for side in &self.sides {
+            let hi = self.table(s, &side.g);
+            let neg: Vec<f64> = side.g.iter().map(|x| -x).collect();
+            let lo = self.table(s, &neg);
+            self.duals += 2;
+            reach.push((hi.value, lo.value));
+        }
+        // Shortest return to s from each state.
+        let dist: Vec<usize> = (0..n)
+            .map(|v| {
+                (0..=l)
+                    .find(|&r| duals[0].table.value[r * n + v] > f64::NEG_INFINITY)
+                    .unwrap_or(usize::MAX)
+            })
+            .collect();
+        // Passes with a floor below the start's bound, lowered until a walk clears it: the
+        // first walks found in a plain depth-first search are poor, and the search spends most
+        // of its nodes below a good walk it has not found yet. A pass explores only nodes
+        // bounded above its floor; once the incumbent v is such that nothing at or below the
+        // floor can beat or tie it (v - margin >= floor), that pass was the whole search.
+        let phi = duals[0].phi;
+        let mut delta = FLOOR_FIRST * phi.abs().max(1.0);
+        loop {
+            let floor = phi - delta;
+            self.floor = if floor > self.threshold(2) {
+                floor
+            } else {
+                f64::NEG_INFINITY
+            };
             self.memo.clear();
             let mut node = Node {
                 s,
                 walk: Vec::with_capacity(l),
                 fp: 0.0,
                 gp: vec![0.0; self.sides.len()],
-                duals: &duals,
+                duals,
                 reach: &reach,
                 dist: &dist,
                 bufs: vec![Vec::new(); l + 1],
             };
             self.dfs(&mut node, s);
-            if self.timed_out {
-                let rest = duals[0].phi;
-                open_bound = order[i + 1..].iter().map(|x| x.0).fold(rest, f64::max);
+            let done = self.floor == f64::NEG_INFINITY
+                || self
+                    .best
+                    .as_ref()
+                    .is_some_and(|b| b.0 - self.margin(b.0) >= self.floor);
+            if done || self.timed_out {
                 break;
             }
+            delta *= FLOOR_GROWTH;
         }
+        self.floor = f64::NEG_INFINITY;
+    }
+
+    /// The outcome; `open_bound` bounds the walks not searched when the time ran out.
+    fn found(&self, open_bound: f64) -> WalkFound {
         let sign = if self.req.task.maximise() { 1.0 } else { -1.0 };
         let best_v = self.best.as_ref().map(|b| b.0);
         let flows = self.best.as_ref().map(|(_, _, walk)| {
@@ -591,7 +700,7 @@ impl<'a> WalkSearch<'a> {
             if !ok {
                 continue;
             }
-            let thr = self.threshold(k + 1 + node.dist[u]);
+            let thr = self.threshold(k + 1 + node.dist[u]).max(self.floor);
             let mut bound = f64::INFINITY;
             for d in node.duals {
                 let mut b = fp + d.h + d.table.value[left * n + u];
@@ -613,7 +722,7 @@ impl<'a> WalkSearch<'a> {
             let (bound, a) = kids[j];
             let u = self.arcs.ends[a].1;
             // The incumbent may have improved since the bound was taken.
-            if bound <= self.threshold(k + 1 + node.dist[u]) {
+            if bound <= self.threshold(k + 1 + node.dist[u]).max(self.floor) {
                 continue;
             }
             node.walk.push(a);
