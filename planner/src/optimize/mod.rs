@@ -103,8 +103,9 @@ fn plan_until(
         _ => req,
     };
     if req.formulation == Formulation::Search {
-        let hint = short_cycle_gait(graph, &arcs, req);
-        let found = WalkSearch::new(&arcs, req, longest, deadline).run(hint.as_deref());
+        // No short-cycle hint: the search's own first tables offer better walks, sooner (the
+        // hint's enumeration of 2- and 3-cycles was half the time at m = 6).
+        let found = WalkSearch::new(&arcs, req, longest, deadline).run(None);
         let stats = PlanStats {
             nodes: found.nodes,
             tables: found.duals,
