@@ -195,6 +195,24 @@ proptest! {
         prop_assert_eq!(p.length, shortest as usize, "shortest among equal optima");
     }
 
+    /// Ties on grid rewards: the search's bounds on the completions that keep a walk shorter
+    /// than the incumbent, against exhaustive search, at three limbs too.
+    #[test]
+    fn search_is_shortest_among_ties_by_brute_force(c in case(2..=3, 0.7)) {
+        let m = Model::sma(c.limbs).unwrap();
+        let g = graph_from(m, &c.keep);
+        let r = rewards_from(m, &c.values);
+        let mut req = request(&c, m);
+        req.l_max = Some(c.l_max.min(if c.limbs == 3 { 5 } else { 7 }));
+        req.start = None;
+        let p = plan(&g, &r, &req).unwrap();
+        prop_assert!(p.optimal);
+        let (best, shortest) = brute_force(&g, &r, &req);
+        prop_assert!((p.value(req.task) - best).abs() < 1e-9,
+            "planned {} brute force {}", p.value(req.task), best);
+        prop_assert_eq!(p.length, shortest as usize, "shortest among equal optima");
+    }
+
     /// The walk search's pruning (starts bounded at another start's multipliers, passes with
     /// a floor under the start's bound) against exhaustive search, on continuous correlated
     /// rewards where no common step helps.

@@ -80,6 +80,8 @@ struct Dual {
     table: Table,
     /// The start's dual value with these multipliers: a bound on every walk from it.
     phi: f64,
+    /// The same bound on the walks of at most r transitions, r = 0..=l.
+    by_len: Vec<f64>,
 }
 
 pub(crate) struct WalkSearch<'a> {
@@ -212,6 +214,29 @@ impl<'a> WalkSearch<'a> {
         }
     }
 
+    /// The transitions a completion may add after a child at depth k + 1 and still leave the
+    /// walk shorter than the incumbent (0 when it cannot; then `hopeless` ignores it).
+    fn short_left(&self, k: usize) -> usize {
+        match &self.best {
+            Some((_, bl, _)) if self.ties => bl.saturating_sub(k + 2),
+            _ => 0,
+        }
+    }
+
+    /// Whether a node whose shortest closed walk has `min_len` transitions holds nothing
+    /// better than the incumbent nor a shorter tie: `full` bounds every completion of it,
+    /// `short` those with fewer transitions in all than the incumbent; the pass's floor too.
+    fn hopeless(&self, full: f64, short: f64, min_len: usize) -> bool {
+        match &self.best {
+            None => full <= self.floor,
+            Some((bv, bl, _)) => {
+                let m = self.margin(*bv);
+                full <= (bv + m).max(self.floor)
+                    && (!self.ties || min_len >= *bl || short <= (bv - m).max(self.floor))
+            }
+        }
+    }
+
     fn offer(&mut self, walk: &[usize]) {
         let v: f64 = walk.iter().map(|&a| self.f[a]).sum();
         if !self.sides.iter().all(|s| {
@@ -337,8 +362,7 @@ impl<'a> WalkSearch<'a> {
             kept.push(seed.dual);
             kept.sort_by(|a, b| a.phi.total_cmp(&b.phi));
             let best_phi = kept[0].phi;
-            // The shortest walk from s has at least 2 transitions.
-            if best_phi <= self.threshold(2) {
+            if self.start_hopeless(&kept) {
                 return Vec::new();
             }
             if k == 0 {
@@ -380,11 +404,13 @@ impl<'a> WalkSearch<'a> {
                     let phi = self
                         .root(s, &table, &w)
                         .map_or(f64::NEG_INFINITY, |r| r.0 + h);
+                    let by_len = self.by_len(s, &table, &w, h);
                     kept.push(Dual {
                         lambda: lam,
                         h,
                         table,
                         phi,
+                        by_len,
                     });
                 }
             }
@@ -509,8 +535,8 @@ impl<'a> WalkSearch<'a> {
             }
         }
         order.sort_by(|a, b| b.0.total_cmp(&a.0));
-        for (phi, s, seed) in order {
-            if phi > self.threshold(2) {
+        for (_, s, seed) in order {
+            if !self.start_hopeless(std::slice::from_ref(&seed.dual)) {
                 let mut lam = lambda.clone();
                 let duals = self.duals(s, &mut lam, Some(seed));
                 if self.timed_out {
@@ -537,6 +563,7 @@ impl<'a> WalkSearch<'a> {
         self.duals += 1;
         let (root, walk) = self.root(s, &table, &w)?;
         self.offer(&walk);
+        let by_len = self.by_len(s, &table, &w, h);
         Some(Seed {
             cut: self.cut(&walk),
             dual: Dual {
@@ -544,8 +571,38 @@ impl<'a> WalkSearch<'a> {
                 h,
                 table,
                 phi: root + h,
+                by_len,
             },
         })
+    }
+
+    /// The dual bound of a table on the walks from s of at most r transitions, r = 0..=l.
+    fn by_len(&self, s: usize, t: &Table, w: &[f64], h: f64) -> Vec<f64> {
+        let n = self.n;
+        let mut v = vec![f64::NEG_INFINITY; self.l + 1];
+        for r in 1..=self.l {
+            for &a in &self.out[s] {
+                let u = self.arcs.ends[a].1;
+                if u >= s {
+                    v[r] = v[r].max(w[a] + t.value[(r - 1) * n + u] + h);
+                }
+            }
+        }
+        v
+    }
+
+    /// Whether a start's tables leave it nothing better than the incumbent nor a shorter tie.
+    fn start_hopeless(&self, duals: &[Dual]) -> bool {
+        let r = match &self.best {
+            Some((_, bl, _)) if self.ties => bl.saturating_sub(1).min(self.l),
+            _ => 0,
+        };
+        let full = duals.iter().map(|d| d.phi).fold(f64::INFINITY, f64::min);
+        let short = duals
+            .iter()
+            .map(|d| d.by_len[r])
+            .fold(f64::INFINITY, f64::min);
+        self.hopeless(full, short, 2)
     }
 
     /// A walk's f and g_i sums: its cutting plane.
@@ -700,29 +757,34 @@ impl<'a> WalkSearch<'a> {
             if !ok {
                 continue;
             }
-            let thr = self.threshold(k + 1 + node.dist[u]).max(self.floor);
-            let mut bound = f64::INFINITY;
+            // Two bounds: over every completion, and over those that keep the walk shorter
+            // than the incumbent (what a tie needs); a child is kept while either can pay.
+            let min_len = k + 1 + node.dist[u];
+            let short_r = self.short_left(k).min(left);
+            let (mut full, mut short) = (f64::INFINITY, f64::INFINITY);
             for d in node.duals {
-                let mut b = fp + d.h + d.table.value[left * n + u];
+                let mut b = fp + d.h;
                 for (i, side) in self.sides.iter().enumerate() {
                     b -= d.lambda[i] * (node.gp[i] + side.g[a]);
                 }
-                bound = bound.min(b);
-                if bound <= thr {
+                full = full.min(b + d.table.value[left * n + u]);
+                short = short.min(b + d.table.value[short_r * n + u]);
+                if self.hopeless(full, short, min_len) {
                     break;
                 }
             }
-            if bound <= thr {
+            if self.hopeless(full, short, min_len) {
                 continue;
             }
-            kids.push((bound, a));
+            kids.push((full, short, a));
         }
         kids.sort_by(|x, y| y.0.total_cmp(&x.0));
         for j in 0..kids.len() {
-            let (bound, a) = kids[j];
+            let (full, short, a) = kids[j];
             let u = self.arcs.ends[a].1;
-            // The incumbent may have improved since the bound was taken.
-            if bound <= self.threshold(k + 1 + node.dist[u]).max(self.floor) {
+            // The incumbent may have improved since the bounds were taken (a shorter one
+            // only makes `short` cover more completions than it needs to).
+            if self.hopeless(full, short, k + 1 + node.dist[u]) {
                 continue;
             }
             node.walk.push(a);
@@ -756,7 +818,7 @@ struct Node<'t> {
     duals: &'t [Dual],
     reach: &'t [(Vec<f64>, Vec<f64>)],
     dist: &'t [usize],
-    bufs: Vec<Vec<(f64, usize)>>,
+    bufs: Vec<Vec<(f64, f64, usize)>>,
 }
 
 /// Partial walks from the same start that end in the same state with the same sums (f and every
