@@ -40,6 +40,8 @@ const FLOOR_GROWTH: f64 = 2.0;
 /// The multipliers' box in the cutting-plane LP: |lambda_i| <= LAMBDA_CAP max|f| / max|g_i|.
 const LAMBDA_CAP: f64 = 20.0;
 const KEPT_TABLES: usize = 4;
+/// At most this many tables per start: the kept ones and two per side around the best.
+const MAX_TABLES: usize = KEPT_TABLES + 2 * 4;
 
 /// The outcome, in user space like the ILP search's.
 pub(crate) struct WalkFound {
@@ -59,14 +61,32 @@ struct Side {
 }
 
 /// A table of best completions for one weight vector: value[r * n + v] is the best weight of a
-/// walk from v back to the start with at most r transitions (-inf when none), choice the first
-/// arc of one such walk (u32::MAX when it has fewer than r).
+/// walk from v back to the start with at most r transitions (-inf when none).
 struct Table {
     value: Vec<f64>,
-    choice: Vec<u32>,
 }
 
-const NONE: u32 = u32::MAX;
+/// max_u (row[u] + prev[u]), in four lanes (the compiler keeps them in vector registers).
+#[inline]
+fn max_plus(row: &[f64], prev: &[f64]) -> f64 {
+    let mut acc = [f64::NEG_INFINITY; 4];
+    let (rc, pc) = (row.chunks_exact(4), prev.chunks_exact(4));
+    let (rr, pr) = (rc.remainder(), pc.remainder());
+    for (r, p) in rc.zip(pc) {
+        for j in 0..4 {
+            let x = r[j] + p[j];
+            acc[j] = if x > acc[j] { x } else { acc[j] };
+        }
+    }
+    let mut best = acc[0].max(acc[1]).max(acc[2].max(acc[3]));
+    for (r, p) in rr.iter().zip(pr) {
+        let x = r + p;
+        if x > best {
+            best = x;
+        }
+    }
+    best
+}
 
 /// A start's table at some multipliers, with its best walk's cutting plane.
 struct Seed {
@@ -76,6 +96,8 @@ struct Seed {
 
 struct Dual {
     lambda: Vec<f64>,
+    /// The arcs' weights f - lambda.g.
+    w: Vec<f64>,
     h: f64,
     table: Table,
     /// The start's dual value with these multipliers: a bound on every walk from it.
@@ -250,34 +272,45 @@ impl<'a> WalkSearch<'a> {
         }
     }
 
-    /// Best completions back to `s` over states >= s for arc weights `w`.
+    /// Best completions back to `s` over states >= s for arc weights `w`: a max-plus product
+    /// per transition left, over the weights as a dense matrix (-inf where no arc).
     fn table(&self, s: usize, w: &[f64]) -> Table {
         let (n, l) = (self.n, self.l);
+        let mut dense = vec![f64::NEG_INFINITY; n * n];
+        for (a, &(from, to)) in self.arcs.ends.iter().enumerate() {
+            dense[from * n + to] = w[a];
+        }
         let mut value = vec![f64::NEG_INFINITY; (l + 1) * n];
-        let mut choice = vec![NONE; (l + 1) * n];
         value[s] = 0.0;
-        let first: Vec<usize> = (0..n)
-            .map(|v| self.out[v].partition_point(|&a| self.arcs.ends[a].1 < s))
-            .collect();
         for r in 1..=l {
             let (done, rest) = value.split_at_mut(r * n);
             let prev = &done[(r - 1) * n..];
             let cur = &mut rest[..n];
             for v in s..n {
-                let mut best = prev[v];
-                let mut ch = NONE;
-                for &a in &self.out[v][first[v]..] {
-                    let x = w[a] + prev[self.arcs.ends[a].1];
-                    if x > best {
-                        best = x;
-                        ch = a as u32;
-                    }
-                }
-                cur[v] = best;
-                choice[r * n + v] = ch;
+                let x = max_plus(&dense[v * n + s..(v + 1) * n], &prev[s..]);
+                cur[v] = if x > prev[v] { x } else { prev[v] };
             }
         }
-        Table { value, choice }
+        Table { value }
+    }
+
+    /// The arc out of u (to a state >= s) that the table's best walk of at most r transitions
+    /// takes first, or None when that walk has fewer than r (the DP's own choice, recomputed).
+    fn choice(&self, s: usize, t: &Table, w: &[f64], u: usize, r: usize) -> Option<usize> {
+        let n = self.n;
+        let prev = &t.value[(r - 1) * n..r * n];
+        let (mut best, mut arg) = (prev[u], None);
+        for &a in &self.out[u] {
+            let v = self.arcs.ends[a].1;
+            if v >= s {
+                let x = w[a] + prev[v];
+                if x > best {
+                    best = x;
+                    arg = Some(a);
+                }
+            }
+        }
+        arg
     }
 
     /// The best nonempty walk from `s` under a table: its value and arcs.
@@ -298,18 +331,18 @@ impl<'a> WalkSearch<'a> {
         let a0 = arg?;
         let mut walk = vec![a0];
         let (mut u, mut r) = (self.arcs.ends[a0].1, self.l - 1);
-        while u != s || r > 0 {
-            while r > 0 && t.choice[r * n + u] == NONE {
-                r -= 1;
+        while r > 0 {
+            match self.choice(s, t, w, u, r) {
+                Some(a) => {
+                    walk.push(a);
+                    u = self.arcs.ends[a].1;
+                }
+                None if u == s && t.value[r * n + u] == t.value[u] => break,
+                None => {}
             }
-            if r == 0 {
-                break;
-            }
-            let a = t.choice[r * n + u] as usize;
-            walk.push(a);
-            u = self.arcs.ends[a].1;
             r -= 1;
         }
+        debug_assert_eq!(u, s);
         Some((best, walk))
     }
 
@@ -407,6 +440,7 @@ impl<'a> WalkSearch<'a> {
                     let by_len = self.by_len(s, &table, &w, h);
                     kept.push(Dual {
                         lambda: lam,
+                        w,
                         h,
                         table,
                         phi,
@@ -568,6 +602,7 @@ impl<'a> WalkSearch<'a> {
             cut: self.cut(&walk),
             dual: Dual {
                 lambda: lambda.to_vec(),
+                w,
                 h,
                 table,
                 phi: root + h,
@@ -701,6 +736,31 @@ impl<'a> WalkSearch<'a> {
         }
     }
 
+    /// A child's bounds through arc a (to u): over every completion with `left` transitions
+    /// at most, and over those with `short_r` at most; the smallest over the tables.
+    fn bounds(
+        &self,
+        node: &Node<'_>,
+        base: &[f64],
+        a: usize,
+        left: usize,
+        short_r: usize,
+        min_len: usize,
+    ) -> (f64, f64) {
+        let n = self.n;
+        let u = self.arcs.ends[a].1;
+        let (mut full, mut short) = (f64::INFINITY, f64::INFINITY);
+        for (d, b) in node.duals.iter().zip(base) {
+            let b = b + d.w[a];
+            full = full.min(b + d.table.value[left * n + u]);
+            short = short.min(b + d.table.value[short_r * n + u]);
+            if self.hopeless(full, short, min_len) {
+                break;
+            }
+        }
+        (full, short)
+    }
+
     fn dfs(&mut self, node: &mut Node<'_>, v: usize) {
         self.nodes += 1;
         if self.nodes.is_multiple_of(4096) && self.out_of_time() {
@@ -732,6 +792,15 @@ impl<'a> WalkSearch<'a> {
             }
         }
         let left = self.l - k - 1;
+        // Per table, the prefix's part of the bound: f - lambda.g so far, plus h.
+        let mut base = [0.0; MAX_TABLES];
+        for (j, d) in node.duals.iter().enumerate() {
+            let mut b = node.fp + d.h;
+            for i in 0..self.sides.len() {
+                b -= d.lambda[i] * node.gp[i];
+            }
+            base[j] = b;
+        }
         let mut kids = std::mem::take(&mut node.bufs[k]);
         kids.clear();
         for &a in &self.out[v] {
@@ -742,7 +811,6 @@ impl<'a> WalkSearch<'a> {
             if node.dist[u] > left {
                 continue;
             }
-            let fp = node.fp + self.f[a];
             let mut ok = true;
             for (i, side) in self.sides.iter().enumerate() {
                 let g = node.gp[i] + side.g[a];
@@ -761,30 +829,26 @@ impl<'a> WalkSearch<'a> {
             // than the incumbent (what a tie needs); a child is kept while either can pay.
             let min_len = k + 1 + node.dist[u];
             let short_r = self.short_left(k).min(left);
-            let (mut full, mut short) = (f64::INFINITY, f64::INFINITY);
-            for d in node.duals {
-                let mut b = fp + d.h;
-                for (i, side) in self.sides.iter().enumerate() {
-                    b -= d.lambda[i] * (node.gp[i] + side.g[a]);
-                }
-                full = full.min(b + d.table.value[left * n + u]);
-                short = short.min(b + d.table.value[short_r * n + u]);
-                if self.hopeless(full, short, min_len) {
-                    break;
-                }
-            }
+            let (full, short) = self.bounds(node, &base, a, left, short_r, min_len);
             if self.hopeless(full, short, min_len) {
                 continue;
             }
-            kids.push((full, short, a));
+            kids.push((full, short, short_r, a));
         }
         kids.sort_by(|x, y| y.0.total_cmp(&x.0));
         for j in 0..kids.len() {
-            let (full, short, a) = kids[j];
+            let (full, mut short, short_r, a) = kids[j];
             let u = self.arcs.ends[a].1;
-            // The incumbent may have improved since the bounds were taken (a shorter one
-            // only makes `short` cover more completions than it needs to).
-            if self.hopeless(full, short, k + 1 + node.dist[u]) {
+            // The incumbent may have improved since the bounds were taken. A shorter one only
+            // makes `short` cover more completions than it needs to; a longer one (a better
+            // walk) needs more: then it is taken again.
+            let min_len = k + 1 + node.dist[u];
+            if self.short_left(k).min(left) > short_r {
+                short = self
+                    .bounds(node, &base, a, left, self.short_left(k).min(left), min_len)
+                    .1;
+            }
+            if self.hopeless(full, short, min_len) {
                 continue;
             }
             node.walk.push(a);
@@ -818,7 +882,7 @@ struct Node<'t> {
     duals: &'t [Dual],
     reach: &'t [(Vec<f64>, Vec<f64>)],
     dist: &'t [usize],
-    bufs: Vec<Vec<(f64, f64, usize)>>,
+    bufs: Vec<Vec<(f64, f64, usize, usize)>>,
 }
 
 /// Partial walks from the same start that end in the same state with the same sums (f and every
