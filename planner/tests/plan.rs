@@ -695,6 +695,12 @@ fn search_equals_ilp(
             }
         }
         (Err(PlanError::Infeasible), Err(PlanError::Infeasible)) => {}
+        // microlp failing on the ILP ("Singular matrix", seen once in 500 learned-like cases):
+        // no cross-check for this case, the search's gait is still checked.
+        (Ok(s), Err(PlanError::Solver(_))) => {
+            prop_assert!(s.optimal, "the search proves its optimum");
+            check_plan(&s, g, r, &req)?;
+        }
         (s, i) => prop_assert!(
             false,
             "search {:?} ilp {:?}",
