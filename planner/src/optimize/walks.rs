@@ -9,15 +9,18 @@
 //! task's component (signed) and g_i the bounded quantities. Any feasible walk W satisfies
 //! f(W) <= f(W) - lambda.g(W) + sum_i h_i(lambda_i) (h_i = lambda_i hi_i for lambda_i > 0,
 //! lambda_i lo_i for lambda_i < 0), so prefix + best completion + h bounds every walk through a
-//! node of the search, and the length bound is exact in the DP. The multipliers come from a
-//! subgradient descent on the start's Lagrangian dual (Polyak steps toward the incumbent); the
-//! search keeps the best few multipliers' tables and takes the smallest bound at each node,
-//! plus per-quantity reachability (the most and least of g_i any completion adds) and the
-//! return to s within the transitions left.
+//! node of the search, and the length bound is exact in the DP. The multipliers come from
+//! cutting planes on the start's Lagrangian dual (each table's best walk is a cut; a small LP
+//! gives the next multipliers); the search keeps the best few multipliers' tables and takes the
+//! smallest bound at each node, plus per-quantity reachability (the most and least of g_i any
+//! completion adds) and the return to s within the transitions left. The first start's
+//! multipliers bound the others, which are searched best bound first; within a start, passes
+//! with a floor under its bound find a good incumbent before the full proof.
 //!
 //! Among walks worth the same (within half the rewards' common step, or float noise without
 //! one), the shorter wins, as in the ILP's tie-break: a node that can only tie is explored only
-//! while its shortest completion is shorter than the incumbent. Exact: the ILP (flow
+//! while a completion that keeps it shorter than the incumbent (the table at that many
+//! transitions left) can reach the incumbent's value. Exact: the ILP (flow
 //! formulation with connectivity branching) is the cross-check in the property tests.
 
 // Tables are indexed [transitions left * n + state]; index loops read clearest here.
