@@ -195,6 +195,51 @@ proptest! {
         prop_assert_eq!(p.length, shortest as usize, "shortest among equal optima");
     }
 
+    /// Ties on grid rewards: the search's bounds on the completions that keep a walk shorter
+    /// than the incumbent, against exhaustive search, at three limbs too.
+    #[test]
+    fn search_is_shortest_among_ties_by_brute_force(c in case(2..=3, 0.7)) {
+        let m = Model::sma(c.limbs).unwrap();
+        let g = graph_from(m, &c.keep);
+        let r = rewards_from(m, &c.values);
+        let mut req = request(&c, m);
+        req.l_max = Some(c.l_max.min(if c.limbs == 3 { 5 } else { 7 }));
+        req.start = None;
+        let p = plan(&g, &r, &req).unwrap();
+        prop_assert!(p.optimal);
+        let (best, shortest) = brute_force(&g, &r, &req);
+        prop_assert!((p.value(req.task) - best).abs() < 1e-9,
+            "planned {} brute force {}", p.value(req.task), best);
+        prop_assert_eq!(p.length, shortest as usize, "shortest among equal optima");
+    }
+
+    /// The walk search's pruning (starts bounded at another start's multipliers, passes with
+    /// a floor under the start's bound) against exhaustive search, on continuous correlated
+    /// rewards where no common step helps.
+    #[test]
+    fn search_equals_brute_force_on_learned_like_rewards(
+        limbs in 2usize..=3,
+        values in prop::collection::vec((-3.0f64..3.0, -0.5f64..0.5, -4.0f64..4.0), 56),
+        keep in prop::collection::vec(prop::bool::weighted(0.8), 56),
+        task in prop::sample::select(Task::ALL.to_vec()),
+        eps_y in 0.2f64..2.0,
+        eps_theta in 1.0f64..8.0,
+        l_max in 2u32..=7,
+    ) {
+        let m = Model::sma(limbs).unwrap();
+        let g = graph_from(m, &keep);
+        let r = learned_like(m, &values);
+        let mut req = PlanRequest::new(task, l_max.min(if limbs == 3 { 5 } else { 7 }));
+        req.bounds.y = Bound::symmetric(eps_y);
+        req.bounds.theta = Bound::symmetric(eps_theta);
+        let p = plan(&g, &r, &req).unwrap();
+        prop_assert!(p.optimal);
+        let (best, _) = brute_force(&g, &r, &req);
+        prop_assert!((p.value(req.task) - best).abs() <= 1e-9 * best.abs().max(1.0),
+            "planned {} brute force {}", p.value(req.task), best);
+        prop_assert!(req.bounds.contain(p.objective) && p.length <= req.l_max.unwrap() as usize);
+    }
+
     #[test]
     fn formulations_agree(c in case(2..=3, 0.35)) {
         let m = Model::sma(c.limbs).unwrap();
@@ -622,8 +667,14 @@ fn search_equals_ilp(
             let tol = 1e-6 * vi.abs().max(1.0);
             if i.optimal {
                 prop_assert!((vs - vi).abs() <= tol, "search {} ilp {}", vs, vi);
-                if grid {
-                    prop_assert_eq!(s.length, i.length, "shortest among equal optima");
+                if grid && s.length != i.length {
+                    // The ILP's tie-break (its second solve) may be cut short by its limit on
+                    // a loaded machine, leaving its first optimum, no shorter than the
+                    // shortest: then it gets a longer limit, once.
+                    prop_assert!(s.length < i.length, "shortest among equal optima");
+                    ilp_req.time_limit_s = 60.0;
+                    let again = plan(g, r, &ilp_req).unwrap();
+                    prop_assert_eq!(s.length, again.length, "shortest among equal optima");
                 }
             } else {
                 // The ILP ran out of time (continuous rewards, no step to prune by): the
@@ -644,6 +695,12 @@ fn search_equals_ilp(
             }
         }
         (Err(PlanError::Infeasible), Err(PlanError::Infeasible)) => {}
+        // microlp failing on the ILP ("Singular matrix", seen once in 500 learned-like cases):
+        // no cross-check for this case, the search's gait is still checked.
+        (Ok(s), Err(PlanError::Solver(_))) => {
+            prop_assert!(s.optimal, "the search proves its optimum");
+            check_plan(&s, g, r, &req)?;
+        }
         (s, i) => prop_assert!(
             false,
             "search {:?} ilp {:?}",

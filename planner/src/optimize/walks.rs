@@ -9,15 +9,18 @@
 //! task's component (signed) and g_i the bounded quantities. Any feasible walk W satisfies
 //! f(W) <= f(W) - lambda.g(W) + sum_i h_i(lambda_i) (h_i = lambda_i hi_i for lambda_i > 0,
 //! lambda_i lo_i for lambda_i < 0), so prefix + best completion + h bounds every walk through a
-//! node of the search, and the length bound is exact in the DP. The multipliers come from a
-//! subgradient descent on the start's Lagrangian dual (Polyak steps toward the incumbent); the
-//! search keeps the best few multipliers' tables and takes the smallest bound at each node,
-//! plus per-quantity reachability (the most and least of g_i any completion adds) and the
-//! return to s within the transitions left.
+//! node of the search, and the length bound is exact in the DP. The multipliers come from
+//! cutting planes on the start's Lagrangian dual (each table's best walk is a cut; a small LP
+//! gives the next multipliers); the search keeps the best few multipliers' tables and takes the
+//! smallest bound at each node, plus per-quantity reachability (the most and least of g_i any
+//! completion adds) and the return to s within the transitions left. The first start's
+//! multipliers bound the others, which are searched best bound first; within a start, passes
+//! with a floor under its bound find a good incumbent before the full proof.
 //!
 //! Among walks worth the same (within half the rewards' common step, or float noise without
 //! one), the shorter wins, as in the ILP's tie-break: a node that can only tie is explored only
-//! while its shortest completion is shorter than the incumbent. Exact: the ILP (flow
+//! while a completion that keeps it shorter than the incumbent (the table at that many
+//! transitions left) can reach the incumbent's value. Exact: the ILP (flow
 //! formulation with connectivity branching) is the cross-check in the property tests.
 
 // Tables are indexed [transitions left * n + state]; index loops read clearest here.
@@ -31,9 +34,17 @@ use std::time::Instant;
 /// with it, while the flow ILP's size does not depend on l_max.
 pub(crate) const SEARCH_MAX_LEN: u32 = 100;
 
-/// Subgradient iterations per start, and multiplier tables kept for the node bounds.
-const DUAL_ITERATIONS: usize = 12;
+/// Cutting-plane iterations per start, and multiplier tables kept for the node bounds.
+const DUAL_ITERATIONS: usize = 30;
+/// The first pass's floor below a start's bound (relative to it), and its growth per pass.
+const FLOOR_FIRST: f64 = 0.01;
+const FLOOR_GROWTH: f64 = 2.0;
+
+/// The multipliers' box in the cutting-plane LP: |lambda_i| <= LAMBDA_CAP max|f| / max|g_i|.
+const LAMBDA_CAP: f64 = 20.0;
 const KEPT_TABLES: usize = 4;
+/// At most this many tables per start: the kept ones and two per side around the best.
+const MAX_TABLES: usize = KEPT_TABLES + 2 * 4;
 
 /// The outcome, in user space like the ILP search's.
 pub(crate) struct WalkFound {
@@ -53,21 +64,49 @@ struct Side {
 }
 
 /// A table of best completions for one weight vector: value[r * n + v] is the best weight of a
-/// walk from v back to the start with at most r transitions (-inf when none), choice the first
-/// arc of one such walk (u32::MAX when it has fewer than r).
+/// walk from v back to the start with at most r transitions (-inf when none).
 struct Table {
     value: Vec<f64>,
-    choice: Vec<u32>,
 }
 
-const NONE: u32 = u32::MAX;
+/// max_u (row[u] + prev[u]), in four lanes (the compiler keeps them in vector registers).
+#[inline]
+fn max_plus(row: &[f64], prev: &[f64]) -> f64 {
+    let mut acc = [f64::NEG_INFINITY; 4];
+    let (rc, pc) = (row.chunks_exact(4), prev.chunks_exact(4));
+    let (rr, pr) = (rc.remainder(), pc.remainder());
+    for (r, p) in rc.zip(pc) {
+        for j in 0..4 {
+            let x = r[j] + p[j];
+            acc[j] = if x > acc[j] { x } else { acc[j] };
+        }
+    }
+    let mut best = acc[0].max(acc[1]).max(acc[2].max(acc[3]));
+    for (r, p) in rr.iter().zip(pr) {
+        let x = r + p;
+        if x > best {
+            best = x;
+        }
+    }
+    best
+}
+
+/// A start's table at some multipliers, with its best walk's cutting plane.
+struct Seed {
+    dual: Dual,
+    cut: (f64, Vec<f64>),
+}
 
 struct Dual {
     lambda: Vec<f64>,
+    /// The arcs' weights f - lambda.g.
+    w: Vec<f64>,
     h: f64,
     table: Table,
     /// The start's dual value with these multipliers: a bound on every walk from it.
     phi: f64,
+    /// The same bound on the walks of at most r transitions, r = 0..=l.
+    by_len: Vec<f64>,
 }
 
 pub(crate) struct WalkSearch<'a> {
@@ -93,6 +132,8 @@ pub(crate) struct WalkSearch<'a> {
     /// The quanta of f and of each g_i for the memo's keys.
     quanta: Vec<f64>,
     memo: Memo,
+    /// A pass's own floor: nodes bounded at or below it are pruned too (see `search_from`).
+    floor: f64,
 }
 
 impl<'a> WalkSearch<'a> {
@@ -160,6 +201,7 @@ impl<'a> WalkSearch<'a> {
             timed_out: false,
             quanta,
             memo: Memo::default(),
+            floor: f64::NEG_INFINITY,
         }
     }
 
@@ -197,6 +239,29 @@ impl<'a> WalkSearch<'a> {
         }
     }
 
+    /// The transitions a completion may add after a child at depth k + 1 and still leave the
+    /// walk shorter than the incumbent (0 when it cannot; then `hopeless` ignores it).
+    fn short_left(&self, k: usize) -> usize {
+        match &self.best {
+            Some((_, bl, _)) if self.ties => bl.saturating_sub(k + 2),
+            _ => 0,
+        }
+    }
+
+    /// Whether a node whose shortest closed walk has `min_len` transitions holds nothing
+    /// better than the incumbent nor a shorter tie: `full` bounds every completion of it,
+    /// `short` those with fewer transitions in all than the incumbent; the pass's floor too.
+    fn hopeless(&self, full: f64, short: f64, min_len: usize) -> bool {
+        match &self.best {
+            None => full <= self.floor,
+            Some((bv, bl, _)) => {
+                let m = self.margin(*bv);
+                full <= (bv + m).max(self.floor)
+                    && (!self.ties || min_len >= *bl || short <= (bv - m).max(self.floor))
+            }
+        }
+    }
+
     fn offer(&mut self, walk: &[usize]) {
         let v: f64 = walk.iter().map(|&a| self.f[a]).sum();
         if !self.sides.iter().all(|s| {
@@ -210,34 +275,45 @@ impl<'a> WalkSearch<'a> {
         }
     }
 
-    /// Best completions back to `s` over states >= s for arc weights `w`.
+    /// Best completions back to `s` over states >= s for arc weights `w`: a max-plus product
+    /// per transition left, over the weights as a dense matrix (-inf where no arc).
     fn table(&self, s: usize, w: &[f64]) -> Table {
         let (n, l) = (self.n, self.l);
+        let mut dense = vec![f64::NEG_INFINITY; n * n];
+        for (a, &(from, to)) in self.arcs.ends.iter().enumerate() {
+            dense[from * n + to] = w[a];
+        }
         let mut value = vec![f64::NEG_INFINITY; (l + 1) * n];
-        let mut choice = vec![NONE; (l + 1) * n];
         value[s] = 0.0;
-        let first: Vec<usize> = (0..n)
-            .map(|v| self.out[v].partition_point(|&a| self.arcs.ends[a].1 < s))
-            .collect();
         for r in 1..=l {
             let (done, rest) = value.split_at_mut(r * n);
             let prev = &done[(r - 1) * n..];
             let cur = &mut rest[..n];
             for v in s..n {
-                let mut best = prev[v];
-                let mut ch = NONE;
-                for &a in &self.out[v][first[v]..] {
-                    let x = w[a] + prev[self.arcs.ends[a].1];
-                    if x > best {
-                        best = x;
-                        ch = a as u32;
-                    }
-                }
-                cur[v] = best;
-                choice[r * n + v] = ch;
+                let x = max_plus(&dense[v * n + s..(v + 1) * n], &prev[s..]);
+                cur[v] = if x > prev[v] { x } else { prev[v] };
             }
         }
-        Table { value, choice }
+        Table { value }
+    }
+
+    /// The arc out of u (to a state >= s) that the table's best walk of at most r transitions
+    /// takes first, or None when that walk has fewer than r (the DP's own choice, recomputed).
+    fn choice(&self, s: usize, t: &Table, w: &[f64], u: usize, r: usize) -> Option<usize> {
+        let n = self.n;
+        let prev = &t.value[(r - 1) * n..r * n];
+        let (mut best, mut arg) = (prev[u], None);
+        for &a in &self.out[u] {
+            let v = self.arcs.ends[a].1;
+            if v >= s {
+                let x = w[a] + prev[v];
+                if x > best {
+                    best = x;
+                    arg = Some(a);
+                }
+            }
+        }
+        arg
     }
 
     /// The best nonempty walk from `s` under a table: its value and arcs.
@@ -258,18 +334,18 @@ impl<'a> WalkSearch<'a> {
         let a0 = arg?;
         let mut walk = vec![a0];
         let (mut u, mut r) = (self.arcs.ends[a0].1, self.l - 1);
-        while u != s || r > 0 {
-            while r > 0 && t.choice[r * n + u] == NONE {
-                r -= 1;
+        while r > 0 {
+            match self.choice(s, t, w, u, r) {
+                Some(a) => {
+                    walk.push(a);
+                    u = self.arcs.ends[a].1;
+                }
+                None if u == s && t.value[r * n + u] == t.value[u] => break,
+                None => {}
             }
-            if r == 0 {
-                break;
-            }
-            let a = t.choice[r * n + u] as usize;
-            walk.push(a);
-            u = self.arcs.ends[a].1;
             r -= 1;
         }
+        debug_assert_eq!(u, s);
         Some((best, walk))
     }
 
@@ -295,87 +371,49 @@ impl<'a> WalkSearch<'a> {
         self.timed_out
     }
 
-    /// Subgradient descent on start s's Lagrangian dual, from `lambda`: the tables kept for the
-    /// node bounds (best dual value first), or none when the start cannot beat the incumbent.
-    fn duals(&mut self, s: usize, lambda: &mut Vec<f64>) -> Vec<Dual> {
+    /// Start s's Lagrangian dual by cutting planes (Kelley), from `lambda`: each DP table's best
+    /// walk W is a cut phi(lambda) >= f(W) - lambda.g(W) + h(lambda), and the next multipliers
+    /// minimise the cuts' maximum (a small LP), until that model's minimum meets the best dual
+    /// value found. The tables kept for the node bounds (best dual value first), or none when the
+    /// start cannot beat the incumbent. Any multipliers give a valid bound (the DP is exact), so
+    /// the LP's accuracy only decides how tight the bounds are.
+    fn duals(&mut self, s: usize, lambda: &mut Vec<f64>, seed: Option<Seed>) -> Vec<Dual> {
         let k = self.sides.len();
         let mut kept: Vec<Dual> = Vec::new();
-        let mut theta = 1.0;
-        let mut stall = 0;
+        let mut cuts: Vec<(f64, Vec<f64>)> = Vec::new();
         let mut lam = lambda.clone();
-        for it in 0..DUAL_ITERATIONS {
+        let mut seed = seed;
+        for _ in 0..DUAL_ITERATIONS {
             if self.out_of_time() {
-                break;
-            }
-            let (w, h) = self.weights(&lam);
-            let table = self.table(s, &w);
-            self.duals += 1;
-            let Some((root, walk)) = self.root(s, &table, &w) else {
                 return Vec::new();
-            };
-            let phi = root + h;
-            self.offer(&walk);
-            let improved = kept.first().is_none_or(|d| phi < d.phi - 1e-12 * phi.abs());
-            if improved {
-                *lambda = lam.clone();
-                stall = 0;
-            } else {
-                stall += 1;
-                if stall >= 3 {
-                    theta /= 2.0;
-                    stall = 0;
-                }
             }
-            kept.push(Dual {
-                lambda: lam.clone(),
-                h,
-                table,
-                phi,
-            });
+            let seed = match seed.take() {
+                Some(seed) => seed,
+                None => match self.seed(s, &lam) {
+                    Some(seed) => seed,
+                    None => return Vec::new(),
+                },
+            };
+            cuts.push(seed.cut);
+            kept.push(seed.dual);
             kept.sort_by(|a, b| a.phi.total_cmp(&b.phi));
-            kept.truncate(KEPT_TABLES);
             let best_phi = kept[0].phi;
-            // The shortest walk from s has at least 2 transitions.
-            if best_phi <= self.threshold(2) {
+            if self.start_hopeless(&kept) {
                 return Vec::new();
             }
-            if k == 0 || it + 1 == DUAL_ITERATIONS {
+            if k == 0 {
                 break;
             }
-            // Subgradient of phi at lam: h'(lam) - g(W).
-            let mut d = vec![0.0; k];
-            for (i, side) in self.sides.iter().enumerate() {
-                let g: f64 = walk.iter().map(|&a| side.g[a]).sum();
-                let target = if lam[i] > 0.0 {
-                    side.hi
-                } else if lam[i] < 0.0 {
-                    side.lo
-                } else {
-                    g.clamp(side.lo, side.hi)
-                };
-                d[i] = target - g;
-            }
-            let norm2: f64 = d.iter().map(|x| x * x).sum();
-            if norm2 <= 1e-18 {
-                // W is feasible and complementary: the bound is reached.
+            let Some((next, lb)) = self.kelley(&cuts) else {
                 break;
-            }
-            let goal = match &self.best {
-                Some((bv, _, _)) => *bv,
-                None => best_phi - best_phi.abs().max(1.0) * 0.1,
             };
-            let alpha = theta * (phi - goal).max(1e-9 * phi.abs().max(1.0)) / norm2;
-            for (i, side) in self.sides.iter().enumerate() {
-                let mut v = lam[i] - alpha * d[i];
-                if !side.hi.is_finite() {
-                    v = v.min(0.0);
-                }
-                if !side.lo.is_finite() {
-                    v = v.max(0.0);
-                }
-                lam[i] = v;
+            if best_phi - lb <= 1e-7 * best_phi.abs().max(1.0) || next == lam {
+                break;
             }
+            lam = next;
         }
+        kept.truncate(KEPT_TABLES);
+        *lambda = kept[0].lambda.clone();
         // Multipliers around the best, one side at a time in both directions: a prefix far off
         // in g_i is bounded best by a different lambda_i than the root (the node's own dual),
         // and the smallest bound over these approximates it.
@@ -402,11 +440,14 @@ impl<'a> WalkSearch<'a> {
                     let phi = self
                         .root(s, &table, &w)
                         .map_or(f64::NEG_INFINITY, |r| r.0 + h);
+                    let by_len = self.by_len(s, &table, &w, h);
                     kept.push(Dual {
                         lambda: lam,
+                        w,
                         h,
                         table,
                         phi,
+                        by_len,
                     });
                 }
             }
@@ -414,9 +455,58 @@ impl<'a> WalkSearch<'a> {
         kept
     }
 
+    /// The multipliers minimising the cutting-plane model max_j (f_j - lambda.g_j) + h(lambda)
+    /// within a box, and the model's minimum (a lower bound on the dual within the box).
+    fn kelley(&self, cuts: &[(f64, Vec<f64>)]) -> Option<(Vec<f64>, f64)> {
+        use microlp::{ComparisonOp, LinearExpr, OptimizationDirection, Problem, SolveOutcome};
+        let fmax = self
+            .f
+            .iter()
+            .fold(0.0, |m: f64, x| m.max(x.abs()))
+            .max(1e-12);
+        let mut p = Problem::new(OptimizationDirection::Minimize);
+        let z = p.add_var(1.0, (f64::NEG_INFINITY, f64::INFINITY));
+        let mut vars = Vec::with_capacity(self.sides.len());
+        for side in &self.sides {
+            let gmax = side
+                .g
+                .iter()
+                .fold(0.0, |m: f64, x| m.max(x.abs()))
+                .max(1e-12);
+            let cap = LAMBDA_CAP * fmax / gmax;
+            let plus = side.hi.is_finite().then(|| p.add_var(side.hi, (0.0, cap)));
+            let minus = side.lo.is_finite().then(|| p.add_var(-side.lo, (0.0, cap)));
+            vars.push((plus, minus));
+        }
+        for (fw, gw) in cuts {
+            let mut e = LinearExpr::empty();
+            e.add(z, 1.0);
+            for (i, &(plus, minus)) in vars.iter().enumerate() {
+                if let Some(v) = plus {
+                    e.add(v, gw[i]);
+                }
+                if let Some(v) = minus {
+                    e.add(v, -gw[i]);
+                }
+            }
+            p.add_constraint(e, ComparisonOp::Ge, *fw);
+        }
+        let solved = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| p.solve())).ok()?;
+        let Ok(SolveOutcome::Solution(sol)) = solved else {
+            return None;
+        };
+        let lam = vars
+            .iter()
+            .map(|&(plus, minus)| {
+                plus.map_or(0.0, |v| sol.var_value(v)) - minus.map_or(0.0, |v| sol.var_value(v))
+            })
+            .collect();
+        Some((lam, sol.objective()))
+    }
+
     /// Runs the search from the given incumbent.
     pub(crate) fn run(mut self, start: Option<&[u32]>) -> WalkFound {
-        let (n, l) = (self.n, self.l);
+        let n = self.n;
         if self.sides.iter().all(|s| s.lo <= 0.0 && s.hi >= 0.0) {
             self.best = Some((0.0, 0, Vec::new()));
         }
@@ -425,67 +515,206 @@ impl<'a> WalkSearch<'a> {
         {
             self.offer(&walk);
         }
-        // Per start, the multiplier-free bound first: starts in its order, best first.
-        let zero = vec![0.0; self.sides.len()];
-        let mut order: Vec<(f64, usize)> = Vec::new();
+        // The first start, the one with the best multiplier-free bound, has its dual solved
+        // and is searched; every other start is then bounded at those multipliers (one table,
+        // which seeds its own dual) and searched best bound first, while its bound can beat
+        // the incumbent.
+        let mut lambda = vec![0.0; self.sides.len()];
+        // Per start, the best bound known so far, while it is not yet searched or pruned
+        // (None then): what the walks not searched may be worth when the time runs out.
+        let mut open: Vec<Option<f64>> = vec![None; n];
         for s in 0..n {
             let t = self.table(s, &self.f);
             self.duals += 1;
             if let Some((b, walk)) = self.root(s, &t, &self.f) {
                 self.offer(&walk);
-                order.push((b, s));
+                open[s] = Some(b);
             }
         }
-        order.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let mut lambda = zero;
-        let mut open_bound = f64::NEG_INFINITY;
-        for (i, &(b0, s)) in order.iter().enumerate() {
-            if b0 <= self.threshold(2) {
+        let open_bound = |open: &[Option<f64>]| {
+            open.iter()
+                .flatten()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max)
+        };
+        let Some(s_first) = (0..n)
+            .filter(|&s| open[s].is_some())
+            .max_by(|&a, &b| open[a].unwrap().total_cmp(&open[b].unwrap()))
+        else {
+            return self.found(f64::NEG_INFINITY);
+        };
+        let duals = self.duals(s_first, &mut lambda, None);
+        if self.timed_out {
+            return self.found(open_bound(&open));
+        }
+        if !duals.is_empty() {
+            open[s_first] = Some(duals[0].phi);
+            self.search_from(s_first, &duals);
+            if self.timed_out {
+                return self.found(open_bound(&open));
+            }
+        }
+        open[s_first] = None;
+        let mut order: Vec<(f64, usize, Seed)> = Vec::new();
+        for s in 0..n {
+            if open[s].is_none() {
                 continue;
             }
             if self.out_of_time() {
-                open_bound = order[i..].iter().map(|x| x.0).fold(open_bound, f64::max);
-                break;
+                return self.found(open_bound(&open));
             }
-            let duals = self.duals(s, &mut lambda);
-            if duals.is_empty() {
-                continue;
+            match self.seed(s, &lambda) {
+                Some(seed) => {
+                    open[s] = Some(seed.dual.phi);
+                    order.push((seed.dual.phi, s, seed));
+                }
+                None => open[s] = None,
             }
-            // Reachability per side: the most and the least g_i any completion adds.
-            let mut reach = Vec::with_capacity(self.sides.len());
-            for side in &self.sides {
-                let hi = self.table(s, &side.g);
-                let neg: Vec<f64> = side.g.iter().map(|x| -x).collect();
-                let lo = self.table(s, &neg);
-                self.duals += 2;
-                reach.push((hi.value, lo.value));
+        }
+        order.sort_by(|a, b| b.0.total_cmp(&a.0));
+        for (_, s, seed) in order {
+            if !self.start_hopeless(std::slice::from_ref(&seed.dual)) {
+                let mut lam = lambda.clone();
+                let duals = self.duals(s, &mut lam, Some(seed));
+                if self.timed_out {
+                    return self.found(open_bound(&open));
+                }
+                if !duals.is_empty() {
+                    open[s] = Some(duals[0].phi);
+                    self.search_from(s, &duals);
+                    if self.timed_out {
+                        return self.found(open_bound(&open));
+                    }
+                }
             }
-            // Shortest return to s from each state.
-            let dist: Vec<usize> = (0..n)
-                .map(|v| {
-                    (0..=l)
-                        .find(|&r| duals[0].table.value[r * n + v] > f64::NEG_INFINITY)
-                        .unwrap_or(usize::MAX)
-                })
-                .collect();
+            open[s] = None;
+        }
+        self.found(f64::NEG_INFINITY)
+    }
+
+    /// Start s's table at the multipliers `lambda`: its dual value there bounds every walk
+    /// from s, and seeds its cutting planes.
+    fn seed(&mut self, s: usize, lambda: &[f64]) -> Option<Seed> {
+        let (w, h) = self.weights(lambda);
+        let table = self.table(s, &w);
+        self.duals += 1;
+        let (root, walk) = self.root(s, &table, &w)?;
+        self.offer(&walk);
+        let by_len = self.by_len(s, &table, &w, h);
+        Some(Seed {
+            cut: self.cut(&walk),
+            dual: Dual {
+                lambda: lambda.to_vec(),
+                w,
+                h,
+                table,
+                phi: root + h,
+                by_len,
+            },
+        })
+    }
+
+    /// The dual bound of a table on the walks from s of at most r transitions, r = 0..=l.
+    fn by_len(&self, s: usize, t: &Table, w: &[f64], h: f64) -> Vec<f64> {
+        let n = self.n;
+        let mut v = vec![f64::NEG_INFINITY; self.l + 1];
+        for r in 1..=self.l {
+            for &a in &self.out[s] {
+                let u = self.arcs.ends[a].1;
+                if u >= s {
+                    v[r] = v[r].max(w[a] + t.value[(r - 1) * n + u] + h);
+                }
+            }
+        }
+        v
+    }
+
+    /// Whether a start's tables leave it nothing better than the incumbent nor a shorter tie.
+    fn start_hopeless(&self, duals: &[Dual]) -> bool {
+        let r = match &self.best {
+            Some((_, bl, _)) if self.ties => bl.saturating_sub(1).min(self.l),
+            _ => 0,
+        };
+        let full = duals.iter().map(|d| d.phi).fold(f64::INFINITY, f64::min);
+        let short = duals
+            .iter()
+            .map(|d| d.by_len[r])
+            .fold(f64::INFINITY, f64::min);
+        self.hopeless(full, short, 2)
+    }
+
+    /// A walk's f and g_i sums: its cutting plane.
+    fn cut(&self, walk: &[usize]) -> (f64, Vec<f64>) {
+        let fw: f64 = walk.iter().map(|&a| self.f[a]).sum();
+        let gw: Vec<f64> = self
+            .sides
+            .iter()
+            .map(|side| walk.iter().map(|&a| side.g[a]).sum())
+            .collect();
+        (fw, gw)
+    }
+
+    /// The branch and bound over the walks from s with its tables.
+    fn search_from(&mut self, s: usize, duals: &[Dual]) {
+        let (n, l) = (self.n, self.l);
+        // Reachability per side: the most and the least g_i any completion adds.
+        let mut reach = Vec::with_capacity(self.sides.len());
+        for side in &self.sides {
+            let hi = self.table(s, &side.g);
+            let neg: Vec<f64> = side.g.iter().map(|x| -x).collect();
+            let lo = self.table(s, &neg);
+            self.duals += 2;
+            reach.push((hi.value, lo.value));
+        }
+        // Shortest return to s from each state.
+        let dist: Vec<usize> = (0..n)
+            .map(|v| {
+                (0..=l)
+                    .find(|&r| duals[0].table.value[r * n + v] > f64::NEG_INFINITY)
+                    .unwrap_or(usize::MAX)
+            })
+            .collect();
+        // Passes with a floor below the start's bound, lowered until a walk clears it: the
+        // first walks found in a plain depth-first search are poor, and the search spends most
+        // of its nodes below a good walk it has not found yet. A pass explores only nodes
+        // bounded above its floor; once the incumbent v is such that nothing at or below the
+        // floor can beat or tie it (v - margin >= floor), that pass was the whole search.
+        let phi = duals[0].phi;
+        let mut delta = FLOOR_FIRST * phi.abs().max(1.0);
+        loop {
+            let floor = phi - delta;
+            self.floor = if floor > self.threshold(2) {
+                floor
+            } else {
+                f64::NEG_INFINITY
+            };
             self.memo.clear();
             let mut node = Node {
                 s,
                 walk: Vec::with_capacity(l),
                 fp: 0.0,
                 gp: vec![0.0; self.sides.len()],
-                duals: &duals,
+                duals,
                 reach: &reach,
                 dist: &dist,
                 bufs: vec![Vec::new(); l + 1],
             };
             self.dfs(&mut node, s);
-            if self.timed_out {
-                let rest = duals[0].phi;
-                open_bound = order[i + 1..].iter().map(|x| x.0).fold(rest, f64::max);
+            let done = self.floor == f64::NEG_INFINITY
+                || self
+                    .best
+                    .as_ref()
+                    .is_some_and(|b| b.0 - self.margin(b.0) >= self.floor);
+            if done || self.timed_out {
                 break;
             }
+            delta *= FLOOR_GROWTH;
         }
+        self.floor = f64::NEG_INFINITY;
+    }
+
+    /// The outcome; `open_bound` bounds the walks not searched when the time ran out.
+    fn found(&self, open_bound: f64) -> WalkFound {
         let sign = if self.req.task.maximise() { 1.0 } else { -1.0 };
         let best_v = self.best.as_ref().map(|b| b.0);
         let flows = self.best.as_ref().map(|(_, _, walk)| {
@@ -508,6 +737,31 @@ impl<'a> WalkSearch<'a> {
             nodes: self.nodes,
             duals: self.duals,
         }
+    }
+
+    /// A child's bounds through arc a (to u): over every completion with `left` transitions
+    /// at most, and over those with `short_r` at most; the smallest over the tables.
+    fn bounds(
+        &self,
+        node: &Node<'_>,
+        base: &[f64],
+        a: usize,
+        left: usize,
+        short_r: usize,
+        min_len: usize,
+    ) -> (f64, f64) {
+        let n = self.n;
+        let u = self.arcs.ends[a].1;
+        let (mut full, mut short) = (f64::INFINITY, f64::INFINITY);
+        for (d, b) in node.duals.iter().zip(base) {
+            let b = b + d.w[a];
+            full = full.min(b + d.table.value[left * n + u]);
+            short = short.min(b + d.table.value[short_r * n + u]);
+            if self.hopeless(full, short, min_len) {
+                break;
+            }
+        }
+        (full, short)
     }
 
     fn dfs(&mut self, node: &mut Node<'_>, v: usize) {
@@ -541,6 +795,15 @@ impl<'a> WalkSearch<'a> {
             }
         }
         let left = self.l - k - 1;
+        // Per table, the prefix's part of the bound: f - lambda.g so far, plus h.
+        let mut base = [0.0; MAX_TABLES];
+        for (j, d) in node.duals.iter().enumerate() {
+            let mut b = node.fp + d.h;
+            for i in 0..self.sides.len() {
+                b -= d.lambda[i] * node.gp[i];
+            }
+            base[j] = b;
+        }
         let mut kids = std::mem::take(&mut node.bufs[k]);
         kids.clear();
         for &a in &self.out[v] {
@@ -551,7 +814,6 @@ impl<'a> WalkSearch<'a> {
             if node.dist[u] > left {
                 continue;
             }
-            let fp = node.fp + self.f[a];
             let mut ok = true;
             for (i, side) in self.sides.iter().enumerate() {
                 let g = node.gp[i] + side.g[a];
@@ -566,29 +828,30 @@ impl<'a> WalkSearch<'a> {
             if !ok {
                 continue;
             }
-            let thr = self.threshold(k + 1 + node.dist[u]);
-            let mut bound = f64::INFINITY;
-            for d in node.duals {
-                let mut b = fp + d.h + d.table.value[left * n + u];
-                for (i, side) in self.sides.iter().enumerate() {
-                    b -= d.lambda[i] * (node.gp[i] + side.g[a]);
-                }
-                bound = bound.min(b);
-                if bound <= thr {
-                    break;
-                }
-            }
-            if bound <= thr {
+            // Two bounds: over every completion, and over those that keep the walk shorter
+            // than the incumbent (what a tie needs); a child is kept while either can pay.
+            let min_len = k + 1 + node.dist[u];
+            let short_r = self.short_left(k).min(left);
+            let (full, short) = self.bounds(node, &base, a, left, short_r, min_len);
+            if self.hopeless(full, short, min_len) {
                 continue;
             }
-            kids.push((bound, a));
+            kids.push((full, short, short_r, a));
         }
         kids.sort_by(|x, y| y.0.total_cmp(&x.0));
         for j in 0..kids.len() {
-            let (bound, a) = kids[j];
+            let (full, mut short, short_r, a) = kids[j];
             let u = self.arcs.ends[a].1;
-            // The incumbent may have improved since the bound was taken.
-            if bound <= self.threshold(k + 1 + node.dist[u]) {
+            // The incumbent may have improved since the bounds were taken. A shorter one only
+            // makes `short` cover more completions than it needs to; a longer one (a better
+            // walk) needs more: then it is taken again.
+            let min_len = k + 1 + node.dist[u];
+            if self.short_left(k).min(left) > short_r {
+                short = self
+                    .bounds(node, &base, a, left, self.short_left(k).min(left), min_len)
+                    .1;
+            }
+            if self.hopeless(full, short, min_len) {
                 continue;
             }
             node.walk.push(a);
@@ -622,7 +885,7 @@ struct Node<'t> {
     duals: &'t [Dual],
     reach: &'t [(Vec<f64>, Vec<f64>)],
     dist: &'t [usize],
-    bufs: Vec<Vec<(f64, usize)>>,
+    bufs: Vec<Vec<(f64, f64, usize, usize)>>,
 }
 
 /// Partial walks from the same start that end in the same state with the same sums (f and every
@@ -641,8 +904,14 @@ impl std::hash::Hasher for KeyHasher {
     fn finish(&self) -> u64 {
         self.0
     }
+    // The key's i64s arrive here as one slice of bytes: a word at a time.
     fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
+        let mut words = bytes.chunks_exact(8);
+        for w in &mut words {
+            let v = u64::from_le_bytes(w.try_into().expect("8 bytes"));
+            self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x517c_c1b7_2722_0a95);
+        }
+        for &b in words.remainder() {
             self.0 = (self.0.rotate_left(5) ^ b as u64).wrapping_mul(0x517c_c1b7_2722_0a95);
         }
     }
