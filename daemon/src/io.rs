@@ -53,6 +53,8 @@ pub struct IoStats {
     pub pose_out_of_order: AtomicU64,
     pub pose_stale: AtomicU64,
     pub pose_teleports: AtomicU64,
+    /// From a second publisher while the camera being taken is live.
+    pub pose_other_source: AtomicU64,
     /// Teleport runs that became a new anchor (the robot carried, the camera moved).
     pub pose_reanchors: AtomicU64,
     pub pose_frames_lost: AtomicU64,
@@ -96,6 +98,7 @@ impl IoStats {
                 "rejected_out_of_order": r(&self.pose_out_of_order),
                 "rejected_stale": r(&self.pose_stale),
                 "rejected_teleport": r(&self.pose_teleports),
+                "rejected_other_source": r(&self.pose_other_source),
                 "reanchors": r(&self.pose_reanchors),
                 "frames_lost": r(&self.pose_frames_lost),
                 "publishers_alive": r(&self.pose_publishers_alive),
@@ -625,6 +628,8 @@ impl PoseSource for VisionSource {
             .store(s.non_monotonic + s.from_future, Ordering::Relaxed);
         st.pose_stale.store(s.stale, Ordering::Relaxed);
         st.pose_teleports.store(s.teleports, Ordering::Relaxed);
+        st.pose_other_source
+            .store(s.other_source, Ordering::Relaxed);
         st.pose_reanchors.store(s.reanchors, Ordering::Relaxed);
         st.pose_frames_lost.store(s.frames_lost, Ordering::Relaxed);
         if let Some(p) = self.sub.last_accepted() {

@@ -258,6 +258,17 @@ pub enum PoseRejection {
         /// The implied speed.
         speed: f64,
     },
+    /// From another source than the camera whose poses are being taken, while that camera is
+    /// live (its last pose accepted within [`PoseValidation::max_age`]): a second publisher on
+    /// the service. Its poses may be plausible (near the robot, slow enough), so content checks
+    /// alone cannot keep them out of the arcs' start and end poses.
+    #[error("pose from source {source_id} while source {tracked} is live")]
+    OtherSource {
+        /// The pose's `source_id`.
+        source_id: u32,
+        /// The source whose poses are being taken.
+        tracked: u32,
+    },
 }
 
 /// Counters since the subscriber was created. Plain integers: the loop owns them.
@@ -279,6 +290,8 @@ pub struct PoseStats {
     pub stale: u64,
     /// [`PoseRejection::Teleport`].
     pub teleports: u64,
+    /// [`PoseRejection::OtherSource`].
+    pub other_source: u64,
     /// Teleport runs ended by accepting a new anchor.
     pub reanchors: u64,
     /// Frames missing from the sequence (camera dropouts or subscriber buffer overflow).
@@ -656,6 +669,7 @@ impl PoseSubscriber {
             Err(PoseRejection::FromFuture { .. }) => self.stats.from_future += 1,
             Err(PoseRejection::Stale { .. }) => self.stats.stale += 1,
             Err(PoseRejection::Teleport { .. }) => self.stats.teleports += 1,
+            Err(PoseRejection::OtherSource { .. }) => self.stats.other_source += 1,
         }
         verdict
     }
@@ -664,18 +678,30 @@ impl PoseSubscriber {
         // Every sample is a frame, whatever its content: count lost frames first. A sequence
         // that goes back while capture time goes on is a restarted publisher; one that goes
         // back with the capture time is an out-of-order duplicate, rejected below.
-        let later = self.newest_capture_ns.is_none_or(|t| pose.capture_ns > t);
-        match self.last_sequence {
-            Some(last) if pose.sequence > last => {
-                self.stats.frames_lost += pose.sequence - last - 1;
-                self.last_sequence = Some(pose.sequence);
+        // The camera whose poses are being taken, while it is live (judged on the drain's clock:
+        // a second publisher sets its own capture times).
+        let tracked = self
+            .last_accepted
+            .filter(|last| {
+                now_ns.saturating_sub(last.capture_ns) <= duration_ns(self.validation.max_age)
+            })
+            .map(|last| last.source_id);
+        let other_source = tracked.filter(|&t| t != pose.source_id);
+        // A second publisher's sequence is not the camera's.
+        if other_source.is_none() {
+            let later = self.newest_capture_ns.is_none_or(|t| pose.capture_ns > t);
+            match self.last_sequence {
+                Some(last) if pose.sequence > last => {
+                    self.stats.frames_lost += pose.sequence - last - 1;
+                    self.last_sequence = Some(pose.sequence);
+                }
+                Some(_) if later => {
+                    self.stats.publisher_restarts += 1;
+                    self.last_sequence = Some(pose.sequence);
+                }
+                Some(_) => {}
+                None => self.last_sequence = Some(pose.sequence),
             }
-            Some(_) if later => {
-                self.stats.publisher_restarts += 1;
-                self.last_sequence = Some(pose.sequence);
-            }
-            Some(_) => {}
-            None => self.last_sequence = Some(pose.sequence),
         }
         for (field, value) in [("x", pose.x), ("y", pose.y), ("theta", pose.theta)] {
             if !value.is_finite() {
@@ -693,6 +719,14 @@ impl PoseSubscriber {
         if !(0.0..=1.0).contains(&pose.quality) {
             return Err(PoseRejection::QualityOutOfRange {
                 quality: pose.quality,
+            });
+        }
+        // Malformed poses are counted as such whoever sent them; anything else from a second
+        // source stops here, before it can move the order, the teleport run or the anchor on.
+        if let Some(tracked) = other_source {
+            return Err(PoseRejection::OtherSource {
+                source_id: pose.source_id,
+                tracked,
             });
         }
         if let Some(previous_ns) = self.newest_capture_ns
@@ -1171,6 +1205,61 @@ mod tests {
         let camera = (0..3_000u64).step_by(100).map(|ms| ms as f64 * 1e-4);
         assert_eq!(accepted, camera.collect::<Vec<_>>());
         assert_eq!(subscriber.stats().non_monotonic, 0);
+    }
+
+    #[test]
+    fn a_second_publishers_plausible_poses_are_refused_while_the_camera_is_live() {
+        // What content checks cannot catch: a second publisher whose poses sit where the robot
+        // is (a robot that walked back near the origin, and an attacker publishing 0). Taken,
+        // they became the start or end of arcs, and the drift test re-explored the robot.
+        let mut subscriber = teleport_checked("plausible-second");
+        let base = monotonic_now_ns();
+        let (mut camera_seq, mut other_seq, mut taken) = (0, 0, Vec::new());
+        for ms in (0..2_000u64).step_by(10) {
+            let p = if ms % 20 == 0 {
+                camera_seq += 1;
+                Pose {
+                    source_id: 1,
+                    ..pose(base + ms * 1_000_000, camera_seq, 0.001)
+                }
+            } else {
+                other_seq += 1;
+                Pose {
+                    source_id: 7,
+                    ..pose(base + ms * 1_000_000, other_seq, 0.0)
+                }
+            };
+            if let Ok(p) = subscriber.validate(&p, p.capture_ns + 1_000_000) {
+                taken.push(p.source_id);
+            }
+        }
+        assert_eq!(taken, vec![1; 100], "only the camera's poses");
+        let stats = *subscriber.stats();
+        assert_eq!(stats.other_source, 100);
+        assert_eq!(
+            (stats.frames_lost, stats.publisher_restarts),
+            (0, 0),
+            "{stats:?}"
+        );
+        // The camera stops. Once its last pose is older than the stale time (500 ms), another
+        // camera is taken: a replacement, as after a crash.
+        let t = base + 2_600 * 1_000_000;
+        let replacement = Pose {
+            source_id: 2,
+            ..pose(t, 1, 0.001)
+        };
+        assert!(subscriber.validate(&replacement, t + 1_000_000).is_ok());
+        let old = Pose {
+            source_id: 1,
+            ..pose(t + 10_000_000, 101, 0.001)
+        };
+        assert!(matches!(
+            subscriber.validate(&old, t + 11_000_000),
+            Err(PoseRejection::OtherSource {
+                source_id: 1,
+                tracked: 2
+            })
+        ));
     }
 
     #[test]

@@ -309,13 +309,13 @@ def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
         f"4000 garbage frames not counted: {can_io}"
     )
     assert vision.get("rejected_malformed", 0) >= 2, f"NaN/inf poses not rejected: {vision}"
-    # The pose 10 s old is out of order, or stale when the camera itself fell 10 s behind (in the
-    # guest the flood above can stall it that long): rejected either way.
+    # The old pose and the three teleports come from a second source while the camera is live:
+    # refused as such; or, when the flood above stalled the camera past the stale time (it can,
+    # in the guest), as out of order, stale or a teleport.
     vision0 = (s0["loop"].get("io") or {}).get("vision") or {}
-    kinds = ("rejected_out_of_order", "rejected_stale")
-    old = sum(vision.get(k, 0) - vision0.get(k, 0) for k in kinds)
-    assert old >= 1, f"an old pose not rejected: {vision}"
-    assert vision.get("rejected_teleport", 0) >= 1, f"a teleport not rejected: {vision}"
+    kinds = ("other_source", "out_of_order", "stale", "teleport")
+    refused = sum(vision.get(f"rejected_{k}", 0) - vision0.get(f"rejected_{k}", 0) for k in kinds)
+    assert refused >= 4, f"the old pose and the teleports not all refused: {vision}"
     ticks = s["loop"]["ticks"] - s0["loop"]["ticks"]
     missed = s["loop"]["overruns"] - s0["loop"]["overruns"]
     print(f"during the garbage: {ticks} ticks, {missed} missed deadlines")
@@ -335,7 +335,8 @@ def test_a_second_publisher_alternating_0_and_1e300_poisons_nothing(robot: Robot
     """The issue's attack: a second pose publisher on the daemon's service alternating between 0
     and 1e300. Before, it re-anchored the teleport check, the learner restarted arcs from it, and
     the saved table (dx -2.9e302, var_dx inf) made the daemon refuse to start. Now: no re-anchor,
-    the camera's poses still learned, every reward finite and as close to the truth as before; the
+    the camera's poses still learned, every reward finite and as close to the truth as before, the
+    zeros refused as a second source's; the
     SIGTERM scenario after this one restarts from the file saved here."""
     from softgait_vision import PosePublisher
 
@@ -354,6 +355,9 @@ def test_a_second_publisher_alternating_0_and_1e300_poisons_nothing(robot: Robot
     vision = s["loop"]["io"]["vision"]
     assert vision["reanchors"] == v0.get("reanchors", 0), f"re-anchored on the attacker: {vision}"
     assert vision["rejected_malformed"] - v0["rejected_malformed"] >= sent // 3, vision
+    # The zeros are plausible where the robot walked back near the origin: refused as a second
+    # source's while the camera is live (taken, they made the drift test re-explore the robot).
+    assert vision["rejected_other_source"] - v0.get("rejected_other_source", 0) >= sent // 3, vision
     assert s["accepted"] > s0["accepted"], "the camera's poses were still learned from"
     assert s["mode"] == "walking" and s["plan"]["walk"] == s0["plan"]["walk"], "the gait stays"
     rewards = read_rewards(robot.rewards())
