@@ -29,12 +29,15 @@ def _target_dir() -> Path:
 @pytest.fixture(scope="session")
 def pose_probe() -> Path:
     """Builds (if needed) and returns daemon/examples/pose_probe, the Rust end of the tests."""
+    # SOFTGAIT_CARGO_PROFILE: the profile tests/run built everything with (ci), so that nothing
+    # is compiled again; --workspace for the same reason (the workspace's features).
+    profile = os.environ.get("SOFTGAIT_CARGO_PROFILE", "dev")
     subprocess.run(
-        ["cargo", "build", "--quiet", "-p", "softgait", "--example", "pose_probe"],
+        ["cargo", "build", "-q", "--workspace", "--profile", profile, "--example", "pose_probe"],
         cwd=REPO,
         check=True,
     )
-    path = _target_dir() / "debug" / "examples" / "pose_probe"
+    path = _target_dir() / ("debug" if profile == "dev" else profile) / "examples" / "pose_probe"
     assert path.is_file(), f"cargo built no {path}"
     return path
 
