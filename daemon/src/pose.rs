@@ -675,9 +675,9 @@ impl PoseSubscriber {
     }
 
     fn check(&mut self, pose: &Pose, now_ns: u64) -> Result<Pose, PoseRejection> {
-        // Every sample is a frame, whatever its content: count lost frames first. A sequence
-        // that goes back while capture time goes on is a restarted publisher; one that goes
-        // back with the capture time is an out-of-order duplicate, rejected below.
+        // Every sample of the tracked source is a frame, whatever its content: count lost frames
+        // first. A sequence that goes back while capture time goes on is a restarted publisher;
+        // one that goes back with the capture time is an out-of-order duplicate, rejected below.
         // The camera whose poses are being taken, while it is live (judged on the drain's clock:
         // a second publisher sets its own capture times).
         let tracked = self
