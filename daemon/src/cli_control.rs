@@ -1,8 +1,12 @@
 //! The `softgait` subcommands that talk to a running daemon over its control socket
 //! (`status`, `task`, `fault`, `rewards`, `gait`, `graph`, `watch`). The protocol is
-//! [`crate::control`]'s: one JSON request line, one JSON reply line.
+//! [`crate::protocol`]'s types: one request line, one reply line, both with the version.
 
-use serde_json::{Value, json};
+use crate::protocol::{
+    CommandReply, FaultAction, GaitReply, GraphReply, PlanSummary, ReplyError, Request,
+    RewardsReply, StatusReply, parse_reply,
+};
+use planner::{Objective, Task, TaskError, TaskField};
 use std::io::{ErrorKind, Read, Write};
 use std::os::unix::net::UnixStream;
 use std::path::PathBuf;
@@ -27,10 +31,18 @@ pub enum CliError {
     },
     #[error("control socket {path}: {what}")]
     Io { path: String, what: String },
-    #[error("the daemon refused: {0}")]
-    Refused(String),
+    /// The reply: another protocol version, a refusal, or not the expected shape.
+    #[error(transparent)]
+    Reply(#[from] ReplyError),
     #[error("{0}")]
     Usage(String),
+    /// `softgait task`'s options are not a task (the planner's validation), shown by the option
+    /// at fault. The planner's error is this error, relabelled, not a cause under it: as a
+    /// source it would print twice.
+    #[error("{}", task_usage(.0))]
+    Task(TaskError),
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
     #[error("cannot write {path}")]
     File {
         path: String,
@@ -69,13 +81,15 @@ pub enum ControlCommand {
         #[command(flatten)]
         at: SocketArgs,
         /// +x, -x, +y, -y, +theta, -theta.
-        #[arg(long, allow_hyphen_values = true)]
-        objective: String,
+        #[arg(long, allow_hyphen_values = true, value_parser = parse_objective)]
+        objective: Objective,
         /// |J_x| <= E, or LO..HI.
         #[arg(long, value_name = "E|LO..HI", allow_hyphen_values = true)]
         eps_x: Option<String>,
+        /// |J_y| <= E, or LO..HI.
         #[arg(long, value_name = "E|LO..HI", allow_hyphen_values = true)]
         eps_y: Option<String>,
+        /// |J_theta| <= E, or LO..HI.
         #[arg(long, value_name = "E|LO..HI", allow_hyphen_values = true)]
         eps_theta: Option<String>,
         /// At most this many transitions per gait period.
@@ -90,7 +104,8 @@ pub enum ControlCommand {
         #[command(flatten)]
         at: SocketArgs,
         /// set or clear.
-        action: String,
+        #[arg(value_parser = parse_action)]
+        action: FaultAction,
         /// The limb, 1-based.
         limb: usize,
     },
@@ -136,7 +151,7 @@ impl SocketArgs {
             return Ok(p.clone());
         }
         if let Some(c) = &self.config {
-            let cfg = crate::config::Config::load(c).map_err(|e| CliError::Usage(e.to_string()))?;
+            let cfg = crate::config::Config::load(c)?;
             return Ok(cfg.control.socket);
         }
         Ok(PathBuf::from(DEFAULT_SOCKET))
@@ -152,18 +167,77 @@ impl SocketArgs {
     }
 }
 
-/// Sends one request, returns the reply (an `"ok": false` reply is an error). The reply is
-/// read up to its newline, at most [`MAX_REPLY`] bytes and within `timeout` in all.
-pub fn request(path: &std::path::Path, req: &Value) -> Result<Value, CliError> {
-    request_within(path, req, Duration::from_secs_f64(DEFAULT_TIMEOUT_S))
+fn parse_objective(s: &str) -> Result<Objective, String> {
+    s.parse()
+        .map_err(|e: planner::ObjectiveError| e.to_string())
 }
 
-/// [`request`] with its own time limit for the whole reply.
-pub fn request_within(
+fn parse_action(s: &str) -> Result<FaultAction, String> {
+    match s {
+        "set" => Ok(FaultAction::Set),
+        "clear" => Ok(FaultAction::Clear),
+        _ => Err(format!("`{s}` is not an action: set or clear")),
+    }
+}
+
+/// A task error named by the option it came from (`--l-max: ...`).
+fn task_usage(e: &TaskError) -> String {
+    if *e.problem() == planner::TaskProblem::NoLength {
+        return "give --l-max N (most transitions per period) or --t-max T (seconds per period)"
+            .into();
+    }
+    match e.field() {
+        Some(f) => format!("--{}: {}", f.key().replace('_', "-"), e.problem()),
+        None => format!("task: {}", e.problem()),
+    }
+}
+
+/// The task `softgait task` (and `softgait plan`) build from their options: each value parsed
+/// by the planner's [`Task::set`], the whole by [`Task::validate`].
+pub fn task_from_options(
+    objective: Objective,
+    bounds: [Option<&str>; 3],
+    l_max: Option<u32>,
+    t_max: Option<f64>,
+) -> Result<Task, TaskError> {
+    let mut task = Task {
+        objective,
+        eps_x: None,
+        eps_y: None,
+        eps_theta: None,
+        l_max,
+        t_max,
+    };
+    for (field, value) in [TaskField::EpsX, TaskField::EpsY, TaskField::EpsTheta]
+        .into_iter()
+        .zip(bounds)
+    {
+        if let Some(v) = value {
+            task.set(field, v)?;
+        }
+    }
+    task.validate()?;
+    Ok(task)
+}
+
+/// Sends one request and reads its reply as `T` (an `"ok": false` reply is an error, and so is
+/// a reply of another protocol version). The reply is read up to its newline, at most
+/// [`MAX_REPLY`] bytes and within `timeout` in all.
+pub fn request<T: serde::de::DeserializeOwned>(
     path: &std::path::Path,
-    req: &Value,
+    req: &Request,
     timeout: Duration,
-) -> Result<Value, CliError> {
+) -> Result<T, CliError> {
+    let line = request_line(path, &req.to_line(), timeout)?;
+    Ok(parse_reply(&line)?)
+}
+
+/// Sends `line` (a newline is added) and returns the reply line without its newline.
+pub fn request_line(
+    path: &std::path::Path,
+    line: &str,
+    timeout: Duration,
+) -> Result<Vec<u8>, CliError> {
     let shown = path.display().to_string();
     let io = |what: String| CliError::Io {
         path: shown.clone(),
@@ -176,7 +250,7 @@ pub fn request_within(
     let deadline = Instant::now() + timeout;
     s.set_write_timeout(Some(timeout))
         .map_err(|e| io(e.to_string()))?;
-    let mut line = req.to_string();
+    let mut line = line.to_string();
     line.push('\n');
     s.write_all(line.as_bytes())
         .map_err(|e| io(format!("sending: {e}")))?;
@@ -221,43 +295,18 @@ pub fn request_within(
             Err(e) => return Err(io(format!("no reply: {e}"))),
         }
     }
-    let v: Value = serde_json::from_slice(&reply).map_err(|e| {
-        let shown: String = String::from_utf8_lossy(&reply).chars().take(200).collect();
-        io(format!("reply is not JSON ({e}): {shown:?}"))
-    })?;
-    if v["ok"] == json!(true) {
-        Ok(v)
-    } else {
-        Err(CliError::Refused(
-            v["error"].as_str().unwrap_or("no reason given").to_string(),
-        ))
-    }
-}
-
-/// `E` -> E (symmetric), `LO..HI` -> [LO, HI].
-fn bound(name: &str, text: &str) -> Result<Value, CliError> {
-    let num = |s: &str| {
-        s.trim()
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| CliError::Usage(format!("--{name}: `{s}` is not a number")))
-    };
-    Ok(match text.split_once("..") {
-        Some((lo, hi)) => json!([num(lo)?, num(hi)?]),
-        None => json!(num(text)?),
-    })
+    Ok(reply)
 }
 
 /// Runs one control subcommand; prints its result on stdout.
 pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
     match cmd {
         ControlCommand::Status { at, json } => {
-            let v = request_within(&at.path()?, &json!({"cmd": "status"}), at.timeout()?)?;
+            let r: StatusReply = request(&at.path()?, &Request::Status, at.timeout()?)?;
             if json {
-                println!("{v}");
+                println!("{}", crate::protocol::ok_line(&r).trim_end());
             } else {
-                print!("{}", render_status(&v));
+                print!("{}", render_status(&r));
             }
         }
         ControlCommand::Task {
@@ -269,81 +318,60 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
             l_max,
             t_max,
         } => {
-            let mut task = json!({"objective": objective});
-            for (key, val) in [("eps_x", eps_x), ("eps_y", eps_y), ("eps_theta", eps_theta)] {
-                if let Some(t) = val {
-                    task[key] = bound(key, &t)?;
-                }
-            }
-            if let Some(l) = l_max {
-                task["l_max"] = json!(l);
-            }
-            if let Some(t) = t_max {
-                task["t_max"] = json!(t);
-            }
-            let v = request_within(
-                &at.path()?,
-                &json!({"cmd": "task", "task": task}),
-                at.timeout()?,
-            )?;
-            if v["superseded"] == json!(true) {
+            let task = task_from_options(
+                objective,
+                [eps_x.as_deref(), eps_y.as_deref(), eps_theta.as_deref()],
+                l_max,
+                t_max,
+            )
+            .map_err(CliError::Task)?;
+            let r: CommandReply = request(&at.path()?, &Request::Task { task }, at.timeout()?)?;
+            if r.superseded {
                 println!("task superseded: a later task request replaced it before it was planned");
             } else {
-                println!("task accepted; {}", plan_line(&v["plan"]));
+                println!("task accepted; {}", plan_line(r.plan.as_ref()));
             }
         }
         ControlCommand::Fault { at, action, limb } => {
-            if action != "set" && action != "clear" {
-                return Err(CliError::Usage(format!(
-                    "fault: `{action}` is not an action: set or clear"
-                )));
-            }
-            let v = request_within(
-                &at.path()?,
-                &json!({"cmd": "fault", "action": action, "limb": limb}),
-                at.timeout()?,
-            )?;
-            if v["superseded"] == json!(true) {
-                println!("fault {action} superseded: a later action for limb {limb} replaced it");
+            let r: CommandReply =
+                request(&at.path()?, &Request::Fault { action, limb }, at.timeout()?)?;
+            if r.superseded {
+                println!(
+                    "fault {} superseded: a later action for limb {limb} replaced it",
+                    action.name()
+                );
                 return Ok(());
             }
             println!(
                 "faulty limbs: {}; {}",
-                list(&v["faulty_limbs"]),
-                plan_line(&v["plan"])
+                list(r.faulty_limbs.as_deref().unwrap_or_default()),
+                plan_line(r.plan.as_ref())
             );
         }
         ControlCommand::Rewards { at, output } => {
-            let v = request_within(&at.path()?, &json!({"cmd": "rewards"}), at.timeout()?)?;
-            let csv = v["csv"].as_str().unwrap_or_default();
+            let r: RewardsReply = request(&at.path()?, &Request::Rewards, at.timeout()?)?;
             match output {
-                Some(p) => std::fs::write(&p, csv).map_err(|source| CliError::File {
+                Some(p) => std::fs::write(&p, &r.csv).map_err(|source| CliError::File {
                     path: p.display().to_string(),
                     source,
                 })?,
-                None => print!("{csv}"),
+                None => print!("{}", r.csv),
             }
         }
         ControlCommand::Gait { at, json } => {
-            let v = request_within(&at.path()?, &json!({"cmd": "gait"}), at.timeout()?)?;
+            let r: GaitReply = request(&at.path()?, &Request::Gait, at.timeout()?)?;
             if json {
-                println!("{v}");
+                println!("{}", crate::protocol::ok_line(&r).trim_end());
             } else {
-                let walk: Vec<&str> = v["walk"]
-                    .as_array()
-                    .map(|a| a.iter().filter_map(Value::as_str).collect())
-                    .unwrap_or_default();
-                println!("walk: {}", walk.join(" -> "));
-                println!("{}", v["strip"].as_str().unwrap_or_default());
+                println!("walk: {}", r.walk.join(" -> "));
+                println!("{}", r.strip);
             }
         }
         ControlCommand::Graph { at, svg } => {
-            let v = request_within(&at.path()?, &json!({"cmd": "graph"}), at.timeout()?)?;
-            std::fs::write(&svg, v["svg"].as_str().unwrap_or_default()).map_err(|source| {
-                CliError::File {
-                    path: svg.display().to_string(),
-                    source,
-                }
+            let r: GraphReply = request(&at.path()?, &Request::Graph, at.timeout()?)?;
+            std::fs::write(&svg, &r.svg).map_err(|source| CliError::File {
+                path: svg.display().to_string(),
+                source,
             })?;
             println!("wrote {}", svg.display());
         }
@@ -360,8 +388,8 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
             let (path, timeout) = (at.path()?, at.timeout()?);
             let mut n = 0u64;
             loop {
-                let text = match request_within(&path, &json!({"cmd": "status"}), timeout) {
-                    Ok(v) => render_status(&v),
+                let text = match request::<StatusReply>(&path, &Request::Status, timeout) {
+                    Ok(r) => render_status(&r),
                     Err(e) => format!("{e}\n"),
                 };
                 // Clear the screen and home the cursor: a live view.
@@ -378,123 +406,105 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
     Ok(())
 }
 
-fn list(v: &Value) -> String {
-    match v.as_array() {
-        Some(a) if !a.is_empty() => a
-            .iter()
-            .map(|x| x.to_string())
-            .collect::<Vec<_>>()
-            .join(", "),
-        _ => "none".into(),
+fn list(limbs: &[usize]) -> String {
+    if limbs.is_empty() {
+        return "none".into();
     }
+    limbs
+        .iter()
+        .map(|x| x.to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
-fn triple(v: &Value) -> String {
-    match v.as_array() {
-        Some(a) if a.len() == 3 => format!(
-            "x {:+.2}, y {:+.2}, theta {:+.1} deg",
-            a[0].as_f64().unwrap_or(f64::NAN),
-            a[1].as_f64().unwrap_or(f64::NAN),
-            a[2].as_f64().unwrap_or(f64::NAN)
-        ),
-        _ => "-".into(),
-    }
+fn triple(v: &[f64; 3]) -> String {
+    format!("x {:+.2}, y {:+.2}, theta {:+.1} deg", v[0], v[1], v[2])
 }
 
-fn plan_line(p: &Value) -> String {
-    if p.is_null() {
+fn plan_line(p: Option<&PlanSummary>) -> String {
+    let Some(p) = p else {
         return "no plan yet".into();
-    }
-    let walk: Vec<&str> = p["walk"]
-        .as_array()
-        .map(|a| a.iter().filter_map(Value::as_str).collect())
-        .unwrap_or_default();
+    };
     format!(
         "gait {} ({}): {} planned J = {}",
-        p["generation"],
-        p["kind"].as_str().unwrap_or("?"),
-        walk.join(" "),
-        triple(&p["planned"])
+        p.generation,
+        p.kind.name(),
+        p.walk.join(" "),
+        triple(&p.planned)
     )
 }
 
+fn or_dash<T: std::fmt::Display>(v: Option<T>) -> String {
+    v.map_or_else(|| "-".into(), |v| v.to_string())
+}
+
 /// The status reply as a few lines for people.
-pub fn render_status(v: &Value) -> String {
-    let s = &v["status"];
-    let l = &v["loop"];
-    let io = &l["io"];
+pub fn render_status(r: &StatusReply) -> String {
+    let s = &r.status;
+    let l = &r.rt;
     let mut out = String::new();
     let mut line = |t: String| {
         out.push_str(&t);
         out.push('\n');
     };
+    line(format!("mode:        {}", s.mode.name()));
+    line(format!("plan:        {}", plan_line(s.plan.as_ref())));
     line(format!(
-        "mode:        {}",
-        s["mode"].as_str().unwrap_or("?")
+        "running:     gait {}",
+        or_dash(s.running_generation)
     ));
-    line(format!("plan:        {}", plan_line(&s["plan"])));
-    line(format!("running:     gait {}", s["running_generation"]));
-    if let Some(p) = s.get("last_period").filter(|p| !p.is_null()) {
+    if let Some(p) = &s.last_period {
         line(format!(
             "last period: observed J = {}{}",
-            triple(&p["observed"]),
-            p["drift"]
-                .as_str()
+            triple(&p.observed),
+            p.drift
+                .as_ref()
                 .map(|d| format!("; drift: {d}"))
                 .unwrap_or_default()
         ));
     }
-    let cov = &s["coverage"];
     line(format!(
         "learning:    {}/{} arcs covered; {} observations ({} accepted, {} rejected, {} without pose); {} drifts",
-        cov[0],
-        cov[1],
-        s["observations"],
-        s["accepted"],
-        s["rejected"],
-        s["without_pose"],
-        s["drifts"]
+        s.coverage.0,
+        s.coverage.1,
+        s.observations,
+        s.accepted,
+        s.rejected,
+        s.without_pose,
+        s.drifts
     ));
     line(format!(
         "faults:      limbs {}{}",
-        list(&s["faulty_limbs"]),
-        s["last_fault"]
-            .as_str()
+        list(&s.faulty_limbs),
+        s.last_fault
+            .as_ref()
             .map(|f| format!("; last: {f}"))
             .unwrap_or_default()
     ));
-    let vis = &io["vision"];
+    let vis = &l.io.vision;
     line(format!(
         "vision:      {}; last pose {} ms ago; publishers alive {} dead {}",
-        if s["vision_fresh"] == json!(true) {
+        if s.vision_fresh {
             "fresh"
         } else {
             "NOT fresh (walking open-loop, learning paused)"
         },
-        vis["last_pose_age_ms"]
-            .as_f64()
+        vis.last_pose_age_ms
             .map(|a| format!("{a:.0}"))
             .unwrap_or_else(|| "-".into()),
-        vis["publishers_alive"],
-        vis["publishers_dead"]
+        vis.publishers_alive,
+        vis.publishers_dead
     ));
     line(format!(
         "loop:        {} Hz, {} ticks, {} overruns, max late {:.0} us",
-        l["rate_hz"],
-        l["ticks"],
-        l["overruns"],
-        l["max_late_us"].as_f64().unwrap_or(f64::NAN)
+        l.rate_hz, l.ticks, l.overruns, l.max_late_us
     ));
-    let can = &io["can"];
+    let can = &l.io.can;
     line(format!(
         "can:         rx {} tx {} invalid {} errors {} bus-off {}",
-        can["rx_frames"],
-        can["tx_frames"],
-        can["invalid_frames"],
-        can["error_frames"],
-        can["bus_off"]
+        can.rx_frames, can.tx_frames, can.invalid_frames, can.error_frames, can.bus_off
     ));
-    if let Some(e) = s["last_error"].as_str() {
+    if let Some(e) = &s.last_error {
         line(format!("last error:  {e}"));
     }
     out

@@ -9,7 +9,6 @@
 //! resolved against the directory of the config file, so a config and its data can move together.
 
 use serde::Deserialize;
-use std::fmt;
 use std::path::{Path, PathBuf};
 use toml::Spanned;
 use toml::de::{DeTable, DeValue};
@@ -49,7 +48,8 @@ pub struct Config {
     pub transition: Transition,
     #[serde(default)]
     pub sma: Sma,
-    pub task: Task,
+    /// The planner's task vocabulary, read as a table (objective, eps_*, l_max, t_max).
+    pub task: planner::Task,
     #[serde(default)]
     pub learning: Learning,
     #[serde(default)]
@@ -162,161 +162,6 @@ pub struct Sma {
     /// The boards' on-time limit above the hold ceiling; the daemon's own heat limit
     /// (`max_heat_s`) must be shorter, so that the daemon, not the board, decides.
     pub board_on_time_limit_s: f64,
-}
-
-/// The gait task: the paper's ILP objective and constraints.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Task {
-    /// `+x`, `-x`, `+y`, `-y`, `+theta`, `-theta`.
-    pub objective: Objective,
-    /// Bounds on the gait's total reward per component: a number e means [-e, +e]; a pair
-    /// [lo, hi] is an asymmetric bound. Absent: unbounded.
-    pub eps_x: Option<Bound>,
-    pub eps_y: Option<Bound>,
-    pub eps_theta: Option<Bound>,
-    /// At most this many transitions per gait period (the paper's l_max).
-    pub l_max: Option<u32>,
-    /// Or at most this many seconds per period, with per-arc times (t_max).
-    pub t_max: Option<f64>,
-}
-
-impl Task {
-    /// Checks the bounds and the length limit; on error gives the key within `task` (empty for
-    /// the table itself) and what is wrong. Used for the config and for task changes at runtime.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
-        for (key, b) in [
-            ("eps_x", self.eps_x),
-            ("eps_y", self.eps_y),
-            ("eps_theta", self.eps_theta),
-        ] {
-            if let Some(b) = b {
-                if !(b.lo.is_finite() && b.hi.is_finite()) {
-                    return Err((key, "bounds must be finite numbers".into()));
-                }
-                if b.lo > b.hi {
-                    return Err((
-                        key,
-                        format!("lower bound {} is above upper bound {}", b.lo, b.hi),
-                    ));
-                }
-            }
-        }
-        match (self.l_max, self.t_max) {
-            (None, None) => Err(("", "give task.l_max or task.t_max".into())),
-            (Some(_), Some(_)) => Err(("t_max", "give task.l_max or task.t_max, not both".into())),
-            (Some(0), None) => Err(("l_max", "must be at least 1".into())),
-            (Some(l), None) if l > MAX_L_MAX => Err((
-                "l_max",
-                format!("{l} transitions per period is more than the {MAX_L_MAX} allowed"),
-            )),
-            (None, Some(t)) if !(t.is_finite() && t > 0.0) => {
-                Err(("t_max", format!("must be a positive number, not {t}")))
-            }
-            (None, Some(t)) if t > MAX_T_MAX_S => Err((
-                "t_max",
-                format!("{t} s per period is more than the {MAX_T_MAX_S} s allowed"),
-            )),
-            _ => Ok(()),
-        }
-    }
-}
-
-/// Which component of J(L) the gait maximises.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Objective {
-    pub component: Component,
-    /// +1 maximise, -1 minimise.
-    pub sign: i8,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Component {
-    X,
-    Y,
-    Theta,
-}
-
-impl Component {
-    /// Index into a reward [dx, dy, dtheta].
-    pub fn index(self) -> usize {
-        match self {
-            Component::X => 0,
-            Component::Y => 1,
-            Component::Theta => 2,
-        }
-    }
-}
-
-impl std::str::FromStr for Objective {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let (sign, rest) = match s.as_bytes().first() {
-            Some(b'+') => (1, &s[1..]),
-            Some(b'-') => (-1, &s[1..]),
-            _ => return Err(format!("objective `{s}` must start with + or -")),
-        };
-        let component = match rest {
-            "x" => Component::X,
-            "y" => Component::Y,
-            "theta" => Component::Theta,
-            _ => {
-                return Err(format!(
-                    "objective `{s}` is not one of +x, -x, +y, -y, +theta, -theta"
-                ));
-            }
-        };
-        Ok(Objective { component, sign })
-    }
-}
-
-impl fmt::Display for Objective {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let sign = if self.sign > 0 { '+' } else { '-' };
-        let c = match self.component {
-            Component::X => "x",
-            Component::Y => "y",
-            Component::Theta => "theta",
-        };
-        write!(f, "{sign}{c}")
-    }
-}
-
-impl<'de> Deserialize<'de> for Objective {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        let s = String::deserialize(d)?;
-        s.parse().map_err(serde::de::Error::custom)
-    }
-}
-
-/// A closed interval [lo, hi] on one reward component.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Bound {
-    pub lo: f64,
-    pub hi: f64,
-}
-
-impl<'de> Deserialize<'de> for Bound {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Raw {
-            Sym(f64),
-            Pair([f64; 2]),
-        }
-        match Raw::deserialize(d) {
-            // Said as what it is: -1 would otherwise become the empty interval [1, -1].
-            Ok(Raw::Sym(e)) if e < 0.0 => Err(serde::de::Error::custom(format!(
-                "{e} is negative: a number e means [-e, e], so it must be >= 0 (give [lo, hi] \
-                 for an interval that excludes 0)"
-            ))),
-            Ok(Raw::Sym(e)) => Ok(Bound { lo: -e, hi: e }),
-            Ok(Raw::Pair([lo, hi])) => Ok(Bound { lo, hi }),
-            Err(_) => Err(serde::de::Error::custom(
-                "a bound is a number e (meaning [-e, e]) or a pair [lo, hi]",
-            )),
-        }
-    }
 }
 
 /// Online learning of the rewards.
@@ -492,10 +337,14 @@ impl Default for Control {
 }
 
 /// A config error: what is wrong, at which key, on which line.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{path}: cannot read: {message}")]
-    Read { path: String, message: String },
+    #[error("{path}: cannot read: {source}")]
+    Read {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
     #[error(
         "{file}:{line}:{column}: {}{message}",
         if key.is_empty() { String::new() } else { format!("{key}: ") }
@@ -528,10 +377,11 @@ impl Config {
     }
 
     fn load_with(path: &Path, environment: bool) -> Result<Config, ConfigError> {
-        let text = read_text_bounded(path, MAX_CONFIG_BYTES).map_err(|e| ConfigError::Read {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
+        let text =
+            read_text_bounded(path, MAX_CONFIG_BYTES).map_err(|source| ConfigError::Read {
+                path: path.display().to_string(),
+                source,
+            })?;
         let base = path.parent().unwrap_or(Path::new("."));
         Config::parse_with(&text, &path.display().to_string(), base, environment)
     }
@@ -640,52 +490,26 @@ impl Config {
         self.limbs.len()
     }
 
-    /// Parses a state written as a digit string (limb 1 leftmost) into its index.
-    pub fn parse_state(&self, s: &str) -> Result<u32, String> {
-        parse_state(s, self.limbs.len())
-    }
-
     /// Loop period in nanoseconds.
     pub fn period_ns(&self) -> u64 {
         1_000_000_000 / u64::from(self.rt.rate_hz.max(1))
     }
 }
 
-/// Parses a binary state string of width `limbs` (limb 1 leftmost) into its index 0..2^m.
-pub fn parse_state(s: &str, limbs: usize) -> Result<u32, String> {
-    if s.len() != limbs {
-        return Err(format!(
-            "state `{s}` has {} digits, the robot has {limbs} limbs",
-            s.chars().count()
-        ));
-    }
-    let mut v = 0u32;
-    for c in s.chars() {
-        let d = match c {
-            '0' => 0,
-            '1' => 1,
-            _ => {
-                return Err(format!(
-                    "state `{s}`: digit `{c}` is not 0 or 1 (SMA limbs)"
-                ));
-            }
-        };
-        v = (v << 1) | d;
-    }
-    Ok(v)
+/// Parses a state of the SMA robot with `limbs` limbs written as a digit string (limb 1
+/// leftmost) into its index 0..2^m: the planner's [`planner::Model::parse_state`].
+pub fn parse_state(s: &str, limbs: usize) -> Result<u32, planner::ModelError> {
+    let model = planner::Model::sma(limbs)?;
+    Ok(model.parse_state(s)?.index() as u32)
 }
 
-/// Writes state index `s` as a digit string of width `limbs`.
+/// Writes state index `s` of the SMA robot with `limbs` limbs as a digit string: the planner's
+/// [`planner::Model::format_state`] (an index or width the robot cannot have is written as
+/// `state S`, never a panic).
 pub fn state_string(s: u32, limbs: usize) -> String {
-    (0..limbs)
-        .map(|k| {
-            if (s >> (limbs - 1 - k)) & 1 == 1 {
-                '1'
-            } else {
-                '0'
-            }
-        })
-        .collect()
+    planner::Model::sma(limbs)
+        .and_then(|m| Ok(m.format_state(m.state(s as usize)?)))
+        .unwrap_or_else(|_| format!("state {s}"))
 }
 
 /// Reads a text file of at most `limit` bytes: a device or a huge file is refused after
@@ -966,9 +790,9 @@ impl Validator<'_> {
         for (i, a) in t.arcs.iter().enumerate() {
             let k = i + 1;
             let from = parse_state(&a.from, m)
-                .map_err(|e| self.err(&format!("transition.arc[{k}].from"), e))?;
+                .map_err(|e| self.err(&format!("transition.arc[{k}].from"), e.to_string()))?;
             let to = parse_state(&a.to, m)
-                .map_err(|e| self.err(&format!("transition.arc[{k}].to"), e))?;
+                .map_err(|e| self.err(&format!("transition.arc[{k}].to"), e.to_string()))?;
             if from == to {
                 return Err(self.err(
                     &format!("transition.arc[{k}].to"),
@@ -1020,11 +844,12 @@ impl Validator<'_> {
             ));
         }
 
-        if let Err((key, msg)) = c.task.validate() {
-            return Err(self.err(
-                &format!("task{}{key}", if key.is_empty() { "" } else { "." }),
-                msg,
-            ));
+        // The planner's one validation of a task; the key is `task.FIELD` (or `task`).
+        if let Err(e) = c.task.validate() {
+            let key = e
+                .field()
+                .map_or("task".to_string(), |f| format!("task.{f}"));
+            return Err(self.err(&key, e.problem().to_string()));
         }
 
         let l = &c.learning;
@@ -1254,8 +1079,8 @@ prior = "rewards.csv"
         assert_eq!(c.rt.priority, Some(80));
         assert_eq!(c.transition.timing, Timing::Learned);
         assert_eq!(c.task.objective.to_string(), "+x");
-        assert_eq!(c.task.eps_y, Some(Bound { lo: -1.0, hi: 1.0 }));
-        assert_eq!(c.task.eps_theta, Some(Bound { lo: -5.0, hi: 2.5 }));
+        assert_eq!(c.task.eps_y, Some(planner::Bound { lo: -1.0, hi: 1.0 }));
+        assert_eq!(c.task.eps_theta, Some(planner::Bound { lo: -5.0, hi: 2.5 }));
         assert_eq!(c.task.eps_x, None);
         assert_eq!(c.sma.activate_duty, 100);
         assert_eq!(
@@ -1422,6 +1247,43 @@ prior = "rewards.csv"
         assert!(e.starts_with("/dev/zero: cannot read: larger than"), "{e}");
     }
 
+    #[test]
+    fn a_read_error_keeps_the_io_error_as_its_cause() {
+        let e = Config::load(Path::new("/nonexistent/robot.toml")).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("/nonexistent/robot.toml: cannot read: "),
+            "{e}"
+        );
+        let io = std::error::Error::source(&e)
+            .and_then(|s| s.downcast_ref::<std::io::Error>())
+            .expect("the io::Error is the source");
+        assert_eq!(io.kind(), std::io::ErrorKind::NotFound);
+    }
+
+    #[test]
+    fn the_task_table_is_the_planners_task() {
+        let c = parse(GOOD).unwrap();
+        assert_eq!(
+            c.task,
+            "+x eps_y=1 eps_theta=-5..2.5 l_max=15"
+                .parse::<planner::Task>()
+                .unwrap()
+        );
+        // A bound that is not a number or pair names the key.
+        let (line, key, msg) = invalid(&GOOD.replace("eps_y = 1", "eps_y = \"1\""));
+        assert_eq!((line, key.as_str()), (line_of(GOOD, "eps_y"), "task.eps_y"));
+        assert!(
+            msg.contains("a number e (meaning [-e, e]) or a pair"),
+            "{msg}"
+        );
+        let (_, key, msg) = invalid(&GOOD.replace("l_max = 15", "l_max = 0"));
+        assert_eq!(
+            (key.as_str(), msg.as_str()),
+            ("task.l_max", "must be at least 1")
+        );
+    }
+
     /// A config in a fresh folder with the paper's prior, for the start-up checks.
     fn daemon_dir(name: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("softgait-cfg-{name}-{}", std::process::id()));
@@ -1506,6 +1368,7 @@ prior = "rewards.csv"
         assert_eq!(parse_state("011", 3), Ok(3));
         assert_eq!(parse_state("100", 3), Ok(4));
         assert_eq!(state_string(4, 3), "100");
+        assert_eq!(state_string(9, 3), "state 9");
         assert!(parse_state("012", 3).is_err());
     }
 }

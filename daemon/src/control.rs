@@ -1,19 +1,8 @@
 //! The control socket: a Unix stream socket (mode 0660) speaking newline-delimited JSON, one
-//! request object per line, one reply object per line, in order.
+//! request object per line, one reply object per line, in order. The requests and replies are
+//! the types of [`crate::protocol`] (shared with `softgait`), with their version.
 //!
-//! Requests (`cmd` names the command):
-//!
-//! ```text
-//! {"cmd":"status"}
-//! {"cmd":"task","task":{"objective":"+x","eps_y":1,"eps_theta":[-5,5],"l_max":15}}
-//! {"cmd":"fault","action":"set","limb":2}          (or "clear")
-//! {"cmd":"rewards"}                                 the learned table as CSV
-//! {"cmd":"gait"}                                    the walk and its strip
-//! {"cmd":"graph"}                                   the live graph as SVG
-//! ```
-//!
-//! Every reply has `"ok"`: true with the command's data, or false with `"error"`. A malformed
-//! request gets an error reply and the connection (and the daemon) go on.
+//! A malformed request gets an error reply and the connection (and the daemon) go on.
 //!
 //! In the daemon the socket is served by its own thread ([`serve`]), never by the supervisor
 //! (which plans) nor the real-time loop, so that no client can delay planning or another client:
@@ -35,10 +24,12 @@
 //!   it shows the command's effect.
 
 use crate::executor::GaitProgram;
+use crate::protocol::{
+    CanStatus, CommandReply, ErrorReply, GaitReply, GraphReply, IoStatus, LoopStatus, RewardsReply,
+    Status, StatusReply, VisionStatus, ok_line,
+};
 use crate::slot::Offer;
 use crate::supervisor::Supervisor;
-use serde::Deserialize;
-use serde_json::{Value, json};
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
 use std::os::fd::AsRawFd;
@@ -64,118 +55,29 @@ pub const MAX_CLIENTS: usize = 256;
 /// wait.
 pub const MAX_PENDING: usize = 32;
 
-/// A control request.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Request {
-    Status,
-    Task { task: crate::config::Task },
-    Fault { action: FaultAction, limb: usize },
-    Rewards,
-    Gait,
-    Graph,
+pub use crate::protocol::{FaultAction, Request, RequestError};
+
+fn bad_request(e: impl std::fmt::Display) -> String {
+    ErrorReply::new(format!("bad request: {e}")).line()
 }
 
-/// The wire form: every field any command takes; [`Request::parse`] checks that each command
-/// gets exactly its own.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Wire {
-    cmd: String,
-    task: Option<crate::config::Task>,
-    action: Option<FaultAction>,
-    limb: Option<usize>,
-}
-
-impl Request {
-    /// Parses one request line; the error says what is wrong.
-    pub fn parse(line: &str) -> Result<Request, String> {
-        let w: Wire = serde_json::from_str(line).map_err(|e| e.to_string())?;
-        let given = |name: &str, present: bool| {
-            if present {
-                Err(format!("`{}` takes no `{name}`", w.cmd))
-            } else {
-                Ok(())
-            }
-        };
-        let none_of = |task: bool, action: bool, limb: bool| -> Result<(), String> {
-            given("task", task && w.task.is_some())?;
-            given("action", action && w.action.is_some())?;
-            given("limb", limb && w.limb.is_some())
-        };
-        match w.cmd.as_str() {
-            "status" | "rewards" | "gait" | "graph" => {
-                none_of(true, true, true)?;
-                Ok(match w.cmd.as_str() {
-                    "status" => Request::Status,
-                    "rewards" => Request::Rewards,
-                    "gait" => Request::Gait,
-                    _ => Request::Graph,
-                })
-            }
-            "task" => {
-                none_of(false, true, true)?;
-                let task = w.task.ok_or("`task` needs a `task` object")?;
-                // The same bounds as the config's (l_max, t_max, the tolerances), checked
-                // before the supervisor ever sees the task.
-                task.validate().map_err(|(k, m)| {
-                    if k.is_empty() {
-                        m
-                    } else {
-                        format!("task.{k}: {m}")
-                    }
-                })?;
-                Ok(Request::Task { task })
-            }
-            "fault" => {
-                none_of(true, false, false)?;
-                Ok(Request::Fault {
-                    action: w.action.ok_or("`fault` needs `action`: set or clear")?,
-                    limb: w.limb.ok_or("`fault` needs `limb` (1-based)")?,
-                })
-            }
-            other => Err(format!(
-                "unknown command `{other}` (status, task, fault, rewards, gait, graph)"
-            )),
-        }
-    }
-
-    fn is_read(&self) -> bool {
-        !matches!(self, Request::Task { .. } | Request::Fault { .. })
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum FaultAction {
-    Set,
-    Clear,
-}
-
-/// Extra status the supervisor does not own (loop statistics, vision freshness), merged into
-/// the status reply under `"loop"`.
-pub type LoopStatus = Value;
-
-fn bad_request(e: impl std::fmt::Display) -> Value {
-    json!({"ok": false, "error": format!("bad request: {e}")})
-}
-
-fn limb_error(limb: usize, m: usize) -> Value {
-    json!({"ok": false, "error": format!("limb {limb}: the robot has limbs 1..={m}")})
+fn limb_error(limb: usize, m: usize) -> String {
+    ErrorReply::new(format!("limb {limb}: the robot has limbs 1..={m}")).line()
 }
 
 /// A command the supervisor carries out (a task change or a fault action).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Command {
-    Task(crate::config::Task),
+    Task(planner::Task),
     Fault { action: FaultAction, limb: usize },
 }
 
-/// Carries out one command on the supervisor; the reply for its client.
-pub fn execute(cmd: Command, sup: &mut Supervisor, offer: &mut Offer<GaitProgram>) -> Value {
+/// Carries out one command on the supervisor; the reply line for its client.
+pub fn execute(cmd: Command, sup: &mut Supervisor, offer: &mut Offer<GaitProgram>) -> String {
     match cmd {
         Command::Task(task) => match sup.set_task(task, offer) {
-            Ok(()) => json!({"ok": true, "applied": true, "plan": sup.status().plan}),
-            Err(e) => json!({"ok": false, "error": e}),
+            Ok(()) => ok_line(&CommandReply::task_applied(sup.status().plan.clone())),
+            Err(e) => ErrorReply::new(e).line(),
         },
         Command::Fault { action, limb } => {
             let m = sup.learner().model().limbs();
@@ -186,26 +88,35 @@ pub fn execute(cmd: Command, sup: &mut Supervisor, offer: &mut Offer<GaitProgram
                 FaultAction::Set => sup.set_fault(limb, offer),
                 FaultAction::Clear => sup.clear_fault(limb, offer),
             }
-            json!({"ok": true, "faulty_limbs": sup.status().faulty_limbs, "plan": sup.status().plan})
+            let st = sup.status();
+            ok_line(&CommandReply::fault_applied(
+                st.faulty_limbs.clone(),
+                st.plan.clone(),
+            ))
         }
     }
 }
 
-fn rewards_reply(sup: &Supervisor) -> Value {
-    json!({"ok": true, "csv": sup.rewards_csv()})
+fn rewards_reply(sup: &Supervisor) -> String {
+    ok_line(&RewardsReply {
+        csv: sup.rewards_csv(),
+    })
 }
 
-fn gait_reply(sup: &Supervisor) -> Value {
+fn gait_reply(sup: &Supervisor) -> String {
     match (sup.status().plan.as_ref(), sup.gait_strip()) {
-        (Some(p), Some(strip)) => json!({"ok": true, "walk": p.walk, "strip": strip}),
-        _ => json!({"ok": false, "error": "no gait yet"}),
+        (Some(p), Some(strip)) => ok_line(&GaitReply {
+            walk: p.walk.clone(),
+            strip,
+        }),
+        _ => ErrorReply::new("no gait yet").line(),
     }
 }
 
-fn graph_reply(sup: &Supervisor) -> Value {
+fn graph_reply(sup: &Supervisor) -> String {
     match sup.graph_svg() {
-        Some(svg) => json!({"ok": true, "svg": svg}),
-        None => json!({"ok": false, "error": "no gait yet"}),
+        Some(svg) => ok_line(&GraphReply { svg }),
+        None => ErrorReply::new("no gait yet").line(),
     }
 }
 
@@ -216,13 +127,16 @@ pub fn dispatch(
     sup: &mut Supervisor,
     offer: &mut Offer<GaitProgram>,
     loop_status: &LoopStatus,
-) -> Value {
+) -> String {
     let req = match Request::parse(line) {
         Ok(r) => r,
         Err(e) => return bad_request(e),
     };
     match req {
-        Request::Status => json!({"ok": true, "status": sup.status(), "loop": loop_status}),
+        Request::Status => ok_line(&StatusReply {
+            status: sup.status().clone(),
+            rt: loop_status.clone(),
+        }),
         Request::Task { task } => execute(Command::Task(task), sup, offer),
         Request::Fault { action, limb } => execute(Command::Fault { action, limb }, sup, offer),
         Request::Rewards => rewards_reply(sup),
@@ -234,7 +148,7 @@ pub fn dispatch(
 /// What the socket thread answers reads from: published by the supervisor thread.
 #[derive(Debug, Clone)]
 pub struct Snapshot {
-    pub status: Value,
+    pub status: Status,
     pub rate_hz: u32,
     pub limbs: usize,
     /// Whole reply lines (newline included), shared by every client that asks.
@@ -243,9 +157,12 @@ pub struct Snapshot {
     pub graph: Arc<[u8]>,
 }
 
-fn line_of(v: &Value) -> Arc<[u8]> {
-    let mut text = v.to_string();
-    text.push('\n');
+/// A reply line as shared bytes (newline included).
+fn line_of(text: String) -> Arc<[u8]> {
+    let mut text = text;
+    if !text.ends_with('\n') {
+        text.push('\n');
+    }
     Arc::from(text.into_bytes())
 }
 
@@ -253,9 +170,9 @@ fn line_of(v: &Value) -> Arc<[u8]> {
 /// part is bounded: one task, one action per limb, and the replies of those.
 #[derive(Debug, Default)]
 struct MailState {
-    task: Option<(crate::config::Task, u64)>,
+    task: Option<(planner::Task, u64)>,
     faults: Vec<(usize, FaultAction, u64)>,
-    done: Vec<(u64, Value)>,
+    done: Vec<(u64, String)>,
 }
 
 /// The bounded mailbox from the socket thread to the supervisor (see the module docs).
@@ -267,13 +184,8 @@ pub struct Mailbox {
 }
 
 /// The reply of a task (or fault action) replaced by a newer one before the supervisor took it.
-fn superseded_reply(what: &str) -> Value {
-    json!({
-        "ok": true,
-        "applied": false,
-        "superseded": true,
-        "message": format!("a later {what} replaced this one before it was carried out: only the latest counts"),
-    })
+fn superseded_reply(what: &str) -> String {
+    ok_line(&CommandReply::superseded(what))
 }
 
 impl Mailbox {
@@ -316,11 +228,11 @@ impl Mailbox {
     }
 
     /// The supervisor's reply to the command of `ticket`.
-    pub fn reply(&self, ticket: u64, v: Value) {
-        self.lock().done.push((ticket, v));
+    pub fn reply(&self, ticket: u64, line: String) {
+        self.lock().done.push((ticket, line));
     }
 
-    fn take_replies(&self, out: &mut Vec<(u64, Value)>) {
+    fn take_replies(&self, out: &mut Vec<(u64, String)>) {
         out.append(&mut self.lock().done);
     }
 
@@ -341,12 +253,12 @@ impl Shared {
     pub fn new(sup: &Supervisor) -> Shared {
         Shared {
             snapshot: Mutex::new(Arc::new(Snapshot {
-                status: status_value(sup),
+                status: sup.status().clone(),
                 rate_hz: sup.rate_hz(),
                 limbs: sup.learner().model().limbs(),
-                rewards: line_of(&rewards_reply(sup)),
-                gait: line_of(&gait_reply(sup)),
-                graph: line_of(&graph_reply(sup)),
+                rewards: line_of(rewards_reply(sup)),
+                gait: line_of(gait_reply(sup)),
+                graph: line_of(graph_reply(sup)),
             })),
             mailbox: Mailbox::default(),
         }
@@ -355,10 +267,6 @@ impl Shared {
     fn snapshot(&self) -> Arc<Snapshot> {
         Arc::clone(&self.snapshot.lock().unwrap_or_else(|p| p.into_inner()))
     }
-}
-
-fn status_value(sup: &Supervisor) -> Value {
-    serde_json::to_value(sup.status()).unwrap_or_else(|e| json!({"error": e.to_string()}))
 }
 
 /// The supervisor side of the snapshot: the status after every poll, the rendered parts
@@ -443,16 +351,16 @@ impl Publisher {
             self.observations = st.observations;
             self.last_heavy = Some(Instant::now());
             Snapshot {
-                status: status_value(sup),
+                status: sup.status().clone(),
                 rate_hz: sup.rate_hz(),
                 limbs: old.limbs,
-                rewards: line_of(&rewards_reply(sup)),
-                gait: line_of(&gait_reply(sup)),
-                graph: line_of(&graph_reply(sup)),
+                rewards: line_of(rewards_reply(sup)),
+                gait: line_of(gait_reply(sup)),
+                graph: line_of(graph_reply(sup)),
             }
         } else {
             Snapshot {
-                status: status_value(sup),
+                status: sup.status().clone(),
                 ..(*old).clone()
             }
         };
@@ -460,10 +368,10 @@ impl Publisher {
     }
 }
 
-/// What a request line became: a reply now (as JSON or an already rendered line), or the ticket
-/// of a command whose reply comes later.
+/// What a request line became: a reply now (its JSON text, or an already rendered shared
+/// line), or the ticket of a command whose reply comes later.
 pub enum Reply {
-    Now(Value),
+    Now(String),
     Line(Arc<[u8]>),
     Later(u64),
 }
@@ -587,7 +495,7 @@ impl ControlServer {
 
     /// One non-blocking pass, answering every request line at once with `handle` (simulations
     /// that drive the supervisor on their own clock).
-    pub fn poll(&mut self, mut handle: impl FnMut(&str) -> Value) {
+    pub fn poll(&mut self, mut handle: impl FnMut(&str) -> String) {
         while self.pump(|line, _, _| Some(Reply::Now(handle(line))), &mut |_| {}) {}
     }
 
@@ -599,7 +507,7 @@ impl ControlServer {
     pub fn pump(
         &mut self,
         mut handle: impl FnMut(&str, bool, Option<&str>) -> Option<Reply>,
-        replies: &mut impl FnMut(&mut Vec<(u64, Value)>),
+        replies: &mut impl FnMut(&mut Vec<(u64, String)>),
     ) -> bool {
         self.accept();
         let mut done = Vec::new();
@@ -721,7 +629,7 @@ impl Drop for ControlServer {
 }
 
 /// Fills in the replies in `done` that belong to `c`, removing them.
-fn deliver(c: &mut Client, done: &mut Vec<(u64, Value)>) {
+fn deliver(c: &mut Client, done: &mut Vec<(u64, String)>) {
     if done.is_empty() {
         return;
     }
@@ -729,7 +637,7 @@ fn deliver(c: &mut Client, done: &mut Vec<(u64, Value)>) {
         if let Pending::Waiting(t) = *p
             && let Some(i) = done.iter().position(|(d, _)| *d == t)
         {
-            *p = Pending::Ready(line_of(&done.swap_remove(i).1));
+            *p = Pending::Ready(line_of(done.swap_remove(i).1));
         }
     }
 }
@@ -775,9 +683,8 @@ fn serve_client(
         }
     }
     if c.inbuf.len() > MAX_REQUEST && !c.inbuf.contains(&b'\n') {
-        let reply =
-            json!({"ok": false, "error": format!("request longer than {MAX_REQUEST} bytes")});
-        c.pending.push_back(Pending::Ready(line_of(&reply)));
+        let reply = ErrorReply::new(format!("request longer than {MAX_REQUEST} bytes")).line();
+        c.pending.push_back(Pending::Ready(line_of(reply)));
         c.inbuf.clear();
         c.eof = true; // answered, then closed
     }
@@ -827,7 +734,7 @@ fn process_lines(
         };
         start = end + 1;
         match reply {
-            Some(Reply::Now(v)) => c.pending.push_back(Pending::Ready(line_of(&v))),
+            Some(Reply::Now(v)) => c.pending.push_back(Pending::Ready(line_of(v))),
             Some(Reply::Line(bytes)) => c.pending.push_back(Pending::Ready(bytes)),
             Some(Reply::Later(t)) => {
                 c.pending.push_back(Pending::Waiting(t));
@@ -890,21 +797,61 @@ fn flush(c: &mut Client) {
 }
 
 /// The status reply: the supervisor's snapshot and the loop's counters read now.
-fn status_reply(snap: &Snapshot, stats: &crate::rt::LoopStats) -> Value {
+fn status_reply(snap: &Snapshot, stats: &crate::rt::LoopStats) -> String {
     let now = crate::rt::monotonic_ns();
     let r = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
-    json!({
-        "ok": true,
-        "status": snap.status,
-        "loop": {
-            "ticks": r(&stats.ticks),
-            "overruns": r(&stats.overruns),
-            "last_late_us": r(&stats.last_late_ns) as f64 / 1e3,
-            "max_late_us": r(&stats.max_late_ns) as f64 / 1e3,
-            "rate_hz": snap.rate_hz,
-            "io": stats.io.to_json(now),
+    ok_line(&StatusReply {
+        status: snap.status.clone(),
+        rt: LoopStatus {
+            ticks: r(&stats.ticks),
+            overruns: r(&stats.overruns),
+            last_late_us: r(&stats.last_late_ns) as f64 / 1e3,
+            max_late_us: r(&stats.max_late_ns) as f64 / 1e3,
+            rate_hz: snap.rate_hz,
+            io: io_status(&stats.io, now),
         },
     })
+}
+
+/// The bus and pose counters as the status reply's `loop.io`.
+pub fn io_status(io: &crate::io::IoStats, now_ns: u64) -> IoStatus {
+    let r = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    let last = r(&io.pose_last_capture_ns);
+    IoStatus {
+        can: CanStatus {
+            rx_frames: r(&io.can_rx_frames),
+            tx_frames: r(&io.can_tx_frames),
+            tx_dropped: r(&io.can_tx_dropped),
+            invalid_frames: r(&io.can_invalid_frames),
+            error_frames: r(&io.can_error_frames),
+            bus_off: io.can_bus_off.load(Ordering::Relaxed),
+            bus_offs: r(&io.can_bus_offs),
+            state: crate::io::BusState::from_u8(io.can_state.load(Ordering::Relaxed))
+                .name()
+                .to_string(),
+            error_passives: r(&io.can_error_passives),
+            controller_errors: r(&io.can_controller_errors),
+            downs: r(&io.can_downs),
+            faulted_mask: r(&io.hw_faulted),
+            known_mask: r(&io.hw_known),
+        },
+        vision: VisionStatus {
+            fresh: io.pose_fresh.load(Ordering::Relaxed),
+            last_pose_age_ms: (last != 0).then(|| now_ns.saturating_sub(last) as f64 / 1e6),
+            received: r(&io.pose_received),
+            accepted: r(&io.pose_accepted),
+            rejected_malformed: r(&io.pose_malformed),
+            rejected_not_detected: r(&io.pose_not_detected),
+            rejected_out_of_order: r(&io.pose_out_of_order),
+            rejected_stale: r(&io.pose_stale),
+            rejected_teleport: r(&io.pose_teleports),
+            rejected_other_source: r(&io.pose_other_source),
+            reanchors: r(&io.pose_reanchors),
+            frames_lost: r(&io.pose_frames_lost),
+            publishers_alive: r(&io.pose_publishers_alive),
+            publishers_dead: r(&io.pose_publishers_dead),
+        },
+    }
 }
 
 /// The socket thread's body: serves `server` until `stop`, answering reads from the shared
@@ -962,7 +909,7 @@ pub fn serve(
                     }
                 })
             },
-            &mut |out: &mut Vec<(u64, Value)>| shared.mailbox.take_replies(out),
+            &mut |out: &mut Vec<(u64, String)>| shared.mailbox.take_replies(out),
         );
         // Woken by a client; the supervisor's replies are looked for at least every 5 ms.
         if !more {
@@ -973,6 +920,7 @@ pub fn serve(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_json::{Value, json};
     use std::io::{BufRead, BufReader};
 
     fn sock(name: &str) -> PathBuf {
@@ -995,9 +943,9 @@ mod tests {
             server.poll(|line| {
                 let v: Value = serde_json::from_str(line).unwrap_or(json!(null));
                 if v.get("cmd") == Some(&json!("echo")) {
-                    json!({"ok": true, "echo": v["x"]})
+                    json!({"ok": true, "echo": v["x"]}).to_string()
                 } else {
-                    json!({"ok": false, "error": "bad request"})
+                    json!({"ok": false, "error": "bad request"}).to_string()
                 }
             });
             let mut s = String::new();
@@ -1086,7 +1034,9 @@ mod tests {
         mb.take_replies(&mut done);
         let tickets: Vec<u64> = done.iter().map(|d| d.0).collect();
         assert_eq!(tickets, [1, 3], "the replaced ones are answered at once");
-        assert!(done.iter().all(|d| d.1["superseded"] == json!(true)));
+        assert!(done.iter().all(|d| {
+            serde_json::from_str::<Value>(&d.1).unwrap()["superseded"] == json!(true)
+        }));
         assert_eq!(mb.superseded(), 1);
         let taken: Vec<(Command, u64)> = std::iter::from_fn(|| mb.take()).collect();
         assert_eq!(
@@ -1137,12 +1087,14 @@ mod tests {
                         None
                     } else {
                         asked.push("status");
-                        Some(Reply::Now(json!({"ok": true, "what": "status"})))
+                        Some(Reply::Now(
+                            json!({"ok": true, "what": "status"}).to_string(),
+                        ))
                     }
                 },
-                &mut |d: &mut Vec<(u64, Value)>| {
+                &mut |d: &mut Vec<(u64, String)>| {
                     if done {
-                        d.push((7, json!({"ok": true, "what": "task"})));
+                        d.push((7, json!({"ok": true, "what": "task"}).to_string()));
                     }
                 },
             );
@@ -1165,7 +1117,7 @@ mod tests {
         let path = sock("stall");
         let mut server = ControlServer::bind(&path).unwrap();
         server.set_stall(Duration::from_millis(300));
-        let big = json!({"ok": true, "svg": "x".repeat(100_000)});
+        let big = json!({"ok": true, "svg": "x".repeat(100_000)}).to_string();
         // Never reads; asks for big replies.
         let mut hog = UnixStream::connect(server.path()).unwrap();
         hog.set_nonblocking(true).unwrap();
@@ -1213,13 +1165,19 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
-        let e = Request::parse(r#"{"cmd":"fly"}"#).unwrap_err();
+        let e = Request::parse(r#"{"cmd":"fly"}"#).unwrap_err().to_string();
         assert!(e.contains("unknown command `fly`"), "{e}");
-        let e = Request::parse(r#"{"cmd":"status","limb":1}"#).unwrap_err();
+        let e = Request::parse(r#"{"cmd":"status","limb":1}"#)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("takes no `limb`"), "{e}");
-        let e = Request::parse(r#"{"cmd":"status","extra":1}"#).unwrap_err();
+        let e = Request::parse(r#"{"cmd":"status","extra":1}"#)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("unknown field `extra`"), "{e}");
-        let e = Request::parse(r#"{"cmd":"fault","action":"set"}"#).unwrap_err();
+        let e = Request::parse(r#"{"cmd":"fault","action":"set"}"#)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("needs `limb`"), "{e}");
     }
 }

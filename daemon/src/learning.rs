@@ -596,8 +596,8 @@ impl Learner {
                 ));
             }
             let m = self.model.limbs();
-            let from = parse_state(f[0], m).map_err(|e| err(0, e))? as usize;
-            let to = parse_state(f[1], m).map_err(|e| err(1, e))? as usize;
+            let from = parse_state(f[0], m).map_err(|e| err(0, e.to_string()))? as usize;
+            let to = parse_state(f[1], m).map_err(|e| err(1, e.to_string()))? as usize;
             let slot = self
                 .slot(from, to)
                 .ok_or_else(|| err(1, "an arc must change state".into()))?;

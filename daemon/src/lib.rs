@@ -10,6 +10,7 @@ pub mod journal;
 pub mod learning;
 pub mod notify;
 pub mod pose;
+pub mod protocol;
 pub mod ring;
 pub mod rt;
 pub mod slot;

@@ -12,7 +12,7 @@
 //! It has no clock and no thread of its own: [`Supervisor::poll`] is given the time, so tests
 //! drive it with a simulated clock; the daemon calls it from its supervisor thread.
 
-use crate::config::{Bound as CfgBound, Config, MAX_LIMBS, Timing};
+use crate::config::{Config, MAX_LIMBS, Timing};
 use crate::drift::{GaitDriftTest, PeriodReport};
 use crate::executor::{FaultEvent, FaultKind, GaitKind, GaitProgram, LoopEvent, limb_bit};
 use crate::journal::ObservationLog;
@@ -22,7 +22,7 @@ use crate::slot::Offer;
 use planner::gait::Gait;
 use planner::graph::{Graph, Transition};
 use planner::model::Model;
-use planner::optimize::{Bound, Bounds, PlanRequest, Task, TimeBudget, plan};
+use planner::optimize::{PlanRequest, plan};
 use planner::rewards::{Rewards, TransitionTimes};
 use std::path::PathBuf;
 use tracing::{info, warn};
@@ -30,77 +30,8 @@ use tracing::{info, warn};
 /// Where the rewards learned before a drift are kept when re-exploring starts over.
 pub const BEFORE_DRIFT_FILE: &str = "learned-rewards.before-drift.csv";
 
-/// What the robot is doing, for the status.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Mode {
-    /// Walking every allowed arc to learn the rewards.
-    Exploring,
-    /// Walking the task's optimal gait.
-    Walking,
-    /// No gait can be run (planning failed, or nothing moves); everything is cool.
-    Stopped,
-}
-
-/// A plan the supervisor made, for the status and the log.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct PlanSummary {
-    pub generation: u64,
-    pub kind: &'static str,
-    /// The walk as digit strings, first = last.
-    pub walk: Vec<String>,
-    /// Planned J(L) of one period: [x, y, theta].
-    pub planned: [f64; 3],
-    /// Standard deviation of a period's reward about `planned` from the learned variances and
-    /// the uncertainty of the means, at plan time (the drift test's use it as they learn on).
-    pub sigma: [f64; 3],
-    pub optimal: bool,
-    pub solve_ms: f64,
-    /// Limbs (1-based) treated as stuck relaxed.
-    pub stuck_limbs: Vec<usize>,
-}
-
-/// The supervisor's view, for `softgait status`.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct Status {
-    pub mode: Mode,
-    pub plan: Option<PlanSummary>,
-    /// The generation the loop runs (None until it adopted one).
-    pub running_generation: Option<u64>,
-    /// Arcs with at least k own samples, of all allowed arcs.
-    pub coverage: (usize, usize),
-    pub observations: u64,
-    pub accepted: u64,
-    pub rejected: u64,
-    /// Samples beyond what one transition can do (learning.max_step): never learned.
-    pub implausible: u64,
-    pub without_pose: u64,
-    pub last_period: Option<PeriodSummary>,
-    pub drifts: u64,
-    pub faulty_limbs: Vec<usize>,
-    pub last_fault: Option<String>,
-    /// Whether the last transition had poses at both ends (false: walking open-loop, learning
-    /// paused).
-    pub vision_fresh: bool,
-    /// When the loop saw the last fault, and when it adopted the running gait (CLOCK_MONOTONIC
-    /// ns, stamped by the loop): their difference is the fault-to-new-gait latency.
-    pub last_fault_ns: Option<u64>,
-    pub adopted_ns: Option<u64>,
-    pub last_error: Option<String>,
-    /// Events the loop had to drop because the ring was full.
-    pub dropped_events: u64,
-}
-
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct PeriodSummary {
-    pub period: u32,
-    pub observed: [f64; 3],
-    pub planned: [f64; 3],
-    pub z: [f64; 3],
-    pub cusum_pos: [f64; 3],
-    pub cusum_neg: [f64; 3],
-    pub drift: Option<String>,
-}
+// The status types are the control protocol's (the status reply carries them as they are).
+pub use crate::protocol::{Mode, PeriodSummary, PlanKind, PlanSummary, Status};
 
 impl From<&PeriodReport> for PeriodSummary {
     fn from(r: &PeriodReport) -> Self {
@@ -123,13 +54,29 @@ const ALL_FAULTED: &str = "every limb is faulted: no gait can run until one reco
 #[derive(Debug, thiserror::Error)]
 pub enum SupervisorError {
     #[error("the robot model: {0}")]
-    Model(String),
+    Model(#[source] planner::ModelError),
     #[error("the task: {0}")]
-    Task(String),
+    Task(#[source] planner::TaskError),
     #[error("{0}")]
     Learn(#[from] crate::learning::LearnError),
-    #[error("prior rewards {path}: {message}")]
-    Prior { path: String, message: String },
+    /// The prior table cannot be read, parsed or learned from.
+    #[error("prior rewards {path}: {source}")]
+    Prior {
+        path: String,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+}
+
+/// Why a task change (from the control socket) was refused; the robot keeps its task.
+#[derive(Debug, thiserror::Error)]
+pub enum TaskChangeError {
+    /// The planner's validation refused it (the control socket checks this before already).
+    #[error(transparent)]
+    Invalid(planner::TaskError),
+    /// Planning it failed (infeasible, standing still, ...): the status's reason.
+    #[error("{0}")]
+    NotPlanned(String),
 }
 
 /// The supervisor. Build it before the loop starts (it may read the state directory and the
@@ -195,9 +142,8 @@ impl Supervisor {
     /// Loads the learned rewards from the state directory, else seeds from the prior CSV if the
     /// config names one.
     pub fn new(cfg: Config) -> Result<Supervisor, SupervisorError> {
-        let model =
-            Model::sma(cfg.limbs.len()).map_err(|e| SupervisorError::Model(e.to_string()))?;
-        task_of(&cfg)?;
+        let model = Model::sma(cfg.limbs.len()).map_err(SupervisorError::Model)?;
+        cfg.task.validate().map_err(SupervisorError::Task)?;
         let mut learner = Learner::new(model, &cfg.learning).with_max_step(cfg.max_step());
         let state_dir = cfg.state.dir.clone();
         let mut start_warning = None;
@@ -224,17 +170,17 @@ impl Supervisor {
             let text = crate::config::read_text_bounded(prior, crate::config::MAX_CSV_BYTES)
                 .map_err(|e| SupervisorError::Prior {
                     path: prior.display().to_string(),
-                    message: e.to_string(),
+                    source: e.into(),
                 })?;
             let rewards = Rewards::from_csv(&text, model).map_err(|e| SupervisorError::Prior {
                 path: prior.display().to_string(),
-                message: e.to_string(),
+                source: e.into(),
             })?;
             learner
                 .seed(&rewards, cfg.transition.default_s)
                 .map_err(|e| SupervisorError::Prior {
                     path: prior.display().to_string(),
-                    message: e.to_string(),
+                    source: e.into(),
                 })?;
             info!(prior = %prior.display(), "rewards seeded from the prior table");
         }
@@ -395,11 +341,10 @@ impl Supervisor {
     /// way as any re-plan. While exploring, the new task is used when exploration completes.
     pub fn set_task(
         &mut self,
-        task: crate::config::Task,
+        task: planner::Task,
         offer: &mut Offer<GaitProgram>,
-    ) -> Result<(), String> {
-        task.validate()
-            .map_err(|(k, m)| if k.is_empty() { m } else { format!("{k}: {m}") })?;
+    ) -> Result<(), TaskChangeError> {
+        task.validate().map_err(TaskChangeError::Invalid)?;
         let old = std::mem::replace(&mut self.cfg.task, task);
         if self.mode == Mode::Exploring {
             return Ok(());
@@ -410,7 +355,7 @@ impl Supervisor {
             let why = self.status.last_error.clone().unwrap_or_default();
             self.cfg.task = old;
             self.replan(offer, "task change failed; back to the previous task");
-            return Err(why);
+            return Err(TaskChangeError::NotPlanned(why));
         }
         Ok(())
     }
@@ -425,7 +370,7 @@ impl Supervisor {
         &self.cfg
     }
 
-    pub fn task(&self) -> &crate::config::Task {
+    pub fn task(&self) -> &planner::Task {
         &self.cfg.task
     }
 
@@ -561,7 +506,7 @@ impl Supervisor {
                 // A task gait is tested from the estimates it starts with.
                 self.drift = match (&self.plan, &self.gait) {
                     (Some(p), Some((gait, _)))
-                        if p.generation == generation && p.kind == "task" =>
+                        if p.generation == generation && p.kind == PlanKind::Task =>
                     {
                         Some(GaitDriftTest::new(
                             &self.cfg.drift,
@@ -720,7 +665,7 @@ impl Supervisor {
         let rewards = self.learner.rewards();
         let req = match self.request(&graph) {
             Ok(r) => r,
-            Err(e) => return self.stop(e),
+            Err(e) => return self.stop(format!("the task: {e}")),
         };
         let t0 = std::time::Instant::now();
         // The solver is a dependency: should it ever panic, this becomes a failed plan (the
@@ -760,24 +705,11 @@ impl Supervisor {
         }
     }
 
-    fn request(&self, graph: &Graph) -> Result<PlanRequest, String> {
-        let t = &self.cfg.task;
-        let task = task_of(&self.cfg).map_err(|e| e.to_string())?;
-        let mut req = PlanRequest::new(task, t.l_max.unwrap_or(u32::MAX));
-        req.l_max = t.l_max;
-        let b = |x: Option<CfgBound>| x.map_or(Bound::FREE, |b| Bound { lo: b.lo, hi: b.hi });
-        req.bounds = Bounds {
-            x: b(t.eps_x),
-            y: b(t.eps_y),
-            theta: b(t.eps_theta),
-        };
-        if let Some(t_max) = t.t_max {
-            req.time_budget = Some(TimeBudget {
-                t_max,
-                times: self.times(),
-            });
-        }
-        // Plan only over states reachable from where the robot is.
+    /// The task as the planner's request: [`PlanRequest::for_task`] (the times only for a t_max
+    /// budget), planned only over the states reachable from where the robot is.
+    fn request(&self, graph: &Graph) -> Result<PlanRequest, planner::TaskError> {
+        let task = &self.cfg.task;
+        let mut req = PlanRequest::for_task(task, task.t_max.map(|_| self.times()))?;
         req.start = self
             .model
             .state(self.last_state as usize)
@@ -828,8 +760,8 @@ impl Supervisor {
                 let summary = PlanSummary {
                     generation,
                     kind: match kind {
-                        GaitKind::Explore => "explore",
-                        GaitKind::Task => "task",
+                        GaitKind::Explore => PlanKind::Explore,
+                        GaitKind::Task => PlanKind::Task,
                     },
                     walk: gait
                         .walk()
@@ -903,15 +835,6 @@ fn keep_aside(path: &std::path::Path) -> Result<PathBuf, crate::learning::LearnE
         message: "10,000 rejected copies already kept beside it: clean up the state directory"
             .into(),
     })
-}
-
-/// The config's objective as the planner's task.
-fn task_of(cfg: &Config) -> Result<Task, SupervisorError> {
-    cfg.task
-        .objective
-        .to_string()
-        .parse::<Task>()
-        .map_err(|e| SupervisorError::Task(e.to_string()))
 }
 
 /// The supervisor thread's body: polls the loop's events and the loop statistics (overrun

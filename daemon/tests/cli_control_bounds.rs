@@ -153,3 +153,132 @@ fn a_silent_socket_times_out_with_a_clear_error() {
     std::fs::remove_file(&path).ok();
     std::fs::remove_file(&path2).ok();
 }
+
+/// A server that answers one request with `reply` and hands back the request line it read.
+fn answering(path: &PathBuf, reply: &'static str) -> std::sync::mpsc::Receiver<String> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let l = UnixListener::bind(path).unwrap();
+    std::thread::spawn(move || {
+        if let Ok((mut s, _)) = l.accept() {
+            let mut got = Vec::new();
+            let mut b = [0u8; 4096];
+            while !got.contains(&b'\n') {
+                match s.read(&mut b) {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => got.extend_from_slice(&b[..n]),
+                }
+            }
+            let _ = s.write_all(reply.as_bytes());
+            let _ = tx.send(String::from_utf8_lossy(&got).into_owned());
+        }
+    });
+    rx
+}
+
+#[test]
+fn a_daemon_of_another_protocol_version_is_named_with_both_versions() {
+    let path = socket("version");
+    let asked = answering(
+        &path,
+        "{\"ok\":true,\"version\":2,\"status\":{\"renamed\":1}}\n",
+    );
+    let (o, _, _) = run(&["status", "--socket", path.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&format!(
+            "softgait {} speaks control protocol 1, softgaitd speaks 2",
+            env!("CARGO_PKG_VERSION")
+        )),
+        "{err}"
+    );
+    let line = asked.recv_timeout(Duration::from_secs(30)).unwrap();
+    let req: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+    assert_eq!(req, serde_json::json!({"version": 1, "cmd": "status"}));
+    std::fs::remove_file(&path).ok();
+}
+
+#[test]
+fn softgait_task_refuses_a_bad_task_before_asking_the_daemon_and_names_the_option() {
+    // Nothing listens there: a task that got as far as connecting would say so instead.
+    let path = socket("no-daemon");
+    for (args, want) in [
+        (vec!["--l-max", "0"], "--l-max: must be at least 1"),
+        (
+            vec!["--l-max", "15", "--eps-y=-1"],
+            "--eps-y: -1 is negative",
+        ),
+        (
+            vec!["--l-max", "15", "--eps-theta", "5..2"],
+            "--eps-theta: lower bound 5 is above upper bound 2",
+        ),
+        (
+            vec!["--t-max", "1e300"],
+            "--t-max: 1e300 s per period is more than the 3600 s",
+        ),
+        (
+            vec!["--l-max", "3", "--t-max", "3"],
+            "--t-max: give l_max or t_max, not both",
+        ),
+        (vec![], "give --l-max N"),
+    ] {
+        let mut all = vec![
+            "task",
+            "--socket",
+            path.to_str().unwrap(),
+            "--objective",
+            "+x",
+        ];
+        all.extend(args.iter().copied());
+        let (o, _, _) = run(&all);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: want `{want}` in {err}");
+        assert!(!err.contains("cannot connect"), "{err}");
+    }
+    let (o, _, _) = run(&[
+        "task",
+        "--socket",
+        path.to_str().unwrap(),
+        "--objective",
+        "x",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("unknown task `x`"), "{err}");
+}
+
+#[test]
+fn softgait_task_sends_the_planners_task_with_the_version() {
+    let path = socket("task");
+    let asked = answering(
+        &path,
+        "{\"ok\":true,\"version\":1,\"applied\":false,\"superseded\":true,\"message\":\"m\"}\n",
+    );
+    let (o, _, _) = run(&[
+        "task",
+        "--socket",
+        path.to_str().unwrap(),
+        "--objective",
+        "-theta",
+        "--eps-x=-0.5..2",
+        "--eps-y",
+        "1",
+        "--t-max",
+        "30.25",
+    ]);
+    let (out, err) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(o.status.success(), "{err}");
+    assert!(out.contains("task superseded"), "{out}");
+    let line = asked.recv_timeout(Duration::from_secs(30)).unwrap();
+    let req: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+    assert_eq!(
+        req,
+        serde_json::json!({"version": 1, "cmd": "task", "task": {
+            "objective": "-theta", "eps_x": [-0.5, 2.0], "eps_y": 1.0, "t_max": 30.25}})
+    );
+    std::fs::remove_file(&path).ok();
+}

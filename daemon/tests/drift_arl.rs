@@ -20,7 +20,7 @@ mod support;
 use planner::gait::Gait;
 use planner::graph::Graph;
 use planner::model::Model;
-use planner::optimize::{Bound, PlanRequest, Task, plan};
+use planner::optimize::{Bound, Objective, PlanRequest, plan};
 use softgait::config::{Drift as DriftConfig, Learning as LearningConfig};
 use softgait::drift::{DriftDetector, GaitDriftTest};
 use softgait::executor::Observation;
@@ -151,7 +151,7 @@ fn drift_config(h: f64) -> DriftConfig {
 const H: f64 = 5.0;
 
 fn request(graph: &Graph, start: usize) -> PlanRequest {
-    let mut r = PlanRequest::new(Task::PlusX, 15);
+    let mut r = PlanRequest::new(Objective::PlusX, 15);
     r.bounds.y = Bound::symmetric(1.0);
     r.bounds.theta = Bound::symmetric(5.0);
     r.start = graph

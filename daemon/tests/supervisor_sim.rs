@@ -162,7 +162,7 @@ fn learns_the_paper_table_from_scratch_then_walks_plus_x() {
     let model = planner::model::Model::sma(3).unwrap();
     let rewards = planner::rewards::Rewards::from_csv(&paper_csv(), model).unwrap();
     let graph = planner::graph::Graph::complete(model);
-    let mut req = planner::optimize::PlanRequest::paper(planner::optimize::Task::PlusX);
+    let mut req = planner::optimize::PlanRequest::paper(planner::Objective::PlusX);
     req.start = model.state(w.ex.state() as usize).ok();
     let want = planner::optimize::plan(&graph, &rewards, &req).unwrap();
     assert!(
@@ -222,7 +222,7 @@ fn a_changed_surface_is_detected_and_relearned() {
     assert!(w.run_until(120.0, |s| s.mode() == Mode::Walking));
     assert!((mean_x(&w.sup, 0b011, 0b100) - 2.0).abs() < 1e-6);
     let plan = w.sup.status().plan.clone().unwrap();
-    assert_eq!(plan.kind, "task");
+    assert_eq!(plan.kind.name(), "task");
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -344,7 +344,11 @@ fn the_control_socket_drives_the_supervisor() {
         writer.write_all(req.as_bytes()).unwrap();
         writer.write_all(b"\n").unwrap();
         for _ in 0..1000 {
-            server.poll(|line| dispatch(line, &mut w.sup, &mut w.offer, &json!({"ticks": 1})));
+            let rt = softgait::protocol::LoopStatus {
+                ticks: 1,
+                ..Default::default()
+            };
+            server.poll(|line| dispatch(line, &mut w.sup, &mut w.offer, &rt));
             let mut s = String::new();
             if reader.read_line(&mut s).is_ok() && !s.is_empty() {
                 return serde_json::from_str(&s).unwrap();

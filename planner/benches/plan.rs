@@ -344,7 +344,7 @@ fn random_section(runs: usize) {
         };
         for seed in 1..=row_seeds {
             let r = fam.rewards(model, seed);
-            let mut req = PlanRequest::paper(Task::PlusX);
+            let mut req = PlanRequest::paper(Objective::PlusX);
             req.time_limit_s = limit;
             match budget {
                 Budget::L(l) => req.l_max = Some(l),
@@ -452,7 +452,7 @@ fn main() {
         );
         println!("(work: search nodes for the search, ILP solves otherwise)");
         for (name, g) in [("intact", &intact), ("limb 2 failed", &failed)] {
-            for task in [Task::PlusX, Task::MinusX] {
+            for task in [Objective::PlusX, Objective::MinusX] {
                 let req = PlanRequest::paper(task);
                 let (med, max, p) = time_plan(g, &rewards, &req, runs);
                 if name == "intact" {
@@ -491,7 +491,7 @@ fn main() {
             ),
             ("intact, all cycles", &intact, CycleBounds::default(), 3),
         ] {
-            for task in [Task::PlusX, Task::MinusX] {
+            for task in [Objective::PlusX, Objective::MinusX] {
                 let mut req = PlanRequest::paper(task);
                 req.formulation = Formulation::Cycles;
                 req.cycle_bounds = bounds;
@@ -523,8 +523,8 @@ fn main() {
         );
         let m3 = Model::sma(3).expect("3 limbs");
         let m4 = Model::sma(4).expect("4 limbs");
-        let mut cases: Vec<(String, Graph, Rewards, Task)> = Vec::new();
-        for task in [Task::PlusX, Task::MinusX] {
+        let mut cases: Vec<(String, Graph, Rewards, Objective)> = Vec::new();
+        for task in [Objective::PlusX, Objective::MinusX] {
             cases.push((
                 format!("paper {}", task.name()),
                 intact.clone(),
@@ -543,7 +543,7 @@ fn main() {
                 format!("random m=3 seed {seed}"),
                 Graph::complete(m3),
                 random_rewards(m3, seed),
-                Task::PlusX,
+                Objective::PlusX,
             ));
         }
         for seed in 1..=3 {
@@ -551,7 +551,7 @@ fn main() {
                 format!("random m=4 seed {seed}"),
                 Graph::complete(m4),
                 random_rewards(m4, seed),
-                Task::PlusX,
+                Objective::PlusX,
             ));
         }
         let n = if quick() { 3 } else { 11 };

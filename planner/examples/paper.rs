@@ -11,7 +11,7 @@ fn main() {
         if fail {
             g.apply_stuck_limb(m.stuck_limb(2, 0).expect("limb 2 exists"));
         }
-        for task in [Task::PlusX, Task::MinusX] {
+        for task in [Objective::PlusX, Objective::MinusX] {
             for (form, cb) in [
                 (Formulation::Flow, CycleBounds::default()),
                 (Formulation::Cycles, CycleBounds::default()),

@@ -2,6 +2,8 @@
 //! soft robots") as a pure library: no threads, no clocks, no I/O but parsing and rendering.
 //!
 //! - [`model`]: limbs, behaviours, states (digit strings, limb 1 leftmost), stuck limbs.
+//! - [`task`]: the task vocabulary: objective, bounds (`E`, `LO..HI`), l_max / t_max, one
+//!   validation, text and (feature `serde`) table forms.
 //! - [`graph`]: the allowed transitions (petgraph), removing states and arcs, pruning.
 //! - [`rewards`]: each transition's reward [dx, dy, dtheta] with its statistics, CSV in and out.
 //! - [`cycles`]: Johnson's enumeration of simple cycles, with optional length bounds.
@@ -17,16 +19,20 @@ pub mod model;
 pub mod optimize;
 pub mod render;
 pub mod rewards;
+pub mod task;
 
 pub use cycles::{CycleBounds, CycleError, count_cycles, simple_cycles};
 pub use gait::{Circulation, CycleCount, Gait, GaitError, transit_path};
 pub use graph::{Graph, GraphError, Transition};
 pub use model::{MAX_STATES, Model, ModelError, State, StuckLimb};
 pub use optimize::{
-    Backend, Bound, Bounds, Formulation, MAX_L_MAX, MAX_T_MAX_S, Plan, PlanError, PlanRequest,
-    PlanStats, Task, TimeBudget, plan,
+    Backend, Formulation, Plan, PlanError, PlanRequest, PlanStats, TimeBudget, plan,
 };
 pub use rewards::{
     ArcStats, Component, CsvError, MAX_DISPLACEMENT, MAX_ROTATION_DEG, Reward, Rewards,
     RewardsError, TransitionTimes,
+};
+pub use task::{
+    Bound, BoundError, Bounds, MAX_L_MAX, MAX_T_MAX_S, Objective, ObjectiveError, Task, TaskError,
+    TaskField, TaskProblem,
 };

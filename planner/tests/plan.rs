@@ -38,7 +38,7 @@ struct Case {
     limbs: usize,
     values: Vec<(i8, i8, i8)>,
     keep: Vec<bool>,
-    task: Task,
+    task: Objective,
     eps_y: (u8, u8),
     eps_theta: (u8, u8),
     l_max: u32,
@@ -50,7 +50,7 @@ fn case(limbs: std::ops::RangeInclusive<usize>, keep_p: f64) -> impl Strategy<Va
         limbs,
         prop::collection::vec((-6i8..=6, -4i8..=4, -8i8..=8), 56),
         prop::collection::vec(prop::bool::weighted(keep_p), 56),
-        prop::sample::select(Task::ALL.to_vec()),
+        prop::sample::select(Objective::ALL.to_vec()),
         (0u8..=4, 0u8..=4),
         (0u8..=10, 0u8..=10),
         2u32..=12,
@@ -123,8 +123,8 @@ fn check_plan(p: &Plan, g: &Graph, r: &Rewards, req: &PlanRequest) -> Result<(),
 /// circulation is one) and the fewest transitions that reach it, by exhaustive search;
 /// standing still (value 0, length 0) counts, as every bound here contains 0.
 fn brute_force(g: &Graph, r: &Rewards, req: &PlanRequest) -> (f64, u32) {
-    let c = req.task.component();
-    let sign = if req.task.maximise() { 1.0 } else { -1.0 };
+    let c = req.objective.component();
+    let sign = if req.objective.maximise() { 1.0 } else { -1.0 };
     let mut best = (0.0f64, 0u32); // standing still
     #[allow(clippy::too_many_arguments)]
     fn go(
@@ -189,8 +189,8 @@ proptest! {
         req.start = None; // the brute force searches from every state
         let p = plan(&g, &r, &req).unwrap();
         let (best, shortest) = brute_force(&g, &r, &req);
-        prop_assert!((p.value(req.task) - best).abs() < 1e-9,
-            "planned {} brute force {}", p.value(req.task), best);
+        prop_assert!((p.value(req.objective) - best).abs() < 1e-9,
+            "planned {} brute force {}", p.value(req.objective), best);
         // Ties go to the fewest transitions (standing still when nothing beats it).
         prop_assert_eq!(p.length, shortest as usize, "shortest among equal optima");
     }
@@ -208,8 +208,8 @@ proptest! {
         let p = plan(&g, &r, &req).unwrap();
         prop_assert!(p.optimal);
         let (best, shortest) = brute_force(&g, &r, &req);
-        prop_assert!((p.value(req.task) - best).abs() < 1e-9,
-            "planned {} brute force {}", p.value(req.task), best);
+        prop_assert!((p.value(req.objective) - best).abs() < 1e-9,
+            "planned {} brute force {}", p.value(req.objective), best);
         prop_assert_eq!(p.length, shortest as usize, "shortest among equal optima");
     }
 
@@ -221,7 +221,7 @@ proptest! {
         limbs in 2usize..=3,
         values in prop::collection::vec((-3.0f64..3.0, -0.5f64..0.5, -4.0f64..4.0), 56),
         keep in prop::collection::vec(prop::bool::weighted(0.8), 56),
-        task in prop::sample::select(Task::ALL.to_vec()),
+        task in prop::sample::select(Objective::ALL.to_vec()),
         eps_y in 0.2f64..2.0,
         eps_theta in 1.0f64..8.0,
         l_max in 2u32..=7,
@@ -235,8 +235,8 @@ proptest! {
         let p = plan(&g, &r, &req).unwrap();
         prop_assert!(p.optimal);
         let (best, _) = brute_force(&g, &r, &req);
-        prop_assert!((p.value(req.task) - best).abs() <= 1e-9 * best.abs().max(1.0),
-            "planned {} brute force {}", p.value(req.task), best);
+        prop_assert!((p.value(req.objective) - best).abs() <= 1e-9 * best.abs().max(1.0),
+            "planned {} brute force {}", p.value(req.objective), best);
         prop_assert!(req.bounds.contain(p.objective) && p.length <= req.l_max.unwrap() as usize);
     }
 
@@ -251,8 +251,8 @@ proptest! {
         req.warm_start = false; // an independent solve, not seeded by the flow's answer
         let cyc = plan(&g, &r, &req).unwrap();
         prop_assert!(flow.optimal && cyc.optimal);
-        prop_assert!((flow.value(req.task) - cyc.value(req.task)).abs() < 1e-9,
-            "flow {} cycles {}", flow.value(req.task), cyc.value(req.task));
+        prop_assert!((flow.value(req.objective) - cyc.value(req.objective)).abs() < 1e-9,
+            "flow {} cycles {}", flow.value(req.objective), cyc.value(req.objective));
         check_plan(&cyc, &g, &r, &req)?;
     }
 
@@ -296,7 +296,7 @@ fn connectivity_is_enforced() {
         r.set(t, ArcStats::from_mean(Reward::new(dx, dy, 0.0), 1))
             .unwrap();
     }
-    let mut req = PlanRequest::new(Task::PlusX, 4);
+    let mut req = PlanRequest::new(Objective::PlusX, 4);
     req.bounds.y = Bound::symmetric(0.0);
     for formulation in [Formulation::Flow, Formulation::Cycles] {
         req.formulation = formulation;
@@ -317,16 +317,16 @@ fn infeasible_and_empty_are_told_apart() {
     let g = Graph::complete(m);
     let r = rewards_from(m, &[(2, 0, 0)]);
     // Every transition moves +1 in x: nothing moves the robot in -x.
-    let p = plan(&g, &r, &PlanRequest::new(Task::MinusX, 10)).unwrap();
+    let p = plan(&g, &r, &PlanRequest::new(Objective::MinusX, 10)).unwrap();
     assert!(p.gait.is_empty() && p.optimal && p.length == 0);
     // x must be at least 100: no gait of 10 transitions gets there.
-    let mut req = PlanRequest::new(Task::PlusX, 10);
+    let mut req = PlanRequest::new(Objective::PlusX, 10);
     req.bounds.x = Bound {
         lo: 100.0,
         hi: f64::INFINITY,
     };
     assert_eq!(plan(&g, &r, &req), Err(PlanError::Infeasible));
-    let p = plan(&g, &r, &PlanRequest::new(Task::PlusX, 10)).unwrap();
+    let p = plan(&g, &r, &PlanRequest::new(Objective::PlusX, 10)).unwrap();
     assert_eq!(p.objective.dx, 10.0);
 }
 
@@ -337,17 +337,17 @@ fn missing_reward_and_bad_requests_are_errors() {
     let mut r = rewards_from(m, &[(1, 0, 0)]);
     r.clear(Transition::new(st(&m, "00"), st(&m, "11")));
     assert_eq!(
-        plan(&g, &r, &PlanRequest::new(Task::PlusX, 4))
+        plan(&g, &r, &PlanRequest::new(Objective::PlusX, 4))
             .unwrap_err()
             .to_string(),
         "transition 00->11 has no reward: measure it or remove it from the graph"
     );
     let r = rewards_from(m, &[(1, 0, 0)]);
-    let mut req = PlanRequest::new(Task::PlusX, 4);
+    let mut req = PlanRequest::new(Objective::PlusX, 4);
     req.l_max = None;
     assert!(matches!(plan(&g, &r, &req), Err(PlanError::BadRequest(_))));
     let g2 = Graph::complete(m).with_stuck_limb(m.stuck_limb(1, 0).unwrap());
-    let mut req = PlanRequest::new(Task::PlusX, 4);
+    let mut req = PlanRequest::new(Objective::PlusX, 4);
     req.start = Some(st(&m, "11"));
     assert!(matches!(
         plan(&g2, &r, &req),
@@ -365,7 +365,7 @@ fn time_budget_limits_the_gait() {
     for b in ["01", "10", "11"] {
         times.set(Transition::new(st(&m, "00"), st(&m, b)), 4.0);
     }
-    let mut req = PlanRequest::new(Task::PlusX, 100);
+    let mut req = PlanRequest::new(Objective::PlusX, 100);
     req.l_max = None;
     req.time_budget = Some(TimeBudget { t_max: 9.5, times });
     let p = plan(&g, &r, &req).unwrap();
@@ -381,20 +381,20 @@ fn the_papers_robot() {
         Rewards::from_csv_inferred(include_str!("../../examples/paper-rewards.csv"), 2).unwrap();
     let m = r.model();
     let g = Graph::complete(m);
-    let p = plan(&g, &r, &PlanRequest::paper(Task::PlusX)).unwrap();
+    let p = plan(&g, &r, &PlanRequest::paper(Objective::PlusX)).unwrap();
     assert!(p.optimal);
     assert_eq!(p.objective.dx, 34.5);
-    let p = plan(&g, &r, &PlanRequest::paper(Task::MinusX)).unwrap();
+    let p = plan(&g, &r, &PlanRequest::paper(Objective::MinusX)).unwrap();
     assert_eq!(p.objective.dx, -32.0);
     // Limb 2 fails: the paper's loss-of-limb experiment.
     let g = g.with_stuck_limb(m.stuck_limb(2, 0).unwrap());
-    let p = plan(&g, &r, &PlanRequest::paper(Task::PlusX)).unwrap();
+    let p = plan(&g, &r, &PlanRequest::paper(Objective::PlusX)).unwrap();
     assert_eq!(p.objective.dx, 5.0);
-    let p = plan(&g, &r, &PlanRequest::paper(Task::MinusX)).unwrap();
+    let p = plan(&g, &r, &PlanRequest::paper(Objective::MinusX)).unwrap();
     assert_eq!(p.objective.dx, -6.0);
     // Restricted to cycles of 3-4 transitions, as the paper's figures show.
     let g = Graph::complete(m);
-    let mut req = PlanRequest::paper(Task::PlusX);
+    let mut req = PlanRequest::paper(Objective::PlusX);
     req.formulation = Formulation::Cycles;
     req.cycle_bounds = CycleBounds::between(3, 4);
     let p = plan(&g, &r, &req).unwrap();
@@ -410,7 +410,7 @@ fn nothing_beats_standing_still() {
     let r =
         Rewards::from_csv_inferred(include_str!("../../examples/paper-rewards.csv"), 2).unwrap();
     let g = Graph::complete(r.model());
-    let mut req = PlanRequest::paper(Task::MinusX);
+    let mut req = PlanRequest::paper(Objective::MinusX);
     req.bounds.x = Bound {
         lo: 0.0,
         hi: f64::INFINITY,
@@ -439,7 +439,7 @@ fn ties_go_to_the_shorter_gait() {
     r.set(t, ArcStats::from_mean(Reward::new(1.0, 0.0, 0.0), 1))
         .unwrap();
     for formulation in [Formulation::Flow, Formulation::Cycles] {
-        let mut req = PlanRequest::new(Task::PlusX, 15);
+        let mut req = PlanRequest::new(Objective::PlusX, 15);
         req.formulation = formulation;
         let p = plan(&g, &r, &req).unwrap();
         assert!(p.optimal);
@@ -488,7 +488,7 @@ fn the_time_limit_holds_for_the_whole_plan() {
     let g = Graph::complete(m);
     for seed in 1..=4 {
         let r = random_rewards(m, seed);
-        let mut req = PlanRequest::paper(Task::PlusX);
+        let mut req = PlanRequest::paper(Objective::PlusX);
         req.time_limit_s = 0.2;
         let t0 = std::time::Instant::now();
         let p = plan(&g, &r, &req).unwrap();
@@ -522,8 +522,8 @@ fn good_lp_microlp_reaches_the_same_optimum() {
     let m = paper.model();
     let full = Graph::complete(m);
     let failed = full.clone().with_stuck_limb(m.stuck_limb(2, 0).unwrap());
-    let mut cases: Vec<(String, Graph, Rewards, Task)> = Vec::new();
-    for task in [Task::PlusX, Task::MinusX] {
+    let mut cases: Vec<(String, Graph, Rewards, Objective)> = Vec::new();
+    for task in [Objective::PlusX, Objective::MinusX] {
         cases.push((
             format!("paper {}", task.name()),
             full.clone(),
@@ -540,9 +540,9 @@ fn good_lp_microlp_reaches_the_same_optimum() {
     let m3 = Model::sma(3).unwrap();
     for seed in 11..=15 {
         let task = if seed % 2 == 0 {
-            Task::MinusX
+            Objective::MinusX
         } else {
-            Task::PlusX
+            Objective::PlusX
         };
         cases.push((
             format!("random seed {seed} {}", task.name()),
@@ -581,7 +581,7 @@ fn good_lp_microlp_reports_a_time_limited_plan() {
     let mut not_proven = 0;
     for seed in 1..=3 {
         let r = random_rewards(m, seed);
-        let mut req = PlanRequest::paper(Task::PlusX);
+        let mut req = PlanRequest::paper(Objective::PlusX);
         req.backend = Backend::GoodLpMicroLp;
         req.formulation = Formulation::Flow;
         req.time_limit_s = 0.2;
@@ -662,8 +662,8 @@ fn search_equals_ilp(
     match (search, ilp) {
         (Ok(s), Ok(i)) => {
             prop_assert!(s.optimal, "the search proves its optimum");
-            let sign = if req.task.maximise() { 1.0 } else { -1.0 };
-            let (vs, vi) = (sign * s.value(req.task), sign * i.value(req.task));
+            let sign = if req.objective.maximise() { 1.0 } else { -1.0 };
+            let (vs, vi) = (sign * s.value(req.objective), sign * i.value(req.objective));
             let tol = 1e-6 * vi.abs().max(1.0);
             if i.optimal {
                 prop_assert!((vs - vi).abs() <= tol, "search {} ilp {}", vs, vi);
@@ -733,7 +733,7 @@ proptest! {
         limbs in 2usize..=3,
         values in prop::collection::vec((-3.0f64..3.0, -0.5f64..0.5, -4.0f64..4.0), 56),
         keep in prop::collection::vec(prop::bool::weighted(0.8), 56),
-        task in prop::sample::select(Task::ALL.to_vec()),
+        task in prop::sample::select(Objective::ALL.to_vec()),
         eps_y in 0.2f64..2.0,
         eps_theta in 1.0f64..8.0,
         l_max in 2u32..=9,
@@ -767,7 +767,7 @@ fn rewards_beyond_one_transition_and_budgets_beyond_the_bounds_are_typed_errors(
     ] {
         r.set(t, ArcStats::from_mean(mean, 1)).unwrap();
         for f in [Formulation::Search, Formulation::Flow] {
-            let mut req = PlanRequest::paper(Task::PlusX);
+            let mut req = PlanRequest::paper(Objective::PlusX);
             req.formulation = f;
             let e = plan(&g, &r, &req).unwrap_err();
             assert_eq!(
@@ -782,7 +782,7 @@ fn rewards_beyond_one_transition_and_budgets_beyond_the_bounds_are_typed_errors(
         }
     }
     let r = rewards_from(m, &[(1, 0, 0)]);
-    let req = PlanRequest::new(Task::PlusX, MAX_L_MAX + 1);
+    let req = PlanRequest::new(Objective::PlusX, MAX_L_MAX + 1);
     assert_eq!(
         plan(&g, &r, &req).unwrap_err(),
         PlanError::LMaxTooLarge(MAX_L_MAX + 1)
@@ -795,7 +795,7 @@ fn rewards_beyond_one_transition_and_budgets_beyond_the_bounds_are_typed_errors(
         f64::NAN,
         f64::INFINITY,
     ] {
-        let mut req = PlanRequest::new(Task::PlusX, 4);
+        let mut req = PlanRequest::new(Objective::PlusX, 4);
         req.l_max = None;
         req.time_budget = Some(TimeBudget {
             t_max,
@@ -807,9 +807,12 @@ fn rewards_beyond_one_transition_and_budgets_beyond_the_bounds_are_typed_errors(
         );
     }
     // Bounds beyond anything a gait can reach are no bounds (no huge rows for the solvers).
-    let mut req = PlanRequest::new(Task::PlusX, 4);
+    let mut req = PlanRequest::new(Objective::PlusX, 4);
     req.bounds.y = Bound::symmetric(1e300);
-    assert_eq!(plan(&g, &r, &req).unwrap().value(Task::PlusX), 4.0 / 2.0);
+    assert_eq!(
+        plan(&g, &r, &req).unwrap().value(Objective::PlusX),
+        4.0 / 2.0
+    );
     req.bounds.y = Bound {
         lo: 1e300,
         hi: f64::INFINITY,
@@ -839,7 +842,7 @@ fn requests_at_the_bounds_keep_to_the_time_limit() {
     let g = Graph::complete(m);
     let r = random_rewards(m, 7);
     let mut reqs = Vec::new();
-    let mut req = PlanRequest::paper(Task::PlusX);
+    let mut req = PlanRequest::paper(Objective::PlusX);
     req.l_max = Some(MAX_L_MAX);
     reqs.push(req.clone());
     req.l_max = None;

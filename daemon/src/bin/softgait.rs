@@ -5,8 +5,8 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
 use planner::render;
 use planner::{
-    Backend, Bound, CycleBounds, Formulation, Graph, Model, Plan, PlanError, PlanRequest, Rewards,
-    Task, TimeBudget, TransitionTimes,
+    Backend, CycleBounds, Formulation, Graph, Model, Objective, Plan, PlanError, PlanRequest,
+    Rewards, Task, TransitionTimes,
 };
 use serde_json::json;
 use std::path::PathBuf;
@@ -27,7 +27,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Plan an optimal gait from a reward table (the paper's ILP), offline.
-    Plan(PlanArgs),
+    Plan(Box<PlanArgs>),
     /// Subcommands that talk to the running daemon (softgait::cli_control).
     #[command(flatten)]
     Control(softgait::cli_control::ControlCommand),
@@ -99,7 +99,7 @@ struct PlanArgs {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Plan(args) => plan_command(args),
+        Command::Plan(args) => plan_command(*args),
         Command::Control(c) => softgait::cli_control::run(c)
             .map(|()| ExitCode::SUCCESS)
             .map_err(Into::into),
@@ -110,33 +110,6 @@ fn main() -> ExitCode {
             eprintln!("softgait: {e:#}");
             ExitCode::from(1)
         }
-    }
-}
-
-/// `E` is [-E, E]; `LO..HI` is [LO, HI].
-fn parse_bound(name: &str, text: &str) -> Result<Bound> {
-    let num = |s: &str| -> Result<f64> {
-        let v: f64 = s
-            .trim()
-            .parse()
-            .map_err(|_| anyhow!("--{name}: `{s}` is not a number"))?;
-        if v.is_nan() {
-            bail!("--{name}: NaN is not a bound");
-        }
-        Ok(v)
-    };
-    if let Some((lo, hi)) = text.split_once("..") {
-        let (lo, hi) = (num(lo)?, num(hi)?);
-        if lo > hi {
-            bail!("--{name}: the interval {lo}..{hi} is empty");
-        }
-        Ok(Bound { lo, hi })
-    } else {
-        let e = num(text)?;
-        if e < 0.0 {
-            bail!("--{name}: a tolerance must not be negative (use LO..HI for an interval)");
-        }
-        Ok(Bound::symmetric(e))
     }
 }
 
@@ -216,8 +189,31 @@ fn parse_bounded<T, E: std::fmt::Display>(
     }
 }
 
+/// The task of the options, by the planner's vocabulary (the same parser and validation as
+/// `softgait task` and the daemon's `[task]`). Unlike the daemon's task, a plan may have both
+/// --l-max and --t-max (both bounds apply): each is then checked as a task of its own.
+fn task_from_args(a: &PlanArgs) -> Result<(Task, Option<u32>)> {
+    let objective: Objective = a.task.parse().map_err(|e| anyhow!("--task: {e}"))?;
+    let bounds = [
+        a.eps_x.as_deref(),
+        a.eps_y.as_deref(),
+        a.eps_theta.as_deref(),
+    ];
+    let task = |l_max, t_max| {
+        softgait::cli_control::task_from_options(objective, bounds, l_max, t_max)
+            .map_err(softgait::cli_control::CliError::Task)
+    };
+    match (a.l_max, a.t_max) {
+        (Some(l), Some(t)) => {
+            task(Some(l), None)?;
+            Ok((task(None, Some(t))?, Some(l)))
+        }
+        (l, t) => Ok((task(l, t)?, None)),
+    }
+}
+
 fn plan_command(a: PlanArgs) -> Result<ExitCode> {
-    let task: Task = a.task.parse().map_err(|e| anyhow!("--task: {e}"))?;
+    let (task, also_l_max) = task_from_args(&a)?;
     let text = read(&a.rewards, "the reward table")?;
     let rewards = parse_bounded(&a.rewards, &text, max_rows(&text, a.behaviours), |t| {
         Rewards::from_csv_inferred(t, a.behaviours)
@@ -239,26 +235,19 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
         graph.prune_below(&rewards, th);
     }
 
-    use softgait::config::{MAX_L_MAX, MAX_T_MAX_S};
-    if let Some(l) = a.l_max.filter(|&l| l > MAX_L_MAX) {
-        bail!("--l-max: {l} transitions per period is more than the {MAX_L_MAX} allowed");
-    }
-    if let Some(t) = a.t_max.filter(|&t| t > MAX_T_MAX_S) {
-        bail!("--t-max: {t} s per period is more than the {MAX_T_MAX_S} s allowed");
-    }
-    let mut req = PlanRequest::new(task, 0);
-    req.l_max = a.l_max;
-    if a.l_max.is_none() && a.t_max.is_none() {
-        bail!("give --l-max N (most transitions) or --t-max T with --times FILE");
-    }
-    for (name, arg, slot) in [
-        ("eps-x", &a.eps_x, &mut req.bounds.x),
-        ("eps-y", &a.eps_y, &mut req.bounds.y),
-        ("eps-theta", &a.eps_theta, &mut req.bounds.theta),
-    ] {
-        if let Some(t) = arg {
-            *slot = parse_bound(name, t)?;
+    let times = match (task.t_max, &a.times) {
+        (Some(_), Some(path)) => {
+            let text = read(path, "the transition times")?;
+            let n = model.state_count();
+            Some(parse_bounded(path, &text, n * (n - 1), |t| {
+                TransitionTimes::from_csv(t, model)
+            })?)
         }
+        _ => None,
+    };
+    let mut req = PlanRequest::for_task(&task, times).map_err(|e| anyhow!("{e}"))?;
+    if also_l_max.is_some() {
+        req.l_max = also_l_max;
     }
     req.formulation = match &a.formulation {
         Some(f) => f.parse().map_err(|e| anyhow!("--formulation: {e}"))?,
@@ -270,17 +259,6 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
             bail!("--cycle-len restricts the simple cycles: it needs --formulation cycles");
         }
         req.cycle_bounds = parse_cycle_len(cl)?;
-    }
-    if let (Some(t_max), Some(path)) = (a.t_max, &a.times) {
-        if !(t_max.is_finite() && t_max > 0.0) {
-            bail!("--t-max: must be a positive number of seconds");
-        }
-        let text = read(path, "the transition times")?;
-        let n = model.state_count();
-        let times = parse_bounded(path, &text, n * (n - 1), |t| {
-            TransitionTimes::from_csv(t, model)
-        })?;
-        req.time_budget = Some(TimeBudget { t_max, times });
     }
     if let Some(s) = &a.from {
         let state = model.parse_state(s).map_err(|e| anyhow!("--from: {e}"))?;
@@ -313,7 +291,7 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
         Err(PlanError::Infeasible) => {
             bail!(
                 "infeasible: no gait satisfies the bounds within the budget (task {}, {})",
-                task.name(),
+                task.objective,
                 describe_budget(&req)
             )
         }
@@ -322,7 +300,7 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
 
     let title = format!(
         "task {}: J = ({}, {}, {}), {} transitions{}",
-        task.name(),
+        task.objective,
         num(p.objective.dx),
         num(p.objective.dy),
         num(p.objective.dtheta),
@@ -403,7 +381,7 @@ fn to_json(
         })
         .collect();
     json!({
-        "task": req.task.name(),
+        "task": req.objective.name(),
         "objective": {"x": p.objective.dx, "y": p.objective.dy, "theta": p.objective.dtheta},
         "length": p.length,
         "time_s": p.time,
@@ -447,7 +425,7 @@ fn print_human(
     }
     println!(
         "task       {} ({}; {})",
-        req.task.name(),
+        req.objective.name(),
         robot,
         describe_budget(req)
     );
@@ -465,7 +443,7 @@ fn print_human(
     if p.gait.is_empty() {
         println!(
             "empty gait: nothing moves. Standing still is the best gait for {} within the bounds.",
-            req.task.name()
+            req.objective.name()
         );
     }
     println!(

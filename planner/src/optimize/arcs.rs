@@ -52,8 +52,8 @@ pub(crate) fn short_cycle_gait(graph: &Graph, arcs: &Arcs, req: &PlanRequest) ->
         // Bounded work on big robots: the first 200,000 cycles are plenty for an incumbent.
         found.len() < 200_000
     });
-    let comp = req.task.component();
-    let sign = if req.task.maximise() { 1.0 } else { -1.0 };
+    let comp = req.objective.component();
+    let sign = if req.objective.maximise() { 1.0 } else { -1.0 };
     let fits = |j: Reward, len: f64, time: f64| {
         req.bounds.contain(j)
             && req.l_max.is_none_or(|l| len <= l as f64)
@@ -145,8 +145,8 @@ pub(crate) fn feasible(req: &PlanRequest, arcs: &Arcs, flows: &[u32]) -> bool {
 }
 
 pub(crate) fn score(req: &PlanRequest, arcs: &Arcs, flows: &[u32]) -> f64 {
-    let v = measure(arcs, flows).0.get(req.task.component());
-    if req.task.maximise() { v } else { -v }
+    let v = measure(arcs, flows).0.get(req.objective.component());
+    if req.objective.maximise() { v } else { -v }
 }
 
 pub(crate) fn better(req: &PlanRequest, arcs: &Arcs, a: &[u32], b: &[u32]) -> bool {

@@ -68,7 +68,7 @@ impl Search<'_> {
         if tie.is_some() {
             return 1.0;
         }
-        let c = self.req.task.component();
+        let c = self.req.objective.component();
         resolution_of(self.arcs.reward.iter().map(|r| r.get(c))).unwrap_or(1e-9 * at.abs().max(1.0))
     }
 
@@ -90,7 +90,11 @@ impl Search<'_> {
             crossings: Vec::new(),
             bound: f64::INFINITY,
         }];
-        let sign = if self.req.task.maximise() { 1.0 } else { -1.0 };
+        let sign = if self.req.objective.maximise() {
+            1.0
+        } else {
+            -1.0
+        };
         let user = |score: f64| {
             if tie.is_some() {
                 None
@@ -363,7 +367,7 @@ pub(crate) fn solve_round(
         cols: Vec::new(),
         rows: Vec::new(),
         objective: Vec::new(),
-        maximise: req.task.maximise(),
+        maximise: req.objective.maximise(),
         initial: Vec::new(),
         resolution: None,
         magnitude: 1.0,
@@ -457,7 +461,7 @@ pub(crate) fn solve_round(
                 .map(|(&v, &k)| (v, k as f64)),
         );
     }
-    let component = req.task.component();
+    let component = req.objective.component();
     ilp.objective = total[component as usize].clone();
     // Every gait's value is sum_a f_a r_a with integer f_a: a multiple of the rewards' common
     // step. |J| <= len(L) max|r| bounds it.

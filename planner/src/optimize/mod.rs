@@ -200,7 +200,7 @@ fn plan_until(
             optimal: true,
             ..
         } if req.shortest_among_ties && h.flows.iter().any(|&f| f > 0) => {
-            let value = measure(&arcs, &h.flows).0.get(req.task.component());
+            let value = measure(&arcs, &h.flows).0.get(req.objective.component());
             let fallback = h.clone();
             match ctx.run(Some(value), Some(h)) {
                 Ok(Found { best: Some(s), .. }) => Found {
@@ -307,7 +307,7 @@ fn finish(
             .collect(),
         None => gait.cycles(),
     };
-    let value = objective.get(req.task.component());
+    let value = objective.get(req.objective.component());
     let gap = if out.optimal {
         Some(0.0)
     } else {

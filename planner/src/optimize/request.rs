@@ -4,141 +4,10 @@ use crate::cycles::{CycleBounds, CycleError};
 use crate::gait::{Circulation, CycleCount, Gait};
 use crate::model::State;
 use crate::rewards::{Component, Reward, TransitionTimes};
+pub use crate::task::{Bound, Bounds, MAX_L_MAX, MAX_T_MAX_S, Objective, TOLERANCE};
+use crate::task::{Task, TaskError, TaskField, TaskProblem};
 use std::str::FromStr;
 use thiserror::Error;
-
-/// What the gait should do: move along or against one component of J(L).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Task {
-    PlusX,
-    MinusX,
-    PlusY,
-    MinusY,
-    PlusTheta,
-    MinusTheta,
-}
-
-impl Task {
-    pub const ALL: [Task; 6] = [
-        Task::PlusX,
-        Task::MinusX,
-        Task::PlusY,
-        Task::MinusY,
-        Task::PlusTheta,
-        Task::MinusTheta,
-    ];
-
-    /// The component the task optimises.
-    pub fn component(self) -> Component {
-        match self {
-            Task::PlusX | Task::MinusX => Component::X,
-            Task::PlusY | Task::MinusY => Component::Y,
-            Task::PlusTheta | Task::MinusTheta => Component::Theta,
-        }
-    }
-
-    /// Whether the component is maximised (+) or minimised (-).
-    pub fn maximise(self) -> bool {
-        matches!(self, Task::PlusX | Task::PlusY | Task::PlusTheta)
-    }
-
-    /// "+x", "-theta", ...
-    pub fn name(self) -> &'static str {
-        match self {
-            Task::PlusX => "+x",
-            Task::MinusX => "-x",
-            Task::PlusY => "+y",
-            Task::MinusY => "-y",
-            Task::PlusTheta => "+theta",
-            Task::MinusTheta => "-theta",
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Eq, Error)]
-#[error("unknown task `{0}`: expected +x, -x, +y, -y, +theta or -theta")]
-pub struct TaskError(String);
-
-impl FromStr for Task {
-    type Err = TaskError;
-    fn from_str(s: &str) -> Result<Task, TaskError> {
-        Task::ALL
-            .into_iter()
-            .find(|t| t.name() == s)
-            .ok_or_else(|| TaskError(s.to_string()))
-    }
-}
-
-/// An interval [lo, hi] for one component of J(L); infinite ends mean no bound.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Bound {
-    pub lo: f64,
-    pub hi: f64,
-}
-
-impl Bound {
-    pub const FREE: Bound = Bound {
-        lo: f64::NEG_INFINITY,
-        hi: f64::INFINITY,
-    };
-
-    /// [-eps, +eps].
-    pub fn symmetric(eps: f64) -> Bound {
-        Bound { lo: -eps, hi: eps }
-    }
-
-    /// [-eps_minus, +eps_plus], the paper's asymmetric tolerances.
-    pub fn asymmetric(eps_minus: f64, eps_plus: f64) -> Bound {
-        Bound {
-            lo: -eps_minus,
-            hi: eps_plus,
-        }
-    }
-
-    /// Whether `v` lies within the bound, allowing the solver's rounding.
-    pub fn contains(&self, v: f64) -> bool {
-        v >= self.lo - TOLERANCE && v <= self.hi + TOLERANCE
-    }
-}
-
-/// Slack allowed when checking a solution against its bounds (the solvers' feasibility
-/// tolerance is about 1e-9 relative).
-pub const TOLERANCE: f64 = 1e-6;
-
-/// Bounds on each component of J(L).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Bounds {
-    pub x: Bound,
-    pub y: Bound,
-    pub theta: Bound,
-}
-
-impl Default for Bounds {
-    fn default() -> Self {
-        Bounds {
-            x: Bound::FREE,
-            y: Bound::FREE,
-            theta: Bound::FREE,
-        }
-    }
-}
-
-impl Bounds {
-    pub fn get(&self, c: Component) -> Bound {
-        match c {
-            Component::X => self.x,
-            Component::Y => self.y,
-            Component::Theta => self.theta,
-        }
-    }
-
-    /// Whether a reward satisfies all three bounds.
-    pub fn contain(&self, r: Reward) -> bool {
-        Component::ALL
-            .into_iter()
-            .all(|c| self.get(c).contains(r.get(c)))
-    }
-}
 
 /// Which exact method to solve with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -206,7 +75,7 @@ pub struct TimeBudget {
 /// Everything that defines one gait optimisation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanRequest {
-    pub task: Task,
+    pub objective: Objective,
     /// Bounds on J(L); the task's own component may be bounded too.
     pub bounds: Bounds,
     /// len(L) <= l_max.
@@ -235,11 +104,11 @@ pub struct PlanRequest {
 }
 
 impl PlanRequest {
-    /// A request with the given task and l_max, nothing bounded, the flow formulation, microlp,
+    /// A request with the given objective and l_max, nothing bounded, the search, microlp,
     /// 10 s for the whole plan.
-    pub fn new(task: Task, l_max: u32) -> PlanRequest {
+    pub fn new(objective: Objective, l_max: u32) -> PlanRequest {
         PlanRequest {
-            task,
+            objective,
             bounds: Bounds::default(),
             l_max: Some(l_max),
             time_budget: None,
@@ -256,8 +125,8 @@ impl PlanRequest {
     }
 
     /// The paper's experiment: l_max = 15, |J^y| <= 1, |J^theta| <= 5.
-    pub fn paper(task: Task) -> PlanRequest {
-        let mut r = PlanRequest::new(task, 15);
+    pub fn paper(objective: Objective) -> PlanRequest {
+        let mut r = PlanRequest::new(objective, 15);
         r.bounds.y = Bound::symmetric(1.0);
         r.bounds.theta = Bound::symmetric(5.0);
         r
@@ -265,6 +134,24 @@ impl PlanRequest {
 }
 
 impl PlanRequest {
+    /// The request for a task ([`Task::validate`]d first): its objective, bounds and length;
+    /// `times` are the transitions' times a `t_max` budget needs (ignored without one). The
+    /// rest as [`PlanRequest::new`].
+    pub fn for_task(task: &Task, times: Option<TransitionTimes>) -> Result<PlanRequest, TaskError> {
+        task.validate()?;
+        let mut req = PlanRequest::new(task.objective, 0);
+        req.l_max = task.l_max;
+        req.bounds = task.bounds();
+        if let Some(t_max) = task.t_max {
+            let times = times.ok_or(TaskError {
+                field: Some(TaskField::TMax),
+                problem: TaskProblem::NoTimes,
+            })?;
+            req.time_budget = Some(TimeBudget { t_max, times });
+        }
+        Ok(req)
+    }
+
     /// Checks the budgets against [`MAX_L_MAX`] and [`MAX_T_MAX_S`] and returns the request the
     /// searches run: l_max capped at [`MAX_L_MAX`] when only t_max is given, and bounds beyond
     /// anything a gait can reach dropped (|J| <= MAX_L_MAX times the most one transition does),
@@ -357,8 +244,8 @@ pub struct Plan {
 
 impl Plan {
     /// The optimised component's value.
-    pub fn value(&self, task: Task) -> f64 {
-        self.objective.get(task.component())
+    pub fn value(&self, objective: Objective) -> f64 {
+        self.objective.get(objective.component())
     }
 }
 
@@ -410,10 +297,3 @@ fn reward_problem(c: Component, v: f64) -> String {
         Reward::limit(c)
     )
 }
-
-/// The most transitions one period of a gait may have (a request's l_max, and the cap on any
-/// gait when only t_max bounds it). Agreed with the daemon's config and control socket.
-pub const MAX_L_MAX: u32 = 1000;
-
-/// The longest period a time budget may ask for, in seconds (one hour).
-pub const MAX_T_MAX_S: f64 = 3600.0;

@@ -146,8 +146,8 @@ impl<'a> WalkSearch<'a> {
     ) -> Self {
         let n = arcs.states.len();
         let na = arcs.list.len();
-        let comp = req.task.component();
-        let sign = if req.task.maximise() { 1.0 } else { -1.0 };
+        let comp = req.objective.component();
+        let sign = if req.objective.maximise() { 1.0 } else { -1.0 };
         let f: Vec<f64> = arcs.reward.iter().map(|r| sign * r.get(comp)).collect();
         let mut sides = Vec::new();
         for c in crate::rewards::Component::ALL {
@@ -715,7 +715,11 @@ impl<'a> WalkSearch<'a> {
 
     /// The outcome; `open_bound` bounds the walks not searched when the time ran out.
     fn found(&self, open_bound: f64) -> WalkFound {
-        let sign = if self.req.task.maximise() { 1.0 } else { -1.0 };
+        let sign = if self.req.objective.maximise() {
+            1.0
+        } else {
+            -1.0
+        };
         let best_v = self.best.as_ref().map(|b| b.0);
         let flows = self.best.as_ref().map(|(_, _, walk)| {
             let mut f = vec![0u32; self.arcs.list.len()];

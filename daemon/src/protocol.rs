@@ -1,0 +1,815 @@
+//! The control protocol, as types: what `softgait` sends and what `softgaitd` answers, one JSON
+//! object per line each way. Both sides use these types, so a renamed field is a compile error,
+//! not a `null` on the other side.
+//!
+//! Every request and reply carries `"version"` ([`VERSION`]). A request without one is taken as
+//! the current version (raw clients such as `{"cmd":"status"}` keep working); a request of
+//! another version is refused with both numbers, and a client that gets a reply of another
+//! version says so (`softgait 0.1.0 speaks control protocol 1, softgaitd speaks 2`).
+//!
+//! ```text
+//! {"version":1,"cmd":"status"}
+//! {"version":1,"cmd":"task","task":{"objective":"+x","eps_y":1,"eps_theta":[-5,5],"l_max":15}}
+//! {"version":1,"cmd":"fault","action":"set","limb":2}          (or "clear")
+//! {"version":1,"cmd":"rewards"} {"version":1,"cmd":"gait"} {"version":1,"cmd":"graph"}
+//! ```
+//!
+//! Replies: `{"ok":true,"version":1,...}` with the command's data ([`StatusReply`],
+//! [`CommandReply`], [`RewardsReply`], [`GaitReply`], [`GraphReply`]), or
+//! `{"ok":false,"version":1,"error":"..."}` ([`ErrorReply`]). This module depends on the
+//! planner's task vocabulary and serde only.
+
+use planner::{Task, TaskError};
+use serde::{Deserialize, Serialize};
+
+/// The protocol version this build speaks.
+pub const VERSION: u32 = 1;
+
+/// A control request.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Request {
+    Status,
+    /// Re-plan for this task (checked by [`Task::validate`] when parsed).
+    Task {
+        task: Task,
+    },
+    Fault {
+        action: FaultAction,
+        limb: usize,
+    },
+    Rewards,
+    Gait,
+    Graph,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultAction {
+    Set,
+    Clear,
+}
+
+impl FaultAction {
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultAction::Set => "set",
+            FaultAction::Clear => "clear",
+        }
+    }
+}
+
+/// What is wrong with a request line.
+#[derive(Debug, thiserror::Error)]
+pub enum RequestError {
+    /// Not JSON, or not a request object (unknown field, wrong type).
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+    #[error("the request speaks control protocol {client}, softgaitd speaks {VERSION}")]
+    Version { client: u32 },
+    #[error("unknown command `{0}` (status, task, fault, rewards, gait, graph)")]
+    UnknownCommand(String),
+    #[error("`{cmd}` takes no `{field}`")]
+    Unexpected { cmd: String, field: &'static str },
+    #[error("`{cmd}` needs {what}")]
+    Missing { cmd: String, what: &'static str },
+    /// The task is refused by the planner's validation (the same as the config's `[task]`).
+    #[error(
+        "task{}: {}",
+        .0.field().map(|f| format!(".{f}")).unwrap_or_default(),
+        .0.problem()
+    )]
+    Task(#[source] TaskError),
+}
+
+/// The wire form: every field any command takes; [`Request::parse`] checks that each command
+/// gets exactly its own.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Wire {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    version: Option<u32>,
+    cmd: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    task: Option<Task>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    action: Option<FaultAction>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    limb: Option<usize>,
+}
+
+/// Only the version, read before the rest: a request of another version is refused as such,
+/// not as an unknown command or field of this one.
+#[derive(Deserialize)]
+struct VersionOnly {
+    #[serde(default)]
+    version: Option<u32>,
+}
+
+impl Request {
+    /// Parses one request line: the version (absent: [`VERSION`]), the command and exactly its
+    /// fields, and a task's validity.
+    pub fn parse(line: &str) -> Result<Request, RequestError> {
+        if let Ok(VersionOnly {
+            version: Some(client),
+        }) = serde_json::from_str(line)
+            && client != VERSION
+        {
+            return Err(RequestError::Version { client });
+        }
+        let w: Wire = serde_json::from_str(line)?;
+        let cmd = w.cmd.as_str();
+        let unexpected = |field, present: bool| {
+            if present {
+                Err(RequestError::Unexpected {
+                    cmd: cmd.to_string(),
+                    field,
+                })
+            } else {
+                Ok(())
+            }
+        };
+        let missing = |what| RequestError::Missing {
+            cmd: cmd.to_string(),
+            what,
+        };
+        match cmd {
+            "status" | "rewards" | "gait" | "graph" => {
+                unexpected("task", w.task.is_some())?;
+                unexpected("action", w.action.is_some())?;
+                unexpected("limb", w.limb.is_some())?;
+                Ok(match cmd {
+                    "status" => Request::Status,
+                    "rewards" => Request::Rewards,
+                    "gait" => Request::Gait,
+                    _ => Request::Graph,
+                })
+            }
+            "task" => {
+                unexpected("action", w.action.is_some())?;
+                unexpected("limb", w.limb.is_some())?;
+                let task = w.task.ok_or_else(|| missing("a `task` object"))?;
+                // Checked before the supervisor ever sees the task.
+                task.validate().map_err(RequestError::Task)?;
+                Ok(Request::Task { task })
+            }
+            "fault" => {
+                unexpected("task", w.task.is_some())?;
+                Ok(Request::Fault {
+                    action: w.action.ok_or_else(|| missing("`action`: set or clear"))?,
+                    limb: w.limb.ok_or_else(|| missing("`limb` (1-based)"))?,
+                })
+            }
+            other => Err(RequestError::UnknownCommand(other.to_string())),
+        }
+    }
+
+    /// The request as one line (no newline), with [`VERSION`].
+    pub fn to_line(&self) -> String {
+        let mut w = Wire {
+            version: Some(VERSION),
+            cmd: String::new(),
+            task: None,
+            action: None,
+            limb: None,
+        };
+        w.cmd = match self {
+            Request::Status => "status",
+            Request::Task { task } => {
+                w.task = Some(task.clone());
+                "task"
+            }
+            Request::Fault { action, limb } => {
+                w.action = Some(*action);
+                w.limb = Some(*limb);
+                "fault"
+            }
+            Request::Rewards => "rewards",
+            Request::Gait => "gait",
+            Request::Graph => "graph",
+        }
+        .to_string();
+        // A struct of strings, numbers and a task: serialising it cannot fail.
+        serde_json::to_string(&w).unwrap_or_default()
+    }
+
+    /// Whether it only reads (answered from the snapshot) rather than commands the supervisor.
+    pub fn is_read(&self) -> bool {
+        !matches!(self, Request::Task { .. } | Request::Fault { .. })
+    }
+}
+
+/// What every reply starts with: whether the request was carried out, the daemon's protocol
+/// version (absent in a reply: the version before versions were sent, 1), and the error.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReplyHead {
+    pub ok: bool,
+    #[serde(default = "first_version")]
+    pub version: u32,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+fn first_version() -> u32 {
+    1
+}
+
+/// A reply body with its head, as sent: `{"ok":..,"version":..,<body's fields>}`.
+#[derive(Debug, Serialize)]
+struct Sent<'a, T: Serialize> {
+    ok: bool,
+    version: u32,
+    #[serde(flatten)]
+    body: &'a T,
+}
+
+/// A successful reply as one line (newline included).
+pub fn ok_line<T: Serialize>(body: &T) -> String {
+    line(true, body)
+}
+
+fn line<T: Serialize>(ok: bool, body: &T) -> String {
+    let sent = Sent {
+        ok,
+        version: VERSION,
+        body,
+    };
+    // Replies are structs of numbers, strings and lists: serialising cannot fail; should it,
+    // the client still gets a reply that says so.
+    let mut text = serde_json::to_string(&sent).unwrap_or_else(|e| {
+        format!(
+            r#"{{"ok":false,"version":{VERSION},"error":{}}}"#,
+            serde_json::Value::String(format!("reply not serialisable: {e}"))
+        )
+    });
+    text.push('\n');
+    text
+}
+
+/// `{"ok":false,"error":...}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ErrorReply {
+    pub error: String,
+}
+
+impl ErrorReply {
+    pub fn new(error: impl std::fmt::Display) -> ErrorReply {
+        ErrorReply {
+            error: error.to_string(),
+        }
+    }
+
+    /// The reply line (newline included).
+    pub fn line(&self) -> String {
+        line(false, self)
+    }
+}
+
+/// The reply to `status`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatusReply {
+    pub status: Status,
+    #[serde(rename = "loop")]
+    pub rt: LoopStatus,
+}
+
+/// The reply to `task` and `fault`: carried out (`applied`, with the plan and for a fault the
+/// faulty limbs), or replaced by a later one before it was (`superseded`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CommandReply {
+    pub applied: bool,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub superseded: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub message: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub faulty_limbs: Option<Vec<usize>>,
+    #[serde(default)]
+    pub plan: Option<PlanSummary>,
+}
+
+impl CommandReply {
+    pub fn task_applied(plan: Option<PlanSummary>) -> CommandReply {
+        CommandReply {
+            applied: true,
+            superseded: false,
+            message: None,
+            faulty_limbs: None,
+            plan,
+        }
+    }
+
+    pub fn fault_applied(faulty_limbs: Vec<usize>, plan: Option<PlanSummary>) -> CommandReply {
+        CommandReply {
+            faulty_limbs: Some(faulty_limbs),
+            ..CommandReply::task_applied(plan)
+        }
+    }
+
+    /// `what` ("task request", "fault action for this limb") was replaced by a later one.
+    pub fn superseded(what: &str) -> CommandReply {
+        CommandReply {
+            applied: false,
+            superseded: true,
+            message: Some(format!(
+                "a later {what} replaced this one before it was carried out: only the latest counts"
+            )),
+            faulty_limbs: None,
+            plan: None,
+        }
+    }
+}
+
+/// The reply to `rewards`: the learned table as the planner's CSV.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RewardsReply {
+    pub csv: String,
+}
+
+/// The reply to `gait`: the walk (digit strings, first = last) and its strip.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GaitReply {
+    pub walk: Vec<String>,
+    pub strip: String,
+}
+
+/// The reply to `graph`: the live graph as SVG.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GraphReply {
+    pub svg: String,
+}
+
+/// What the robot is doing, for the status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Walking every allowed arc to learn the rewards.
+    Exploring,
+    /// Walking the task's optimal gait.
+    Walking,
+    /// No gait can be run (planning failed, or nothing moves); everything is cool.
+    Stopped,
+}
+
+impl Mode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Exploring => "exploring",
+            Mode::Walking => "walking",
+            Mode::Stopped => "stopped",
+        }
+    }
+}
+
+/// Which kind of gait a plan is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanKind {
+    /// The exploration walk (every allowed arc k times).
+    Explore,
+    /// The task's optimal gait.
+    Task,
+}
+
+impl PlanKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            PlanKind::Explore => "explore",
+            PlanKind::Task => "task",
+        }
+    }
+}
+
+/// A plan the supervisor made, for the status and the log.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanSummary {
+    pub generation: u64,
+    pub kind: PlanKind,
+    /// The walk as digit strings, first = last.
+    pub walk: Vec<String>,
+    /// Planned J(L) of one period: [x, y, theta].
+    pub planned: [f64; 3],
+    /// Standard deviation of a period's reward about `planned` from the learned variances and
+    /// the uncertainty of the means, at plan time (the drift test's use it as they learn on).
+    pub sigma: [f64; 3],
+    pub optimal: bool,
+    pub solve_ms: f64,
+    /// Limbs (1-based) treated as stuck relaxed.
+    pub stuck_limbs: Vec<usize>,
+}
+
+/// The supervisor's view, for `softgait status`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Status {
+    pub mode: Mode,
+    pub plan: Option<PlanSummary>,
+    /// The generation the loop runs (None until it adopted one).
+    pub running_generation: Option<u64>,
+    /// Arcs with at least k own samples, of all allowed arcs.
+    pub coverage: (usize, usize),
+    pub observations: u64,
+    pub accepted: u64,
+    pub rejected: u64,
+    /// Samples beyond what one transition can do (learning.max_step): never learned.
+    pub implausible: u64,
+    pub without_pose: u64,
+    pub last_period: Option<PeriodSummary>,
+    pub drifts: u64,
+    pub faulty_limbs: Vec<usize>,
+    pub last_fault: Option<String>,
+    /// Whether the last transition had poses at both ends (false: walking open-loop, learning
+    /// paused).
+    pub vision_fresh: bool,
+    /// When the loop saw the last fault, and when it adopted the running gait (CLOCK_MONOTONIC
+    /// ns, stamped by the loop): their difference is the fault-to-new-gait latency.
+    pub last_fault_ns: Option<u64>,
+    pub adopted_ns: Option<u64>,
+    pub last_error: Option<String>,
+    /// Events the loop had to drop because the ring was full.
+    pub dropped_events: u64,
+}
+
+/// The drift test's view of the last gait period.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PeriodSummary {
+    pub period: u32,
+    pub observed: [f64; 3],
+    pub planned: [f64; 3],
+    pub z: [f64; 3],
+    pub cusum_pos: [f64; 3],
+    pub cusum_neg: [f64; 3],
+    pub drift: Option<String>,
+}
+
+/// The loop's counters, read at the request (the status reply's `"loop"`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct LoopStatus {
+    pub ticks: u64,
+    pub overruns: u64,
+    pub last_late_us: f64,
+    pub max_late_us: f64,
+    pub rate_hz: u32,
+    pub io: IoStatus,
+}
+
+/// The bus and the pose subscriber.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct IoStatus {
+    pub can: CanStatus,
+    pub vision: VisionStatus,
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct CanStatus {
+    pub rx_frames: u64,
+    pub tx_frames: u64,
+    pub tx_dropped: u64,
+    pub invalid_frames: u64,
+    pub error_frames: u64,
+    pub bus_off: bool,
+    pub bus_offs: u64,
+    /// `error-active`, `error-warning`, `error-passive` or `bus-off`.
+    pub state: String,
+    pub error_passives: u64,
+    pub controller_errors: u64,
+    pub downs: u64,
+    /// Limbs (state layout) the hardware reports faulted, and those whose feedback is current.
+    pub faulted_mask: u64,
+    pub known_mask: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct VisionStatus {
+    pub fresh: bool,
+    /// None until a pose was accepted.
+    pub last_pose_age_ms: Option<f64>,
+    pub received: u64,
+    pub accepted: u64,
+    pub rejected_malformed: u64,
+    pub rejected_not_detected: u64,
+    pub rejected_out_of_order: u64,
+    pub rejected_stale: u64,
+    pub rejected_teleport: u64,
+    pub rejected_other_source: u64,
+    pub reanchors: u64,
+    pub frames_lost: u64,
+    pub publishers_alive: u64,
+    pub publishers_dead: u64,
+}
+
+/// Why a reply line is not the reply a client expected.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplyError {
+    #[error("reply is not JSON ({source}): {shown:?}")]
+    NotJson {
+        shown: String,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The daemon speaks another version: said before anything else is read.
+    #[error(
+        "softgait {cli} speaks control protocol {VERSION}, softgaitd speaks {daemon}: use the \
+         softgait of the daemon's release"
+    )]
+    Version { cli: &'static str, daemon: u32 },
+    #[error("the daemon refused: {0}")]
+    Refused(String),
+    #[error("the reply is not the expected one ({source}): {shown:?}")]
+    Shape {
+        shown: String,
+        #[source]
+        source: serde_json::Error,
+    },
+}
+
+/// Reads a reply line as `T`: the version first, then `ok` (an `"ok": false` reply is
+/// [`ReplyError::Refused`] with its error), then the body.
+pub fn parse_reply<T: serde::de::DeserializeOwned>(line: &[u8]) -> Result<T, ReplyError> {
+    let shown = || String::from_utf8_lossy(line).chars().take(200).collect();
+    let head: ReplyHead = serde_json::from_slice(line).map_err(|source| ReplyError::NotJson {
+        shown: shown(),
+        source,
+    })?;
+    if head.version != VERSION {
+        return Err(ReplyError::Version {
+            cli: env!("CARGO_PKG_VERSION"),
+            daemon: head.version,
+        });
+    }
+    if !head.ok {
+        return Err(ReplyError::Refused(
+            head.error.unwrap_or_else(|| "no reason given".into()),
+        ));
+    }
+    serde_json::from_slice(line).map_err(|source| ReplyError::Shape {
+        shown: shown(),
+        source,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use planner::{Bound, Objective};
+
+    fn status() -> Status {
+        Status {
+            mode: Mode::Walking,
+            plan: Some(plan()),
+            running_generation: Some(3),
+            coverage: (40, 56),
+            observations: 120,
+            accepted: 118,
+            rejected: 1,
+            implausible: 0,
+            without_pose: 1,
+            last_period: Some(PeriodSummary {
+                period: 4,
+                observed: [30.5, 0.5, -1.0],
+                planned: [34.5, 0.0, -2.0],
+                z: [0.1, 0.2, 0.3],
+                cusum_pos: [0.0; 3],
+                cusum_neg: [0.5, 0.0, 0.0],
+                drift: None,
+            }),
+            drifts: 1,
+            faulty_limbs: vec![2],
+            last_fault: Some("hardware fault: limb 2 (left): open circuit".into()),
+            vision_fresh: true,
+            last_fault_ns: Some(1),
+            adopted_ns: None,
+            last_error: None,
+            dropped_events: 0,
+        }
+    }
+
+    fn plan() -> PlanSummary {
+        PlanSummary {
+            generation: 3,
+            kind: PlanKind::Task,
+            walk: vec!["000".into(), "001".into(), "000".into()],
+            planned: [34.5, 0.0, -2.0],
+            sigma: [0.5, 0.25, 1.0],
+            optimal: true,
+            solve_ms: 1.5,
+            stuck_limbs: vec![2],
+        }
+    }
+
+    fn loop_status() -> LoopStatus {
+        LoopStatus {
+            ticks: 1000,
+            overruns: 2,
+            last_late_us: 12.5,
+            max_late_us: 80.0,
+            rate_hz: 1000,
+            io: IoStatus {
+                can: CanStatus {
+                    rx_frames: 1,
+                    tx_frames: 2,
+                    tx_dropped: 0,
+                    invalid_frames: 3,
+                    error_frames: 0,
+                    bus_off: false,
+                    bus_offs: 0,
+                    state: "error-active".into(),
+                    error_passives: 0,
+                    controller_errors: 0,
+                    downs: 0,
+                    faulted_mask: 2,
+                    known_mask: 7,
+                },
+                vision: VisionStatus {
+                    fresh: true,
+                    last_pose_age_ms: Some(20.0),
+                    received: 10,
+                    accepted: 9,
+                    rejected_malformed: 1,
+                    rejected_not_detected: 0,
+                    rejected_out_of_order: 0,
+                    rejected_stale: 0,
+                    rejected_teleport: 0,
+                    rejected_other_source: 0,
+                    reanchors: 0,
+                    frames_lost: 0,
+                    publishers_alive: 1,
+                    publishers_dead: 0,
+                },
+            },
+        }
+    }
+
+    fn round_trip<T: Serialize + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug>(
+        body: T,
+    ) {
+        let line = ok_line(&body);
+        assert!(line.ends_with('\n') && !line[..line.len() - 1].contains('\n'));
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+        assert_eq!(
+            (v["ok"].clone(), v["version"].clone()),
+            (true.into(), VERSION.into())
+        );
+        assert_eq!(parse_reply::<T>(line.as_bytes()).unwrap(), body, "{line}");
+    }
+
+    #[test]
+    fn every_reply_type_round_trips_through_json() {
+        round_trip(StatusReply {
+            status: status(),
+            rt: loop_status(),
+        });
+        let mut stopped = status();
+        stopped.mode = Mode::Stopped;
+        stopped.plan = None;
+        stopped.last_period = None;
+        stopped.last_error = Some("planning failed: infeasible".into());
+        round_trip(StatusReply {
+            status: stopped,
+            rt: loop_status(),
+        });
+        round_trip(CommandReply::task_applied(Some(plan())));
+        round_trip(CommandReply::task_applied(None));
+        round_trip(CommandReply::fault_applied(vec![1, 3], Some(plan())));
+        round_trip(CommandReply::superseded("task request"));
+        round_trip(RewardsReply {
+            csv: "from,to,dx,dy,dtheta\n000,001,1,2,3\n".into(),
+        });
+        round_trip(GaitReply {
+            walk: vec!["000".into(), "001".into(), "000".into()],
+            strip: "000 001 000".into(),
+        });
+        round_trip(GraphReply {
+            svg: "<svg/>".into(),
+        });
+        let e = ErrorReply::new("bad request: unknown command `fly`").line();
+        match parse_reply::<StatusReply>(e.as_bytes()) {
+            Err(ReplyError::Refused(m)) => assert_eq!(m, "bad request: unknown command `fly`"),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    /// The fields the Python tests and raw clients read keep their names.
+    #[test]
+    fn the_wire_names_raw_clients_read_are_kept() {
+        let v: serde_json::Value = serde_json::from_str(&ok_line(&StatusReply {
+            status: status(),
+            rt: loop_status(),
+        }))
+        .unwrap();
+        assert_eq!(v["status"]["mode"], "walking");
+        assert_eq!(v["status"]["plan"]["kind"], "task");
+        assert_eq!(v["status"]["coverage"][1], 56);
+        assert_eq!(v["loop"]["io"]["can"]["invalid_frames"], 3);
+        assert_eq!(v["loop"]["io"]["vision"]["rejected_malformed"], 1);
+        let v: serde_json::Value =
+            serde_json::from_str(&ok_line(&CommandReply::superseded("task request"))).unwrap();
+        assert_eq!(
+            (v["applied"].clone(), v["superseded"].clone()),
+            (false.into(), true.into())
+        );
+        let v: serde_json::Value =
+            serde_json::from_str(&ok_line(&CommandReply::task_applied(None))).unwrap();
+        assert_eq!(v["applied"], true);
+        assert!(v.get("superseded").is_none(), "{v}");
+    }
+
+    #[test]
+    fn an_old_client_against_a_newer_daemon_is_told_both_versions() {
+        let newer = format!(r#"{{"ok":true,"version":{},"csv":""}}"#, VERSION + 1);
+        let e = parse_reply::<RewardsReply>(newer.as_bytes()).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "softgait {} speaks control protocol {VERSION}, softgaitd speaks {}: use the \
+                 softgait of the daemon's release",
+                env!("CARGO_PKG_VERSION"),
+                VERSION + 1
+            )
+        );
+        // Also when the newer daemon refuses the request: the versions, not its words.
+        let refused = format!(r#"{{"ok":false,"version":{},"error":"?"}}"#, VERSION + 1);
+        assert!(matches!(
+            parse_reply::<RewardsReply>(refused.as_bytes()),
+            Err(ReplyError::Version { .. })
+        ));
+        // And a daemon refuses a request of another version by both numbers, whatever else
+        // the request holds.
+        let line = format!(
+            r#"{{"version":{},"cmd":"teleport","to":"mars"}}"#,
+            VERSION + 1
+        );
+        let e = Request::parse(&line).unwrap_err();
+        assert!(matches!(e, RequestError::Version { client } if client == VERSION + 1));
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "the request speaks control protocol {}, softgaitd speaks {VERSION}",
+                VERSION + 1
+            )
+        );
+    }
+
+    #[test]
+    fn a_request_without_a_version_is_the_current_one() {
+        assert_eq!(
+            Request::parse(r#"{"cmd":"status"}"#).unwrap(),
+            Request::Status
+        );
+        let r = Request::parse(r#"{"cmd":"task","task":{"objective":"+x","l_max":15}}"#).unwrap();
+        assert_eq!(
+            r,
+            Request::Task {
+                task: Task::new(Objective::PlusX, 15)
+            }
+        );
+        let line = format!(r#"{{"version":{VERSION},"cmd":"gait"}}"#);
+        assert_eq!(Request::parse(&line).unwrap(), Request::Gait);
+    }
+
+    #[test]
+    fn every_request_round_trips_through_its_line() {
+        let mut task = Task::paper(Objective::MinusTheta);
+        task.eps_x = Some(Bound { lo: -0.5, hi: 2.0 });
+        for r in [
+            Request::Status,
+            Request::Task { task },
+            Request::Fault {
+                action: FaultAction::Clear,
+                limb: 3,
+            },
+            Request::Rewards,
+            Request::Gait,
+            Request::Graph,
+        ] {
+            let line = r.to_line();
+            assert!(
+                line.starts_with(&format!(r#"{{"version":{VERSION},"cmd":"#)),
+                "{line}"
+            );
+            assert_eq!(Request::parse(&line).unwrap(), r, "{line}");
+        }
+    }
+
+    #[test]
+    fn bad_requests_are_named() {
+        let err = |line: &str| Request::parse(line).unwrap_err().to_string();
+        assert!(err(r#"{"cmd":"fly"}"#).contains("unknown command `fly`"));
+        assert!(err(r#"{"cmd":"status","limb":1}"#).contains("`status` takes no `limb`"));
+        assert!(err(r#"{"cmd":"status","extra":1}"#).contains("unknown field `extra`"));
+        assert!(err(r#"{"cmd":"fault","action":"set"}"#).contains("needs `limb`"));
+        assert!(err(r#"{"cmd":"task"}"#).contains("`task` needs a `task` object"));
+        assert!(err("this is not json").contains("expected"));
+        let e = Request::parse(r#"{"cmd":"task","task":{"objective":"+x","l_max":4294967295}}"#)
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "task.l_max: 4294967295 transitions per period is more than the 1000 allowed"
+        );
+        // The planner's error is kept as the cause.
+        let cause = std::error::Error::source(&e)
+            .and_then(|s| s.downcast_ref::<TaskError>())
+            .unwrap();
+        assert_eq!(cause.field(), Some(planner::TaskField::LMax));
+        let e = err(r#"{"cmd":"task","task":{"objective":"+x"}}"#);
+        assert_eq!(e, "task: give l_max or t_max");
+    }
+}
