@@ -8,15 +8,19 @@
 //! - [`optimize`]: [`plan`]: the exact search over closed walks, the gait ILP (cycle and
 //!   arc-flow formulations, connectivity branching) as its cross-check.
 //! - [`gait`]: circulation -> closed walk (Eulerian circuit), simple-cycle decomposition, transit.
+//! - [`motion`]: the exact SE(2) motion of a walk (every prefix and period), against J(L).
+//! - [`route`]: routes to a goal on a table with obstacles, over gait periods (A*).
 //! - [`render`]: DOT and SVG of the graph with a gait, gait strips.
 
 pub mod cycles;
 pub mod gait;
 pub mod graph;
 pub mod model;
+pub mod motion;
 pub mod optimize;
 pub mod render;
 pub mod rewards;
+pub mod route;
 
 pub use cycles::{CycleBounds, CycleError, count_cycles, simple_cycles};
 pub use gait::{Circulation, CycleCount, Gait, GaitError, transit_path};

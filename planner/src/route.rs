@@ -1,0 +1,902 @@
+//! Routes: from a start pose to a goal on a table with obstacles, over whole gait periods, with a
+//! walk prefix for the final approach. Pure: data in, route out; the only clock is the caller's
+//! time budget.
+//!
+//! The robot is a disc of `robot_radius` on a rectangular table with circular and polygonal
+//! obstacles. Its motion is composed exactly in SE(2) ([`crate::motion`]) from each transition's
+//! learned body-frame reward; between two transitions' end poses it is taken to move in a straight
+//! line, and the disc swept along that segment must stay clear of every obstacle and on the table.
+//!
+//! The search is A* over moves: from the robot's pose and behaviour state, each gait of the
+//! library contributes one move, a transit walk to the gait (none when the robot is on its walk)
+//! then one whole period entered where the robot is. Cost is time (each transition's learned or
+//! configured duration). Every transition's end is also a candidate arrival, so a route ends with
+//! a prefix of a period when that reaches the goal sooner. The heuristic, the straight-line
+//! distance left over the fastest single transition's speed, never overestimates (a walk moves at
+//! most the sum of its steps' lengths), so the first arrival taken from the queue is the fastest
+//! route of moves whose period boundaries fall in distinct lattice cells (`cell` in x and y,
+//! `cell_deg` in heading, per behaviour state): `optimal` says the search ended that way, not on
+//! its budget.
+
+use crate::gait::{Gait, transit_path};
+use crate::graph::{Graph, Transition};
+use crate::model::State;
+use crate::motion::Pose2;
+use crate::rewards::{Rewards, TransitionTimes};
+use std::cmp::Ordering;
+use std::collections::{BinaryHeap, HashMap};
+use thiserror::Error;
+
+/// A circular obstacle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Circle {
+    pub center: [f64; 2],
+    pub radius: f64,
+}
+
+/// A polygonal obstacle: its corners in order (either direction), at least three.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Polygon {
+    pub points: Vec<[f64; 2]>,
+}
+
+/// The table and what is on it, in the rewards' length unit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Map {
+    /// [x0, y0, x1, y1]: the table's edges.
+    pub bounds: [f64; 4],
+    pub robot_radius: f64,
+    pub circles: Vec<Circle>,
+    pub polygons: Vec<Polygon>,
+}
+
+/// What is wrong with a map.
+#[derive(Debug, Clone, Error, PartialEq)]
+pub enum MapError {
+    #[error("table bounds {0:?}: expected finite [x0, y0, x1, y1] with x0 < x1 and y0 < y1")]
+    Bounds([f64; 4]),
+    #[error("robot_radius {0}: expected a finite number >= 0")]
+    RobotRadius(f64),
+    #[error("circle {index}: {what}")]
+    Circle { index: usize, what: &'static str },
+    #[error("polygon {index}: {what}")]
+    Polygon { index: usize, what: &'static str },
+}
+
+/// What the robot's disc touches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Contact {
+    /// The table's edge.
+    Edge,
+    /// Circle number i (from 0, in the map's order).
+    Circle(usize),
+    /// Polygon number i.
+    Polygon(usize),
+}
+
+/// Most corners of one polygon, and most obstacles: a map is a description, not a data set.
+pub const MAX_POLYGON_POINTS: usize = 1024;
+pub const MAX_OBSTACLES: usize = 10_000;
+
+impl Map {
+    /// An empty table.
+    pub fn table(bounds: [f64; 4], robot_radius: f64) -> Map {
+        Map {
+            bounds,
+            robot_radius,
+            circles: Vec::new(),
+            polygons: Vec::new(),
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), MapError> {
+        let [x0, y0, x1, y1] = self.bounds;
+        if !self.bounds.iter().all(|v| v.is_finite()) || x0 >= x1 || y0 >= y1 {
+            return Err(MapError::Bounds(self.bounds));
+        }
+        if !(self.robot_radius.is_finite() && self.robot_radius >= 0.0) {
+            return Err(MapError::RobotRadius(self.robot_radius));
+        }
+        if self.robot_radius * 2.0 >= (x1 - x0).min(y1 - y0) {
+            return Err(MapError::RobotRadius(self.robot_radius));
+        }
+        if self.circles.len() + self.polygons.len() > MAX_OBSTACLES {
+            return Err(MapError::Polygon {
+                index: self.polygons.len(),
+                what: "more than 10000 obstacles",
+            });
+        }
+        for (index, c) in self.circles.iter().enumerate() {
+            if !(c.center.iter().all(|v| v.is_finite()) && c.radius.is_finite() && c.radius > 0.0) {
+                return Err(MapError::Circle {
+                    index,
+                    what: "center and radius must be finite, radius > 0",
+                });
+            }
+        }
+        for (index, p) in self.polygons.iter().enumerate() {
+            if p.points.len() < 3 || p.points.len() > MAX_POLYGON_POINTS {
+                return Err(MapError::Polygon {
+                    index,
+                    what: "needs 3 to 1024 points",
+                });
+            }
+            if !p.points.iter().flatten().all(|v| v.is_finite()) {
+                return Err(MapError::Polygon {
+                    index,
+                    what: "every point must be finite",
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The first thing the disc at `p` touches, if any.
+    pub fn contact_at(&self, p: [f64; 2]) -> Option<Contact> {
+        self.contact_along(p, p)
+    }
+
+    /// The first thing the disc touches while its center moves straight from `a` to `b`.
+    pub fn contact_along(&self, a: [f64; 2], b: [f64; 2]) -> Option<Contact> {
+        let r = self.robot_radius;
+        let [x0, y0, x1, y1] = self.bounds;
+        // The free region for the center is the table shrunk by r: convex, so a segment is in it
+        // when both ends are.
+        let inside =
+            |p: [f64; 2]| p[0] - r >= x0 && p[0] + r <= x1 && p[1] - r >= y0 && p[1] + r <= y1;
+        if !(inside(a) && inside(b)) {
+            return Some(Contact::Edge);
+        }
+        for (i, c) in self.circles.iter().enumerate() {
+            if point_segment_distance(c.center, a, b) < c.radius + r {
+                return Some(Contact::Circle(i));
+            }
+        }
+        for (i, poly) in self.polygons.iter().enumerate() {
+            if polygon_segment_distance(&poly.points, a, b) < r || (r == 0.0 && touches(poly, a, b))
+            {
+                return Some(Contact::Polygon(i));
+            }
+        }
+        None
+    }
+}
+
+fn touches(poly: &Polygon, a: [f64; 2], b: [f64; 2]) -> bool {
+    polygon_segment_distance(&poly.points, a, b) == 0.0
+}
+
+fn sub(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0] - b[0], a[1] - b[1]]
+}
+
+fn dot(a: [f64; 2], b: [f64; 2]) -> f64 {
+    a[0] * b[0] + a[1] * b[1]
+}
+
+fn cross(a: [f64; 2], b: [f64; 2]) -> f64 {
+    a[0] * b[1] - a[1] * b[0]
+}
+
+/// Distance from `p` to the segment a-b.
+pub fn point_segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let ab = sub(b, a);
+    let len2 = dot(ab, ab);
+    let t = if len2 > 0.0 {
+        (dot(sub(p, a), ab) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let q = [a[0] + t * ab[0], a[1] + t * ab[1]];
+    (p[0] - q[0]).hypot(p[1] - q[1])
+}
+
+fn segments_cross(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> bool {
+    let d1 = cross(sub(b, a), sub(c, a));
+    let d2 = cross(sub(b, a), sub(d, a));
+    let d3 = cross(sub(d, c), sub(a, c));
+    let d4 = cross(sub(d, c), sub(b, c));
+    ((d1 > 0.0 && d2 < 0.0) || (d1 < 0.0 && d2 > 0.0))
+        && ((d3 > 0.0 && d4 < 0.0) || (d3 < 0.0 && d4 > 0.0))
+}
+
+fn point_in_polygon(p: [f64; 2], pts: &[[f64; 2]]) -> bool {
+    let mut inside = false;
+    let n = pts.len();
+    for i in 0..n {
+        let (a, b) = (pts[i], pts[(i + 1) % n]);
+        if (a[1] > p[1]) != (b[1] > p[1]) {
+            let x = a[0] + (p[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]);
+            if p[0] < x {
+                inside = !inside;
+            }
+        }
+    }
+    inside
+}
+
+/// Distance from the segment a-b to a polygon (0 when they overlap).
+pub fn polygon_segment_distance(pts: &[[f64; 2]], a: [f64; 2], b: [f64; 2]) -> f64 {
+    if point_in_polygon(a, pts) || point_in_polygon(b, pts) {
+        return 0.0;
+    }
+    let n = pts.len();
+    let mut best = f64::INFINITY;
+    for i in 0..n {
+        let (c, d) = (pts[i], pts[(i + 1) % n]);
+        if segments_cross(a, b, c, d) {
+            return 0.0;
+        }
+        best = best
+            .min(point_segment_distance(c, a, b))
+            .min(point_segment_distance(d, a, b))
+            .min(point_segment_distance(a, c, d))
+            .min(point_segment_distance(b, c, d));
+    }
+    best
+}
+
+/// A gait a route may use: a name for people, and its closed walk.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LibraryGait {
+    pub name: String,
+    pub gait: Gait,
+}
+
+/// Where to go: a position within `tolerance`, and optionally a heading (radians) within
+/// `heading_tolerance` (radians).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Goal {
+    pub x: f64,
+    pub y: f64,
+    pub tolerance: f64,
+    pub heading: Option<(f64, f64)>,
+}
+
+impl Goal {
+    fn reached(&self, p: Pose2) -> bool {
+        let close = (p.x - self.x).hypot(p.y - self.y) <= self.tolerance;
+        close
+            && self.heading.is_none_or(|(h, tol)| {
+                crate::motion::wrap_deg((p.theta - h).to_degrees()).abs() <= tol.to_degrees()
+            })
+    }
+}
+
+/// Everything that defines one route search.
+#[derive(Debug, Clone)]
+pub struct RouteRequest<'a> {
+    pub map: &'a Map,
+    pub graph: &'a Graph,
+    pub rewards: &'a Rewards,
+    pub times: &'a TransitionTimes,
+    pub library: &'a [LibraryGait],
+    pub start: Pose2,
+    pub start_state: State,
+    pub goal: Goal,
+    /// The lattice: period boundaries closer than this (x and y) and `cell_deg` in heading, in
+    /// the same behaviour state, count as one.
+    pub cell: f64,
+    pub cell_deg: f64,
+    /// At most this many moves are expanded (memory and time stay bounded).
+    pub max_expansions: usize,
+    /// And at most this long, in seconds (None: no limit but `max_expansions`).
+    pub time_limit_s: Option<f64>,
+}
+
+/// One piece of a route: a transit to a gait, periods of it, or the final prefix.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segment {
+    /// The gait's name, or "transit".
+    pub gait: String,
+    /// The states walked, the first being where the segment starts.
+    pub walk: Vec<State>,
+    /// Whole periods of the gait (0 for a transit; a final prefix counts as 0 whole periods).
+    pub periods: u32,
+}
+
+/// A planned route.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Route {
+    /// Every state from the start state on, one per transition.
+    pub walk: Vec<State>,
+    /// The pose at the start and after each transition (`walk.len()` poses).
+    pub poses: Vec<Pose2>,
+    pub segments: Vec<Segment>,
+    pub time_s: f64,
+    /// The search ended by taking this route from its queue (fastest on its lattice), not on its
+    /// budget.
+    pub optimal: bool,
+    pub expansions: usize,
+}
+
+impl Route {
+    pub fn transitions(&self) -> usize {
+        self.walk.len().saturating_sub(1)
+    }
+}
+
+/// Why no route.
+#[derive(Debug, Clone, Error, PartialEq)]
+pub enum RouteError {
+    #[error("bad map: {0}")]
+    Map(#[from] MapError),
+    #[error("the goal ({x}, {y}) is outside the table (the robot's disc cannot be there)")]
+    GoalOffTable { x: f64, y: f64 },
+    #[error(
+        "the goal ({x}, {y}) is inside obstacle {contact:?}: no pose within the tolerance is clear"
+    )]
+    GoalBlocked { x: f64, y: f64, contact: Contact },
+    #[error("the start pose touches {0:?}")]
+    StartBlocked(Contact),
+    #[error("the start state is not on the graph of allowed transitions")]
+    StartState,
+    #[error("the start or goal is not finite, or the tolerance is not > 0")]
+    NotFinite,
+    #[error("the lattice cells must be finite and > 0")]
+    Cell,
+    #[error("no gait in the library moves the robot (every gait is empty or has no rewards)")]
+    NoGait,
+    #[error(
+        "no route: every pose reachable from the start ({expansions} moves) was searched and none \
+         is within the tolerance of the goal (enclosed by obstacles, or no gait reaches it)"
+    )]
+    Unreachable { expansions: usize },
+    #[error("no route found within the budget ({expansions} moves searched)")]
+    Budget { expansions: usize },
+}
+
+/// A precomputed move: from a behaviour state, transit (if needed) then one period of a gait.
+#[derive(Debug, Clone)]
+struct Move {
+    gait: usize,
+    /// States from the move's first to its last (transit then period).
+    states: Vec<State>,
+    /// How many of the transitions are the transit.
+    transit: usize,
+    /// Pose after each transition, relative to the move's start.
+    rel: Vec<Pose2>,
+    /// Time after each transition.
+    cum_t: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    pose: Pose2,
+    state: State,
+    g: f64,
+    parent: Option<usize>,
+    /// The move that led here, and how many of its transitions (all, or a prefix for an arrival).
+    step: Option<(usize, usize)>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Queued {
+    f: f64,
+    g: f64,
+    node: usize,
+    arrival: bool,
+}
+
+impl Eq for Queued {}
+
+impl Ord for Queued {
+    fn cmp(&self, o: &Self) -> Ordering {
+        // Min-heap on f; among equals, arrivals first, then the deeper (larger g) node.
+        o.f.total_cmp(&self.f)
+            .then(self.arrival.cmp(&o.arrival))
+            .then(self.g.total_cmp(&o.g))
+    }
+}
+
+impl PartialOrd for Queued {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+
+fn moves_from(req: &RouteRequest<'_>, s: State) -> Vec<Move> {
+    let mut out = Vec::new();
+    for (gi, lg) in req.library.iter().enumerate() {
+        if lg.gait.is_empty() {
+            continue;
+        }
+        let (transit, period) = match lg.gait.starting_at(s) {
+            Some(g) => (vec![s], g),
+            None => {
+                let Some(start) = lg.gait.start() else {
+                    continue;
+                };
+                let Some(path) = transit_path(req.graph, s, start) else {
+                    continue;
+                };
+                (path, lg.gait.clone())
+            }
+        };
+        let mut states = transit.clone();
+        states.extend_from_slice(&period.walk()[1..]);
+        let mut rel = Vec::with_capacity(states.len());
+        let mut cum_t = Vec::with_capacity(states.len());
+        let (mut pose, mut t) = (Pose2::ORIGIN, 0.0);
+        let mut ok = true;
+        for w in states.windows(2) {
+            let tr = Transition::new(w[0], w[1]);
+            match (req.rewards.mean(tr), req.times.get(tr)) {
+                (Some(r), Some(dt)) if r.is_finite() && dt.is_finite() && dt > 0.0 => {
+                    pose = pose.then(r);
+                    t += dt;
+                    rel.push(pose);
+                    cum_t.push(t);
+                }
+                _ => {
+                    ok = false;
+                    break;
+                }
+            }
+        }
+        if ok && !rel.is_empty() {
+            out.push(Move {
+                gait: gi,
+                transit: transit.len() - 1,
+                states,
+                rel,
+                cum_t,
+            });
+        }
+    }
+    out
+}
+
+/// The fastest route from `req.start` to `req.goal` (see the module's documentation).
+pub fn plan_route(req: &RouteRequest<'_>) -> Result<Route, RouteError> {
+    req.map.validate()?;
+    let (start, goal) = (req.start, req.goal);
+    let finite_goal = goal.x.is_finite()
+        && goal.y.is_finite()
+        && goal.tolerance.is_finite()
+        && goal.tolerance > 0.0
+        && goal
+            .heading
+            .is_none_or(|(h, t)| h.is_finite() && t.is_finite() && t >= 0.0);
+    if !(start.is_finite() && finite_goal) {
+        return Err(RouteError::NotFinite);
+    }
+    let cells_ok = req.cell.is_finite() && req.cell > 0.0;
+    if !(cells_ok && req.cell_deg.is_finite() && req.cell_deg > 0.0) {
+        return Err(RouteError::Cell);
+    }
+    if !req.graph.contains_state(req.start_state) {
+        return Err(RouteError::StartState);
+    }
+    if let Some(c) = req.map.contact_at([start.x, start.y]) {
+        return Err(RouteError::StartBlocked(c));
+    }
+    check_goal(req.map, goal)?;
+
+    // Moves from each behaviour state, computed when first needed.
+    let mut moves: HashMap<State, Vec<Move>> = HashMap::new();
+    // The heuristic's speed: the fastest single transition any move makes.
+    let mut v_max: f64 = 0.0;
+    for s in req.graph.states() {
+        let ms = moves_from(req, s);
+        for m in &ms {
+            let mut prev = (Pose2::ORIGIN, 0.0);
+            for (p, &t) in m.rel.iter().zip(&m.cum_t) {
+                v_max = v_max.max(p.distance(prev.0) / (t - prev.1));
+                prev = (*p, t);
+            }
+        }
+        moves.insert(s, ms);
+    }
+    if v_max <= 0.0 || !v_max.is_finite() {
+        return Err(RouteError::NoGait);
+    }
+    let h = |p: Pose2| ((p.x - goal.x).hypot(p.y - goal.y) - goal.tolerance).max(0.0) / v_max;
+
+    let clock = std::time::Instant::now();
+    let mut nodes = vec![Node {
+        pose: start,
+        state: req.start_state,
+        g: 0.0,
+        parent: None,
+        step: None,
+    }];
+    let mut heap = BinaryHeap::new();
+    let mut closed: HashMap<(i64, i64, i64, State), ()> = HashMap::new();
+    if goal.reached(start) {
+        return Ok(build(req, &nodes, &moves, 0, true, 0));
+    }
+    heap.push(Queued {
+        f: h(start),
+        g: 0.0,
+        node: 0,
+        arrival: false,
+    });
+    let mut expansions = 0usize;
+    let mut budget_hit = false;
+    while let Some(q) = heap.pop() {
+        if q.arrival {
+            return Ok(build(req, &nodes, &moves, q.node, !budget_hit, expansions));
+        }
+        if budget_hit {
+            continue; // only arrivals already queued are taken now
+        }
+        let n = nodes[q.node];
+        let key = cell_key(n.pose, n.state, req.cell, req.cell_deg);
+        if closed.insert(key, ()).is_some() {
+            continue;
+        }
+        expansions += 1;
+        if expansions >= req.max_expansions
+            || req
+                .time_limit_s
+                .is_some_and(|lim| clock.elapsed().as_secs_f64() > lim)
+        {
+            budget_hit = true;
+        }
+        let Some(ms) = moves.get(&n.state) else {
+            continue;
+        };
+        for (mi, m) in ms.iter().enumerate() {
+            let mut prev = [n.pose.x, n.pose.y];
+            // A prefix that arrives ends the move: whatever follows from its end arrives later.
+            let (mut blocked, mut arrived) = (false, false);
+            for (k, rel) in m.rel.iter().enumerate() {
+                let p = n.pose.compose(*rel);
+                if req.map.contact_along(prev, [p.x, p.y]).is_some() {
+                    blocked = true;
+                    break;
+                }
+                prev = [p.x, p.y];
+                let g = n.g + m.cum_t[k];
+                if goal.reached(p) {
+                    nodes.push(Node {
+                        pose: p,
+                        state: m.states[k + 1],
+                        g,
+                        parent: Some(q.node),
+                        step: Some((mi, k + 1)),
+                    });
+                    heap.push(Queued {
+                        f: g,
+                        g,
+                        node: nodes.len() - 1,
+                        arrival: true,
+                    });
+                    arrived = true;
+                    break;
+                }
+            }
+            if blocked || arrived {
+                continue;
+            }
+            let end = n.pose.compose(m.rel[m.rel.len() - 1]);
+            let state = m.states[m.states.len() - 1];
+            if closed.contains_key(&cell_key(end, state, req.cell, req.cell_deg)) {
+                continue;
+            }
+            let g = n.g + m.cum_t[m.cum_t.len() - 1];
+            nodes.push(Node {
+                pose: end,
+                state,
+                g,
+                parent: Some(q.node),
+                step: Some((mi, m.rel.len())),
+            });
+            heap.push(Queued {
+                f: g + h(end),
+                g,
+                node: nodes.len() - 1,
+                arrival: false,
+            });
+        }
+    }
+    if budget_hit {
+        Err(RouteError::Budget { expansions })
+    } else {
+        Err(RouteError::Unreachable { expansions })
+    }
+}
+
+fn check_goal(map: &Map, goal: Goal) -> Result<(), RouteError> {
+    let [x0, y0, x1, y1] = map.bounds;
+    let r = map.robot_radius;
+    // The nearest place on the table the disc's center may be.
+    let nearest = [goal.x.clamp(x0 + r, x1 - r), goal.y.clamp(y0 + r, y1 - r)];
+    if (nearest[0] - goal.x).hypot(nearest[1] - goal.y) > goal.tolerance {
+        return Err(RouteError::GoalOffTable {
+            x: goal.x,
+            y: goal.y,
+        });
+    }
+    // Blocked when the goal's whole tolerance disc is covered: sampled on rings (a refusal here
+    // only saves the search; a goal that passes may still be unreachable).
+    let mut clear = map.contact_at(nearest).is_none();
+    let rings = 4;
+    for i in 1..=rings {
+        if clear {
+            break;
+        }
+        let rad = goal.tolerance * f64::from(i) / f64::from(rings);
+        for k in 0..16 {
+            let a = f64::from(k) * std::f64::consts::TAU / 16.0;
+            if map
+                .contact_at([goal.x + rad * a.cos(), goal.y + rad * a.sin()])
+                .is_none()
+            {
+                clear = true;
+                break;
+            }
+        }
+    }
+    match map.contact_at([goal.x, goal.y]) {
+        Some(contact) if !clear => Err(RouteError::GoalBlocked {
+            x: goal.x,
+            y: goal.y,
+            contact,
+        }),
+        _ => Ok(()),
+    }
+}
+
+fn cell_key(p: Pose2, s: State, cell: f64, cell_deg: f64) -> (i64, i64, i64, State) {
+    // Saturating float-to-int casts: poses are on the (finite) table.
+    let th = crate::motion::wrap_deg(p.theta.to_degrees());
+    (
+        (p.x / cell).floor() as i64,
+        (p.y / cell).floor() as i64,
+        ((th + 180.0) / cell_deg).floor() as i64,
+        s,
+    )
+}
+
+fn build(
+    req: &RouteRequest<'_>,
+    nodes: &[Node],
+    moves: &HashMap<State, Vec<Move>>,
+    last: usize,
+    optimal: bool,
+    expansions: usize,
+) -> Route {
+    let mut chain = Vec::new();
+    let mut at = Some(last);
+    while let Some(i) = at {
+        chain.push(i);
+        at = nodes[i].parent;
+    }
+    chain.reverse();
+    let mut walk = vec![req.start_state];
+    let mut poses = vec![req.start];
+    let mut segments: Vec<Segment> = Vec::new();
+    for w in chain.windows(2) {
+        let (from, to) = (nodes[w[0]], nodes[w[1]]);
+        let Some((mi, k)) = to.step else { continue };
+        let Some(m) = moves.get(&from.state).and_then(|ms| ms.get(mi)) else {
+            continue;
+        };
+        for j in 0..k {
+            walk.push(m.states[j + 1]);
+            poses.push(from.pose.compose(m.rel[j]));
+        }
+        if m.transit > 0 {
+            segments.push(Segment {
+                gait: "transit".into(),
+                walk: m.states[..=m.transit.min(k)].to_vec(),
+                periods: 0,
+            });
+        }
+        if k > m.transit {
+            let name = req.library[m.gait].name.clone();
+            let whole = k == m.states.len() - 1;
+            let part = m.states[m.transit..=k].to_vec();
+            match segments.last_mut() {
+                Some(seg) if seg.gait == name && whole && seg.periods > 0 => {
+                    seg.periods += 1;
+                    seg.walk.extend_from_slice(&part[1..]);
+                }
+                _ => segments.push(Segment {
+                    gait: name,
+                    walk: part,
+                    periods: u32::from(whole),
+                }),
+            }
+        }
+    }
+    Route {
+        walk,
+        poses,
+        segments,
+        time_s: nodes[last].g,
+        optimal,
+        expansions,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Model;
+    use crate::rewards::{ArcStats, Reward};
+    use proptest::prelude::*;
+
+    /// Two limbs: from 00, "forward" (00 10 00) steps `fwd` ahead, "left" (00 01 00) and
+    /// "right" (00 11 00) turn by `turn` degrees either way; every other arc moves a little
+    /// (rewards as learned: continuous, never exactly zero).
+    fn robot(fwd: f64, turn: f64) -> (Graph, Rewards, TransitionTimes, Vec<LibraryGait>) {
+        let m = Model::sma(2).unwrap();
+        let g = Graph::complete(m);
+        let s = |t: &str| m.parse_state(t).unwrap();
+        let mut rw = Rewards::new(m);
+        for t in g.transitions() {
+            let k = (t.from.index() * 4 + t.to.index()) as f64;
+            rw.set(
+                t,
+                ArcStats::from_mean(Reward::new(0.01 * k, -0.005 * k, 0.3 * k), 1),
+            )
+            .unwrap();
+        }
+        let mut arc = |a: &str, b: &str, r: Reward| {
+            rw.set(Transition::new(s(a), s(b)), ArcStats::from_mean(r, 1))
+                .unwrap();
+        };
+        arc("00", "10", Reward::new(fwd, 0.02, 0.5));
+        arc("10", "00", Reward::new(0.05, -0.01, -0.4));
+        arc("00", "01", Reward::new(0.03, 0.01, turn));
+        arc("01", "00", Reward::new(0.0, 0.02, 1.0));
+        arc("00", "11", Reward::new(0.02, -0.02, -turn));
+        arc("11", "00", Reward::new(-0.01, 0.0, -1.0));
+        let times = TransitionTimes::uniform(m, 1.0);
+        let gait = |name: &str, w: [&str; 3]| LibraryGait {
+            name: name.into(),
+            gait: Gait::from_walk(w.iter().map(|x| s(x)).collect(), &g).unwrap(),
+        };
+        let lib = vec![
+            gait("forward", ["00", "10", "00"]),
+            gait("left", ["00", "01", "00"]),
+            gait("right", ["00", "11", "00"]),
+        ];
+        (g, rw, times, lib)
+    }
+
+    fn request<'a>(
+        map: &'a Map,
+        g: &'a Graph,
+        rw: &'a Rewards,
+        times: &'a TransitionTimes,
+        lib: &'a [LibraryGait],
+        goal: (f64, f64),
+    ) -> RouteRequest<'a> {
+        RouteRequest {
+            map,
+            graph: g,
+            rewards: rw,
+            times,
+            library: lib,
+            start: Pose2::new(1.0, 1.0, 0.0),
+            start_state: g.model().state(0).unwrap(),
+            goal: Goal {
+                x: goal.0,
+                y: goal.1,
+                tolerance: 0.3,
+                heading: None,
+            },
+            cell: 0.25,
+            cell_deg: 10.0,
+            max_expansions: 200_000,
+            time_limit_s: None,
+        }
+    }
+
+    #[test]
+    fn straight_ahead_takes_whole_periods_then_a_prefix() {
+        let (g, rw, times, lib) = robot(1.0, 30.0);
+        let map = Map::table([0.0, 0.0, 10.0, 3.0], 0.2);
+        let r = plan_route(&request(&map, &g, &rw, &times, &lib, (4.0, 1.0))).unwrap();
+        // Two forward periods (1.05 ahead each, 2 transitions), then a step that is a prefix of
+        // a third: its own segment, with no whole period.
+        let kinds: Vec<_> = r
+            .segments
+            .iter()
+            .map(|s| (s.gait.as_str(), s.periods))
+            .collect();
+        assert_eq!(kinds, [("forward", 2), ("forward", 0)], "{:?}", r.segments);
+        assert_eq!(r.transitions(), 5, "{:?}", r.walk);
+        assert!((r.time_s - 5.0).abs() < 1e-9);
+        let end = r.poses[r.poses.len() - 1];
+        assert!((end.x - 4.0).hypot(end.y - 1.0) <= 0.3, "{end:?}");
+        assert!(r.optimal);
+        assert_eq!(r.poses.len(), r.walk.len());
+    }
+
+    #[test]
+    fn a_wall_across_the_table_leaves_the_goal_unreachable() {
+        let (g, rw, times, lib) = robot(0.5, 30.0);
+        let mut map = Map::table([0.0, 0.0, 10.0, 4.0], 0.2);
+        map.polygons.push(Polygon {
+            points: vec![[5.0, -1.0], [5.5, -1.0], [5.5, 5.0], [5.0, 5.0]],
+        });
+        let e = plan_route(&request(&map, &g, &rw, &times, &lib, (8.0, 2.0))).unwrap_err();
+        assert!(matches!(e, RouteError::Unreachable { .. }), "{e}");
+    }
+
+    #[test]
+    fn goals_off_the_table_or_inside_an_obstacle_are_refused_before_searching() {
+        let (g, rw, times, lib) = robot(0.5, 30.0);
+        let mut map = Map::table([0.0, 0.0, 10.0, 4.0], 0.2);
+        map.circles.push(Circle {
+            center: [7.0, 2.0],
+            radius: 1.0,
+        });
+        let off = plan_route(&request(&map, &g, &rw, &times, &lib, (12.0, 2.0))).unwrap_err();
+        assert!(matches!(off, RouteError::GoalOffTable { .. }), "{off}");
+        let inside = plan_route(&request(&map, &g, &rw, &times, &lib, (7.0, 2.0))).unwrap_err();
+        assert!(matches!(inside, RouteError::GoalBlocked { .. }), "{inside}");
+    }
+
+    #[test]
+    fn bad_maps_are_named() {
+        let mut map = Map::table([0.0, 0.0, -1.0, 4.0], 0.2);
+        assert!(matches!(map.validate(), Err(MapError::Bounds(_))));
+        map.bounds = [0.0, 0.0, 1.0, 1.0];
+        map.polygons.push(Polygon {
+            points: vec![[0.0, 0.0], [1.0, f64::NAN], [1.0, 1.0]],
+        });
+        assert_eq!(
+            map.validate().unwrap_err().to_string(),
+            "polygon 0: every point must be finite"
+        );
+    }
+
+    fn resimulated_clear(map: &Map, rw: &Rewards, r: &Route) -> Result<(), String> {
+        let mut p = r.poses[0];
+        for (k, w) in r.walk.windows(2).enumerate() {
+            let q = p.then(rw.mean(Transition::new(w[0], w[1])).ok_or("no reward")?);
+            let planned = r.poses[k + 1];
+            if q.distance(planned) > 1e-6 {
+                return Err(format!("pose {k} differs from the re-simulation"));
+            }
+            if let Some(c) = map.contact_along([p.x, p.y], [q.x, q.y]) {
+                return Err(format!("transition {k} touches {c:?}"));
+            }
+            p = q;
+        }
+        Ok(())
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        /// Every route, re-simulated exactly from the rewards transition by transition, stays
+        /// clear of every obstacle and the table's edge and ends within the tolerance.
+        #[test]
+        fn routes_are_clear_and_arrive(
+            obstacles in prop::collection::vec((1.0f64..9.0, 0.5f64..5.5, 0.2f64..0.9), 0..6),
+            goal in (0.5f64..9.5, 0.5f64..5.5),
+            turn in 15.0f64..60.0,
+            fwd in 0.3f64..0.9,
+        ) {
+            let (g, rw, times, lib) = robot(fwd, turn);
+            let mut map = Map::table([0.0, 0.0, 10.0, 6.0], 0.2);
+            for (x, y, r) in obstacles {
+                if (x - 1.0).hypot(y - 1.0) > r + 0.5 {
+                    map.circles.push(Circle { center: [x, y], radius: r });
+                }
+            }
+            let mut req = request(&map, &g, &rw, &times, &lib, goal);
+            req.max_expansions = 20_000;
+            match plan_route(&req) {
+                Ok(r) => {
+                    prop_assert!(resimulated_clear(&map, &rw, &r).is_ok(), "{:?}", resimulated_clear(&map, &rw, &r));
+                    let end = r.poses[r.poses.len() - 1];
+                    prop_assert!((end.x - goal.0).hypot(end.y - goal.1) <= 0.3 + 1e-9);
+                    let t: f64 = r.walk.windows(2)
+                        .map(|w| times.get(Transition::new(w[0], w[1])).unwrap())
+                        .sum();
+                    prop_assert!((t - r.time_s).abs() < 1e-9);
+                }
+                Err(RouteError::Unreachable { .. } | RouteError::Budget { .. }
+                    | RouteError::GoalBlocked { .. }) => {}
+                Err(e) => prop_assert!(false, "unexpected error {e}"),
+            }
+        }
+    }
+}
