@@ -11,9 +11,9 @@
 //! library contributes one move, a transit walk to the gait (none when the robot is on its walk)
 //! then one whole period entered where the robot is. Cost is time (each transition's learned or
 //! configured duration). Every transition's end is also a candidate arrival, so a route ends with
-//! a prefix of a period when that reaches the goal sooner. The heuristic, the straight-line
-//! distance left over the fastest single transition's speed, never overestimates (a walk moves at
-//! most the sum of its steps' lengths), so the first arrival taken from the queue is the fastest
+//! a prefix of a period when that reaches the goal sooner. The heuristic (the straight-line
+//! distance left, less what a final prefix can gain, over the fastest move's average speed) never
+//! overestimates, so the first arrival taken from the queue is the fastest
 //! route of moves whose period boundaries fall in distinct lattice cells (`cell` in x and y,
 //! `cell_deg` in heading, per behaviour state): `optimal` says the search ended that way, not on
 //! its budget.
@@ -241,6 +241,133 @@ pub fn polygon_segment_distance(pts: &[[f64; 2]], a: [f64; 2], b: [f64; 2]) -> f
 pub struct LibraryGait {
     pub name: String,
     pub gait: Gait,
+}
+
+/// What the library of gaits is planned with: each gait is the planner's optimum for its task
+/// under these bounds, on the current rewards and graph (stuck limbs already removed from it).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LibrarySpec {
+    /// len(L) <= l_max for every gait.
+    pub l_max: u32,
+    /// Translations: |J| of the two other components at most this (length unit; degrees).
+    pub eps_xy: f64,
+    pub eps_theta: f64,
+    /// Turning gaits: forward (+x) with J_theta held within 1 degree of each of these.
+    pub turns_deg: Vec<f64>,
+    /// Each plan's time limit, seconds.
+    pub time_limit_s: f64,
+}
+
+impl Default for LibrarySpec {
+    fn default() -> Self {
+        LibrarySpec {
+            l_max: 8,
+            eps_xy: 0.5,
+            eps_theta: 3.0,
+            turns_deg: vec![-20.0, -10.0, 10.0, 20.0],
+            time_limit_s: 2.0,
+        }
+    }
+}
+
+/// One gait of a library, with what a navigator needs of it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedGait {
+    pub gait: LibraryGait,
+    /// One period's exact motion, from its first state.
+    pub period: Pose2,
+    /// One period's time, seconds.
+    pub seconds: f64,
+    /// The spread of one period's J(L): the square root of the summed variances of its arcs
+    /// (samples taken as independent); None while an arc has fewer than two samples.
+    pub sigma: Option<crate::rewards::Reward>,
+}
+
+/// The gaits a navigator composes, from the current rewards: translations along +x, -x, +y, -y,
+/// rotations either way in place, and forward gaits that turn by given amounts per period. A task
+/// with no gait under the bounds (a stuck limb can take away turning, say) is left out and named
+/// in the second list, with the planner's reason. Gaits found twice are kept once.
+pub fn gait_library(
+    graph: &Graph,
+    rewards: &Rewards,
+    times: &TransitionTimes,
+    spec: &LibrarySpec,
+) -> (Vec<PlannedGait>, Vec<(String, crate::optimize::PlanError)>) {
+    use crate::optimize::{Bound, PlanRequest, Task, plan};
+    let mut asks: Vec<(String, PlanRequest)> = Vec::new();
+    for task in [Task::PlusX, Task::MinusX, Task::PlusY, Task::MinusY] {
+        let mut r = PlanRequest::new(task, spec.l_max);
+        match task {
+            Task::PlusX | Task::MinusX => r.bounds.y = Bound::symmetric(spec.eps_xy),
+            _ => r.bounds.x = Bound::symmetric(spec.eps_xy),
+        }
+        r.bounds.theta = Bound::symmetric(spec.eps_theta);
+        asks.push((format!("translate {}", task.name()), r));
+    }
+    for task in [Task::PlusTheta, Task::MinusTheta] {
+        let mut r = PlanRequest::new(task, spec.l_max);
+        r.bounds.x = Bound::symmetric(spec.eps_xy);
+        r.bounds.y = Bound::symmetric(spec.eps_xy);
+        asks.push((format!("rotate {}", task.name()), r));
+    }
+    for &turn in &spec.turns_deg {
+        let mut r = PlanRequest::new(Task::PlusX, spec.l_max);
+        r.bounds.theta = Bound {
+            lo: turn - 1.0,
+            hi: turn + 1.0,
+        };
+        asks.push((format!("turn {turn:+} deg"), r));
+    }
+    let mut out: Vec<PlannedGait> = Vec::new();
+    let mut missing = Vec::new();
+    for (name, mut req) in asks {
+        req.time_limit_s = spec.time_limit_s;
+        let gait = match plan(graph, rewards, &req) {
+            Ok(p) if !p.gait.is_empty() => p.gait,
+            Ok(_) => {
+                missing.push((name, crate::optimize::PlanError::Infeasible));
+                continue;
+            }
+            Err(e) => {
+                missing.push((name, e));
+                continue;
+            }
+        };
+        if out.iter().any(|g| same_cycle(&g.gait.gait, &gait)) {
+            continue;
+        }
+        let Ok(motion) = crate::motion::WalkMotion::of_gait(&gait, rewards) else {
+            continue;
+        };
+        let mut seconds = 0.0;
+        let mut var = Some(crate::rewards::Reward::ZERO);
+        for t in gait.transitions() {
+            seconds += times.get(t).unwrap_or(f64::NAN);
+            var = match (var, rewards.get(t).and_then(|a| a.variance())) {
+                (Some(v), Some(a)) => Some(v + a),
+                _ => None,
+            };
+        }
+        if !(seconds.is_finite() && seconds > 0.0) {
+            continue;
+        }
+        out.push(PlannedGait {
+            gait: LibraryGait { name, gait },
+            period: motion.end(),
+            seconds,
+            sigma: var
+                .map(|v| crate::rewards::Reward::new(v.dx.sqrt(), v.dy.sqrt(), v.dtheta.sqrt())),
+        });
+    }
+    (out, missing)
+}
+
+/// Whether two closed walks are the same cycle entered at different states.
+fn same_cycle(a: &Gait, b: &Gait) -> bool {
+    a.len() == b.len()
+        && b.start()
+            .and_then(|s| a.starting_at(s))
+            .is_some_and(|r| r.walk() == b.walk())
 }
 
 /// Where to go: a position within `tolerance`, and optionally a heading (radians) within
@@ -475,23 +602,32 @@ pub fn plan_route(req: &RouteRequest<'_>) -> Result<Route, RouteError> {
 
     // Moves from each behaviour state, computed when first needed.
     let mut moves: HashMap<State, Vec<Move>> = HashMap::new();
-    // The heuristic's speed: the fastest single transition any move makes.
-    let mut v_max: f64 = 0.0;
+    // The heuristic. A route is whole moves, then at most one prefix of a move. A whole move
+    // covers at most v_move per second; a prefix at most v_move * t + reach. So a route of time T
+    // covers at most v_move * T + reach, and T >= (distance - tolerance - reach) / v_move never
+    // overestimates (much tighter than the fastest single transition's speed: on the paper's
+    // table a period averages well under its best arc).
     for s in req.graph.states() {
         let ms = moves_from(req, s);
-        for m in &ms {
-            let mut prev = (Pose2::ORIGIN, 0.0);
-            for (p, &t) in m.rel.iter().zip(&m.cum_t) {
-                v_max = v_max.max(p.distance(prev.0) / (t - prev.1));
-                prev = (*p, t);
-            }
-        }
         moves.insert(s, ms);
     }
-    if v_max <= 0.0 || !v_max.is_finite() {
+    let mut v_move: f64 = 0.0;
+    for m in moves.values().flatten() {
+        if let (Some(p), Some(&t)) = (m.rel.last(), m.cum_t.last()) {
+            v_move = v_move.max(p.distance(Pose2::ORIGIN) / t);
+        }
+    }
+    if v_move <= 0.0 || !v_move.is_finite() {
         return Err(RouteError::NoGait);
     }
-    let h = |p: Pose2| ((p.x - goal.x).hypot(p.y - goal.y) - goal.tolerance).max(0.0) / v_max;
+    let mut reach: f64 = 0.0;
+    for m in moves.values().flatten() {
+        for (p, &t) in m.rel.iter().zip(&m.cum_t) {
+            reach = reach.max(p.distance(Pose2::ORIGIN) - v_move * t);
+        }
+    }
+    let h =
+        |p: Pose2| ((p.x - goal.x).hypot(p.y - goal.y) - goal.tolerance - reach).max(0.0) / v_move;
 
     let clock = std::time::Instant::now();
     let mut nodes = vec![Node {
@@ -845,6 +981,37 @@ mod tests {
             map.validate().unwrap_err().to_string(),
             "polygon 0: every point must be finite"
         );
+    }
+
+    #[test]
+    fn the_paper_tables_library_has_every_motion_and_its_exact_periods() {
+        let text = include_str!("../../examples/paper-rewards.csv");
+        let rw = Rewards::from_csv_inferred(text, 2).unwrap();
+        let g = Graph::complete(rw.model());
+        let times = TransitionTimes::uniform(rw.model(), 1.0);
+        let (lib, missing) = gait_library(&g, &rw, &times, &LibrarySpec::default());
+        let names: Vec<_> = lib.iter().map(|p| p.gait.name.as_str()).collect();
+        for want in [
+            "translate +x",
+            "translate -x",
+            "rotate +theta",
+            "rotate -theta",
+        ] {
+            assert!(names.contains(&want), "{names:?}, missing {missing:?}");
+        }
+        for p in &lib {
+            // The exact period against J(L): the same when the gait does not turn much.
+            let j = p.gait.gait.reward(&rw).unwrap();
+            assert!(
+                (p.period.theta.to_degrees() - j.dtheta).abs() < 1e-9,
+                "{}",
+                p.gait.name
+            );
+            assert!((p.seconds - p.gait.gait.len() as f64).abs() < 1e-9);
+            if p.gait.name == "translate +x" {
+                assert!(p.period.x > 0.0 && j.dx > 0.0);
+            }
+        }
     }
 
     fn resimulated_clear(map: &Map, rw: &Rewards, r: &Route) -> Result<(), String> {
