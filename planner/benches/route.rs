@@ -102,12 +102,13 @@ fn baseline(
         .iter()
         .find(|(l, _)| l.name == "translate +x")
         .map(|(_, p)| p.x.hypot(p.y))?;
-    // The lattice keeps half a stride more clearance than the disc needs where it can (a period
-    // drifts sideways, and the waypoints are reached only to within half a stride).
-    let mut inflated = map.clone();
-    inflated.robot_radius += stride / 2.0;
-    baseline_on(&inflated, map, g, rw, lib, start, state, goal)
-        .or_else(|| baseline_on(map, map, g, rw, lib, start, state, goal))
+    // The lattice keeps more clearance than the disc needs where it can (a period swings and
+    // drifts sideways, and waypoints are reached only to within half a stride): the widest margin that still has a lattice path: half a stride, a quarter, a tenth, none.
+    [0.5, 0.25, 0.1, 0.0].into_iter().find_map(|margin| {
+        let mut inflated = map.clone();
+        inflated.robot_radius += margin * stride;
+        baseline_on(&inflated, map, g, rw, lib, start, state, goal)
+    })
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -298,7 +299,7 @@ fn draw_map(rng: &mut Rng, stride: f64, radius: f64) -> (Map, Pose2, Goal) {
     let mut map = Map::table([0.0, 0.0, w, h], radius);
     while map.circles.len() + map.polygons.len() < 10 {
         let (cx, cy) = (rng.range(2.0, 8.0) * stride, rng.range(0.5, 6.5) * stride);
-        let r = rng.range(0.3, 1.0) * stride;
+        let r = rng.range(0.2, 0.6) * stride;
         let clear = |x: f64, y: f64, extra: f64| (x - cx).hypot(y - cy) > r * 1.5 + radius + extra;
         if !clear(start.x, start.y, 0.0) || !clear(goal.x, goal.y, goal.tolerance) {
             continue;
