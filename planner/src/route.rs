@@ -48,6 +48,29 @@ pub struct Map {
     pub robot_radius: f64,
     pub circles: Vec<Circle>,
     pub polygons: Vec<Polygon>,
+    /// When following a path: the robot's center stays within `half_width` of the polyline.
+    pub corridor: Option<Corridor>,
+}
+
+/// A path to follow: waypoints in order, and how far from the polyline the center may stray.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Corridor {
+    pub points: Vec<[f64; 2]>,
+    pub half_width: f64,
+}
+
+impl Corridor {
+    /// Distance from `p` to the polyline.
+    pub fn distance(&self, p: [f64; 2]) -> f64 {
+        match self.points.as_slice() {
+            [] => f64::INFINITY,
+            [a] => (p[0] - a[0]).hypot(p[1] - a[1]),
+            pts => pts
+                .windows(2)
+                .map(|w| point_segment_distance(p, w[0], w[1]))
+                .fold(f64::INFINITY, f64::min),
+        }
+    }
 }
 
 /// What is wrong with a map.
@@ -61,6 +84,8 @@ pub enum MapError {
     Circle { index: usize, what: &'static str },
     #[error("polygon {index}: {what}")]
     Polygon { index: usize, what: &'static str },
+    #[error("path: 1 to 1024 finite waypoints and a corridor half-width > 0")]
+    Corridor,
 }
 
 /// What the robot's disc touches.
@@ -72,6 +97,8 @@ pub enum Contact {
     Circle(usize),
     /// Polygon number i.
     Polygon(usize),
+    /// Outside the corridor of the path being followed.
+    Corridor,
 }
 
 /// Most corners of one polygon, and most obstacles: a map is a description, not a data set.
@@ -86,6 +113,7 @@ impl Map {
             robot_radius,
             circles: Vec::new(),
             polygons: Vec::new(),
+            corridor: None,
         }
     }
 
@@ -113,6 +141,14 @@ impl Map {
                     what: "center and radius must be finite, radius > 0",
                 });
             }
+        }
+        if let Some(c) = &self.corridor
+            && (c.points.is_empty()
+                || c.points.len() > MAX_POLYGON_POINTS
+                || !c.points.iter().flatten().all(|v| v.is_finite())
+                || !(c.half_width.is_finite() && c.half_width > 0.0))
+        {
+            return Err(MapError::Corridor);
         }
         for (index, p) in self.polygons.iter().enumerate() {
             if p.points.len() < 3 || p.points.len() > MAX_POLYGON_POINTS {
@@ -146,6 +182,19 @@ impl Map {
             |p: [f64; 2]| p[0] - r >= x0 && p[0] + r <= x1 && p[1] - r >= y0 && p[1] + r <= y1;
         if !(inside(a) && inside(b)) {
             return Some(Contact::Edge);
+        }
+        if let Some(c) = &self.corridor {
+            // Sampled at a quarter of the half-width: the polyline's corners are the only places
+            // a segment with both ends inside can leave it, by less than that.
+            let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+            let n = (len / (c.half_width / 4.0)).ceil().clamp(1.0, 1e4) as usize;
+            for k in 0..=n {
+                let t = k as f64 / n as f64;
+                let p = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+                if c.distance(p) > c.half_width {
+                    return Some(Contact::Corridor);
+                }
+            }
         }
         for (i, c) in self.circles.iter().enumerate() {
             if point_segment_distance(c.center, a, b) < c.radius + r {
@@ -734,6 +783,64 @@ pub fn plan_route(req: &RouteRequest<'_>) -> Result<Route, RouteError> {
     }
 }
 
+/// Follows a path: leg by leg through `path`'s waypoints, the robot's center within
+/// `half_width` of the polyline throughout, each intermediate waypoint passed within
+/// `half_width`, the last reached within `req.goal.tolerance` (and heading, when given). Each leg
+/// is the fastest on its lattice; the whole is the legs joined (`optimal` when every leg is).
+pub fn follow_path(
+    req: &RouteRequest<'_>,
+    path: &[[f64; 2]],
+    half_width: f64,
+) -> Result<Route, RouteError> {
+    let mut map = req.map.clone();
+    let mut points = vec![[req.start.x, req.start.y]];
+    points.extend_from_slice(path);
+    map.corridor = Some(Corridor { points, half_width });
+    map.validate()?;
+    let mut whole: Option<Route> = None;
+    let (mut pose, mut state) = (req.start, req.start_state);
+    for (k, w) in path.iter().enumerate() {
+        let last = k + 1 == path.len();
+        let goal = if last {
+            Goal {
+                x: w[0],
+                y: w[1],
+                ..req.goal
+            }
+        } else {
+            Goal {
+                x: w[0],
+                y: w[1],
+                tolerance: half_width,
+                heading: None,
+            }
+        };
+        let leg_req = RouteRequest {
+            map: &map,
+            start: pose,
+            start_state: state,
+            goal,
+            ..req.clone()
+        };
+        let leg = plan_route(&leg_req)?;
+        pose = leg.poses[leg.poses.len() - 1];
+        state = leg.walk[leg.walk.len() - 1];
+        whole = Some(match whole {
+            None => leg,
+            Some(mut r) => {
+                r.walk.extend_from_slice(&leg.walk[1..]);
+                r.poses.extend_from_slice(&leg.poses[1..]);
+                r.segments.extend(leg.segments);
+                r.time_s += leg.time_s;
+                r.optimal &= leg.optimal;
+                r.expansions += leg.expansions;
+                r
+            }
+        });
+    }
+    whole.ok_or(RouteError::Map(MapError::Corridor))
+}
+
 fn check_goal(map: &Map, goal: Goal) -> Result<(), RouteError> {
     let [x0, y0, x1, y1] = map.bounds;
     let r = map.robot_radius;
@@ -1012,6 +1119,36 @@ mod tests {
                 assert!(p.period.x > 0.0 && j.dx > 0.0);
             }
         }
+    }
+
+    #[test]
+    fn an_s_shaped_path_is_followed_within_its_corridor() {
+        let (g, rw, times, lib) = robot(0.6, 30.0);
+        let map = Map::table([0.0, 0.0, 12.0, 8.0], 0.2);
+        let path = [[4.0, 1.0], [4.0, 4.0], [8.0, 4.0], [8.0, 7.0], [11.0, 7.0]];
+        let req = request(&map, &g, &rw, &times, &lib, (11.0, 7.0));
+        let r = follow_path(&req, &path, 0.8).unwrap();
+        let corridor = Corridor {
+            points: [[1.0, 1.0]].into_iter().chain(path).collect(),
+            half_width: 0.8,
+        };
+        for p in &r.poses {
+            assert!(
+                corridor.distance([p.x, p.y]) <= 0.8 + 1e-9,
+                "{p:?} left the corridor"
+            );
+        }
+        for w in &path[..path.len() - 1] {
+            let near = r
+                .poses
+                .iter()
+                .map(|p| (p.x - w[0]).hypot(p.y - w[1]))
+                .fold(f64::INFINITY, f64::min);
+            assert!(near <= 0.8 + 1e-9, "waypoint {w:?} missed by {near}");
+        }
+        let end = r.poses[r.poses.len() - 1];
+        assert!((end.x - 11.0).hypot(end.y - 7.0) <= 0.3 + 1e-9);
+        assert!(resimulated_clear(&map, &rw, &r).is_ok());
     }
 
     fn resimulated_clear(map: &Map, rw: &Rewards, r: &Route) -> Result<(), String> {
