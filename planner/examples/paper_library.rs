@@ -12,6 +12,33 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let rw = Rewards::from_csv_inferred(&text, 2)?;
     let g = Graph::complete(rw.model());
     let times = TransitionTimes::uniform(rw.model(), 1.0);
+    // The paper's gaits (its bounds: |J_y| <= 1, |J_theta| <= 5 degrees, l_max = 15).
+    println!("the paper's gaits: J(L) against the exact SE(2) period");
+    for task in planner::Task::ALL {
+        let mut req = planner::PlanRequest::paper(task);
+        if matches!(task, planner::Task::PlusY | planner::Task::MinusY) {
+            req.bounds.y = planner::Bound::FREE;
+            req.bounds.x = planner::Bound::symmetric(1.0);
+        } else if matches!(task, planner::Task::PlusTheta | planner::Task::MinusTheta) {
+            req.bounds.theta = planner::Bound::FREE;
+            req.bounds.x = planner::Bound::symmetric(1.0);
+        }
+        let p = planner::plan(&g, &rw, &req)?;
+        let m = planner::motion::WalkMotion::of_gait(&p.gait, &rw)?;
+        let e = m.end();
+        println!(
+            "  {:7} len {:2}  J ({:6.2}, {:6.2}, {:7.2})  exact ({:6.2}, {:6.2}, {:7.2})  off by {:.2}",
+            task.name(),
+            p.gait.len(),
+            m.linear.dx,
+            m.linear.dy,
+            m.linear.dtheta,
+            e.x,
+            e.y,
+            e.heading_deg(),
+            m.linear_error()
+        );
+    }
     let t0 = std::time::Instant::now();
     let (lib, missing) = gait_library(&g, &rw, &times, &LibrarySpec::default());
     println!(
