@@ -105,6 +105,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         r.expansions,
         t0.elapsed().as_secs_f64() * 1e3
     );
+    let out = std::env::temp_dir().join("paper-route.svg");
+    std::fs::write(
+        &out,
+        planner::render::route_svg(&map, &r, None, Some(req.goal)),
+    )?;
+    println!("picture: {}", out.display());
     for s in &r.segments {
         println!(
             "  {} x{} ({} transitions)",

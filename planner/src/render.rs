@@ -318,6 +318,154 @@ pub fn arc_table(model: &Model, circ: &Circulation, rewards: Option<&Rewards>) -
     out
 }
 
+/// A picture of a route: the table, its obstacles (and the corridor, when following a path), the
+/// planned path coloured by segment with a legend of its gaits, the walked path when given, and
+/// the start and goal. Coordinates in the map's unit, y up.
+pub fn route_svg(
+    map: &crate::route::Map,
+    planned: &crate::route::Route,
+    walked: Option<&[crate::motion::Pose2]>,
+    goal: Option<crate::route::Goal>,
+) -> String {
+    const COLORS: [&str; 6] = [
+        "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf",
+    ];
+    let [x0, y0, x1, y1] = map.bounds;
+    let (w, h) = (x1 - x0, y1 - y0);
+    let scale = 800.0 / w.max(h);
+    let legend_h = 22.0 * (planned.segments.len().min(12) as f64 + 1.0);
+    let (pw, ph) = (w * scale + 20.0, h * scale + 20.0 + legend_h);
+    let px = |x: f64| 10.0 + (x - x0) * scale;
+    let py = |y: f64| 10.0 + (y1 - y) * scale;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{pw:.0}" height="{ph:.0}" font-family="sans-serif" font-size="13">"#
+    );
+    let _ = writeln!(
+        s,
+        r##"<rect x="10" y="10" width="{:.1}" height="{:.1}" fill="#fafaf5" stroke="#333"/>"##,
+        w * scale,
+        h * scale
+    );
+    for c in &map.circles {
+        let _ = writeln!(
+            s,
+            r##"<circle cx="{:.1}" cy="{:.1}" r="{:.1}" fill="#999"/>"##,
+            px(c.center[0]),
+            py(c.center[1]),
+            c.radius * scale
+        );
+    }
+    for p in &map.polygons {
+        let pts: Vec<String> = p
+            .points
+            .iter()
+            .map(|q| format!("{:.1},{:.1}", px(q[0]), py(q[1])))
+            .collect();
+        let _ = writeln!(s, r##"<polygon points="{}" fill="#999"/>"##, pts.join(" "));
+    }
+    if let Some(c) = &map.corridor {
+        let pts: Vec<String> = c
+            .points
+            .iter()
+            .map(|q| format!("{:.1},{:.1}", px(q[0]), py(q[1])))
+            .collect();
+        let _ = writeln!(
+            s,
+            r##"<polyline points="{}" fill="none" stroke="#e8e0c8" stroke-width="{:.1}" stroke-linejoin="round" stroke-linecap="round"/>"##,
+            pts.join(" "),
+            2.0 * c.half_width * scale
+        );
+    }
+    // One colour per gait, in the order the route first uses them; transits grey.
+    let mut names: Vec<&str> = Vec::new();
+    for seg in &planned.segments {
+        if seg.gait != "transit" && !names.contains(&seg.gait.as_str()) {
+            names.push(&seg.gait);
+        }
+    }
+    let color_of = |g: &str| {
+        names
+            .iter()
+            .position(|n| *n == g)
+            .map_or("#777", |i| COLORS[i % COLORS.len()])
+    };
+    // The planned path, segment by segment (each segment's poses follow on from the last's).
+    let mut k = 0usize;
+    for seg in &planned.segments {
+        let n = seg.walk.len().saturating_sub(1);
+        let end = (k + n).min(planned.poses.len().saturating_sub(1));
+        let pts: Vec<String> = planned.poses[k..=end]
+            .iter()
+            .map(|p| format!("{:.1},{:.1}", px(p.x), py(p.y)))
+            .collect();
+        let color = color_of(&seg.gait);
+        let _ = writeln!(
+            s,
+            r#"<polyline points="{}" fill="none" stroke="{color}" stroke-width="2.5"/>"#,
+            pts.join(" ")
+        );
+        k = end;
+    }
+    if let Some(walked) = walked {
+        let pts: Vec<String> = walked
+            .iter()
+            .map(|p| format!("{:.1},{:.1}", px(p.x), py(p.y)))
+            .collect();
+        let _ = writeln!(
+            s,
+            r##"<polyline points="{}" fill="none" stroke="#000" stroke-width="1.5" stroke-dasharray="5,3"/>"##,
+            pts.join(" ")
+        );
+    }
+    let r = (map.robot_radius * scale).max(3.0);
+    if let Some(p) = planned.poses.first() {
+        let _ = writeln!(
+            s,
+            r##"<circle cx="{:.1}" cy="{:.1}" r="{r:.1}" fill="none" stroke="#2ca02c" stroke-width="2"/>"##,
+            px(p.x),
+            py(p.y)
+        );
+    }
+    if let Some(g) = goal {
+        let _ = writeln!(
+            s,
+            r##"<circle cx="{:.1}" cy="{:.1}" r="{:.1}" fill="none" stroke="#d62728" stroke-width="2" stroke-dasharray="4,2"/>"##,
+            px(g.x),
+            py(g.y),
+            (g.tolerance * scale).max(3.0)
+        );
+    }
+    let mut y = h * scale + 34.0;
+    let _ = writeln!(
+        s,
+        r#"<text x="10" y="{y:.0}">{} transitions, {:.1} s{}; dashed: walked</text>"#,
+        planned.transitions(),
+        planned.time_s,
+        if planned.optimal {
+            ", optimal on its lattice"
+        } else {
+            ""
+        }
+    );
+    for seg in planned.segments.iter().take(11) {
+        y += 22.0;
+        let color = color_of(&seg.gait);
+        let _ = writeln!(
+            s,
+            r#"<line x1="10" y1="{:.0}" x2="40" y2="{:.0}" stroke="{color}" stroke-width="3"/><text x="48" y="{y:.0}">{} x{} ({} transitions)</text>"#,
+            y - 4.0,
+            y - 4.0,
+            xml_escape(&seg.gait),
+            seg.periods,
+            seg.walk.len().saturating_sub(1)
+        );
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

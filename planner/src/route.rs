@@ -1151,6 +1151,30 @@ mod tests {
         assert!(resimulated_clear(&map, &rw, &r).is_ok());
     }
 
+    #[test]
+    fn the_picture_shows_the_obstacles_and_each_segment_with_its_gait() {
+        let (g, rw, times, lib) = robot(0.6, 30.0);
+        let mut map = Map::table([0.0, 0.0, 10.0, 6.0], 0.2);
+        map.circles.push(Circle {
+            center: [5.0, 1.5],
+            radius: 0.8,
+        });
+        let req = request(&map, &g, &rw, &times, &lib, (8.0, 1.5));
+        let r = plan_route(&req).unwrap();
+        let svg = crate::render::route_svg(&map, &r, Some(&r.poses), Some(req.goal));
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+        assert_eq!(
+            svg.matches("<circle").count(),
+            3,
+            "the obstacle, the start and the goal"
+        );
+        // One polyline per segment, and the walked path.
+        assert_eq!(svg.matches("<polyline").count(), r.segments.len() + 1);
+        for seg in &r.segments {
+            assert!(svg.contains(&seg.gait), "{} not in the legend", seg.gait);
+        }
+    }
+
     fn resimulated_clear(map: &Map, rw: &Rewards, r: &Route) -> Result<(), String> {
         let mut p = r.poses[0];
         for (k, w) in r.walk.windows(2).enumerate() {
