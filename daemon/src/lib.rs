@@ -8,6 +8,7 @@ pub mod executor;
 pub mod io;
 pub mod journal;
 pub mod learning;
+pub mod map;
 pub mod notify;
 pub mod pose;
 pub mod ring;
