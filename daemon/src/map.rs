@@ -145,9 +145,8 @@ mod tests {
         let bad = GOOD.replace("radius = 40", "radius = -4");
         let e = parse_map(&bad, "m.toml").unwrap_err().to_string();
         assert!(e.contains("circle 0"), "{e}");
-        let two = GOOD.replace("[[240, 20], [240, 60]]", "[[240, 20]]");
-        let two = two.replace(
-            "points = [[200, 20], [[240, 20]]",
+        let two = GOOD.replace(
+            "points = [[200, 20], [240, 20], [240, 60]]",
             "points = [[200, 20], [240, 20]]",
         );
         let e = parse_map(&two, "m.toml").unwrap_err().to_string();
