@@ -689,27 +689,10 @@ pub fn state_string(s: u32, limbs: usize) -> String {
 }
 
 /// Reads a text file of at most `limit` bytes: a device or a huge file is refused after
-/// reading `limit + 1` bytes, never read until memory runs out.
+/// reading `limit + 1` bytes, never read until memory runs out. The planner's one bounded
+/// reader; a refusal is an `InvalidData` error holding its [`planner::text::ReadError`].
 pub fn read_text_bounded(path: &Path, limit: u64) -> std::io::Result<String> {
-    use std::io::{Error, ErrorKind, Read};
-    let file = std::fs::File::open(path)?;
-    let mut buf = Vec::new();
-    file.take(limit.saturating_add(1)).read_to_end(&mut buf)?;
-    if buf.len() as u64 > limit {
-        return Err(Error::new(
-            ErrorKind::InvalidData,
-            format!("larger than {} bytes: not the expected text file", limit),
-        ));
-    }
-    String::from_utf8(buf).map_err(|e| {
-        Error::new(
-            ErrorKind::InvalidData,
-            format!(
-                "not UTF-8 text (invalid byte at offset {})",
-                e.utf8_error().valid_up_to()
-            ),
-        )
-    })
+    planner::text::read_file_bounded(path, limit).map_err(std::io::Error::from)
 }
 
 /// The dotted key a `duplicate key` syntax error points at: the key written at `span`, under

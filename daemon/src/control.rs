@@ -192,7 +192,10 @@ pub fn execute(cmd: Command, sup: &mut Supervisor, offer: &mut Offer<GaitProgram
 }
 
 fn rewards_reply(sup: &Supervisor) -> Value {
-    json!({"ok": true, "csv": sup.rewards_csv()})
+    match sup.rewards_csv() {
+        Ok(csv) => json!({"ok": true, "csv": csv}),
+        Err(e) => json!({"ok": false, "error": format!("the learned rewards: {e}")}),
+    }
 }
 
 fn gait_reply(sup: &Supervisor) -> Value {

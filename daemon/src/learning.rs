@@ -12,23 +12,27 @@
 //! (the graph of allowed transitions is complete on its states, hence Eulerian). Learned rewards
 //! persist in the state directory with atomic writes and are reloaded at start.
 
-use crate::config::{Learning as LearningConfig, parse_state, state_string};
+use crate::config::{Learning as LearningConfig, state_string};
 use crate::executor::Observation;
 use crate::pose::Pose;
 use nalgebra::{Isometry2, Vector2};
 use planner::gait::{Circulation, Gait};
 use planner::graph::{Graph, Transition};
 use planner::model::Model;
+use planner::rewards::csv::{self as table, ArcReader, ArcRow, Columns, CsvError};
 use planner::rewards::{ArcStats, Reward, Rewards, TransitionTimes};
-use std::fmt::Write as _;
+use planner::text::ReadError;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
-/// Name of the learned-state file in the state directory.
+/// Name of the learned-state file in the state directory (the planner's CSV codec, with the
+/// learner's columns: [`Columns::Learner`]).
 pub const LEARNED_FILE: &str = "learned-rewards.csv";
-/// Largest learned-state file read (a 256-state robot's full table is about 10 MB): a bigger
-/// one is not ours, and reading it whole could exhaust memory.
-pub const MAX_LEARNED_FILE_BYTES: u64 = 32 << 20;
+/// Largest learned-state file read or written: the planner's bound on any table (a 256-state
+/// robot's full table is about 10 MB); a bigger file is not ours.
+pub const MAX_LEARNED_FILE_BYTES: u64 = table::MAX_CSV_BYTES;
+// The daemon's other CSV reads (the prior, `softgait plan`) use config's bound: the same.
+const _: () = assert!(crate::config::MAX_CSV_BYTES == table::MAX_CSV_BYTES);
 /// The widest bound a transition's reward may have, whatever the config says: |dx|, |dy| in the
 /// pose's length units (the planner's own limit, so a learned table always plans), |dtheta| in
 /// degrees (a sample's heading change is wrapped to (-180, 180]).
@@ -37,7 +41,6 @@ pub const MAX_STEP_LIMIT: [f64; 3] = [
     planner::rewards::MAX_DISPLACEMENT,
     180.0,
 ];
-const HEADER: &str = "from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta,weight,seconds";
 
 /// Heading change wrapped to (-180, 180] degrees.
 pub fn wrap_degrees(d: f64) -> f64 {
@@ -162,8 +165,20 @@ pub enum LearnError {
         #[source]
         source: std::io::Error,
     },
-    #[error("{path}: {size} bytes is more than a learned table can be ({MAX_LEARNED_FILE_BYTES})")]
-    TooLarge { path: String, size: u64 },
+    /// The learned table could not be read (too large, not UTF-8, an I/O error).
+    #[error("{path}: {source}")]
+    Read {
+        path: String,
+        #[source]
+        source: ReadError,
+    },
+    /// A row of the learned table breaks the codec's rules (`path:line: field `f`: ...`).
+    #[error("{}", source.in_file(path))]
+    Table {
+        path: String,
+        #[source]
+        source: CsvError,
+    },
     #[error(
         "arc {from} -> {to}: {component} = {value} is more than one transition can do (limit {limit})"
     )]
@@ -179,14 +194,7 @@ pub enum LearnError {
     WouldNotReadBack {
         path: String,
         #[source]
-        source: Box<LearnError>,
-    },
-    #[error("{path}:{line}: field `{field}`: {message}")]
-    Parse {
-        path: String,
-        line: usize,
-        field: &'static str,
-        message: String,
+        source: CsvError,
     },
     #[error("exploration: {0}")]
     Explore(String),
@@ -468,40 +476,17 @@ impl Learner {
     }
 
     /// Writes the estimates to `dir`/`name` atomically (same format as [`Learner::save`]). The
-    /// text is read back with [`Learner::load`]'s own checks before it is written: a table the
-    /// daemon would refuse at its next start is never written (the old file stays).
+    /// planner's codec reads the text back with [`Learner::load`]'s own rules before it is
+    /// written: a table the daemon would refuse at its next start is never written (the old file
+    /// stays).
     pub fn save_as(&self, dir: &Path, name: &str) -> Result<PathBuf, LearnError> {
-        let m = self.model.limbs();
-        let mut out = String::from(HEADER);
-        out.push('\n');
-        for from in 0..self.n {
-            for to in 0..self.n {
-                if let Some(e) = self.get(from, to) {
-                    let v = e.variance();
-                    let _ = writeln!(
-                        out,
-                        "{},{},{},{},{},{},{},{},{},{},{}",
-                        state_string(from as u32, m),
-                        state_string(to as u32, m),
-                        e.mean[0],
-                        e.mean[1],
-                        e.mean[2],
-                        e.count,
-                        v[0],
-                        v[1],
-                        v[2],
-                        if e.prior_only { 0.0 } else { e.weight },
-                        e.seconds
-                    );
-                }
-            }
-        }
         let path = dir.join(name);
-        self.parse_table(&out, &path.display().to_string())
-            .map_err(|e| LearnError::WouldNotReadBack {
+        let out = table::write(self.model, Columns::Learner, self.limit(), self.rows()).map_err(
+            |source| LearnError::WouldNotReadBack {
                 path: path.display().to_string(),
-                source: Box::new(e),
-            })?;
+                source,
+            },
+        )?;
         std::fs::create_dir_all(dir).map_err(|e| LearnError::Io {
             path: dir.display().to_string(),
             message: e.to_string(),
@@ -510,137 +495,74 @@ impl Learner {
         Ok(path)
     }
 
+    /// The per-transition bound as the codec's limit on |dx|, |dy|, |dtheta|.
+    fn limit(&self) -> Reward {
+        Reward::new(self.max_step[0], self.max_step[1], self.max_step[2])
+    }
+
+    /// Every estimate as a row of the learned table, in state order.
+    fn rows(&self) -> impl Iterator<Item = ArcRow> + '_ {
+        let model = self.model;
+        self.arcs.iter().enumerate().filter_map(move |(i, e)| {
+            let e = e.as_ref()?;
+            let (from, to) = (model.state(i / self.n).ok()?, model.state(i % self.n).ok()?);
+            let v = e.variance();
+            Some(ArcRow {
+                transition: Transition::new(from, to),
+                mean: Reward::new(e.mean[0], e.mean[1], e.mean[2]),
+                count: e.count,
+                variance: Reward::new(v[0], v[1], v[2]),
+                // Weight 0 marks a prior not yet confirmed by a sample.
+                weight: if e.prior_only { 0.0 } else { e.weight },
+                seconds: e.seconds,
+            })
+        })
+    }
+
     /// Loads `dir`/learned-rewards.csv if it exists (Ok(false) if not). On an error nothing
     /// changes: the caller decides what to do with the file (the daemon keeps it aside).
     pub fn load(&mut self, dir: &Path) -> Result<bool, LearnError> {
         let path = dir.join(LEARNED_FILE);
         let p = path.display().to_string();
-        let file = match std::fs::File::open(&path) {
-            Ok(f) => f,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
-            Err(source) => return Err(LearnError::File { path: p, source }),
+        // Bounded: /dev/zero or a huge file is refused, not read until memory runs out.
+        let text = match planner::text::read_file_bounded(&path, MAX_LEARNED_FILE_BYTES) {
+            Ok(text) => text,
+            Err(e) if e.io().map(std::io::Error::kind) == Some(std::io::ErrorKind::NotFound) => {
+                return Ok(false);
+            }
+            Err(source) => return Err(LearnError::Read { path: p, source }),
         };
-        // Bounded: a learned table is at most a few MB; /dev/zero or a huge file is refused.
-        let mut bytes = Vec::new();
-        use std::io::Read as _;
-        file.take(MAX_LEARNED_FILE_BYTES + 1)
-            .read_to_end(&mut bytes)
-            .map_err(|source| LearnError::File {
-                path: p.clone(),
-                source,
-            })?;
-        if bytes.len() as u64 > MAX_LEARNED_FILE_BYTES {
-            return Err(LearnError::TooLarge {
-                path: p,
-                size: bytes.len() as u64,
-            });
-        }
-        let text = String::from_utf8(bytes).map_err(|e| LearnError::Parse {
-            path: p.clone(),
-            line: 1 + e.as_bytes()[..e.utf8_error().valid_up_to()]
-                .iter()
-                .filter(|&&b| b == b'\n')
-                .count(),
-            field: "from",
-            message: "the file is not UTF-8 text".into(),
-        })?;
-        self.arcs = self.parse_table(&text, &p)?;
+        self.arcs = self
+            .parse_table(&text)
+            .map_err(|source| LearnError::Table { path: p, source })?;
         Ok(true)
     }
 
-    /// Parses a learned table (the text of `learned-rewards.csv`): every value must be finite,
-    /// variances, weights and durations non-negative, and means within the per-transition bound.
-    fn parse_table(&self, text: &str, p: &str) -> Result<Vec<Option<ArcEstimate>>, LearnError> {
-        let mut lines = text.lines().enumerate();
-        match lines.next() {
-            Some((_, h)) if h.trim() == HEADER => {}
-            _ => {
-                return Err(LearnError::Parse {
-                    path: p.to_string(),
-                    line: 1,
-                    field: "header",
-                    message: format!("expected `{HEADER}`"),
-                });
-            }
-        }
-        const FIELDS: [&str; 11] = [
-            "from",
-            "to",
-            "dx",
-            "dy",
-            "dtheta",
-            "count",
-            "var_dx",
-            "var_dy",
-            "var_dtheta",
-            "weight",
-            "seconds",
-        ];
+    /// Parses a learned table (the text of `learned-rewards.csv`) with the planner's codec:
+    /// every value finite, variances, weights and durations not negative, means within the
+    /// per-transition bound, each arc at most once.
+    fn parse_table(&self, text: &str) -> Result<Vec<Option<ArcEstimate>>, CsvError> {
         let mut arcs = vec![None; self.n * self.n];
-        for (i, line) in lines {
-            let line_no = i + 1;
-            if line.trim().is_empty() {
+        let reader =
+            ArcReader::new(text, self.model, &[Columns::Learner])?.with_limit(self.limit());
+        for row in reader {
+            let row = row?;
+            let (from, to) = (row.transition.from.index(), row.transition.to.index());
+            let Some(slot) = self.slot(from, to) else {
                 continue;
-            }
-            let f: Vec<&str> = line.split(',').map(str::trim).collect();
-            let err = |k: usize, message: String| LearnError::Parse {
-                path: p.to_string(),
-                line: line_no,
-                field: FIELDS[k.min(FIELDS.len() - 1)],
-                message,
             };
-            if f.len() != FIELDS.len() {
-                return Err(err(
-                    f.len().min(FIELDS.len() - 1),
-                    format!("{} fields, expected {}", f.len(), FIELDS.len()),
-                ));
-            }
-            let m = self.model.limbs();
-            let from = parse_state(f[0], m).map_err(|e| err(0, e))? as usize;
-            let to = parse_state(f[1], m).map_err(|e| err(1, e))? as usize;
-            let slot = self
-                .slot(from, to)
-                .ok_or_else(|| err(1, "an arc must change state".into()))?;
-            let mut num = [0.0f64; 11];
-            for k in 2..11 {
-                num[k] = f[k]
-                    .parse::<f64>()
-                    .ok()
-                    .filter(|v| v.is_finite())
-                    .ok_or_else(|| err(k, format!("`{}` is not a finite number", f[k])))?;
-            }
-            for c in 0..3 {
-                if num[2 + c].abs() > self.max_step[c] {
-                    return Err(err(
-                        2 + c,
-                        format!(
-                            "{} is more than one transition can do (limit {})",
-                            num[2 + c],
-                            self.max_step[c]
-                        ),
-                    ));
-                }
-            }
-            if let Some(k) = (6..11).find(|&k| num[k] < 0.0) {
-                return Err(err(k, format!("{} is negative", num[k])));
-            }
-            let count: u64 = f[5]
-                .parse()
-                .map_err(|_| err(5, format!("`{}` is not a count", f[5])))?;
-            let weight = num[9];
-            if arcs[slot].is_some() {
-                return Err(err(1, "this arc is given twice".into()));
-            }
+            let weight = row.weight;
             let d = (weight - 1.0).max(0.0);
+            let v = row.variance;
             arcs[slot] = Some(ArcEstimate {
                 weight: weight.max(1.0),
                 weight2: weight2_of(weight.max(1.0), self.lambda),
-                mean: [num[2], num[3], num[4]],
-                m2: [num[6] * d, num[7] * d, num[8] * d],
-                count,
+                mean: [row.mean.dx, row.mean.dy, row.mean.dtheta],
+                m2: [v.dx * d, v.dy * d, v.dtheta * d],
+                count: row.count,
                 rejected: 0,
                 consecutive_rejected: 0,
-                seconds: num[10],
+                seconds: row.seconds,
                 prior_only: weight == 0.0,
             });
         }
@@ -927,7 +849,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let model = Model::sma(3).unwrap();
         let mut l = Learner::new(model, &cfg()).with_max_step([20.0, 20.0, 180.0]);
-        let header = HEADER;
+        let header = Columns::Learner.header();
         for (row, want) in [
             ("000,001,-2.9e302,0,0,3,1,1,1,3,1", ":2: field `dx`"),
             ("000,001,1,0,0,3,inf,1,1,3,1", ":2: field `var_dx`"),

@@ -364,7 +364,7 @@ fn random_section(runs: usize) {
                 proven += 1;
             }
             let path = dir.join(format!("{}-{limbs}-{seed}.csv", fam.name()));
-            let _ = std::fs::write(&path, r.to_csv());
+            let _ = std::fs::write(&path, r.to_csv().expect("the bench's rewards are in range"));
             if let Some(b) = &bin
                 && let Some((t, _)) = process_time(b, &path, budget, Some(&times_path), limit)
             {

@@ -1,11 +1,10 @@
 //! Step 2, visualisation: the directed graph of allowed transitions, one node per state.
 //!
 //! By default every state can reach every other (n(n-1) arcs). States are removed when a limb is
-//! stuck, arcs when they are impossible or (the paper's pruning, off by default) when none of their
-//! reward components reaches a threshold.
+//! stuck, arcs when they are impossible or (the paper's pruning, off by default, in
+//! [`crate::Rewards::prune_below`]) when none of their reward components reaches a threshold.
 
 use crate::model::{Model, ModelError, State, StuckLimb};
-use crate::rewards::Rewards;
 use petgraph::Direction;
 use petgraph::graphmap::DiGraphMap;
 use thiserror::Error;
@@ -167,19 +166,13 @@ impl Graph {
         self
     }
 
-    /// The paper's pruning: removes every transition whose reward components all have a
-    /// magnitude below `threshold` (they hardly move the robot), and every transition that has no
-    /// reward at all. Returns the number of transitions removed.
-    pub fn prune_below(&mut self, rewards: &Rewards, threshold: f64) -> usize {
+    /// Keeps the transitions for which `keep` is true and removes the others (the paper's
+    /// pruning by reward is [`crate::Rewards::prune_below`]). Returns the number removed.
+    pub fn retain_transitions(&mut self, mut keep: impl FnMut(Transition) -> bool) -> usize {
         let gone: Vec<Transition> = self
             .transitions()
             .into_iter()
-            .filter(|&t| match rewards.mean(t) {
-                Some(r) => {
-                    r.dx.abs() < threshold && r.dy.abs() < threshold && r.dtheta.abs() < threshold
-                }
-                None => true,
-            })
+            .filter(|&t| !keep(t))
             .collect();
         for &t in &gone {
             self.g.remove_edge(t.from, t.to);
@@ -218,26 +211,13 @@ mod tests {
     }
 
     #[test]
-    fn pruning_drops_transitions_that_hardly_move() {
-        use crate::rewards::{ArcStats, Reward};
+    fn retain_removes_the_others() {
         let m = Model::sma(2).unwrap();
         let mut g = Graph::complete(m);
-        let mut r = Rewards::new(m);
-        for (k, t) in g.transitions().into_iter().enumerate() {
-            // Transition k moves k/10 in theta only; one transition has no reward at all.
-            if k != 3 {
-                let mean = Reward::new(0.0, 0.0, k as f64 / 10.0);
-                r.set(t, ArcStats::from_mean(mean, 1)).unwrap();
-            }
-        }
-        // 0.0 .. 0.4 are below 0.45 (k = 0, 1, 2, 4), plus the unmeasured k = 3.
-        assert_eq!(g.prune_below(&r, 0.45), 5);
-        assert_eq!(g.transition_count(), 7);
-        assert!(
-            g.transitions()
-                .iter()
-                .all(|&t| r.mean(t).unwrap().dtheta >= 0.45)
-        );
+        let s0 = m.parse_state("00").unwrap();
+        assert_eq!(g.retain_transitions(|t| t.from != s0), 3);
+        assert_eq!(g.transition_count(), 9);
+        assert!(g.successors(s0).is_empty());
     }
 
     #[test]

@@ -1,14 +1,17 @@
 //! The paper's four steps (Vikas, Grover, Trimmer: "Model-free control framework for multi-limb
-//! soft robots") as a pure library: no threads, no clocks, no I/O but parsing and rendering.
+//! soft robots") as a pure library: no threads, no clocks, no I/O but parsing, rendering and the
+//! bounded read of the text they parse.
 //!
 //! - [`model`]: limbs, behaviours, states (digit strings, limb 1 leftmost), stuck limbs.
 //! - [`graph`]: the allowed transitions (petgraph), removing states and arcs, pruning.
-//! - [`rewards`]: each transition's reward [dx, dy, dtheta] with its statistics, CSV in and out.
+//! - [`rewards`]: each transition's reward [dx, dy, dtheta] with its statistics; [`rewards::csv`],
+//!   the one codec of the project's reward tables (the learner's columns included).
 //! - [`cycles`]: Johnson's enumeration of simple cycles, with optional length bounds.
 //! - [`optimize`]: [`plan`]: the exact search over closed walks, the gait ILP (cycle and
 //!   arc-flow formulations, connectivity branching) as its cross-check.
 //! - [`gait`]: circulation -> closed walk (Eulerian circuit), simple-cycle decomposition, transit.
 //! - [`render`]: DOT and SVG of the graph with a gait, gait strips.
+//! - [`text`]: the bounded read of a table or config file (at most a limit, UTF-8).
 
 pub mod cycles;
 pub mod gait;
@@ -17,6 +20,7 @@ pub mod model;
 pub mod optimize;
 pub mod render;
 pub mod rewards;
+pub mod text;
 
 pub use cycles::{CycleBounds, CycleError, count_cycles, simple_cycles};
 pub use gait::{Circulation, CycleCount, Gait, GaitError, transit_path};

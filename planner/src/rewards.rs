@@ -1,17 +1,21 @@
 //! Step 3, learning: each transition's reward R_i = [dx, dy, dtheta], the robot-frame
 //! displacement it produces on this surface, with the statistics of the samples behind it.
 //!
-//! CSV form (the paper's table in `examples/paper-rewards.csv`):
+//! CSV form (the paper's table in `examples/paper-rewards.csv`), read and written by [`csv`]:
 //! ```text
 //! from,to,dx,dy,dtheta
 //! 000,001,0,0,0
 //! ```
-//! [`Rewards::to_csv_with_stats`] adds `count,var_dx,var_dy,var_dtheta`; both forms read back. A
-//! row without a count is taken as one sample (count 1, variance unknown).
+//! [`Rewards::to_csv_with_stats`] adds `count,var_dx,var_dy,var_dtheta`; the daemon's learned
+//! table adds `weight,seconds` too. All three forms read back. A row without a count is taken as
+//! one sample (count 1, variance unknown).
 
+pub mod csv;
+
+use self::csv::{ArcReader, ArcRow, Columns, PLANNER_LIMIT, Records, Seen};
+pub use self::csv::{CsvError, CsvProblem};
 use crate::graph::{Graph, Transition};
-use crate::model::{Model, ModelError, State};
-use std::fmt::Write as _;
+use crate::model::{Model, State};
 use thiserror::Error;
 
 /// A transition reward, or the summed reward J(L) of a gait.
@@ -196,63 +200,6 @@ impl ArcStats {
     }
 }
 
-/// Errors reading a reward (or transition time) table. Each names its line and field.
-#[derive(Debug, Clone, PartialEq, Eq, Error)]
-pub enum CsvError {
-    #[error("the table is empty: expected the header `{expected}`")]
-    Empty { expected: String },
-    #[error("line {line}: the header must be `{expected}`, found `{found}`")]
-    Header {
-        line: usize,
-        expected: String,
-        found: String,
-    },
-    #[error("line {line}: expected {expected} fields, found {found}")]
-    FieldCount {
-        line: usize,
-        expected: usize,
-        found: usize,
-    },
-    #[error("line {line}, field `{field}`: {problem}")]
-    Field {
-        line: usize,
-        field: String,
-        problem: String,
-    },
-    #[error("line {line}: duplicate arc {from}->{to} (first given on line {first})")]
-    Duplicate {
-        line: usize,
-        first: usize,
-        from: String,
-        to: String,
-    },
-    #[error(
-        "line {line}: arc {from}->{to}: {field} = {value} is beyond what one transition can do (|{field}| <= {})",
-        field_limit(field)
-    )]
-    OutOfRange {
-        line: usize,
-        from: String,
-        to: String,
-        field: String,
-        value: String,
-    },
-    #[error("missing arc {from}->{to}: no line gives it ({missing} arcs missing in all)")]
-    Missing {
-        from: String,
-        to: String,
-        missing: usize,
-    },
-}
-
-fn field_limit(field: &str) -> f64 {
-    if field == "dtheta" {
-        MAX_ROTATION_DEG
-    } else {
-        MAX_DISPLACEMENT
-    }
-}
-
 /// Errors updating rewards.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum RewardsError {
@@ -269,9 +216,6 @@ pub struct Rewards {
     // Indexed from * n + to; None for an arc never measured (and for the diagonal).
     arcs: Vec<Option<ArcStats>>,
 }
-
-const HEADER: [&str; 5] = ["from", "to", "dx", "dy", "dtheta"];
-const STATS_HEADER: [&str; 4] = ["count", "var_dx", "var_dy", "var_dtheta"];
 
 impl Rewards {
     /// No transition measured yet.
@@ -378,131 +322,73 @@ impl Rewards {
             .collect()
     }
 
-    /// Reads a complete table for `model`: every one of its n(n-1) transitions exactly once.
+    /// The paper's pruning of `graph`: removes every transition whose reward components all
+    /// have a magnitude below `threshold` (they hardly move the robot), and every transition
+    /// that has no reward at all. Returns the number of transitions removed.
+    pub fn prune_below(&self, graph: &mut Graph, threshold: f64) -> usize {
+        graph.retain_transitions(|t| {
+            self.mean(t).is_some_and(|r| {
+                r.dx.abs() >= threshold || r.dy.abs() >= threshold || r.dtheta.abs() >= threshold
+            })
+        })
+    }
+
+    /// Reads a complete table for `model`: every one of its n(n-1) transitions exactly once, in
+    /// any of the three column sets of [`csv`] (the learner's `weight,seconds` are not kept).
     pub fn from_csv(text: &str, model: Model) -> Result<Rewards, CsvError> {
-        let table = Table::parse(text, &HEADER, &STATS_HEADER)?;
+        let mut reader = ArcReader::new(text, model, &Columns::ALL)?;
         let mut rewards = Rewards::new(model);
-        let mut first_line = vec![0usize; model.state_count() * model.state_count()];
-        for row in &table.rows {
-            let from = row.state(0, "from", &model)?;
-            let to = row.state(1, "to", &model)?;
-            if from == to {
-                return Err(row.field_error(1, "to", "an arc must change state (from = to)"));
+        for row in &mut reader {
+            let row = row?;
+            let slot = rewards.slot(row.transition);
+            // The reader gives only transitions of `model`, so the slot exists.
+            if let Some(i) = slot {
+                rewards.arcs[i] = Some(ArcStats::with_variance(row.mean, row.count, row.variance));
             }
-            let slot = from.index() * model.state_count() + to.index();
-            if first_line[slot] != 0 {
-                return Err(CsvError::Duplicate {
-                    line: row.line,
-                    first: first_line[slot],
-                    from: model.format_state(from),
-                    to: model.format_state(to),
-                });
-            }
-            first_line[slot] = row.line;
-            let mean = Reward::new(
-                row.number(2, "dx")?,
-                row.number(3, "dy")?,
-                row.number(4, "dtheta")?,
-            );
-            if let Some((c, _)) = mean.out_of_range() {
-                let i = 2 + c as usize;
-                return Err(CsvError::OutOfRange {
-                    line: row.line,
-                    from: model.format_state(from),
-                    to: model.format_state(to),
-                    field: HEADER[i].to_string(),
-                    value: row.text(i).to_string(),
-                });
-            }
-            let stats = if table.with_stats {
-                let count = row.count(5, "count")?;
-                let var = Reward::new(
-                    row.number(6, "var_dx")?,
-                    row.number(7, "var_dy")?,
-                    row.number(8, "var_dtheta")?,
-                );
-                ArcStats::with_variance(mean, count, var)
-            } else {
-                ArcStats::from_mean(mean, 1)
-            };
-            rewards.arcs[slot] = Some(stats);
         }
-        missing_check(&model, &first_line)?;
+        reader.check_complete()?;
         Ok(rewards)
     }
 
     /// Reads a complete table whose robot follows from the table: the number of limbs from the
     /// width of the first state, `behaviours` given (2 for SMA limbs).
     pub fn from_csv_inferred(text: &str, behaviours: usize) -> Result<Rewards, CsvError> {
-        let table = Table::parse(text, &HEADER, &STATS_HEADER)?;
-        let first = table.rows.first().ok_or_else(|| CsvError::Empty {
-            expected: HEADER.join(","),
-        })?;
-        let width = first.fields.first().map(|f| f.chars().count()).unwrap_or(0);
+        let headers: Vec<&[&str]> = Columns::ALL.iter().map(|c| c.names()).collect();
+        let (mut records, _) = Records::open(text, &headers)?;
+        let first = records.next().ok_or_else(|| CsvError {
+            line: None,
+            field: None,
+            problem: CsvProblem::Empty {
+                expected: format!("`{}`", Columns::Means.header()),
+            },
+        })??;
+        let width = first.text(0).chars().count();
         let model = Model::new(width, behaviours)
-            .map_err(|e| first.field_error(0, "from", &e.to_string()))?;
+            .map_err(|source| first.error("from", CsvProblem::Model { source }))?;
         Rewards::from_csv(text, model)
     }
 
-    /// The mean rewards, header `from,to,dx,dy,dtheta`, rows in state order.
-    pub fn to_csv(&self) -> String {
-        let mut out = HEADER.join(",");
-        out.push('\n');
-        for (t, s) in self.iter() {
-            let m = s.mean();
-            let _ = writeln!(
-                out,
-                "{},{},{},{},{}",
-                self.model.format_state(t.from),
-                self.model.format_state(t.to),
-                m.dx,
-                m.dy,
-                m.dtheta
-            );
-        }
-        out
+    fn rows(&self) -> impl Iterator<Item = ArcRow> + '_ {
+        self.iter().map(|(t, s)| ArcRow {
+            count: s.count(),
+            variance: s.variance().unwrap_or(Reward::ZERO),
+            weight: s.count() as f64,
+            ..ArcRow::mean(t, s.mean())
+        })
+    }
+
+    /// The mean rewards, header `from,to,dx,dy,dtheta`, rows in state order. An error (naming
+    /// the arc's line and field) for a table [`Rewards::from_csv`] would refuse row by row: a
+    /// reward beyond [`MAX_DISPLACEMENT`] or [`MAX_ROTATION_DEG`], or more than
+    /// [`csv::MAX_CSV_BYTES`] of text. A table missing arcs is written: it is what is known.
+    pub fn to_csv(&self) -> Result<String, CsvError> {
+        csv::write(self.model, Columns::Means, PLANNER_LIMIT, self.rows())
     }
 
     /// As [`Rewards::to_csv`], plus each transition's sample count and variance (0 while fewer
     /// than two samples).
-    pub fn to_csv_with_stats(&self) -> String {
-        let mut out = HEADER.join(",");
-        out.push(',');
-        out.push_str(&STATS_HEADER.join(","));
-        out.push('\n');
-        for (t, s) in self.iter() {
-            let m = s.mean();
-            let v = s.variance().unwrap_or(Reward::ZERO);
-            let _ = writeln!(
-                out,
-                "{},{},{},{},{},{},{},{},{}",
-                self.model.format_state(t.from),
-                self.model.format_state(t.to),
-                m.dx,
-                m.dy,
-                m.dtheta,
-                s.count(),
-                v.dx,
-                v.dy,
-                v.dtheta
-            );
-        }
-        out
-    }
-}
-
-fn missing_check(model: &Model, first_line: &[usize]) -> Result<(), CsvError> {
-    let n = model.state_count();
-    let missing: Vec<usize> = (0..n * n)
-        .filter(|&i| i / n != i % n && first_line[i] == 0)
-        .collect();
-    match missing.first() {
-        None => Ok(()),
-        Some(&i) => Err(CsvError::Missing {
-            from: model.format_state(State::from_index_unchecked(i / n)),
-            to: model.format_state(State::from_index_unchecked(i % n)),
-            missing: missing.len(),
-        }),
+    pub fn to_csv_with_stats(&self) -> Result<String, CsvError> {
+        csv::write(self.model, Columns::Stats, PLANNER_LIMIT, self.rows())
     }
 }
 
@@ -549,148 +435,29 @@ impl TransitionTimes {
         ok
     }
 
+    /// Reads `from,to,seconds`: every transition of `model` once, each time positive.
     pub fn from_csv(text: &str, model: Model) -> Result<TransitionTimes, CsvError> {
-        let table = Table::parse(text, &["from", "to", "seconds"], &[])?;
+        let (records, _) = Records::open(text, &[&["from", "to", "seconds"]])?;
         let n = model.state_count();
         let mut times = TransitionTimes::uniform(model, 0.0);
-        let mut first_line = vec![0usize; n * n];
-        for row in &table.rows {
-            let from = row.state(0, "from", &model)?;
-            let to = row.state(1, "to", &model)?;
-            if from == to {
-                return Err(row.field_error(1, "to", "an arc must change state (from = to)"));
-            }
-            let slot = from.index() * n + to.index();
-            if first_line[slot] != 0 {
-                return Err(CsvError::Duplicate {
-                    line: row.line,
-                    first: first_line[slot],
-                    from: model.format_state(from),
-                    to: model.format_state(to),
-                });
-            }
-            first_line[slot] = row.line;
+        let mut seen = Seen::new(model);
+        for row in records {
+            let row = row?;
+            let t = row.transition(&model)?;
+            seen.add(&row, t)?;
             let s = row.number(2, "seconds")?;
             if s <= 0.0 {
-                return Err(row.field_error(2, "seconds", &format!("`{s}` is not positive")));
+                return Err(row.error(
+                    "seconds",
+                    CsvProblem::NotPositive {
+                        text: row.text(2).to_string(),
+                    },
+                ));
             }
-            times.seconds[slot] = s;
+            times.seconds[t.from.index() * n + t.to.index()] = s;
         }
-        missing_check(&model, &first_line)?;
+        seen.complete()?;
         Ok(times)
-    }
-}
-
-/// A parsed CSV table: a fixed header, optionally followed by extra columns that must then all
-/// be present; blank lines and lines starting with `#` are skipped.
-struct Table {
-    rows: Vec<Row>,
-    with_stats: bool,
-}
-
-struct Row {
-    line: usize,
-    fields: Vec<String>,
-}
-
-impl Table {
-    fn parse(text: &str, header: &[&str], optional: &[&str]) -> Result<Table, CsvError> {
-        // A byte-order mark (spreadsheets write one) is not part of the header.
-        let mut lines = text
-            .trim_start_matches('\u{feff}')
-            .lines()
-            .enumerate()
-            .map(|(i, l)| (i + 1, l.trim()))
-            .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
-        let expected = header.join(",");
-        let (hline, htext) = lines.next().ok_or_else(|| CsvError::Empty {
-            expected: expected.clone(),
-        })?;
-        let found: Vec<String> = htext.split(',').map(|f| f.trim().to_string()).collect();
-        let with_stats = if found == header {
-            false
-        } else if !optional.is_empty()
-            && found.len() == header.len() + optional.len()
-            && found[..header.len()] == *header
-            && found[header.len()..] == *optional
-        {
-            true
-        } else {
-            let expected = if optional.is_empty() {
-                expected
-            } else {
-                format!("{expected}` or `{expected},{}", optional.join(","))
-            };
-            return Err(CsvError::Header {
-                line: hline,
-                expected,
-                found: htext.to_string(),
-            });
-        };
-        let width = header.len() + if with_stats { optional.len() } else { 0 };
-        let mut rows = Vec::new();
-        for (line, l) in lines {
-            let fields: Vec<String> = l.split(',').map(|f| f.trim().to_string()).collect();
-            if fields.len() != width {
-                return Err(CsvError::FieldCount {
-                    line,
-                    expected: width,
-                    found: fields.len(),
-                });
-            }
-            rows.push(Row { line, fields });
-        }
-        Ok(Table { rows, with_stats })
-    }
-}
-
-impl Row {
-    fn field_error(&self, _i: usize, field: &str, problem: &str) -> CsvError {
-        CsvError::Field {
-            line: self.line,
-            field: field.to_string(),
-            problem: problem.to_string(),
-        }
-    }
-
-    fn text(&self, i: usize) -> &str {
-        self.fields.get(i).map(String::as_str).unwrap_or("")
-    }
-
-    fn state(&self, i: usize, field: &str, model: &Model) -> Result<State, CsvError> {
-        model.parse_state(self.text(i)).map_err(|e| {
-            let problem = match e {
-                ModelError::WrongWidth { text, found, limbs } => {
-                    format!("state `{text}` has {found} digits, expected {limbs} (one per limb)")
-                }
-                ModelError::BadDigit {
-                    text,
-                    limb,
-                    digit,
-                    max,
-                } => format!("state `{text}`: limb {limb} has `{digit}`, not a behaviour 0..{max}"),
-                other => other.to_string(),
-            };
-            self.field_error(i, field, &problem)
-        })
-    }
-
-    fn number(&self, i: usize, field: &str) -> Result<f64, CsvError> {
-        let t = self.text(i);
-        let v: f64 = t
-            .parse()
-            .map_err(|_| self.field_error(i, field, &format!("`{t}` is not a number")))?;
-        if !v.is_finite() {
-            return Err(self.field_error(i, field, &format!("`{t}` is not a finite number")));
-        }
-        Ok(v)
-    }
-
-    fn count(&self, i: usize, field: &str) -> Result<u64, CsvError> {
-        let t = self.text(i);
-        t.parse().map_err(|_| {
-            self.field_error(i, field, &format!("`{t}` is not a whole number of samples"))
-        })
     }
 }
 
@@ -720,8 +487,11 @@ mod tests {
         );
         assert_eq!(r.get(t(&m, "001", "111")).unwrap().count(), 1);
         // Round trip through both CSV forms.
-        assert_eq!(Rewards::from_csv(&r.to_csv(), m).unwrap(), r);
-        assert_eq!(Rewards::from_csv(&r.to_csv_with_stats(), m).unwrap(), r);
+        assert_eq!(Rewards::from_csv(&r.to_csv().unwrap(), m).unwrap(), r);
+        assert_eq!(
+            Rewards::from_csv(&r.to_csv_with_stats().unwrap(), m).unwrap(),
+            r
+        );
         // Windows line ends and a byte-order mark read the same.
         let crlf = format!("\u{feff}{}", PAPER.replace('\n', "\r\n"));
         assert_eq!(Rewards::from_csv(&crlf, m).unwrap(), r);
@@ -770,13 +540,71 @@ mod tests {
             "missing arc 000->010: no line gives it (1 arcs missing in all)"
         );
         let e = Rewards::from_csv(&replace_line(1, "from,to,x,y,theta"), m).unwrap_err();
-        assert!(matches!(e, CsvError::Header { line: 1, .. }));
+        assert!(matches!(e.problem, CsvProblem::Header { .. }), "{e}");
+        assert_eq!(e.line, Some(1));
         let e = Rewards::from_csv(&replace_line(4, "000,011,0,0"), m).unwrap_err();
         assert_eq!(e.to_string(), "line 4: expected 5 fields, found 4");
-        assert!(matches!(
-            Rewards::from_csv("", m),
-            Err(CsvError::Empty { .. })
-        ));
+        let e = Rewards::from_csv("", m).unwrap_err();
+        assert!(matches!(e.problem, CsvProblem::Empty { .. }), "{e}");
+    }
+
+    #[test]
+    fn pruning_drops_transitions_that_hardly_move() {
+        let m = Model::sma(2).unwrap();
+        let mut g = Graph::complete(m);
+        let mut r = Rewards::new(m);
+        for (k, t) in g.transitions().into_iter().enumerate() {
+            // Transition k moves k/10 in theta only; one transition has no reward at all.
+            if k != 3 {
+                let mean = Reward::new(0.0, 0.0, k as f64 / 10.0);
+                r.set(t, ArcStats::from_mean(mean, 1)).unwrap();
+            }
+        }
+        // 0.0 .. 0.4 are below 0.45 (k = 0, 1, 2, 4), plus the unmeasured k = 3.
+        assert_eq!(r.prune_below(&mut g, 0.45), 5);
+        assert_eq!(g.transition_count(), 7);
+        assert!(
+            g.transitions()
+                .iter()
+                .all(|&t| r.mean(t).unwrap().dtheta >= 0.45)
+        );
+    }
+
+    #[test]
+    fn a_table_with_quoted_cells_reads_as_the_plain_one() {
+        // As a spreadsheet saves it: every cell quoted, so `000` keeps its leading zeros.
+        let quoted: String = PAPER
+            .lines()
+            .map(|l| {
+                if l.starts_with('#') || l.trim().is_empty() {
+                    format!("{l}\n")
+                } else {
+                    let cells: Vec<String> = l.split(',').map(|c| format!("\"{c}\"")).collect();
+                    format!("{}\n", cells.join(","))
+                }
+            })
+            .collect();
+        assert!(quoted.contains("\"000\",\"001\""), "{quoted}");
+        let plain = Rewards::from_csv_inferred(PAPER, 2).unwrap();
+        assert_eq!(Rewards::from_csv_inferred(&quoted, 2).unwrap(), plain);
+        assert_eq!(Rewards::from_csv(&quoted, plain.model()).unwrap(), plain);
+    }
+
+    #[test]
+    fn line_numbers_count_blank_and_comment_lines() {
+        let m = model();
+        let text = PAPER.replacen("000,010,0,0,0", "\n# a note\n\n000,010,zz,0,0", 1);
+        let e = Rewards::from_csv(&text, m).unwrap_err();
+        assert_eq!(e.to_string(), "line 6, field `dx`: `zz` is not a number");
+        let e = TransitionTimes::from_csv(
+            "\n# times\nfrom,to,seconds\n\n00,01,x\n",
+            Model::sma(2).unwrap(),
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "line 5, field `seconds`: `x` is not a number"
+        );
     }
 
     #[test]

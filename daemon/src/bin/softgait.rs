@@ -236,7 +236,7 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
         if !(th.is_finite() && th >= 0.0) {
             bail!("--prune: the threshold must be a non-negative number");
         }
-        graph.prune_below(&rewards, th);
+        rewards.prune_below(&mut graph, th);
     }
 
     use softgait::config::{MAX_L_MAX, MAX_T_MAX_S};
