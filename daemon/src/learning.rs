@@ -870,6 +870,8 @@ mod tests {
         /// it loads back, with the same estimates.
         #[test]
         fn whatever_is_learned_is_saved_and_read_back(
+            prior in proptest::collection::vec(
+                proptest::option::of((-40f64..=40.0, -40f64..=40.0, -180f64..=180.0)), 64),
             samples in proptest::collection::vec(
                 (0u16..8, 0u16..8,
                  proptest::prop_oneof![
@@ -879,7 +881,7 @@ mod tests {
                      proptest::strategy::Just(0.0),
                  ],
                  -30f64..30.0, -720f64..720.0, -4f64..4.0),
-                1..120),
+                0..120),
         ) {
             let model = Model::sma(3).unwrap();
             let c = LearningConfig { forgetting: 0.9, min_samples: 2, ..cfg() };
@@ -887,6 +889,17 @@ mod tests {
             for (from, to, x, y, th, start_th) in samples {
                 l.observe(&obs(from, to, pose(0.0, 0.0, start_th), pose(x, y, start_th + th)));
             }
+            // Arcs not observed yet come from a prior (weight 0 in the file).
+            let mut p = Rewards::new(model);
+            for (i, m) in prior.iter().enumerate() {
+                if let (Some((dx, dy, dth)), Ok(a), Ok(b)) = (m, model.state(i / 8), model.state(i % 8))
+                    && a != b
+                {
+                    let stats = ArcStats::from_mean(Reward::new(*dx, *dy, *dth), 1);
+                    p.set(Transition::new(a, b), stats).unwrap();
+                }
+            }
+            l.seed(&p, 2.5).unwrap();
             let dir = std::env::temp_dir().join(format!(
                 "softgait-learn-prop-{}-{:?}", std::process::id(), std::thread::current().id()));
             l.save(&dir).unwrap();
@@ -899,11 +912,68 @@ mod tests {
                     if let (Some(a), Some(b)) = (a, b) {
                         proptest::prop_assert_eq!(a.mean, b.mean);
                         proptest::prop_assert_eq!(a.count, b.count);
+                        proptest::prop_assert_eq!(a.prior_only, b.prior_only);
+                        proptest::prop_assert_eq!(a.seconds, b.seconds);
+                        if !a.prior_only {
+                            proptest::prop_assert_eq!(a.weight, b.weight);
+                        }
+                        for (va, vb) in a.variance().iter().zip(b.variance()) {
+                            proptest::prop_assert!((va - vb).abs() <= 1e-12 * va.abs().max(1e-300), "{va} vs {vb}");
+                        }
                     }
                 }
             }
+            // And what was read back saves to the same table.
+            let again = dir.join("again");
+            back.save(&again).unwrap();
+            let first = std::fs::read_to_string(dir.join(LEARNED_FILE)).unwrap();
+            let second = std::fs::read_to_string(again.join(LEARNED_FILE)).unwrap();
+            proptest::prop_assert_eq!(first.lines().count(), second.lines().count());
             std::fs::remove_dir_all(&dir).ok();
         }
+    }
+
+    #[test]
+    fn a_learned_table_with_quoted_cells_loads() {
+        // As a spreadsheet saves the file: every cell quoted, so `000` keeps its leading zeros.
+        let dir =
+            std::env::temp_dir().join(format!("softgait-learn-quoted-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let text = concat!(
+            "\"from\",\"to\",\"dx\",\"dy\",\"dtheta\",\"count\",\"var_dx\",\"var_dy\",",
+            "\"var_dtheta\",\"weight\",\"seconds\"\n",
+            "\"000\",\"001\",\"1.5\",\"-0.5\",\"2\",\"4\",\"0.01\",\"0.02\",\"0.5\",\"4\",\"2.25\"\n",
+        );
+        std::fs::write(dir.join(LEARNED_FILE), text).unwrap();
+        let mut l = Learner::new(Model::sma(3).unwrap(), &cfg());
+        assert!(l.load(&dir).unwrap());
+        let e = l.get(0, 1).unwrap();
+        assert_eq!((e.mean, e.count, e.seconds), ([1.5, -0.5, 2.0], 4, 2.25));
+        assert!((e.variance()[2] - 0.5).abs() < 1e-12, "{:?}", e.variance());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_learned_file_over_16_mib_is_refused_after_a_bounded_read() {
+        let dir = std::env::temp_dir().join(format!("softgait-learn-big-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut text = Columns::Learner.header();
+        text.push('\n');
+        let row = "000,001,1,0,0,3,1,1,1,3,1\n";
+        text.push_str(row);
+        // Blank lines up to 17 MiB: a table the codec would read, but too large a file.
+        text.push_str(&"\n".repeat((17 << 20) - text.len()));
+        std::fs::write(dir.join(LEARNED_FILE), &text).unwrap();
+        let mut l = Learner::new(Model::sma(3).unwrap(), &cfg());
+        let e = l.load(&dir).unwrap_err();
+        assert!(matches!(e, LearnError::Read { .. }), "{e:?}");
+        assert!(
+            e.to_string()
+                .ends_with("larger than 16777216 bytes: not the expected text file"),
+            "{e}"
+        );
+        assert!(l.get(0, 1).is_none(), "nothing loaded");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
