@@ -431,7 +431,7 @@ impl Supervisor {
 
     /// The learned rewards as CSV (`from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta`, the
     /// planner's format, readable by `softgait plan --rewards`), or why the codec refuses them.
-    pub fn rewards_csv(&self) -> Result<String, planner::rewards::CsvError> {
+    pub fn rewards_csv(&self) -> Result<String, planner::rewards::csv::CsvError> {
         self.learner.rewards().to_csv_with_stats()
     }
 

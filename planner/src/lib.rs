@@ -30,7 +30,9 @@ pub use optimize::{
     Backend, Bound, Bounds, Formulation, MAX_L_MAX, MAX_T_MAX_S, Plan, PlanError, PlanRequest,
     PlanStats, Task, TimeBudget, plan,
 };
+#[cfg(feature = "csv")]
+pub use rewards::csv::CsvError;
 pub use rewards::{
-    ArcStats, Component, CsvError, MAX_DISPLACEMENT, MAX_ROTATION_DEG, Reward, Rewards,
-    RewardsError, TransitionTimes,
+    ArcStats, Component, MAX_DISPLACEMENT, MAX_ROTATION_DEG, Reward, Rewards, RewardsError,
+    TransitionTimes,
 };

@@ -318,7 +318,7 @@ pub fn arc_table(model: &Model, circ: &Circulation, rewards: Option<&Rewards>) -
     out
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "csv"))]
 mod tests {
     use super::*;
 

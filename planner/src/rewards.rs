@@ -1,7 +1,8 @@
 //! Step 3, learning: each transition's reward R_i = [dx, dy, dtheta], the robot-frame
 //! displacement it produces on this surface, with the statistics of the samples behind it.
 //!
-//! CSV form (the paper's table in `examples/paper-rewards.csv`), read and written by [`csv`]:
+//! CSV form (the paper's table in `examples/paper-rewards.csv`), read and written by the codec
+//! in [`csv`]:
 //! ```text
 //! from,to,dx,dy,dtheta
 //! 000,001,0,0,0
@@ -10,10 +11,12 @@
 //! table adds `weight,seconds` too. All three forms read back. A row without a count is taken as
 //! one sample (count 1, variance unknown).
 
+// The CSV forms of `Rewards` and `TransitionTimes` live in the codec, which uses this module's
+// types (and not the other way round). Behind the default feature `csv`, so a crate that only
+// runs gaits (the daemon's real-time core) does not take the csv crate and its serde.
+#[cfg(feature = "csv")]
 pub mod csv;
 
-use self::csv::{ArcReader, ArcRow, Columns, PLANNER_LIMIT, Records, Seen};
-pub use self::csv::{CsvError, CsvProblem};
 use crate::graph::{Graph, Transition};
 use crate::model::{Model, State};
 use thiserror::Error;
@@ -332,64 +335,6 @@ impl Rewards {
             })
         })
     }
-
-    /// Reads a complete table for `model`: every one of its n(n-1) transitions exactly once, in
-    /// any of the three column sets of [`csv`] (the learner's `weight,seconds` are not kept).
-    pub fn from_csv(text: &str, model: Model) -> Result<Rewards, CsvError> {
-        let mut reader = ArcReader::new(text, model, &Columns::ALL)?;
-        let mut rewards = Rewards::new(model);
-        for row in &mut reader {
-            let row = row?;
-            let slot = rewards.slot(row.transition);
-            // The reader gives only transitions of `model`, so the slot exists.
-            if let Some(i) = slot {
-                rewards.arcs[i] = Some(ArcStats::with_variance(row.mean, row.count, row.variance));
-            }
-        }
-        reader.check_complete()?;
-        Ok(rewards)
-    }
-
-    /// Reads a complete table whose robot follows from the table: the number of limbs from the
-    /// width of the first state, `behaviours` given (2 for SMA limbs).
-    pub fn from_csv_inferred(text: &str, behaviours: usize) -> Result<Rewards, CsvError> {
-        let headers: Vec<&[&str]> = Columns::ALL.iter().map(|c| c.names()).collect();
-        let (mut records, _) = Records::open(text, &headers)?;
-        let first = records.next().ok_or_else(|| CsvError {
-            line: None,
-            field: None,
-            problem: CsvProblem::Empty {
-                expected: format!("`{}`", Columns::Means.header()),
-            },
-        })??;
-        let width = first.text(0).chars().count();
-        let model = Model::new(width, behaviours)
-            .map_err(|source| first.error("from", CsvProblem::Model { source }))?;
-        Rewards::from_csv(text, model)
-    }
-
-    fn rows(&self) -> impl Iterator<Item = ArcRow> + '_ {
-        self.iter().map(|(t, s)| ArcRow {
-            count: s.count(),
-            variance: s.variance().unwrap_or(Reward::ZERO),
-            weight: s.count() as f64,
-            ..ArcRow::mean(t, s.mean())
-        })
-    }
-
-    /// The mean rewards, header `from,to,dx,dy,dtheta`, rows in state order. An error (naming
-    /// the arc's line and field) for a table [`Rewards::from_csv`] would refuse row by row: a
-    /// reward beyond [`MAX_DISPLACEMENT`] or [`MAX_ROTATION_DEG`], or more than
-    /// [`csv::MAX_CSV_BYTES`] of text. A table missing arcs is written: it is what is known.
-    pub fn to_csv(&self) -> Result<String, CsvError> {
-        csv::write(self.model, Columns::Means, PLANNER_LIMIT, self.rows())
-    }
-
-    /// As [`Rewards::to_csv`], plus each transition's sample count and variance (0 while fewer
-    /// than two samples).
-    pub fn to_csv_with_stats(&self) -> Result<String, CsvError> {
-        csv::write(self.model, Columns::Stats, PLANNER_LIMIT, self.rows())
-    }
 }
 
 /// Per-transition durations T_j in seconds, for the time budget t(L) <= t_max.
@@ -434,38 +379,11 @@ impl TransitionTimes {
         }
         ok
     }
-
-    /// Reads `from,to,seconds`: every transition of `model` once, each time positive.
-    pub fn from_csv(text: &str, model: Model) -> Result<TransitionTimes, CsvError> {
-        let (records, _) = Records::open(text, &[&["from", "to", "seconds"]])?;
-        let n = model.state_count();
-        let mut times = TransitionTimes::uniform(model, 0.0);
-        let mut seen = Seen::new(model);
-        for row in records {
-            let row = row?;
-            let t = row.transition(&model)?;
-            seen.add(&row, t)?;
-            let s = row.number(2, "seconds")?;
-            if s <= 0.0 {
-                return Err(row.error(
-                    "seconds",
-                    CsvProblem::NotPositive {
-                        text: row.text(2).to_string(),
-                    },
-                ));
-            }
-            times.seconds[t.from.index() * n + t.to.index()] = s;
-        }
-        seen.complete()?;
-        Ok(times)
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    const PAPER: &str = include_str!("../../examples/paper-rewards.csv");
 
     fn model() -> Model {
         Model::sma(3).unwrap()
@@ -473,79 +391,6 @@ mod tests {
 
     fn t(m: &Model, a: &str, b: &str) -> Transition {
         Transition::new(m.parse_state(a).unwrap(), m.parse_state(b).unwrap())
-    }
-
-    #[test]
-    fn reads_the_papers_table() {
-        let r = Rewards::from_csv_inferred(PAPER, 2).unwrap();
-        let m = r.model();
-        assert_eq!(m.limbs(), 3);
-        assert_eq!(r.iter().count(), 56);
-        assert_eq!(
-            r.mean(t(&m, "001", "111")).unwrap(),
-            Reward::new(3.5, 0.5, 0.0)
-        );
-        assert_eq!(r.get(t(&m, "001", "111")).unwrap().count(), 1);
-        // Round trip through both CSV forms.
-        assert_eq!(Rewards::from_csv(&r.to_csv().unwrap(), m).unwrap(), r);
-        assert_eq!(
-            Rewards::from_csv(&r.to_csv_with_stats().unwrap(), m).unwrap(),
-            r
-        );
-        // Windows line ends and a byte-order mark read the same.
-        let crlf = format!("\u{feff}{}", PAPER.replace('\n', "\r\n"));
-        assert_eq!(Rewards::from_csv(&crlf, m).unwrap(), r);
-    }
-
-    fn replace_line(line: usize, new: &str) -> String {
-        PAPER
-            .lines()
-            .enumerate()
-            .map(|(i, l)| if i + 1 == line { new } else { l })
-            .collect::<Vec<_>>()
-            .join("\n")
-    }
-
-    #[test]
-    fn errors_name_line_and_field() {
-        let m = model();
-        let e = Rewards::from_csv(&replace_line(5, "000,100,abc,0,0"), m).unwrap_err();
-        assert_eq!(e.to_string(), "line 5, field `dx`: `abc` is not a number");
-        let e = Rewards::from_csv(&replace_line(7, "000,110,0,NaN,5"), m).unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "line 7, field `dy`: `NaN` is not a finite number"
-        );
-        let e = Rewards::from_csv(&replace_line(3, "000,0010,0,0,0"), m).unwrap_err();
-        assert!(
-            e.to_string()
-                .starts_with("line 3, field `to`: state `0010` has 4 digits"),
-            "{e}"
-        );
-        let e = Rewards::from_csv(&replace_line(9, "021,000,0,0,0"), m).unwrap_err();
-        assert!(
-            e.to_string()
-                .starts_with("line 9, field `from`: state `021`: limb 2 has `2`"),
-            "{e}"
-        );
-        // Line 3 is 000,010: repeating 000,001 there duplicates line 2 and leaves 000,010 missing.
-        let e = Rewards::from_csv(&replace_line(3, "000,001,1,1,1"), m).unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "line 3: duplicate arc 000->001 (first given on line 2)"
-        );
-        let e = Rewards::from_csv(&replace_line(3, "# dropped"), m).unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "missing arc 000->010: no line gives it (1 arcs missing in all)"
-        );
-        let e = Rewards::from_csv(&replace_line(1, "from,to,x,y,theta"), m).unwrap_err();
-        assert!(matches!(e.problem, CsvProblem::Header { .. }), "{e}");
-        assert_eq!(e.line, Some(1));
-        let e = Rewards::from_csv(&replace_line(4, "000,011,0,0"), m).unwrap_err();
-        assert_eq!(e.to_string(), "line 4: expected 5 fields, found 4");
-        let e = Rewards::from_csv("", m).unwrap_err();
-        assert!(matches!(e.problem, CsvProblem::Empty { .. }), "{e}");
     }
 
     #[test]
@@ -567,43 +412,6 @@ mod tests {
             g.transitions()
                 .iter()
                 .all(|&t| r.mean(t).unwrap().dtheta >= 0.45)
-        );
-    }
-
-    #[test]
-    fn a_table_with_quoted_cells_reads_as_the_plain_one() {
-        // As a spreadsheet saves it: every cell quoted, so `000` keeps its leading zeros.
-        let quoted: String = PAPER
-            .lines()
-            .map(|l| {
-                if l.starts_with('#') || l.trim().is_empty() {
-                    format!("{l}\n")
-                } else {
-                    let cells: Vec<String> = l.split(',').map(|c| format!("\"{c}\"")).collect();
-                    format!("{}\n", cells.join(","))
-                }
-            })
-            .collect();
-        assert!(quoted.contains("\"000\",\"001\""), "{quoted}");
-        let plain = Rewards::from_csv_inferred(PAPER, 2).unwrap();
-        assert_eq!(Rewards::from_csv_inferred(&quoted, 2).unwrap(), plain);
-        assert_eq!(Rewards::from_csv(&quoted, plain.model()).unwrap(), plain);
-    }
-
-    #[test]
-    fn line_numbers_count_blank_and_comment_lines() {
-        let m = model();
-        let text = PAPER.replacen("000,010,0,0,0", "\n# a note\n\n000,010,zz,0,0", 1);
-        let e = Rewards::from_csv(&text, m).unwrap_err();
-        assert_eq!(e.to_string(), "line 6, field `dx`: `zz` is not a number");
-        let e = TransitionTimes::from_csv(
-            "\n# times\nfrom,to,seconds\n\n00,01,x\n",
-            Model::sma(2).unwrap(),
-        )
-        .unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "line 5, field `seconds`: `x` is not a number"
         );
     }
 
@@ -630,28 +438,5 @@ mod tests {
         let s = r.get(a).unwrap();
         assert!((s.mean().dx - 10.0).abs() < 1e-3);
         assert_eq!(s.count(), 10);
-    }
-
-    #[test]
-    fn transition_times() {
-        let m = Model::sma(2).unwrap();
-        let mut text = String::from("from,to,seconds\n");
-        for a in m.states() {
-            for b in m.states() {
-                if a != b {
-                    text.push_str(&format!(
-                        "{},{},{}\n",
-                        m.format_state(a),
-                        m.format_state(b),
-                        1 + a.index()
-                    ));
-                }
-            }
-        }
-        let times = TransitionTimes::from_csv(&text, m).unwrap();
-        assert_eq!(times.get(t(&m, "10", "00")), Some(3.0));
-        let bad = text.replace("10,00,3", "10,00,-3");
-        let e = TransitionTimes::from_csv(&bad, m).unwrap_err();
-        assert!(e.to_string().contains("field `seconds`"), "{e}");
     }
 }

@@ -15,7 +15,7 @@
 //! rows and reads its own text back with these rules, so it never hands out a table that
 //! [`ArcReader`] refuses. Errors name the line and field ([`CsvError`]).
 
-use super::{MAX_DISPLACEMENT, MAX_ROTATION_DEG, Reward};
+use super::{ArcStats, MAX_DISPLACEMENT, MAX_ROTATION_DEG, Reward, Rewards, TransitionTimes};
 use crate::graph::Transition;
 use crate::model::{Model, ModelError, State};
 use std::fmt;
@@ -466,19 +466,6 @@ impl Row {
         Ok(v)
     }
 
-    fn non_negative(&self, i: usize) -> Result<f64, CsvError> {
-        let v = self.number(i, NAMES[i])?;
-        if v < 0.0 {
-            return Err(self.error(
-                NAMES[i],
-                CsvProblem::Negative {
-                    text: self.text(i).to_string(),
-                },
-            ));
-        }
-        Ok(v)
-    }
-
     fn count(&self, i: usize) -> Result<u64, CsvError> {
         let text = self.text(i);
         text.parse().map_err(|source| {
@@ -593,11 +580,24 @@ impl<'t> ArcReader<'t> {
         let model = self.model;
         let transition = row.transition(&model)?;
         self.seen.add(row, transition)?;
+        // Every cell a number first (left to right), then the ranges: a row with a mean far
+        // off and an infinite variance is reported for its infinite variance.
         let mean = Reward::new(
             row.number(2, "dx")?,
             row.number(3, "dy")?,
             row.number(4, "dtheta")?,
         );
+        let mut out = ArcRow::mean(transition, mean);
+        // Columns 6.. : variances, weight, seconds; none may be negative.
+        let mut rest = [0.0f64; 5];
+        let width = self.columns.names().len();
+        if self.columns != Columns::Means {
+            out.count = row.count(5)?;
+            out.weight = out.count as f64;
+        }
+        for i in 6..width {
+            rest[i - 6] = row.number(i, NAMES[i])?;
+        }
         let limit = self.limit;
         if let Some(c) = beyond(&mean, &limit) {
             let field = NAMES[2 + c];
@@ -612,19 +612,20 @@ impl<'t> ArcReader<'t> {
                 },
             ));
         }
-        let mut out = ArcRow::mean(transition, mean);
+        if let Some(i) = (6..width).find(|&i| rest[i - 6] < 0.0) {
+            return Err(row.error(
+                NAMES[i],
+                CsvProblem::Negative {
+                    text: row.text(i).to_string(),
+                },
+            ));
+        }
         if self.columns != Columns::Means {
-            out.count = row.count(5)?;
-            out.variance = Reward::new(
-                row.non_negative(6)?,
-                row.non_negative(7)?,
-                row.non_negative(8)?,
-            );
-            out.weight = out.count as f64;
+            out.variance = Reward::new(rest[0], rest[1], rest[2]);
         }
         if self.columns == Columns::Learner {
-            out.weight = row.non_negative(9)?;
-            out.seconds = row.non_negative(10)?;
+            out.weight = rest[3];
+            out.seconds = rest[4];
         }
         Ok(out)
     }
@@ -721,10 +722,232 @@ pub fn write(
     Ok(text)
 }
 
+impl Rewards {
+    /// Reads a complete table for `model`: every one of its n(n-1) transitions exactly once, in
+    /// any of the three column sets ([`Columns`]) (the learner's `weight,seconds` are not kept).
+    pub fn from_csv(text: &str, model: Model) -> Result<Rewards, CsvError> {
+        let mut reader = ArcReader::new(text, model, &Columns::ALL)?;
+        let mut rewards = Rewards::new(model);
+        for row in &mut reader {
+            let row = row?;
+            let slot = rewards.slot(row.transition);
+            // The reader gives only transitions of `model`, so the slot exists.
+            if let Some(i) = slot {
+                rewards.arcs[i] = Some(ArcStats::with_variance(row.mean, row.count, row.variance));
+            }
+        }
+        reader.check_complete()?;
+        Ok(rewards)
+    }
+
+    /// Reads a complete table whose robot follows from the table: the number of limbs from the
+    /// width of the first state, `behaviours` given (2 for SMA limbs).
+    pub fn from_csv_inferred(text: &str, behaviours: usize) -> Result<Rewards, CsvError> {
+        let headers: Vec<&[&str]> = Columns::ALL.iter().map(|c| c.names()).collect();
+        let (mut records, _) = Records::open(text, &headers)?;
+        let first = records.next().ok_or_else(|| CsvError {
+            line: None,
+            field: None,
+            problem: CsvProblem::Empty {
+                expected: format!("`{}`", Columns::Means.header()),
+            },
+        })??;
+        let width = first.text(0).chars().count();
+        let model = Model::new(width, behaviours)
+            .map_err(|source| first.error("from", CsvProblem::Model { source }))?;
+        Rewards::from_csv(text, model)
+    }
+
+    fn rows(&self) -> impl Iterator<Item = ArcRow> + '_ {
+        self.iter().map(|(t, s)| ArcRow {
+            count: s.count(),
+            variance: s.variance().unwrap_or(Reward::ZERO),
+            weight: s.count() as f64,
+            ..ArcRow::mean(t, s.mean())
+        })
+    }
+
+    /// The mean rewards, header `from,to,dx,dy,dtheta`, rows in state order. An error (naming
+    /// the arc's line and field) for a table [`Rewards::from_csv`] would refuse row by row: a
+    /// reward beyond [`MAX_DISPLACEMENT`] or [`MAX_ROTATION_DEG`], or more than
+    /// [`MAX_CSV_BYTES`] of text. A table missing arcs is written: it is what is known.
+    pub fn to_csv(&self) -> Result<String, CsvError> {
+        write(self.model, Columns::Means, PLANNER_LIMIT, self.rows())
+    }
+
+    /// As [`Rewards::to_csv`], plus each transition's sample count and variance (0 while fewer
+    /// than two samples).
+    pub fn to_csv_with_stats(&self) -> Result<String, CsvError> {
+        write(self.model, Columns::Stats, PLANNER_LIMIT, self.rows())
+    }
+}
+
+impl TransitionTimes {
+    /// Reads `from,to,seconds`: every transition of `model` once, each time positive.
+    pub fn from_csv(text: &str, model: Model) -> Result<TransitionTimes, CsvError> {
+        let (records, _) = Records::open(text, &[&["from", "to", "seconds"]])?;
+        let n = model.state_count();
+        let mut times = TransitionTimes::uniform(model, 0.0);
+        let mut seen = Seen::new(model);
+        for row in records {
+            let row = row?;
+            let t = row.transition(&model)?;
+            seen.add(&row, t)?;
+            let s = row.number(2, "seconds")?;
+            if s <= 0.0 {
+                return Err(row.error(
+                    "seconds",
+                    CsvProblem::NotPositive {
+                        text: row.text(2).to_string(),
+                    },
+                ));
+            }
+            times.seconds[t.from.index() * n + t.to.index()] = s;
+        }
+        seen.complete()?;
+        Ok(times)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    const PAPER: &str = include_str!("../../../examples/paper-rewards.csv");
+
+    fn replace_line(line: usize, new: &str) -> String {
+        PAPER
+            .lines()
+            .enumerate()
+            .map(|(i, l)| if i + 1 == line { new } else { l })
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+
+    #[test]
+    fn reads_the_papers_table() {
+        let r = Rewards::from_csv_inferred(PAPER, 2).unwrap();
+        let m = r.model();
+        assert_eq!(m.limbs(), 3);
+        assert_eq!(r.iter().count(), 56);
+        assert_eq!(
+            r.mean(t(&m, "001", "111")).unwrap(),
+            Reward::new(3.5, 0.5, 0.0)
+        );
+        assert_eq!(r.get(t(&m, "001", "111")).unwrap().count(), 1);
+        // Round trip through both CSV forms.
+        assert_eq!(Rewards::from_csv(&r.to_csv().unwrap(), m).unwrap(), r);
+        assert_eq!(
+            Rewards::from_csv(&r.to_csv_with_stats().unwrap(), m).unwrap(),
+            r
+        );
+        // Windows line ends and a byte-order mark read the same.
+        let crlf = format!("\u{feff}{}", PAPER.replace('\n', "\r\n"));
+        assert_eq!(Rewards::from_csv(&crlf, m).unwrap(), r);
+    }
+
+    #[test]
+    fn errors_name_line_and_field() {
+        let m = Model::sma(3).unwrap();
+        let e = Rewards::from_csv(&replace_line(5, "000,100,abc,0,0"), m).unwrap_err();
+        assert_eq!(e.to_string(), "line 5, field `dx`: `abc` is not a number");
+        let e = Rewards::from_csv(&replace_line(7, "000,110,0,NaN,5"), m).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "line 7, field `dy`: `NaN` is not a finite number"
+        );
+        let e = Rewards::from_csv(&replace_line(3, "000,0010,0,0,0"), m).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("line 3, field `to`: state `0010` has 4 digits"),
+            "{e}"
+        );
+        let e = Rewards::from_csv(&replace_line(9, "021,000,0,0,0"), m).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("line 9, field `from`: state `021`: limb 2 has `2`"),
+            "{e}"
+        );
+        // Line 3 is 000,010: repeating 000,001 there duplicates line 2 and leaves 000,010 missing.
+        let e = Rewards::from_csv(&replace_line(3, "000,001,1,1,1"), m).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "line 3: duplicate arc 000->001 (first given on line 2)"
+        );
+        let e = Rewards::from_csv(&replace_line(3, "# dropped"), m).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "missing arc 000->010: no line gives it (1 arcs missing in all)"
+        );
+        let e = Rewards::from_csv(&replace_line(1, "from,to,x,y,theta"), m).unwrap_err();
+        assert!(matches!(e.problem, CsvProblem::Header { .. }), "{e}");
+        assert_eq!(e.line, Some(1));
+        let e = Rewards::from_csv(&replace_line(4, "000,011,0,0"), m).unwrap_err();
+        assert_eq!(e.to_string(), "line 4: expected 5 fields, found 4");
+        let e = Rewards::from_csv("", m).unwrap_err();
+        assert!(matches!(e.problem, CsvProblem::Empty { .. }), "{e}");
+    }
+
+    #[test]
+    fn a_table_with_quoted_cells_reads_as_the_plain_one() {
+        // As a spreadsheet saves it: every cell quoted, so `000` keeps its leading zeros.
+        let quoted: String = PAPER
+            .lines()
+            .map(|l| {
+                if l.starts_with('#') || l.trim().is_empty() {
+                    format!("{l}\n")
+                } else {
+                    let cells: Vec<String> = l.split(',').map(|c| format!("\"{c}\"")).collect();
+                    format!("{}\n", cells.join(","))
+                }
+            })
+            .collect();
+        assert!(quoted.contains("\"000\",\"001\""), "{quoted}");
+        let plain = Rewards::from_csv_inferred(PAPER, 2).unwrap();
+        assert_eq!(Rewards::from_csv_inferred(&quoted, 2).unwrap(), plain);
+        assert_eq!(Rewards::from_csv(&quoted, plain.model()).unwrap(), plain);
+    }
+
+    #[test]
+    fn line_numbers_count_blank_and_comment_lines() {
+        let m = Model::sma(3).unwrap();
+        let text = PAPER.replacen("000,010,0,0,0", "\n# a note\n\n000,010,zz,0,0", 1);
+        let e = Rewards::from_csv(&text, m).unwrap_err();
+        assert_eq!(e.to_string(), "line 6, field `dx`: `zz` is not a number");
+        let e = TransitionTimes::from_csv(
+            "\n# times\nfrom,to,seconds\n\n00,01,x\n",
+            Model::sma(2).unwrap(),
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "line 5, field `seconds`: `x` is not a number"
+        );
+    }
+
+    #[test]
+    fn transition_times() {
+        let m = Model::sma(2).unwrap();
+        let mut text = String::from("from,to,seconds\n");
+        for a in m.states() {
+            for b in m.states() {
+                if a != b {
+                    text.push_str(&format!(
+                        "{},{},{}\n",
+                        m.format_state(a),
+                        m.format_state(b),
+                        1 + a.index()
+                    ));
+                }
+            }
+        }
+        let times = TransitionTimes::from_csv(&text, m).unwrap();
+        assert_eq!(times.get(t(&m, "10", "00")), Some(3.0));
+        let bad = text.replace("10,00,3", "10,00,-3");
+        let e = TransitionTimes::from_csv(&bad, m).unwrap_err();
+        assert!(e.to_string().contains("field `seconds`"), "{e}");
+    }
 
     fn model() -> Model {
         Model::sma(2).unwrap()
@@ -825,6 +1048,11 @@ mod tests {
             (
                 "00,01,0,0,0,1,0,0,0,1",
                 "line 2: expected 11 fields, found 10",
+            ),
+            // Every cell a number before any range: the infinite variance is what is named.
+            (
+                "00,01,5e6,0,0,1,inf,0,0,1,1",
+                "line 2, field `var_dx`: `inf` is not a finite number",
             ),
         ];
         for (row, want) in cases {
