@@ -117,7 +117,8 @@ pub struct CsvError {
     pub line: Option<usize>,
     /// The column's name, if the error is in one field.
     pub field: Option<&'static str>,
-    pub problem: CsvProblem,
+    /// Boxed: the error stays small on the success path of every `Result`.
+    pub problem: Box<CsvProblem>,
 }
 
 /// What is wrong in a table.
@@ -210,7 +211,7 @@ impl CsvError {
         CsvError {
             line: None,
             field: None,
-            problem,
+            problem: Box::new(problem),
         }
     }
 
@@ -218,7 +219,7 @@ impl CsvError {
         CsvError {
             line: Some(line),
             field: None,
-            problem,
+            problem: Box::new(problem),
         }
     }
 
@@ -233,7 +234,7 @@ impl fmt::Display for CsvError {
         // An out-of-range value's message names its field itself.
         let field = self
             .field
-            .filter(|_| !matches!(self.problem, CsvProblem::OutOfRange { .. }));
+            .filter(|_| !matches!(*self.problem, CsvProblem::OutOfRange { .. }));
         match (self.line, field) {
             (Some(l), Some(name)) => write!(f, "line {l}, field `{name}`: {}", self.problem),
             (Some(l), None) => write!(f, "line {l}: {}", self.problem),
@@ -244,7 +245,7 @@ impl fmt::Display for CsvError {
 
 impl std::error::Error for CsvError {
     fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
-        Some(&self.problem)
+        Some(&*self.problem)
     }
 }
 
@@ -414,7 +415,7 @@ impl Row {
         CsvError {
             line: Some(self.line),
             field: Some(field),
-            problem,
+            problem: Box::new(problem),
         }
     }
 
@@ -748,9 +749,9 @@ impl Rewards {
         let first = records.next().ok_or_else(|| CsvError {
             line: None,
             field: None,
-            problem: CsvProblem::Empty {
+            problem: Box::new(CsvProblem::Empty {
                 expected: format!("`{}`", Columns::Means.header()),
-            },
+            }),
         })??;
         let width = first.text(0).chars().count();
         let model = Model::new(width, behaviours)
@@ -881,12 +882,12 @@ mod tests {
             "missing arc 000->010: no line gives it (1 arcs missing in all)"
         );
         let e = Rewards::from_csv(&replace_line(1, "from,to,x,y,theta"), m).unwrap_err();
-        assert!(matches!(e.problem, CsvProblem::Header { .. }), "{e}");
+        assert!(matches!(*e.problem, CsvProblem::Header { .. }), "{e}");
         assert_eq!(e.line, Some(1));
         let e = Rewards::from_csv(&replace_line(4, "000,011,0,0"), m).unwrap_err();
         assert_eq!(e.to_string(), "line 4: expected 5 fields, found 4");
         let e = Rewards::from_csv("", m).unwrap_err();
-        assert!(matches!(e.problem, CsvProblem::Empty { .. }), "{e}");
+        assert!(matches!(*e.problem, CsvProblem::Empty { .. }), "{e}");
     }
 
     #[test]
@@ -1124,7 +1125,7 @@ mod tests {
         text.push('\n');
         text.push_str(&"#".repeat(MAX_CSV_BYTES as usize));
         let e = read_all(&text, m, &[Columns::Means]).unwrap_err();
-        assert!(matches!(e.problem, CsvProblem::TooLarge { .. }), "{e}");
+        assert!(matches!(*e.problem, CsvProblem::TooLarge { .. }), "{e}");
         assert!(e.to_string().contains("more than the 16777216"), "{e}");
         // Writing: 10 limbs x 2 behaviours, every arc with statistics, is far beyond 16 MiB.
         let big = Model::sma(10).unwrap();
@@ -1139,7 +1140,7 @@ mod tests {
             })
         });
         let e = write(big, Columns::Stats, PLANNER_LIMIT, rows).unwrap_err();
-        assert!(matches!(e.problem, CsvProblem::TooLarge { .. }), "{e}");
+        assert!(matches!(*e.problem, CsvProblem::TooLarge { .. }), "{e}");
     }
 
     #[test]
@@ -1165,7 +1166,7 @@ mod tests {
         }
         let twice = [ArcRow::mean(t(&m, "00", "01"), Reward::ZERO); 2];
         let e = write(m, Columns::Means, PLANNER_LIMIT, twice).unwrap_err();
-        assert!(matches!(e.problem, CsvProblem::Duplicate { .. }), "{e}");
+        assert!(matches!(*e.problem, CsvProblem::Duplicate { .. }), "{e}");
         // Within a tighter limit only.
         let r = ArcRow::mean(t(&m, "00", "01"), Reward::new(30.0, 0.0, 0.0));
         assert!(write(m, Columns::Means, PLANNER_LIMIT, [r]).is_ok());
