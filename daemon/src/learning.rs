@@ -977,6 +977,39 @@ mod tests {
     }
 
     #[test]
+    fn the_fullest_table_of_the_largest_robot_saves_and_loads() {
+        // MAX_LIMBS = 8 SMA limbs: 65,280 arcs, every cell at its longest text (17 significant
+        // digits with an exponent, a 20-digit count): the file stays within the 16 MiB bound.
+        let model = Model::sma(crate::config::MAX_LIMBS).unwrap();
+        let mut l = Learner::new(model, &cfg());
+        let long = -1.234_567_890_123_456_7e-300;
+        let e = ArcEstimate {
+            weight: 10.0 / 3.0,
+            weight2: 1.0,
+            mean: [long; 3],
+            // Variances of 17 digits with an exponent too.
+            m2: [2.345_678_901_234_567e-290; 3],
+            count: u64::MAX,
+            rejected: 0,
+            consecutive_rejected: 0,
+            seconds: 1.234_567_890_123_456_7e-300,
+            prior_only: false,
+        };
+        l.arcs = (0..l.n * l.n)
+            .map(|i| (i / l.n != i % l.n).then_some(e))
+            .collect();
+        let dir = std::env::temp_dir().join(format!("softgait-learn-full-{}", std::process::id()));
+        let path = l.save(&dir).unwrap();
+        let size = std::fs::metadata(&path).unwrap().len();
+        eprintln!("8 limbs, 65280 arcs, longest cells: {size} bytes");
+        assert!(size > 14 << 20 && size <= MAX_LEARNED_FILE_BYTES, "{size}");
+        let mut back = Learner::new(model, &cfg());
+        assert!(back.load(&dir).unwrap());
+        assert_eq!(back.get(3, 200).unwrap().count, u64::MAX);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn forgetting_follows_a_changed_surface() {
         let model = Model::sma(3).unwrap();
         let mut l = Learner::new(
