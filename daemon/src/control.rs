@@ -98,9 +98,10 @@ pub fn execute(cmd: Command, sup: &mut Supervisor, offer: &mut Offer<GaitProgram
 }
 
 fn rewards_reply(sup: &Supervisor) -> String {
-    ok_line(&RewardsReply {
-        csv: sup.rewards_csv(),
-    })
+    match sup.rewards_csv() {
+        Ok(csv) => ok_line(&RewardsReply { csv }),
+        Err(e) => ErrorReply::new(format!("the learned rewards: {e}")).line(),
+    }
 }
 
 fn gait_reply(sup: &Supervisor) -> String {

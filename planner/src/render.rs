@@ -466,7 +466,7 @@ pub fn route_svg(
     s
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "csv"))]
 mod tests {
     use super::*;
 

@@ -1,17 +1,24 @@
 //! Step 3, learning: each transition's reward R_i = [dx, dy, dtheta], the robot-frame
 //! displacement it produces on this surface, with the statistics of the samples behind it.
 //!
-//! CSV form (the paper's table in `examples/paper-rewards.csv`):
+//! CSV form (the paper's table in `examples/paper-rewards.csv`), read and written by the codec
+//! in [`csv`]:
 //! ```text
 //! from,to,dx,dy,dtheta
 //! 000,001,0,0,0
 //! ```
-//! [`Rewards::to_csv_with_stats`] adds `count,var_dx,var_dy,var_dtheta`; both forms read back. A
-//! row without a count is taken as one sample (count 1, variance unknown).
+//! [`Rewards::to_csv_with_stats`] adds `count,var_dx,var_dy,var_dtheta`; the daemon's learned
+//! table adds `weight,seconds` too. All three forms read back. A row without a count is taken as
+//! one sample (count 1, variance unknown).
+
+// The CSV forms of `Rewards` and `TransitionTimes` live in the codec, which uses this module's
+// types (and not the other way round). Behind the default feature `csv`, so a crate that only
+// runs gaits (the daemon's real-time core) does not take the csv crate and its serde.
+#[cfg(feature = "csv")]
+pub mod csv;
 
 use crate::graph::{Graph, Transition};
-use crate::model::{Model, ModelError, State};
-use std::fmt::Write as _;
+use crate::model::{Model, State};
 use thiserror::Error;
 
 /// A transition reward, or the summed reward J(L) of a gait.
@@ -196,63 +203,6 @@ impl ArcStats {
     }
 }
 
-/// Errors reading a reward (or transition time) table. Each names its line and field.
-#[derive(Debug, Clone, PartialEq, Eq, Error)]
-pub enum CsvError {
-    #[error("the table is empty: expected the header `{expected}`")]
-    Empty { expected: String },
-    #[error("line {line}: the header must be `{expected}`, found `{found}`")]
-    Header {
-        line: usize,
-        expected: String,
-        found: String,
-    },
-    #[error("line {line}: expected {expected} fields, found {found}")]
-    FieldCount {
-        line: usize,
-        expected: usize,
-        found: usize,
-    },
-    #[error("line {line}, field `{field}`: {problem}")]
-    Field {
-        line: usize,
-        field: String,
-        problem: String,
-    },
-    #[error("line {line}: duplicate arc {from}->{to} (first given on line {first})")]
-    Duplicate {
-        line: usize,
-        first: usize,
-        from: String,
-        to: String,
-    },
-    #[error(
-        "line {line}: arc {from}->{to}: {field} = {value} is beyond what one transition can do (|{field}| <= {})",
-        field_limit(field)
-    )]
-    OutOfRange {
-        line: usize,
-        from: String,
-        to: String,
-        field: String,
-        value: String,
-    },
-    #[error("missing arc {from}->{to}: no line gives it ({missing} arcs missing in all)")]
-    Missing {
-        from: String,
-        to: String,
-        missing: usize,
-    },
-}
-
-fn field_limit(field: &str) -> f64 {
-    if field == "dtheta" {
-        MAX_ROTATION_DEG
-    } else {
-        MAX_DISPLACEMENT
-    }
-}
-
 /// Errors updating rewards.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum RewardsError {
@@ -269,9 +219,6 @@ pub struct Rewards {
     // Indexed from * n + to; None for an arc never measured (and for the diagonal).
     arcs: Vec<Option<ArcStats>>,
 }
-
-const HEADER: [&str; 5] = ["from", "to", "dx", "dy", "dtheta"];
-const STATS_HEADER: [&str; 4] = ["count", "var_dx", "var_dy", "var_dtheta"];
 
 impl Rewards {
     /// No transition measured yet.
@@ -378,131 +325,15 @@ impl Rewards {
             .collect()
     }
 
-    /// Reads a complete table for `model`: every one of its n(n-1) transitions exactly once.
-    pub fn from_csv(text: &str, model: Model) -> Result<Rewards, CsvError> {
-        let table = Table::parse(text, &HEADER, &STATS_HEADER)?;
-        let mut rewards = Rewards::new(model);
-        let mut first_line = vec![0usize; model.state_count() * model.state_count()];
-        for row in &table.rows {
-            let from = row.state(0, "from", &model)?;
-            let to = row.state(1, "to", &model)?;
-            if from == to {
-                return Err(row.field_error(1, "to", "an arc must change state (from = to)"));
-            }
-            let slot = from.index() * model.state_count() + to.index();
-            if first_line[slot] != 0 {
-                return Err(CsvError::Duplicate {
-                    line: row.line,
-                    first: first_line[slot],
-                    from: model.format_state(from),
-                    to: model.format_state(to),
-                });
-            }
-            first_line[slot] = row.line;
-            let mean = Reward::new(
-                row.number(2, "dx")?,
-                row.number(3, "dy")?,
-                row.number(4, "dtheta")?,
-            );
-            if let Some((c, _)) = mean.out_of_range() {
-                let i = 2 + c as usize;
-                return Err(CsvError::OutOfRange {
-                    line: row.line,
-                    from: model.format_state(from),
-                    to: model.format_state(to),
-                    field: HEADER[i].to_string(),
-                    value: row.text(i).to_string(),
-                });
-            }
-            let stats = if table.with_stats {
-                let count = row.count(5, "count")?;
-                let var = Reward::new(
-                    row.number(6, "var_dx")?,
-                    row.number(7, "var_dy")?,
-                    row.number(8, "var_dtheta")?,
-                );
-                ArcStats::with_variance(mean, count, var)
-            } else {
-                ArcStats::from_mean(mean, 1)
-            };
-            rewards.arcs[slot] = Some(stats);
-        }
-        missing_check(&model, &first_line)?;
-        Ok(rewards)
-    }
-
-    /// Reads a complete table whose robot follows from the table: the number of limbs from the
-    /// width of the first state, `behaviours` given (2 for SMA limbs).
-    pub fn from_csv_inferred(text: &str, behaviours: usize) -> Result<Rewards, CsvError> {
-        let table = Table::parse(text, &HEADER, &STATS_HEADER)?;
-        let first = table.rows.first().ok_or_else(|| CsvError::Empty {
-            expected: HEADER.join(","),
-        })?;
-        let width = first.fields.first().map(|f| f.chars().count()).unwrap_or(0);
-        let model = Model::new(width, behaviours)
-            .map_err(|e| first.field_error(0, "from", &e.to_string()))?;
-        Rewards::from_csv(text, model)
-    }
-
-    /// The mean rewards, header `from,to,dx,dy,dtheta`, rows in state order.
-    pub fn to_csv(&self) -> String {
-        let mut out = HEADER.join(",");
-        out.push('\n');
-        for (t, s) in self.iter() {
-            let m = s.mean();
-            let _ = writeln!(
-                out,
-                "{},{},{},{},{}",
-                self.model.format_state(t.from),
-                self.model.format_state(t.to),
-                m.dx,
-                m.dy,
-                m.dtheta
-            );
-        }
-        out
-    }
-
-    /// As [`Rewards::to_csv`], plus each transition's sample count and variance (0 while fewer
-    /// than two samples).
-    pub fn to_csv_with_stats(&self) -> String {
-        let mut out = HEADER.join(",");
-        out.push(',');
-        out.push_str(&STATS_HEADER.join(","));
-        out.push('\n');
-        for (t, s) in self.iter() {
-            let m = s.mean();
-            let v = s.variance().unwrap_or(Reward::ZERO);
-            let _ = writeln!(
-                out,
-                "{},{},{},{},{},{},{},{},{}",
-                self.model.format_state(t.from),
-                self.model.format_state(t.to),
-                m.dx,
-                m.dy,
-                m.dtheta,
-                s.count(),
-                v.dx,
-                v.dy,
-                v.dtheta
-            );
-        }
-        out
-    }
-}
-
-fn missing_check(model: &Model, first_line: &[usize]) -> Result<(), CsvError> {
-    let n = model.state_count();
-    let missing: Vec<usize> = (0..n * n)
-        .filter(|&i| i / n != i % n && first_line[i] == 0)
-        .collect();
-    match missing.first() {
-        None => Ok(()),
-        Some(&i) => Err(CsvError::Missing {
-            from: model.format_state(State::from_index_unchecked(i / n)),
-            to: model.format_state(State::from_index_unchecked(i % n)),
-            missing: missing.len(),
-        }),
+    /// The paper's pruning of `graph`: removes every transition whose reward components all
+    /// have a magnitude below `threshold` (they hardly move the robot), and every transition
+    /// that has no reward at all. Returns the number of transitions removed.
+    pub fn prune_below(&self, graph: &mut Graph, threshold: f64) -> usize {
+        graph.retain_transitions(|t| {
+            self.mean(t).is_some_and(|r| {
+                r.dx.abs() >= threshold || r.dy.abs() >= threshold || r.dtheta.abs() >= threshold
+            })
+        })
     }
 }
 
@@ -548,157 +379,11 @@ impl TransitionTimes {
         }
         ok
     }
-
-    pub fn from_csv(text: &str, model: Model) -> Result<TransitionTimes, CsvError> {
-        let table = Table::parse(text, &["from", "to", "seconds"], &[])?;
-        let n = model.state_count();
-        let mut times = TransitionTimes::uniform(model, 0.0);
-        let mut first_line = vec![0usize; n * n];
-        for row in &table.rows {
-            let from = row.state(0, "from", &model)?;
-            let to = row.state(1, "to", &model)?;
-            if from == to {
-                return Err(row.field_error(1, "to", "an arc must change state (from = to)"));
-            }
-            let slot = from.index() * n + to.index();
-            if first_line[slot] != 0 {
-                return Err(CsvError::Duplicate {
-                    line: row.line,
-                    first: first_line[slot],
-                    from: model.format_state(from),
-                    to: model.format_state(to),
-                });
-            }
-            first_line[slot] = row.line;
-            let s = row.number(2, "seconds")?;
-            if s <= 0.0 {
-                return Err(row.field_error(2, "seconds", &format!("`{s}` is not positive")));
-            }
-            times.seconds[slot] = s;
-        }
-        missing_check(&model, &first_line)?;
-        Ok(times)
-    }
-}
-
-/// A parsed CSV table: a fixed header, optionally followed by extra columns that must then all
-/// be present; blank lines and lines starting with `#` are skipped.
-struct Table {
-    rows: Vec<Row>,
-    with_stats: bool,
-}
-
-struct Row {
-    line: usize,
-    fields: Vec<String>,
-}
-
-impl Table {
-    fn parse(text: &str, header: &[&str], optional: &[&str]) -> Result<Table, CsvError> {
-        // A byte-order mark (spreadsheets write one) is not part of the header.
-        let mut lines = text
-            .trim_start_matches('\u{feff}')
-            .lines()
-            .enumerate()
-            .map(|(i, l)| (i + 1, l.trim()))
-            .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
-        let expected = header.join(",");
-        let (hline, htext) = lines.next().ok_or_else(|| CsvError::Empty {
-            expected: expected.clone(),
-        })?;
-        let found: Vec<String> = htext.split(',').map(|f| f.trim().to_string()).collect();
-        let with_stats = if found == header {
-            false
-        } else if !optional.is_empty()
-            && found.len() == header.len() + optional.len()
-            && found[..header.len()] == *header
-            && found[header.len()..] == *optional
-        {
-            true
-        } else {
-            let expected = if optional.is_empty() {
-                expected
-            } else {
-                format!("{expected}` or `{expected},{}", optional.join(","))
-            };
-            return Err(CsvError::Header {
-                line: hline,
-                expected,
-                found: htext.to_string(),
-            });
-        };
-        let width = header.len() + if with_stats { optional.len() } else { 0 };
-        let mut rows = Vec::new();
-        for (line, l) in lines {
-            let fields: Vec<String> = l.split(',').map(|f| f.trim().to_string()).collect();
-            if fields.len() != width {
-                return Err(CsvError::FieldCount {
-                    line,
-                    expected: width,
-                    found: fields.len(),
-                });
-            }
-            rows.push(Row { line, fields });
-        }
-        Ok(Table { rows, with_stats })
-    }
-}
-
-impl Row {
-    fn field_error(&self, _i: usize, field: &str, problem: &str) -> CsvError {
-        CsvError::Field {
-            line: self.line,
-            field: field.to_string(),
-            problem: problem.to_string(),
-        }
-    }
-
-    fn text(&self, i: usize) -> &str {
-        self.fields.get(i).map(String::as_str).unwrap_or("")
-    }
-
-    fn state(&self, i: usize, field: &str, model: &Model) -> Result<State, CsvError> {
-        model.parse_state(self.text(i)).map_err(|e| {
-            let problem = match e {
-                ModelError::WrongWidth { text, found, limbs } => {
-                    format!("state `{text}` has {found} digits, expected {limbs} (one per limb)")
-                }
-                ModelError::BadDigit {
-                    text,
-                    limb,
-                    digit,
-                    max,
-                } => format!("state `{text}`: limb {limb} has `{digit}`, not a behaviour 0..{max}"),
-                other => other.to_string(),
-            };
-            self.field_error(i, field, &problem)
-        })
-    }
-
-    fn number(&self, i: usize, field: &str) -> Result<f64, CsvError> {
-        let t = self.text(i);
-        let v: f64 = t
-            .parse()
-            .map_err(|_| self.field_error(i, field, &format!("`{t}` is not a number")))?;
-        if !v.is_finite() {
-            return Err(self.field_error(i, field, &format!("`{t}` is not a finite number")));
-        }
-        Ok(v)
-    }
-
-    fn count(&self, i: usize, field: &str) -> Result<u64, CsvError> {
-        let t = self.text(i);
-        t.parse().map_err(|_| {
-            self.field_error(i, field, &format!("`{t}` is not a whole number of samples"))
-        })
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    const PAPER: &str = include_str!("../../examples/paper-rewards.csv");
 
     fn model() -> Model {
         Model::sma(3).unwrap()
@@ -709,74 +394,25 @@ mod tests {
     }
 
     #[test]
-    fn reads_the_papers_table() {
-        let r = Rewards::from_csv_inferred(PAPER, 2).unwrap();
-        let m = r.model();
-        assert_eq!(m.limbs(), 3);
-        assert_eq!(r.iter().count(), 56);
-        assert_eq!(
-            r.mean(t(&m, "001", "111")).unwrap(),
-            Reward::new(3.5, 0.5, 0.0)
-        );
-        assert_eq!(r.get(t(&m, "001", "111")).unwrap().count(), 1);
-        // Round trip through both CSV forms.
-        assert_eq!(Rewards::from_csv(&r.to_csv(), m).unwrap(), r);
-        assert_eq!(Rewards::from_csv(&r.to_csv_with_stats(), m).unwrap(), r);
-        // Windows line ends and a byte-order mark read the same.
-        let crlf = format!("\u{feff}{}", PAPER.replace('\n', "\r\n"));
-        assert_eq!(Rewards::from_csv(&crlf, m).unwrap(), r);
-    }
-
-    fn replace_line(line: usize, new: &str) -> String {
-        PAPER
-            .lines()
-            .enumerate()
-            .map(|(i, l)| if i + 1 == line { new } else { l })
-            .collect::<Vec<_>>()
-            .join("\n")
-    }
-
-    #[test]
-    fn errors_name_line_and_field() {
-        let m = model();
-        let e = Rewards::from_csv(&replace_line(5, "000,100,abc,0,0"), m).unwrap_err();
-        assert_eq!(e.to_string(), "line 5, field `dx`: `abc` is not a number");
-        let e = Rewards::from_csv(&replace_line(7, "000,110,0,NaN,5"), m).unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "line 7, field `dy`: `NaN` is not a finite number"
-        );
-        let e = Rewards::from_csv(&replace_line(3, "000,0010,0,0,0"), m).unwrap_err();
+    fn pruning_drops_transitions_that_hardly_move() {
+        let m = Model::sma(2).unwrap();
+        let mut g = Graph::complete(m);
+        let mut r = Rewards::new(m);
+        for (k, t) in g.transitions().into_iter().enumerate() {
+            // Transition k moves k/10 in theta only; one transition has no reward at all.
+            if k != 3 {
+                let mean = Reward::new(0.0, 0.0, k as f64 / 10.0);
+                r.set(t, ArcStats::from_mean(mean, 1)).unwrap();
+            }
+        }
+        // 0.0 .. 0.4 are below 0.45 (k = 0, 1, 2, 4), plus the unmeasured k = 3.
+        assert_eq!(r.prune_below(&mut g, 0.45), 5);
+        assert_eq!(g.transition_count(), 7);
         assert!(
-            e.to_string()
-                .starts_with("line 3, field `to`: state `0010` has 4 digits"),
-            "{e}"
+            g.transitions()
+                .iter()
+                .all(|&t| r.mean(t).unwrap().dtheta >= 0.45)
         );
-        let e = Rewards::from_csv(&replace_line(9, "021,000,0,0,0"), m).unwrap_err();
-        assert!(
-            e.to_string()
-                .starts_with("line 9, field `from`: state `021`: limb 2 has `2`"),
-            "{e}"
-        );
-        // Line 3 is 000,010: repeating 000,001 there duplicates line 2 and leaves 000,010 missing.
-        let e = Rewards::from_csv(&replace_line(3, "000,001,1,1,1"), m).unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "line 3: duplicate arc 000->001 (first given on line 2)"
-        );
-        let e = Rewards::from_csv(&replace_line(3, "# dropped"), m).unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "missing arc 000->010: no line gives it (1 arcs missing in all)"
-        );
-        let e = Rewards::from_csv(&replace_line(1, "from,to,x,y,theta"), m).unwrap_err();
-        assert!(matches!(e, CsvError::Header { line: 1, .. }));
-        let e = Rewards::from_csv(&replace_line(4, "000,011,0,0"), m).unwrap_err();
-        assert_eq!(e.to_string(), "line 4: expected 5 fields, found 4");
-        assert!(matches!(
-            Rewards::from_csv("", m),
-            Err(CsvError::Empty { .. })
-        ));
     }
 
     #[test]
@@ -802,28 +438,5 @@ mod tests {
         let s = r.get(a).unwrap();
         assert!((s.mean().dx - 10.0).abs() < 1e-3);
         assert_eq!(s.count(), 10);
-    }
-
-    #[test]
-    fn transition_times() {
-        let m = Model::sma(2).unwrap();
-        let mut text = String::from("from,to,seconds\n");
-        for a in m.states() {
-            for b in m.states() {
-                if a != b {
-                    text.push_str(&format!(
-                        "{},{},{}\n",
-                        m.format_state(a),
-                        m.format_state(b),
-                        1 + a.index()
-                    ));
-                }
-            }
-        }
-        let times = TransitionTimes::from_csv(&text, m).unwrap();
-        assert_eq!(times.get(t(&m, "10", "00")), Some(3.0));
-        let bad = text.replace("10,00,3", "10,00,-3");
-        let e = TransitionTimes::from_csv(&bad, m).unwrap_err();
-        assert!(e.to_string().contains("field `seconds`"), "{e}");
     }
 }

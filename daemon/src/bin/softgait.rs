@@ -232,7 +232,7 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
         if !(th.is_finite() && th >= 0.0) {
             bail!("--prune: the threshold must be a non-negative number");
         }
-        graph.prune_below(&rewards, th);
+        rewards.prune_below(&mut graph, th);
     }
 
     let times = match (task.t_max, &a.times) {
