@@ -13,13 +13,16 @@
 use serde_json::Value;
 use softgait::config::Config;
 use softgait::control::ControlServer;
-use softgait::executor::sim::SimRobot;
-use softgait::executor::{Commands, ExecParams, Executor, Feedback, Hardware, PoseSource};
 use softgait::pose::Pose;
-use softgait::ring::ring;
-use softgait::rt::{LoopParts, LoopStats, RtSettings, monotonic_ns, run_loop};
-use softgait::slot::slot;
+use softgait::rt::LoopStats;
 use softgait::supervisor::{Supervisor, run_thread};
+use softgait_rt::clock::monotonic_ns;
+use softgait_rt::executor::{ExecParams, Executor};
+use softgait_rt::hardware::{Commands, Feedback, Hardware, PoseSource};
+use softgait_rt::ring::ring;
+use softgait_rt::run::{LoopParts, RtSettings, run_loop};
+use softgait_rt::sim::SimRobot;
+use softgait_rt::slot::slot;
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
 use std::path::Path;
@@ -160,7 +163,7 @@ fn main() {
     let (offer, take) = slot();
     let (tx, rx) = ring::<_, 4096>();
     let parts = LoopParts {
-        executor: Executor::new(ExecParams::from_config(&cfg)),
+        executor: Executor::new(ExecParams::from(&cfg)),
         io: probe,
         gaits: take,
         events: tx,

@@ -34,11 +34,11 @@
 //! - Replies come in request order; a read pipelined behind a command waits for its reply, so
 //!   it shows the command's effect.
 
-use crate::executor::GaitProgram;
-use crate::slot::Offer;
 use crate::supervisor::Supervisor;
 use serde::Deserialize;
 use serde_json::{Value, json};
+use softgait_rt::program::GaitProgram;
+use softgait_rt::slot::Offer;
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
 use std::os::fd::AsRawFd;

@@ -54,9 +54,9 @@
 //! The decision and its evidence are returned as data so they can go to the log and the status.
 
 use crate::config::Drift as DriftConfig;
-use crate::executor::Observation;
 use crate::learning::{Learner, PeriodPrediction, Update};
 use planner::gait::Gait;
+use softgait_rt::events::Observation;
 
 /// Reward component names, for evidence.
 pub const COMPONENTS: [&str; 3] = ["x", "y", "theta"];

@@ -13,8 +13,8 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::config::state_string;
-use crate::executor::Observation;
 use crate::learning::Update;
+use softgait_rt::events::Observation;
 
 pub const OBSERVATIONS_FILE: &str = "observations.csv";
 pub const ROTATED_FILE: &str = "observations.1.csv";

@@ -13,13 +13,13 @@
 //! persist in the state directory with atomic writes and are reloaded at start.
 
 use crate::config::{Learning as LearningConfig, parse_state, state_string};
-use crate::executor::Observation;
 use crate::pose::Pose;
 use nalgebra::{Isometry2, Vector2};
 use planner::gait::{Circulation, Gait};
 use planner::graph::{Graph, Transition};
 use planner::model::Model;
 use planner::rewards::{ArcStats, Reward, Rewards, TransitionTimes};
+use softgait_rt::events::Observation;
 use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};

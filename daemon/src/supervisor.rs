@@ -14,16 +14,18 @@
 
 use crate::config::{Bound as CfgBound, Config, MAX_LIMBS, Timing};
 use crate::drift::{GaitDriftTest, PeriodReport};
-use crate::executor::{FaultEvent, FaultKind, GaitKind, GaitProgram, LoopEvent, limb_bit};
 use crate::journal::ObservationLog;
 use crate::learning::{Learner, Update, exploration_gait};
-use crate::ring::Consumer;
-use crate::slot::Offer;
 use planner::gait::Gait;
 use planner::graph::{Graph, Transition};
 use planner::model::Model;
 use planner::optimize::{Bound, Bounds, PlanRequest, Task, TimeBudget, plan};
 use planner::rewards::{Rewards, TransitionTimes};
+use softgait_rt::events::{FaultEvent, FaultKind, LoopEvent};
+use softgait_rt::hardware::limb_bit;
+use softgait_rt::program::{GaitKind, GaitProgram};
+use softgait_rt::ring::Consumer;
+use softgait_rt::slot::Offer;
 use std::path::PathBuf;
 use tracing::{info, warn};
 
@@ -655,7 +657,7 @@ impl Supervisor {
                         let bits = f.causes.get(k - 1).copied().unwrap_or(0);
                         format!(
                             "limb {k} ({name}): {}",
-                            crate::executor::cause::describe(bits)
+                            softgait_rt::hardware::cause::describe(bits)
                         )
                     })
                     .collect();

@@ -8,13 +8,15 @@ mod support;
 use serde_json::{Value, json};
 use softgait::config::Config;
 use softgait::control::ControlServer;
-use softgait::executor::sim::SimRobot;
-use softgait::executor::{ExecParams, Executor, Feedback, Hardware, PoseSource};
 use softgait::pose::Pose;
-use softgait::ring::ring;
-use softgait::rt::{LoopParts, LoopStats, RtSettings, run_loop};
-use softgait::slot::slot;
+use softgait::rt::LoopStats;
 use softgait::supervisor::{Supervisor, run_thread};
+use softgait_rt::executor::{ExecParams, Executor};
+use softgait_rt::hardware::{Feedback, Hardware, PoseSource};
+use softgait_rt::ring::ring;
+use softgait_rt::run::{LoopParts, RtSettings, run_loop};
+use softgait_rt::sim::SimRobot;
+use softgait_rt::slot::slot;
 use std::io::{BufRead, BufReader, ErrorKind, Read, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
@@ -45,7 +47,7 @@ impl Hardware for Robot {
         self.sim.faulted = self.fault.load(Ordering::Relaxed);
         self.sim.read(now_ns)
     }
-    fn write(&mut self, now_ns: u64, commands: &softgait::executor::Commands) {
+    fn write(&mut self, now_ns: u64, commands: &softgait_rt::hardware::Commands) {
         self.sim.write(now_ns, commands)
     }
 }
@@ -101,7 +103,7 @@ dir = "{}"
         let (offer, take) = slot();
         let (tx, rx) = ring::<_, 4096>();
         let parts = LoopParts {
-            executor: Executor::new(ExecParams::from_config(&cfg)),
+            executor: Executor::new(ExecParams::from(&cfg)),
             io: Robot {
                 sim,
                 fault: Arc::clone(&fault),

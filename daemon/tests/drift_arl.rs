@@ -23,9 +23,9 @@ use planner::model::Model;
 use planner::optimize::{Bound, PlanRequest, Task, plan};
 use softgait::config::{Drift as DriftConfig, Learning as LearningConfig};
 use softgait::drift::{DriftDetector, GaitDriftTest};
-use softgait::executor::Observation;
 use softgait::learning::{Learner, body_frame_reward, exploration_gait};
 use softgait::pose::{Pose, flags};
+use softgait_rt::events::Observation;
 use support::paper_truth;
 
 struct Rng(u64);

@@ -3,10 +3,12 @@
 //! ticks of the executor against simulated limbs, with gait swaps handed in through the slot by
 //! another thread (which builds and frees the gaits) and events drained through the ring.
 
-use softgait::executor::sim::SimRobot;
-use softgait::executor::{ExecParams, Executor, GaitKind, GaitProgram, LoopEvent, tick};
-use softgait::ring::ring;
-use softgait::slot::slot;
+use softgait_rt::events::LoopEvent;
+use softgait_rt::executor::{ExecParams, Executor, tick};
+use softgait_rt::program::{GaitKind, GaitProgram};
+use softgait_rt::ring::ring;
+use softgait_rt::sim::SimRobot;
+use softgait_rt::slot::slot;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 

@@ -5,12 +5,14 @@
 
 mod support;
 use softgait::config::Config;
-use softgait::executor::sim::SimRobot;
-use softgait::executor::{ExecParams, Executor, GaitProgram, LoopEvent, tick};
 use softgait::learning::LEARNED_FILE;
-use softgait::ring::{Consumer, Producer, ring};
-use softgait::slot::{Offer, Take, slot};
 use softgait::supervisor::{BEFORE_DRIFT_FILE, Mode, Supervisor};
+use softgait_rt::events::LoopEvent;
+use softgait_rt::executor::{ExecParams, Executor, tick};
+use softgait_rt::program::GaitProgram;
+use softgait_rt::ring::{Consumer, Producer, ring};
+use softgait_rt::sim::SimRobot;
+use softgait_rt::slot::{Offer, Take, slot};
 use std::path::{Path, PathBuf};
 use support::{PAPER_ROBOT_WIRING, paper_csv, paper_truth};
 
@@ -74,7 +76,7 @@ struct World {
 
 impl World {
     fn new(cfg: Config) -> World {
-        let mut params = ExecParams::from_config(&cfg);
+        let mut params = ExecParams::from(&cfg);
         params.stale_ns = 100 * MS;
         let mut robot = SimRobot::new(3, paper_truth());
         // Fast coils so that a test walks for minutes of robot time in a second.

@@ -7,13 +7,14 @@ mod support;
 use serde_json::{Value, json};
 use softgait::config::Config;
 use softgait::control::ControlServer;
-use softgait::executor::sim::SimRobot;
-use softgait::executor::{ExecParams, Executor};
 use softgait::learning::LEARNED_FILE;
-use softgait::ring::ring;
-use softgait::rt::{LoopParts, LoopStats, RtSettings, run_loop};
-use softgait::slot::slot;
+use softgait::rt::LoopStats;
 use softgait::supervisor::{Supervisor, run_thread};
+use softgait_rt::executor::{ExecParams, Executor};
+use softgait_rt::ring::ring;
+use softgait_rt::run::{LoopParts, RtSettings, run_loop};
+use softgait_rt::sim::SimRobot;
+use softgait_rt::slot::slot;
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
 use std::path::Path;
@@ -69,7 +70,7 @@ fn two_threads_walk_take_a_fault_over_the_socket_and_stop_safe() {
     let (offer, take) = slot();
     let (tx, rx) = ring::<_, 4096>();
     let parts = LoopParts {
-        executor: Executor::new(ExecParams::from_config(&cfg)),
+        executor: Executor::new(ExecParams::from(&cfg)),
         io: robot,
         gaits: take,
         events: tx,

@@ -268,10 +268,8 @@ fn clock_ns(clock: libc::clockid_t) -> u64 {
         .saturating_add(ts.tv_nsec as u64)
 }
 
-/// CLOCK_MONOTONIC now, nanoseconds.
-pub fn monotonic_ns() -> u64 {
-    clock_ns(libc::CLOCK_MONOTONIC)
-}
+/// CLOCK_MONOTONIC now, nanoseconds: softgait's one clock (`softgait-clock`).
+pub use softgait_clock::monotonic_ns;
 
 fn errno_of(e: &io::Error) -> i32 {
     e.raw_os_error().unwrap_or(libc::EIO)

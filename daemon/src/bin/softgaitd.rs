@@ -8,7 +8,8 @@
 use clap::Parser;
 use softgait::config::Config;
 use softgait::notify::{WatchdogDecision, WatchdogGate};
-use softgait::rt::{RtSettings, bench_loop};
+use softgait::rt::bench_report_json;
+use softgait_rt::run::{RtSettings, bench_loop};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -106,7 +107,7 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
         if args.json {
-            match serde_json::to_string(&r) {
+            match serde_json::to_string(&bench_report_json(&r)) {
                 Ok(s) => println!("{s}"),
                 Err(e) => {
                     eprintln!("softgaitd: {e}");
@@ -181,13 +182,14 @@ fn init_tracing() {
 fn run(path: &std::path::Path) -> anyhow::Result<()> {
     use anyhow::Context;
     use softgait::control::ControlServer;
-    use softgait::executor::{ExecParams, Executor};
     use softgait::io::{CanHardware, RobotIo, VisionSource};
     use softgait::pose::{PoseMonitor, PoseServiceConfig, PoseSubscriber, PoseValidation};
-    use softgait::ring::ring;
-    use softgait::rt::{LoopParts, LoopStats, run_loop};
-    use softgait::slot::slot;
+    use softgait::rt::LoopStats;
     use softgait::supervisor::{Supervisor, run_thread};
+    use softgait_rt::executor::Executor;
+    use softgait_rt::ring::ring;
+    use softgait_rt::run::{LoopParts, RtSettings, run_loop};
+    use softgait_rt::slot::slot;
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::time::{Duration, Instant};
@@ -221,7 +223,7 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
         max_speed: Some(cfg.pose.max_speed),
         ..PoseValidation::default()
     };
-    let period_ns = 1_000_000_000 / u64::from(cfg.rt.rate_hz.max(1));
+    let period_ns = softgait_rt::clock::period_ns(cfg.rt.rate_hz);
 
     // The loop thread builds its IO itself: iceoryx2 ports are not Send.
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<Vec<String>, String>>();
@@ -231,13 +233,13 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
             .name("softgait-rt".into())
             .spawn(move || {
                 let made = (|| -> Result<RobotIo, String> {
-                    let can = CanHardware::open(&cfg, Arc::clone(&stats))
+                    let can = CanHardware::open(&cfg, Arc::clone(&stats.io))
                         .map_err(|e| format!("CAN bus {}: {e}", cfg.bus.interface))?;
                     let sub = PoseSubscriber::new(&pose_cfg, validation)
                         .map_err(|e| format!("pose service {}: {e}", cfg.pose.service))?;
                     Ok(RobotIo {
                         can,
-                        vision: VisionSource::new(sub, Arc::clone(&stats)),
+                        vision: VisionSource::new(sub, Arc::clone(&stats.io)),
                     })
                 })();
                 let io = match made {
@@ -248,21 +250,16 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
                     }
                 };
                 let parts = LoopParts {
-                    executor: Executor::new(ExecParams::from_config(&cfg)),
+                    executor: Executor::new((&cfg).into()),
                     io,
                     gaits: take,
                     events: tx,
                 };
                 // Priority, affinity and locked memory now, so that refusals are logged at once.
-                let outcome = softgait::rt::RtSettings::from_config(&cfg).apply();
+                let outcome = RtSettings::from(&cfg).apply();
                 let _ = ready_tx.send(Ok(outcome.warnings));
-                let (mut parts, _, hist) = run_loop(
-                    softgait::rt::RtSettings::default(),
-                    period_ns,
-                    parts,
-                    &stats,
-                    &stop,
-                );
+                let (mut parts, _, hist) =
+                    run_loop(RtSettings::default(), period_ns, parts, &stats, &stop);
                 // The loop wrote the safe state; say it once more and stop the boards.
                 parts.io.can.shut_down();
                 Some(hist)

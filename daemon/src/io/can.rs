@@ -1,21 +1,14 @@
-//! The daemon's real hardware and pose side of the loop: the SMA driver boards over driver-can's
-//! SocketCAN [`Bus`] (an implementation of [`Hardware`]) and the iceoryx2 pose subscriber (an
-//! implementation of [`PoseSource`]), together as [`RobotIo`], the `IO` of `rt::run_loop`.
-//!
-//! Everything is built before the loop starts; `read`, `write` and `latest_pose` do not allocate
-//! or block (driver-can's drain/send and the subscriber's drain are allocation-free). What the
-//! rest of the process wants to see (bus and vision counters) is published in [`IoStats`], plain
-//! relaxed atomics.
+//! The SMA driver boards over driver-can's SocketCAN bus as the loop's [`Hardware`].
 
+use super::stats::{BusState, IoStats};
 use crate::config::{Config, MAX_LIMBS};
-use crate::executor::{Commands, Feedback, Hardware, PoseSource, cause, limb_bit};
-use crate::pose::{Pose, PoseSubscriber};
 use driver_can::bus::{Bus, BusConfig, BusEvent, ErrorFrame, Filters, err};
 use driver_can::monitor::BoardMonitor;
 use driver_can::{
     Channel, Command, Duty, Faults, MAX_CHANNELS, Message, NmtCommand, NmtState, NodeId,
 };
-use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
+use softgait_rt::hardware::{Commands, Feedback, Hardware, cause, limb_bit};
+use std::sync::atomic::Ordering;
 
 const MS: u64 = 1_000_000;
 /// Placeholder wiring for unused limb slots.
@@ -23,124 +16,6 @@ const CHANNEL_0: Channel = match Channel::new(0) {
     Some(c) => c,
     None => panic!("channel 0 exists"),
 };
-
-/// Counters of the bus and the pose subscriber, for the status (relaxed: each value stands alone).
-#[derive(Debug, Default)]
-pub struct IoStats {
-    pub can_rx_frames: AtomicU64,
-    pub can_tx_frames: AtomicU64,
-    pub can_tx_dropped: AtomicU64,
-    pub can_invalid_frames: AtomicU64,
-    pub can_error_frames: AtomicU64,
-    pub can_bus_off: AtomicBool,
-    pub can_bus_offs: AtomicU64,
-    /// The controller's [`BusState`] (as `u8`).
-    pub can_state: AtomicU8,
-    /// Entries into error-passive, and controller error frames of any kind.
-    pub can_error_passives: AtomicU64,
-    pub can_controller_errors: AtomicU64,
-    pub can_downs: AtomicU64,
-    /// Limbs (state layout) the hardware reports faulted right now.
-    pub hw_faulted: AtomicU64,
-    /// Limbs whose feedback is current.
-    pub hw_known: AtomicU64,
-    pub pose_received: AtomicU64,
-    pub pose_accepted: AtomicU64,
-    /// Rejected as NaN/infinite/bad quality.
-    pub pose_malformed: AtomicU64,
-    pub pose_not_detected: AtomicU64,
-    /// Rejected as out of order (not after the previous capture) or from the future.
-    pub pose_out_of_order: AtomicU64,
-    pub pose_stale: AtomicU64,
-    pub pose_teleports: AtomicU64,
-    /// From a second publisher while the camera being taken is live.
-    pub pose_other_source: AtomicU64,
-    /// Teleport runs that became a new anchor (the robot carried, the camera moved).
-    pub pose_reanchors: AtomicU64,
-    pub pose_frames_lost: AtomicU64,
-    /// Capture time of the newest accepted pose (0: none yet).
-    pub pose_last_capture_ns: AtomicU64,
-    /// Whether the loop had a fresh pose on its last tick.
-    pub pose_fresh: AtomicBool,
-    /// Publishers alive / dead on the pose service (from the process's monitor thread).
-    pub pose_publishers_alive: AtomicU64,
-    pub pose_publishers_dead: AtomicU64,
-}
-
-impl IoStats {
-    /// The counters as JSON, for the status's `"io"`.
-    pub fn to_json(&self, now_ns: u64) -> serde_json::Value {
-        let r = |a: &AtomicU64| a.load(Ordering::Relaxed);
-        let last = r(&self.pose_last_capture_ns);
-        serde_json::json!({
-            "can": {
-                "rx_frames": r(&self.can_rx_frames),
-                "tx_frames": r(&self.can_tx_frames),
-                "tx_dropped": r(&self.can_tx_dropped),
-                "invalid_frames": r(&self.can_invalid_frames),
-                "error_frames": r(&self.can_error_frames),
-                "bus_off": self.can_bus_off.load(Ordering::Relaxed),
-                "bus_offs": r(&self.can_bus_offs),
-                "state": BusState::from_u8(self.can_state.load(Ordering::Relaxed)).name(),
-                "error_passives": r(&self.can_error_passives),
-                "controller_errors": r(&self.can_controller_errors),
-                "downs": r(&self.can_downs),
-                "faulted_mask": r(&self.hw_faulted),
-                "known_mask": r(&self.hw_known),
-            },
-            "vision": {
-                "fresh": self.pose_fresh.load(Ordering::Relaxed),
-                "last_pose_age_ms": (last != 0).then(|| now_ns.saturating_sub(last) as f64 / 1e6),
-                "received": r(&self.pose_received),
-                "accepted": r(&self.pose_accepted),
-                "rejected_malformed": r(&self.pose_malformed),
-                "rejected_not_detected": r(&self.pose_not_detected),
-                "rejected_out_of_order": r(&self.pose_out_of_order),
-                "rejected_stale": r(&self.pose_stale),
-                "rejected_teleport": r(&self.pose_teleports),
-                "rejected_other_source": r(&self.pose_other_source),
-                "reanchors": r(&self.pose_reanchors),
-                "frames_lost": r(&self.pose_frames_lost),
-                "publishers_alive": r(&self.pose_publishers_alive),
-                "publishers_dead": r(&self.pose_publishers_dead),
-            }
-        })
-    }
-}
-
-/// The CAN controller's error state, as its error frames tell it (ISO 11898: error-active,
-/// warning at 96 errors, passive at 128, bus-off at 256 transmit errors).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[repr(u8)]
-pub enum BusState {
-    #[default]
-    ErrorActive = 0,
-    ErrorWarning = 1,
-    /// Still sends and receives, but errors are piling up (wiring, termination, a bad node).
-    ErrorPassive = 2,
-    /// The controller left the bus: nothing goes out or comes in until it restarts.
-    BusOff = 3,
-}
-
-impl BusState {
-    pub fn from_u8(v: u8) -> BusState {
-        match v {
-            1 => BusState::ErrorWarning,
-            2 => BusState::ErrorPassive,
-            3 => BusState::BusOff,
-            _ => BusState::ErrorActive,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            BusState::ErrorActive => "error-active",
-            BusState::ErrorWarning => "error-warning",
-            BusState::ErrorPassive => "error-passive",
-            BusState::BusOff => "bus-off",
-        }
-    }
-}
 
 /// Follows the controller's state through the bus's events: error frames (bus-off, the
 /// controller's warning / passive / back-to-active reports, restarted), and the fact that frames
@@ -398,7 +273,7 @@ pub struct CanHardware {
     heartbeats_in_a_row: u32,
     /// Every board is to be NMT-started once the heartbeat runs (at start, after a reopen).
     start_all: bool,
-    stats: std::sync::Arc<crate::rt::LoopStats>,
+    stats: std::sync::Arc<IoStats>,
 }
 
 /// The boards are NMT-started only after this many heartbeats in a row from the loop: then the
@@ -409,13 +284,10 @@ impl CanHardware {
     /// Opens the configured interface (it must exist). Nothing is sent yet: the loop's first
     /// `write`s send the heartbeat, and the boards are NMT-started once it runs (a board
     /// started before the loop would time the daemon out while the loop starts).
-    pub fn open(
-        cfg: &Config,
-        stats: std::sync::Arc<crate::rt::LoopStats>,
-    ) -> Result<CanHardware, CanError> {
+    pub fn open(cfg: &Config, stats: std::sync::Arc<IoStats>) -> Result<CanHardware, CanError> {
         let daemon_node =
             NodeId::new(cfg.bus.daemon_node).ok_or(CanError::DaemonNode(cfg.bus.daemon_node))?;
-        let now = crate::rt::monotonic_ns();
+        let now = softgait_rt::clock::monotonic_ns();
         let robot = Robot::new(cfg, daemon_node, now)?;
         let mut bus_cfg = BusConfig::new(&cfg.bus.interface, Filters::DAEMON);
         bus_cfg.max_frames_per_drain = 1024;
@@ -462,7 +334,7 @@ impl CanHardware {
     /// Every channel at zero, sent now (the safe state), then NMT stop for every board: what
     /// the daemon does on its way out.
     pub fn shut_down(&mut self) {
-        let now = crate::rt::monotonic_ns();
+        let now = softgait_rt::clock::monotonic_ns();
         // No NMT start on the way out: the last heartbeat must not start a board just stopped.
         self.start_all = false;
         self.heartbeats_in_a_row = 0;
@@ -524,7 +396,7 @@ impl CanHardware {
 
     fn publish(&self) {
         let s = self.bus.stats();
-        let st = &self.stats.io;
+        let st = &*self.stats;
         st.can_rx_frames.store(s.rx_frames, Ordering::Relaxed);
         st.can_tx_frames.store(s.tx_frames, Ordering::Relaxed);
         st.can_tx_dropped.store(s.tx_dropped, Ordering::Relaxed);
@@ -578,11 +450,9 @@ impl Hardware for CanHardware {
         }
         let fb = self.robot.feedback(now_ns, self.bus.is_up());
         self.stats
-            .io
             .hw_faulted
             .store(u64::from(fb.faulted), Ordering::Relaxed);
         self.stats
-            .io
             .hw_known
             .store(u64::from(fb.known), Ordering::Relaxed);
         self.publish();
@@ -602,69 +472,6 @@ impl Hardware for CanHardware {
     }
 }
 
-/// The iceoryx2 pose subscriber as the loop's [`PoseSource`], with its counters published.
-pub struct VisionSource {
-    sub: PoseSubscriber,
-    stats: std::sync::Arc<crate::rt::LoopStats>,
-}
-
-impl VisionSource {
-    pub fn new(sub: PoseSubscriber, stats: std::sync::Arc<crate::rt::LoopStats>) -> VisionSource {
-        VisionSource { sub, stats }
-    }
-}
-
-impl PoseSource for VisionSource {
-    fn latest_pose(&mut self, now_ns: u64) -> Option<Pose> {
-        let pose = self.sub.latest(now_ns);
-        let s = *self.sub.stats();
-        let st = &self.stats.io;
-        st.pose_received.store(s.received, Ordering::Relaxed);
-        st.pose_accepted.store(s.accepted, Ordering::Relaxed);
-        st.pose_malformed.store(s.malformed, Ordering::Relaxed);
-        st.pose_not_detected
-            .store(s.not_detected, Ordering::Relaxed);
-        st.pose_out_of_order
-            .store(s.non_monotonic + s.from_future, Ordering::Relaxed);
-        st.pose_stale.store(s.stale, Ordering::Relaxed);
-        st.pose_teleports.store(s.teleports, Ordering::Relaxed);
-        st.pose_other_source
-            .store(s.other_source, Ordering::Relaxed);
-        st.pose_reanchors.store(s.reanchors, Ordering::Relaxed);
-        st.pose_frames_lost.store(s.frames_lost, Ordering::Relaxed);
-        if let Some(p) = self.sub.last_accepted() {
-            st.pose_last_capture_ns
-                .store(p.capture_ns, Ordering::Relaxed);
-        }
-        st.pose_fresh.store(pose.is_some(), Ordering::Relaxed);
-        pose
-    }
-}
-
-/// The loop's `IO`: the boards and the camera.
-pub struct RobotIo {
-    pub can: CanHardware,
-    pub vision: VisionSource,
-}
-
-impl Hardware for RobotIo {
-    #[inline]
-    fn read(&mut self, now_ns: u64) -> Feedback {
-        self.can.read(now_ns)
-    }
-    #[inline]
-    fn write(&mut self, now_ns: u64, commands: &Commands) {
-        self.can.write(now_ns, commands)
-    }
-}
-
-impl PoseSource for RobotIo {
-    #[inline]
-    fn latest_pose(&mut self, now_ns: u64) -> Option<Pose> {
-        self.vision.latest_pose(now_ns)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -676,7 +483,7 @@ mod tests {
     /// silence test's times are written for.
     fn robot() -> Robot {
         let examples = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../examples"));
-        let text = include_str!("../../examples/paper-robot.toml");
+        let text = include_str!("../../../examples/paper-robot.toml");
         let mut cfg = Config::parse(text, "paper-robot.toml", examples).unwrap();
         cfg.bus.board_timeout_ms = 500;
         Robot::new(&cfg, NodeId::new(cfg.bus.daemon_node).unwrap(), 0).unwrap()
@@ -930,23 +737,5 @@ mod tests {
         assert_eq!((fb.faulted, fb.known), (0b111, 0), "{fb:?}");
         assert_eq!(fb.causes[..3], [cause::BUS_DOWN; 3]);
         assert_eq!(cause::describe(cause::BUS_DOWN), "CAN interface down");
-    }
-
-    #[test]
-    fn the_status_names_the_controller_state() {
-        let s = IoStats::default();
-        s.can_state.store(BusState::BusOff as u8, Ordering::Relaxed);
-        s.can_bus_off.store(true, Ordering::Relaxed);
-        let j = s.to_json(0);
-        assert_eq!(j["can"]["state"], "bus-off");
-        assert_eq!(j["can"]["bus_off"], true);
-        for st in [
-            BusState::ErrorActive,
-            BusState::ErrorWarning,
-            BusState::ErrorPassive,
-            BusState::BusOff,
-        ] {
-            assert_eq!(BusState::from_u8(st as u8), st);
-        }
     }
 }

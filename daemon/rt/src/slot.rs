@@ -7,9 +7,8 @@
 //! never has to free anything, and the supervisor empties `retired` on every call. Every
 //! operation is one or two atomic swaps: no locks, no waiting, no allocation on the loop's side.
 
+use crate::sync::{Arc, AtomicPtr, AtomicU64, Ordering};
 use std::ptr;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicPtr, AtomicU64, Ordering};
 
 struct Shared<T> {
     pending: AtomicPtr<T>,
@@ -20,11 +19,13 @@ struct Shared<T> {
 
 impl<T> Drop for Shared<T> {
     fn drop(&mut self) {
-        for p in [self.pending.get_mut(), self.retired.get_mut()] {
+        // A swap rather than get_mut, which loom's atomics lack; both ends are gone anyway.
+        for a in [&self.pending, &self.retired] {
+            let p = a.swap(ptr::null_mut(), Ordering::Acquire);
             if !p.is_null() {
                 // SAFETY: non-null pointers in the slot always come from Box::into_raw and are
                 // owned by the slot; both ends are gone, so nobody else can reach them.
-                drop(unsafe { Box::from_raw(*p) });
+                drop(unsafe { Box::from_raw(p) });
             }
         }
     }
@@ -141,7 +142,7 @@ impl<T> Take<T> {
     }
 }
 
-#[cfg(test)]
+#[cfg(all(test, not(feature = "loom")))]
 mod tests {
     use super::*;
     use std::sync::atomic::AtomicUsize;
@@ -205,5 +206,57 @@ mod tests {
         drop(offer);
         drop(take);
         assert_eq!(drops.load(Ordering::SeqCst), 2);
+    }
+}
+
+/// The slot under loom: the supervisor offers two values (the second may supersede the first)
+/// while the loop takes, retires and takes again; in every interleaving the loop sees only
+/// fully written values, each value is freed exactly once, and never by the loop.
+#[cfg(all(test, feature = "loom"))]
+mod loom_tests {
+    use super::*;
+    use loom::cell::UnsafeCell;
+
+    /// A value whose contents loom tracks: reading it without a happens-before edge from its
+    /// writer fails the model.
+    struct Gait(UnsafeCell<u32>);
+
+    fn gait(v: u32) -> Box<Gait> {
+        let g = Box::new(Gait(UnsafeCell::new(0)));
+        g.0.with_mut(|p| unsafe { *p = v });
+        g
+    }
+
+    #[test]
+    fn offer_take_retire_collect_in_every_interleaving() {
+        loom::model(|| {
+            let (mut offer, mut take) = slot::<Gait>();
+            let t = loom::thread::spawn(move || {
+                let mut seen = Vec::new();
+                let mut current: Option<Box<Gait>> = None;
+                for _ in 0..2 {
+                    if let Some(new) = take.take() {
+                        seen.push(new.0.with(|p| unsafe { *p }));
+                        if let Some(old) = current.replace(new) {
+                            // take() succeeded, so the retired slot was free.
+                            assert!(take.retire(old).is_ok());
+                        }
+                    }
+                }
+                // Hand the last one back too, as the loop does when it stops using it.
+                if let Some(old) = current {
+                    let _ = take.retire(old);
+                }
+                seen
+            });
+            offer.offer(gait(1));
+            offer.offer(gait(2));
+            offer.collect();
+            let seen = t.join().unwrap();
+            assert!(seen.iter().all(|v| *v == 1 || *v == 2), "{seen:?}");
+            assert!(seen.windows(2).all(|w| w[0] < w[1]), "{seen:?}");
+            assert!(seen.len() as u64 + offer.superseded() <= 2);
+            offer.collect();
+        });
     }
 }

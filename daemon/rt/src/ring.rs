@@ -4,10 +4,8 @@
 //! ever waits for the other or allocates after construction: a full ring refuses the item and
 //! counts it as dropped (the loop must never block on a slow supervisor).
 
-use std::cell::UnsafeCell;
+use crate::sync::{Arc, AtomicU64, AtomicUsize, Ordering, UnsafeCell, own_load};
 use std::mem::MaybeUninit;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 struct Shared<T, const N: usize> {
     /// N slots, on the heap (built in place: a large ring would not fit on a stack).
@@ -61,14 +59,14 @@ impl<T: Copy, const N: usize> Producer<T, N> {
     #[inline]
     pub fn push(&mut self, item: T) -> bool {
         let s = &*self.shared;
-        let tail = s.tail.load(Ordering::Relaxed);
+        let tail = own_load(&s.tail);
         let next = (tail + 1) % N;
         if next == s.head.load(Ordering::Acquire) {
             s.dropped.fetch_add(1, Ordering::Relaxed);
             return false;
         }
         // SAFETY: slot `tail` is not readable by the consumer until tail is published below.
-        unsafe { (*s.buf[tail].get()).write(item) };
+        s.buf[tail].with_mut(|p| unsafe { (*p).write(item) });
         s.tail.store(next, Ordering::Release);
         true
     }
@@ -84,12 +82,12 @@ impl<T: Copy, const N: usize> Consumer<T, N> {
     #[inline]
     pub fn pop(&mut self) -> Option<T> {
         let s = &*self.shared;
-        let head = s.head.load(Ordering::Relaxed);
+        let head = own_load(&s.head);
         if head == s.tail.load(Ordering::Acquire) {
             return None;
         }
         // SAFETY: slot `head` was initialised by the producer before it published tail past it.
-        let item = unsafe { (*s.buf[head].get()).assume_init() };
+        let item = s.buf[head].with(|p| unsafe { (*p).assume_init() });
         s.head.store((head + 1) % N, Ordering::Release);
         Some(item)
     }
@@ -100,7 +98,7 @@ impl<T: Copy, const N: usize> Consumer<T, N> {
     }
 }
 
-#[cfg(test)]
+#[cfg(all(test, not(feature = "loom")))]
 mod tests {
     use super::*;
 
@@ -140,5 +138,43 @@ mod tests {
             }
         }
         t.join().unwrap();
+    }
+}
+
+/// The ring under loom: every interleaving of a producer and a consumer (with loom's model of
+/// the C++ memory orderings) delivers every item once, in order, and never reads a slot the
+/// producer has not finished writing (loom's cell tracking fails the test on such a race).
+#[cfg(all(test, feature = "loom"))]
+mod loom_tests {
+    use super::*;
+
+    #[test]
+    fn producer_and_consumer_in_every_interleaving() {
+        loom::model(|| {
+            // Three slots: capacity 2, so the three pushes wrap around and meet a full ring.
+            let (mut p, mut c) = ring::<u32, 3>();
+            let t = loom::thread::spawn(move || {
+                let mut sent = 0;
+                for i in 1..=3 {
+                    if p.push(i) {
+                        sent += 1;
+                    }
+                }
+                (sent, p.dropped())
+            });
+            let mut got = Vec::new();
+            for _ in 0..3 {
+                if let Some(v) = c.pop() {
+                    got.push(v);
+                }
+            }
+            let (sent, dropped) = t.join().unwrap();
+            while let Some(v) = c.pop() {
+                got.push(v);
+            }
+            assert_eq!(got.len(), sent, "{got:?}");
+            assert_eq!(sent as u64 + dropped, 3);
+            assert!(got.windows(2).all(|w| w[0] < w[1]), "order: {got:?}");
+        });
     }
 }

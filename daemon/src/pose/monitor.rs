@@ -1,0 +1,85 @@
+//! The pose publishers' liveness, checked off the loop (it lists files): iceoryx2 reports no
+//! dead publisher, so dead nodes are found and cleaned here.
+
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+
+use super::service::{PoseError, PoseService, PoseServiceConfig};
+
+/// The publishers on the service, as found by [`PoseSubscriber::check_publishers`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PublisherHealth {
+    /// Publishers whose node is alive.
+    pub alive_publishers: usize,
+    /// Publishers whose process died (before cleanup).
+    pub dead_publishers: usize,
+    /// Dead nodes (publishers or subscribers) removed from the service now.
+    pub dead_nodes_removed: u64,
+    /// Dead nodes that could not be removed (another user's, or being cleaned elsewhere).
+    pub failed_cleanups: u64,
+}
+
+/// One node with publishers on the pose service (a camera process), as
+/// [`PoseMonitor::check_publisher_nodes`] found it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PublisherNode {
+    /// iceoryx2's unique node id: a restarted camera is a new node.
+    pub id: u128,
+    /// The node's name ("" when its details could not be read).
+    pub name: String,
+    pub publishers: usize,
+    /// false: its process died (the node's resources are removed by this check).
+    pub alive: bool,
+}
+
+impl PublisherNode {
+    pub(super) fn of(view: &impl NodeView, publishers: usize, alive: bool) -> PublisherNode {
+        PublisherNode {
+            id: view.id().value(),
+            name: view
+                .details()
+                .as_ref()
+                .map(|d| d.name().as_str().to_string())
+                .unwrap_or_default(),
+            publishers,
+            alive,
+        }
+    }
+}
+
+/// Watches the pose service's publishers from a thread other than the real-time one: iceoryx2
+/// never reports a publisher that was killed (its samples just stop), so this finds dead nodes
+/// and removes their stale resources. It has no subscriber port, so it takes no samples.
+pub struct PoseMonitor {
+    service: PoseService,
+}
+
+impl PoseMonitor {
+    /// Opens (or creates) the service with its own node.
+    pub fn new(config: &PoseServiceConfig) -> Result<Self, PoseError> {
+        Ok(Self {
+            service: PoseService::open(config)?,
+        })
+    }
+
+    /// See [`PoseSubscriber::check_publishers`]. Lists files under /dev/shm and /tmp/iceoryx2:
+    /// call it every second or so from a normal-priority thread.
+    pub fn check_publishers(&self) -> Result<PublisherHealth, PoseError> {
+        self.service.check_publishers()
+    }
+
+    /// [`PoseMonitor::check_publishers`], also handing each node with publishers (alive or
+    /// dead) to `each`: counts alone cannot tell a camera that died and was replaced between
+    /// two checks from one that lived on.
+    pub fn check_publisher_nodes(
+        &self,
+        each: impl FnMut(PublisherNode),
+    ) -> Result<PublisherHealth, PoseError> {
+        self.service.check_publisher_nodes(each)
+    }
+
+    /// Publishers connected right now, as iceoryx2 counts them (dead ones included until cleaned).
+    pub fn publisher_count(&self) -> usize {
+        self.service.pubsub.dynamic_config().number_of_publishers()
+    }
+}
