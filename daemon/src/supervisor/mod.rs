@@ -12,14 +12,14 @@
 //! It has no clock and no thread of its own: [`Supervisor::poll`] is given the time, so tests
 //! drive it with a simulated clock; the daemon calls it from its supervisor thread.
 
-use crate::config::{Bound as CfgBound, Config, MAX_LIMBS, Timing};
-use crate::drift::{GaitDriftTest, PeriodReport};
+use crate::config::{Config, MAX_LIMBS, Timing};
+use crate::drift::GaitDriftTest;
 use crate::journal::ObservationLog;
 use crate::learning::{Learner, Update, exploration_gait};
 use planner::gait::Gait;
 use planner::graph::{Graph, Transition};
 use planner::model::Model;
-use planner::optimize::{Bound, Bounds, PlanRequest, Task, TimeBudget, plan};
+use planner::optimize::plan;
 use planner::rewards::{Rewards, TransitionTimes};
 use softgait_rt::events::{FaultEvent, FaultKind, LoopEvent};
 use softgait_rt::hardware::limb_bit;
@@ -29,110 +29,18 @@ use softgait_rt::slot::Offer;
 use std::path::PathBuf;
 use tracing::{info, warn};
 
+mod request;
+mod status;
+
+pub use request::SupervisorError;
+use request::task_of;
+pub use status::{Mode, PeriodSummary, PlanSummary, Status};
+
 /// Where the rewards learned before a drift are kept when re-exploring starts over.
 pub const BEFORE_DRIFT_FILE: &str = "learned-rewards.before-drift.csv";
 
-/// What the robot is doing, for the status.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Mode {
-    /// Walking every allowed arc to learn the rewards.
-    Exploring,
-    /// Walking the task's optimal gait.
-    Walking,
-    /// No gait can be run (planning failed, or nothing moves); everything is cool.
-    Stopped,
-}
-
-/// A plan the supervisor made, for the status and the log.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct PlanSummary {
-    pub generation: u64,
-    pub kind: &'static str,
-    /// The walk as digit strings, first = last.
-    pub walk: Vec<String>,
-    /// Planned J(L) of one period: [x, y, theta].
-    pub planned: [f64; 3],
-    /// Standard deviation of a period's reward about `planned` from the learned variances and
-    /// the uncertainty of the means, at plan time (the drift test's use it as they learn on).
-    pub sigma: [f64; 3],
-    pub optimal: bool,
-    pub solve_ms: f64,
-    /// Limbs (1-based) treated as stuck relaxed.
-    pub stuck_limbs: Vec<usize>,
-}
-
-/// The supervisor's view, for `softgait status`.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct Status {
-    pub mode: Mode,
-    pub plan: Option<PlanSummary>,
-    /// The generation the loop runs (None until it adopted one).
-    pub running_generation: Option<u64>,
-    /// Arcs with at least k own samples, of all allowed arcs.
-    pub coverage: (usize, usize),
-    pub observations: u64,
-    pub accepted: u64,
-    pub rejected: u64,
-    /// Samples beyond what one transition can do (learning.max_step): never learned.
-    pub implausible: u64,
-    pub without_pose: u64,
-    pub last_period: Option<PeriodSummary>,
-    pub drifts: u64,
-    pub faulty_limbs: Vec<usize>,
-    pub last_fault: Option<String>,
-    /// Whether the last transition had poses at both ends (false: walking open-loop, learning
-    /// paused).
-    pub vision_fresh: bool,
-    /// When the loop saw the last fault, and when it adopted the running gait (CLOCK_MONOTONIC
-    /// ns, stamped by the loop): their difference is the fault-to-new-gait latency.
-    pub last_fault_ns: Option<u64>,
-    pub adopted_ns: Option<u64>,
-    pub last_error: Option<String>,
-    /// Events the loop had to drop because the ring was full.
-    pub dropped_events: u64,
-}
-
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct PeriodSummary {
-    pub period: u32,
-    pub observed: [f64; 3],
-    pub planned: [f64; 3],
-    pub z: [f64; 3],
-    pub cusum_pos: [f64; 3],
-    pub cusum_neg: [f64; 3],
-    pub drift: Option<String>,
-}
-
-impl From<&PeriodReport> for PeriodSummary {
-    fn from(r: &PeriodReport) -> Self {
-        PeriodSummary {
-            period: r.period,
-            observed: r.observed,
-            planned: r.planned,
-            z: r.z,
-            cusum_pos: r.s_pos,
-            cusum_neg: r.s_neg,
-            drift: r.drift.map(|d| d.to_string()),
-        }
-    }
-}
-
 /// The status's `last_error` while every limb is faulted.
 const ALL_FAULTED: &str = "every limb is faulted: no gait can run until one recovers";
-
-/// Errors the supervisor cannot work around.
-#[derive(Debug, thiserror::Error)]
-pub enum SupervisorError {
-    #[error("the robot model: {0}")]
-    Model(String),
-    #[error("the task: {0}")]
-    Task(String),
-    #[error("{0}")]
-    Learn(#[from] crate::learning::LearnError),
-    #[error("prior rewards {path}: {message}")]
-    Prior { path: String, message: String },
-}
 
 /// The supervisor. Build it before the loop starts (it may read the state directory and the
 /// prior CSV), then call [`Supervisor::start`] and [`Supervisor::poll`].
@@ -762,32 +670,6 @@ impl Supervisor {
         }
     }
 
-    fn request(&self, graph: &Graph) -> Result<PlanRequest, String> {
-        let t = &self.cfg.task;
-        let task = task_of(&self.cfg).map_err(|e| e.to_string())?;
-        let mut req = PlanRequest::new(task, t.l_max.unwrap_or(u32::MAX));
-        req.l_max = t.l_max;
-        let b = |x: Option<CfgBound>| x.map_or(Bound::FREE, |b| Bound { lo: b.lo, hi: b.hi });
-        req.bounds = Bounds {
-            x: b(t.eps_x),
-            y: b(t.eps_y),
-            theta: b(t.eps_theta),
-        };
-        if let Some(t_max) = t.t_max {
-            req.time_budget = Some(TimeBudget {
-                t_max,
-                times: self.times(),
-            });
-        }
-        // Plan only over states reachable from where the robot is.
-        req.start = self
-            .model
-            .state(self.last_state as usize)
-            .ok()
-            .filter(|s| graph.contains_state(*s));
-        Ok(req)
-    }
-
     fn times(&self) -> TransitionTimes {
         let tr = &self.cfg.transition;
         let mut times = match tr.timing {
@@ -905,13 +787,4 @@ fn keep_aside(path: &std::path::Path) -> Result<PathBuf, crate::learning::LearnE
         message: "10,000 rejected copies already kept beside it: clean up the state directory"
             .into(),
     })
-}
-
-/// The config's objective as the planner's task.
-fn task_of(cfg: &Config) -> Result<Task, SupervisorError> {
-    cfg.task
-        .objective
-        .to_string()
-        .parse::<Task>()
-        .map_err(|e| SupervisorError::Task(e.to_string()))
 }

@@ -1,4 +1,4 @@
-"""The pose message: the Python mirror of `Pose` in daemon/src/pose.rs.
+"""The pose message: the Python mirror of `WirePose` in daemon/src/pose/wire.rs.
 
 The layout is defined once, in Rust; this ctypes structure repeats it field for field. iceoryx2
 refuses to connect a publisher and a subscriber whose type name, size or alignment differ, and the
@@ -84,7 +84,7 @@ def pose_layout() -> list[tuple[str, int, int]]:
 
 @dataclass(frozen=True)
 class ServiceSettings:
-    """The service settings; must equal `ServiceSettings::DEFAULT` in daemon/src/pose.rs.
+    """The service settings; must equal `ServiceSettings::DEFAULT` in daemon/src/pose/wire.rs.
 
     Whoever creates the service first fixes them and an opener asking for more fails, so both
     sides ask for exactly these.
