@@ -29,6 +29,15 @@ pub use planner::optimize::MAX_T_MAX_S;
 pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
 /// Largest CSV the daemon or the command line reads: a complete table with statistics for
 /// [`MAX_LIMBS`] limbs (65,280 arcs, each row well under 256 bytes) fits.
+/// The widest bound a transition's reward may have, whatever the config says: |dx|, |dy| in the
+/// pose's length units (the planner's own limit, so a learned table always plans), |dtheta| in
+/// degrees (a sample's heading change is wrapped to (-180, 180]).
+pub const MAX_STEP_LIMIT: [f64; 3] = [
+    planner::rewards::MAX_DISPLACEMENT,
+    planner::rewards::MAX_DISPLACEMENT,
+    180.0,
+];
+
 pub const MAX_CSV_BYTES: u64 = 16 << 20;
 /// Longest control socket path in bytes: a Unix socket address holds 108 bytes including the
 /// terminating NUL.
@@ -475,9 +484,9 @@ impl Config {
     /// The most one transition can move the robot, [|dx|, |dy|, |dtheta|]: `learning.max_step`,
     /// else the farthest the teleport check lets a pose go in the longest a transition may take
     /// (pose.max_speed x (timeout_s + settle_s)), and a half turn; never past
-    /// [`crate::learning::MAX_STEP_LIMIT`].
+    /// [`MAX_STEP_LIMIT`].
     pub fn max_step(&self) -> [f64; 3] {
-        let limit = crate::learning::MAX_STEP_LIMIT;
+        let limit = MAX_STEP_LIMIT;
         let m = self.learning.max_step.unwrap_or_else(|| {
             let d = self.pose.max_speed * (self.transition.timeout_s + self.transition.settle_s);
             [d, d, 180.0]
@@ -855,7 +864,7 @@ impl Validator<'_> {
             return Err(self.err("learning.explore_repetitions", "must be at least 1"));
         }
         if let Some(m) = l.max_step {
-            let limit = crate::learning::MAX_STEP_LIMIT;
+            let limit = MAX_STEP_LIMIT;
             for (c, (v, max)) in m.iter().zip(limit).enumerate() {
                 if !(v.is_finite() && *v > 0.0 && *v <= max) {
                     return Err(self.err(

@@ -12,8 +12,7 @@
 //! (the graph of allowed transitions is complete on its states, hence Eulerian). Learned rewards
 //! persist in the state directory with atomic writes and are reloaded at start.
 
-use crate::config::{Learning as LearningConfig, state_string};
-use crate::executor::Observation;
+use crate::config::{Learning as LearningConfig, MAX_STEP_LIMIT, state_string};
 use crate::pose::Pose;
 use nalgebra::{Isometry2, Vector2};
 use planner::gait::{Circulation, Gait};
@@ -22,6 +21,7 @@ use planner::model::Model;
 use planner::rewards::csv::{self as table, ArcReader, ArcRow, Columns, CsvError};
 use planner::rewards::{ArcStats, Reward, Rewards, TransitionTimes};
 use planner::text::ReadError;
+use softgait_rt::events::Observation;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -33,15 +33,6 @@ pub const LEARNED_FILE: &str = "learned-rewards.csv";
 pub const MAX_LEARNED_FILE_BYTES: u64 = table::MAX_CSV_BYTES;
 // The daemon's other CSV reads (the prior, `softgait plan`) use config's bound: the same.
 const _: () = assert!(crate::config::MAX_CSV_BYTES == table::MAX_CSV_BYTES);
-/// The widest bound a transition's reward may have, whatever the config says: |dx|, |dy| in the
-/// pose's length units (the planner's own limit, so a learned table always plans), |dtheta| in
-/// degrees (a sample's heading change is wrapped to (-180, 180]).
-pub const MAX_STEP_LIMIT: [f64; 3] = [
-    planner::rewards::MAX_DISPLACEMENT,
-    planner::rewards::MAX_DISPLACEMENT,
-    180.0,
-];
-
 /// Heading change wrapped to (-180, 180] degrees.
 pub fn wrap_degrees(d: f64) -> f64 {
     let r = d.rem_euclid(360.0);

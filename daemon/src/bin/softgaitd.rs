@@ -8,7 +8,8 @@
 use clap::Parser;
 use softgait::config::Config;
 use softgait::notify::{WatchdogDecision, WatchdogGate};
-use softgait::rt::{RtSettings, bench_loop};
+use softgait::rt::bench_report_json;
+use softgait_rt::run::{RtSettings, bench_loop};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -106,7 +107,7 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
         if args.json {
-            match serde_json::to_string(&r) {
+            match serde_json::to_string(&bench_report_json(&r)) {
                 Ok(s) => println!("{s}"),
                 Err(e) => {
                     eprintln!("softgaitd: {e}");
@@ -181,13 +182,18 @@ fn init_tracing() {
 fn run(path: &std::path::Path) -> anyhow::Result<()> {
     use anyhow::Context;
     use softgait::control::ControlServer;
-    use softgait::executor::{ExecParams, Executor};
     use softgait::io::{CanHardware, RobotIo, VisionSource};
     use softgait::pose::{PoseMonitor, PoseServiceConfig, PoseSubscriber, PoseValidation};
-    use softgait::ring::ring;
-    use softgait::rt::{LoopParts, LoopStats, run_loop};
-    use softgait::slot::slot;
-    use softgait::supervisor::{Supervisor, run_thread};
+    use softgait::rt::LoopStats;
+    use softgait::service::threads::run_thread;
+    use softgait::service::watch::{
+        BusWatch, PublisherChange, PublisherWatch, pose_cfg_for_monitor,
+    };
+    use softgait::supervisor::Supervisor;
+    use softgait_rt::executor::Executor;
+    use softgait_rt::ring::ring;
+    use softgait_rt::run::{LoopParts, RtSettings, run_loop};
+    use softgait_rt::slot::slot;
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::time::{Duration, Instant};
@@ -221,7 +227,7 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
         max_speed: Some(cfg.pose.max_speed),
         ..PoseValidation::default()
     };
-    let period_ns = 1_000_000_000 / u64::from(cfg.rt.rate_hz.max(1));
+    let period_ns = softgait_rt::clock::period_ns(cfg.rt.rate_hz);
 
     // The loop thread builds its IO itself: iceoryx2 ports are not Send.
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<Vec<String>, String>>();
@@ -231,13 +237,13 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
             .name("softgait-rt".into())
             .spawn(move || {
                 let made = (|| -> Result<RobotIo, String> {
-                    let can = CanHardware::open(&cfg, Arc::clone(&stats))
+                    let can = CanHardware::open(&cfg, Arc::clone(&stats.io))
                         .map_err(|e| format!("CAN bus {}: {e}", cfg.bus.interface))?;
                     let sub = PoseSubscriber::new(&pose_cfg, validation)
                         .map_err(|e| format!("pose service {}: {e}", cfg.pose.service))?;
                     Ok(RobotIo {
                         can,
-                        vision: VisionSource::new(sub, Arc::clone(&stats)),
+                        vision: VisionSource::new(sub, Arc::clone(&stats.io)),
                     })
                 })();
                 let io = match made {
@@ -248,21 +254,16 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
                     }
                 };
                 let parts = LoopParts {
-                    executor: Executor::new(ExecParams::from_config(&cfg)),
+                    executor: Executor::new((&cfg).into()),
                     io,
                     gaits: take,
                     events: tx,
                 };
                 // Priority, affinity and locked memory now, so that refusals are logged at once.
-                let outcome = softgait::rt::RtSettings::from_config(&cfg).apply();
+                let outcome = RtSettings::from(&cfg).apply();
                 let _ = ready_tx.send(Ok(outcome.warnings));
-                let (mut parts, _, hist) = run_loop(
-                    softgait::rt::RtSettings::default(),
-                    period_ns,
-                    parts,
-                    &stats,
-                    &stop,
-                );
+                let (mut parts, _, hist) =
+                    run_loop(RtSettings::default(), period_ns, parts, &stats, &stop);
                 // The loop wrote the safe state; say it once more and stop the boards.
                 parts.io.can.shut_down();
                 Some(hist)
@@ -447,242 +448,4 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
         "softgaitd stopped"
     );
     Ok(())
-}
-
-/// What changed among the pose service's publisher nodes (camera processes) between two checks.
-#[derive(Debug, Clone, PartialEq, Eq)]
-enum PublisherChange {
-    /// A node seen with publishers is gone: `died` when its process was found dead (SIGKILL,
-    /// a crash), else it left or someone else (a restarted camera) already removed its remains.
-    Gone { name: String, id: u128, died: bool },
-    /// A node with publishers appeared (a camera started or came back).
-    Live { name: String, id: u128 },
-}
-
-/// Follows the publisher nodes by identity, not by count: a camera killed and restarted
-/// between two checks is one node gone and another live, though the count of live publishers
-/// never changed; a dead node that cannot be cleaned up is reported once, not every check.
-#[derive(Debug, Default)]
-struct PublisherWatch {
-    live: Vec<(u128, String)>,
-    dead_reported: Vec<u128>,
-}
-
-impl PublisherWatch {
-    fn update(&mut self, nodes: &[softgait::pose::PublisherNode]) -> Vec<PublisherChange> {
-        let mut out = Vec::new();
-        let is_dead = |id: u128| nodes.iter().any(|n| n.id == id && !n.alive);
-        for (id, name) in &self.live {
-            if !nodes.iter().any(|n| n.id == *id && n.alive) {
-                out.push(PublisherChange::Gone {
-                    name: name.clone(),
-                    id: *id,
-                    died: is_dead(*id),
-                });
-                self.dead_reported.push(*id);
-            }
-        }
-        // Dead without ever being seen alive (started and killed between two checks, or dead
-        // before the daemon started).
-        for n in nodes.iter().filter(|n| !n.alive) {
-            if !self.dead_reported.contains(&n.id) {
-                out.push(PublisherChange::Gone {
-                    name: n.name.clone(),
-                    id: n.id,
-                    died: true,
-                });
-                self.dead_reported.push(n.id);
-            }
-        }
-        for n in nodes.iter().filter(|n| n.alive) {
-            if !self.live.iter().any(|(id, _)| *id == n.id) {
-                out.push(PublisherChange::Live {
-                    name: n.name.clone(),
-                    id: n.id,
-                });
-            }
-        }
-        self.live = nodes
-            .iter()
-            .filter(|n| n.alive)
-            .map(|n| (n.id, n.name.clone()))
-            .collect();
-        // Remember reported deaths only while their nodes are still listed.
-        self.dead_reported.retain(|id| is_dead(*id));
-        out
-    }
-}
-
-/// Logs the CAN controller's state changes that the real-time loop publishes (it cannot log):
-/// bus-off once per bus-off, its end, and entries into error-passive.
-#[derive(Debug, Default)]
-struct BusWatch {
-    state: u8,
-    bus_offs: u64,
-    error_passives: u64,
-}
-
-/// What [`BusWatch`] logs after one look.
-#[derive(Debug, Default, PartialEq, Eq)]
-struct BusChanges {
-    bus_off: bool,
-    error_passive: bool,
-    /// The bus is back from bus-off, in this state.
-    back: Option<softgait::io::BusState>,
-}
-
-impl BusWatch {
-    fn changes(&mut self, state: u8, bus_offs: u64, passives: u64) -> BusChanges {
-        use softgait::io::BusState;
-        let mut c = BusChanges {
-            // Counted, so a bus-off shorter than this thread's look is still logged.
-            bus_off: bus_offs > self.bus_offs,
-            ..BusChanges::default()
-        };
-        c.error_passive =
-            !c.bus_off && passives > self.error_passives && state == BusState::ErrorPassive as u8;
-        let was_off = c.bus_off || self.state == BusState::BusOff as u8;
-        if was_off && state != BusState::BusOff as u8 {
-            c.back = Some(BusState::from_u8(state));
-        }
-        self.state = state;
-        self.bus_offs = bus_offs;
-        self.error_passives = passives;
-        c
-    }
-
-    fn check(&mut self, io: &softgait::io::IoStats, interface: &str) {
-        use std::sync::atomic::Ordering::Relaxed;
-        let c = self.changes(
-            io.can_state.load(Relaxed),
-            io.can_bus_offs.load(Relaxed),
-            io.can_error_passives.load(Relaxed),
-        );
-        if c.bus_off {
-            tracing::warn!(
-                interface,
-                bus_offs = self.bus_offs,
-                "CAN bus-off: the controller left the bus and the boards cannot be commanded; \
-                 every limb is treated as faulted and every channel is sent 0 until the bus \
-                 is back"
-            );
-        }
-        if c.error_passive {
-            tracing::warn!(
-                interface,
-                "CAN error-passive: errors are piling up on the bus (wiring, termination, a \
-                 failing node); still commanding the boards"
-            );
-        }
-        if let Some(state) = c.back {
-            tracing::info!(
-                interface,
-                state = state.name(),
-                "CAN bus back: the limbs return as their boards report"
-            );
-        }
-    }
-}
-
-fn pose_cfg_for_monitor(cfg: &Config) -> softgait::pose::PoseServiceConfig {
-    softgait::pose::PoseServiceConfig {
-        service: cfg.pose.service.clone(),
-        iceoryx2_config: cfg.pose.iceoryx2_config.clone(),
-        node_name: "softgaitd-monitor".into(),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use softgait::io::BusState;
-    use softgait::pose::PublisherNode;
-
-    fn node(id: u128, alive: bool) -> PublisherNode {
-        PublisherNode {
-            id,
-            name: format!("camera-{id}"),
-            publishers: 1,
-            alive,
-        }
-    }
-
-    fn gone(id: u128, died: bool) -> PublisherChange {
-        PublisherChange::Gone {
-            name: format!("camera-{id}"),
-            id,
-            died,
-        }
-    }
-
-    fn live(id: u128) -> PublisherChange {
-        PublisherChange::Live {
-            name: format!("camera-{id}"),
-            id,
-        }
-    }
-
-    #[test]
-    fn a_killed_camera_is_one_warning_however_its_death_is_seen() {
-        // Seen dead by this check (then cleaned up by it): one warning, none after.
-        let mut w = PublisherWatch::default();
-        assert_eq!(w.update(&[node(1, true)]), [live(1)]);
-        assert_eq!(w.update(&[node(1, true)]), []);
-        assert_eq!(w.update(&[node(1, false)]), [gone(1, true)]);
-        assert_eq!(w.update(&[]), []);
-        // Cleaned up by someone else before this check saw it dead: still one warning.
-        let mut w = PublisherWatch::default();
-        w.update(&[node(1, true)]);
-        assert_eq!(w.update(&[]), [gone(1, false)]);
-        assert_eq!(w.update(&[]), []);
-        // A dead node whose cleanup keeps failing is reported once, not every second.
-        let mut w = PublisherWatch::default();
-        w.update(&[node(1, true)]);
-        assert_eq!(w.update(&[node(1, false)]), [gone(1, true)]);
-        assert_eq!(w.update(&[node(1, false)]), []);
-        assert_eq!(w.update(&[node(1, false)]), []);
-    }
-
-    #[test]
-    fn a_camera_killed_and_restarted_between_two_checks_is_seen() {
-        // The count of live publishers stays 1 throughout: only identity shows it.
-        let mut w = PublisherWatch::default();
-        w.update(&[node(1, true)]);
-        assert_eq!(w.update(&[node(2, true)]), [gone(1, false), live(2)]);
-        // The new camera cleaned the old one up: or the old one is still listed dead.
-        let mut w = PublisherWatch::default();
-        w.update(&[node(1, true)]);
-        assert_eq!(
-            w.update(&[node(1, false), node(2, true)]),
-            [gone(1, true), live(2)]
-        );
-        assert_eq!(w.update(&[node(2, true)]), []);
-        // A camera that started and was killed between two checks.
-        let mut w = PublisherWatch::default();
-        w.update(&[node(2, true)]);
-        assert_eq!(w.update(&[node(2, true), node(3, false)]), [gone(3, true)]);
-        assert_eq!(w.update(&[node(2, true)]), []);
-    }
-
-    #[test]
-    fn bus_off_is_logged_once_and_its_end_once() {
-        let off = BusState::BusOff as u8;
-        let active = BusState::ErrorActive as u8;
-        let passive = BusState::ErrorPassive as u8;
-        let mut w = BusWatch::default();
-        assert_eq!(w.changes(active, 0, 0), BusChanges::default());
-        let c = w.changes(off, 1, 0);
-        assert!(c.bus_off && c.back.is_none(), "{c:?}");
-        assert_eq!(w.changes(off, 1, 0), BusChanges::default());
-        assert_eq!(w.changes(active, 1, 0).back, Some(BusState::ErrorActive));
-        assert_eq!(w.changes(active, 1, 0), BusChanges::default());
-        // A bus-off over between two looks: both said.
-        let c = w.changes(active, 2, 0);
-        assert!(c.bus_off && c.back == Some(BusState::ErrorActive), "{c:?}");
-        // Error-passive: once per entry.
-        assert!(w.changes(passive, 2, 1).error_passive);
-        assert!(!w.changes(passive, 2, 1).error_passive);
-        assert!(!w.changes(active, 2, 1).error_passive);
-        assert!(w.changes(passive, 2, 2).error_passive);
-    }
 }

@@ -14,18 +14,24 @@
 
 use crate::config::{Config, MAX_LIMBS, Timing};
 use crate::drift::{GaitDriftTest, PeriodReport};
-use crate::executor::{FaultEvent, FaultKind, GaitKind, GaitProgram, LoopEvent, limb_bit};
 use crate::journal::ObservationLog;
 use crate::learning::{Learner, Update, exploration_gait};
-use crate::ring::Consumer;
-use crate::slot::Offer;
 use planner::gait::Gait;
 use planner::graph::{Graph, Transition};
 use planner::model::Model;
-use planner::optimize::{PlanRequest, plan};
+use planner::optimize::plan;
 use planner::rewards::{Rewards, TransitionTimes};
+use softgait_rt::events::{FaultEvent, FaultKind, LoopEvent};
+use softgait_rt::hardware::limb_bit;
+use softgait_rt::program::{GaitKind, GaitProgram};
+use softgait_rt::ring::Consumer;
+use softgait_rt::slot::Offer;
 use std::path::PathBuf;
 use tracing::{info, warn};
+
+mod request;
+
+pub use request::{SupervisorError, TaskChangeError};
 
 /// Where the rewards learned before a drift are kept when re-exploring starts over.
 pub const BEFORE_DRIFT_FILE: &str = "learned-rewards.before-drift.csv";
@@ -49,35 +55,6 @@ impl From<&PeriodReport> for PeriodSummary {
 
 /// The status's `last_error` while every limb is faulted.
 const ALL_FAULTED: &str = "every limb is faulted: no gait can run until one recovers";
-
-/// Errors the supervisor cannot work around.
-#[derive(Debug, thiserror::Error)]
-pub enum SupervisorError {
-    #[error("the robot model: {0}")]
-    Model(#[source] planner::ModelError),
-    #[error("the task: {0}")]
-    Task(#[source] planner::TaskError),
-    #[error("{0}")]
-    Learn(#[from] crate::learning::LearnError),
-    /// The prior table cannot be read, parsed or learned from.
-    #[error("prior rewards {path}: {source}")]
-    Prior {
-        path: String,
-        #[source]
-        source: Box<dyn std::error::Error + Send + Sync>,
-    },
-}
-
-/// Why a task change (from the control socket) was refused; the robot keeps its task.
-#[derive(Debug, thiserror::Error)]
-pub enum TaskChangeError {
-    /// The planner's validation refused it (the control socket checks this before already).
-    #[error(transparent)]
-    Invalid(planner::TaskError),
-    /// Planning it failed (infeasible, standing still, ...): the status's reason.
-    #[error("{0}")]
-    NotPlanned(String),
-}
 
 /// The supervisor. Build it before the loop starts (it may read the state directory and the
 /// prior CSV), then call [`Supervisor::start`] and [`Supervisor::poll`].
@@ -600,7 +577,7 @@ impl Supervisor {
                         let bits = f.causes.get(k - 1).copied().unwrap_or(0);
                         format!(
                             "limb {k} ({name}): {}",
-                            crate::executor::cause::describe(bits)
+                            softgait_rt::hardware::cause::describe(bits)
                         )
                     })
                     .collect();
@@ -703,19 +680,6 @@ impl Supervisor {
             }
             Err(e) => self.stop(format!("planning failed: {e}")),
         }
-    }
-
-    /// The task as the planner's request: [`PlanRequest::for_task`] (the times only for a t_max
-    /// budget), planned only over the states reachable from where the robot is.
-    fn request(&self, graph: &Graph) -> Result<PlanRequest, planner::TaskError> {
-        let task = &self.cfg.task;
-        let mut req = PlanRequest::for_task(task, task.t_max.map(|_| self.times()))?;
-        req.start = self
-            .model
-            .state(self.last_state as usize)
-            .ok()
-            .filter(|s| graph.contains_state(*s));
-        Ok(req)
     }
 
     fn times(&self) -> TransitionTimes {
@@ -835,75 +799,4 @@ fn keep_aside(path: &std::path::Path) -> Result<PathBuf, crate::learning::LearnE
         message: "10,000 rejected copies already kept beside it: clean up the state directory"
             .into(),
     })
-}
-
-/// The supervisor thread's body: polls the loop's events and the loop statistics (overrun
-/// warnings, rate-limited) every `poll_ms` until `stop`, then saves the learned rewards and
-/// returns the supervisor. The control socket, when given, is served by a thread of its own
-/// ([`crate::control::serve`]) for as long as this one runs: reads are answered from the
-/// snapshot published here (the status at most every 20 ms and after each command), commands
-/// come through the bounded mailbox and are carried out here one at a time, each after the
-/// loop's pending events (a fault's re-plan goes first).
-pub fn run_thread<const N: usize>(
-    mut sup: Supervisor,
-    mut events: Consumer<LoopEvent, N>,
-    mut offer: Offer<GaitProgram>,
-    control: Option<crate::control::ControlServer>,
-    stats: std::sync::Arc<crate::rt::LoopStats>,
-    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    poll_ms: u64,
-) -> Supervisor {
-    use std::sync::atomic::{AtomicBool, Ordering};
-    let mut warn_limit = crate::rt::RateLimiter::new(5_000_000_000);
-    let mut overruns_seen = 0u64;
-    sup.start(&mut offer);
-    let shared = crate::control::Shared::new(&sup);
-    let mut publisher = crate::control::Publisher::default();
-    publisher.publish(&sup, &shared);
-    let stop_control = AtomicBool::new(false);
-    std::thread::scope(|scope| {
-        if let Some(server) = control {
-            let (shared, stats, stop_control) = (&shared, &*stats, &stop_control);
-            if let Err(e) = std::thread::Builder::new()
-                .name("softgait-control".into())
-                .spawn_scoped(scope, move || {
-                    crate::control::serve(server, shared, stats, stop_control)
-                })
-            {
-                warn!(error = %e, "the control socket thread did not start: no control socket");
-            }
-        }
-        while !stop.load(Ordering::Acquire) {
-            let now = crate::rt::monotonic_ns();
-            sup.poll(now, &mut events, &mut offer);
-            let overruns = stats.overruns.load(Ordering::Relaxed);
-            if overruns > overruns_seen
-                && let Some(suppressed) = warn_limit.allow(now)
-            {
-                warn!(overruns, suppressed, "the real-time loop missed deadlines");
-                overruns_seen = overruns;
-            }
-            // Each command after the loop's events: a fault's re-plan never waits behind socket
-            // work. At most what the mailbox can hold (one task, one action per limb) per round,
-            // each published, so that a flood of commands cannot keep the snapshot old.
-            publisher.publish(&sup, &shared);
-            for _ in 0..=MAX_LIMBS {
-                let Some((cmd, ticket)) = shared.mailbox.take() else {
-                    break;
-                };
-                let reply = crate::control::execute(cmd, &mut sup, &mut offer);
-                // Published before the reply goes out: a status asked after it shows its effect.
-                publisher.publish_now(&sup, &shared);
-                shared.mailbox.reply(ticket, reply);
-                sup.poll(crate::rt::monotonic_ns(), &mut events, &mut offer);
-            }
-            publisher.publish(&sup, &shared);
-            std::thread::sleep(std::time::Duration::from_millis(poll_ms.max(1)));
-        }
-        stop_control.store(true, Ordering::Release);
-    });
-    // Whatever the loop reported last still counts.
-    sup.poll(crate::rt::monotonic_ns(), &mut events, &mut offer);
-    sup.save(crate::rt::monotonic_ns());
-    sup
 }

@@ -23,13 +23,13 @@
 //! - Replies come in request order; a read pipelined behind a command waits for its reply, so
 //!   it shows the command's effect.
 
-use crate::executor::GaitProgram;
 use crate::protocol::{
     CanStatus, CommandReply, ErrorReply, GaitReply, GraphReply, IoStatus, LoopStatus, RewardsReply,
     Status, StatusReply, VisionStatus, ok_line,
 };
-use crate::slot::Offer;
 use crate::supervisor::Supervisor;
+use softgait_rt::program::GaitProgram;
+use softgait_rt::slot::Offer;
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
 use std::os::fd::AsRawFd;
