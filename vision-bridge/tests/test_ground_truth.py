@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from softgait_vision.protocol import Status
-from softgait_vision.rewards import Pose2, RewardTable, RewardTableError
+from softgait_vision.rewards import Pose2, Reward, RewardTable, RewardTableError
 from softgait_vision.sim import DEFAULT_LIMBS, GroundTruth, SimConfigError
 
 PAPER = Path(__file__).resolve().parents[2] / "examples" / "paper-rewards.csv"
@@ -154,3 +154,41 @@ def test_bad_reward_tables_name_the_problem(tmp_path, text, message):
     p.write_text(text)
     with pytest.raises(RewardTableError, match=message):
         RewardTable.from_csv(p)
+
+
+def test_the_daemons_learned_table_reads_with_its_statistics_columns(tmp_path: Path) -> None:
+    # learned-rewards.csv as the daemon writes it (daemon/src/learning.rs), with what the planner
+    # also accepts: a byte-order mark, comment lines and quoted cells.
+    p = tmp_path / "learned-rewards.csv"
+    p.write_text(
+        "\ufefffrom,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta,weight,seconds\n"
+        "# learned on the test table\n"
+        '"000","001",1.5,-0.25,3,4,0.01,0.02,0.5,3.4,1.2\n'
+        "001,000,-1.5,0.25,-3,0,0,0,0,0,0\n"
+    )
+    table = RewardTable.from_csv(p)
+    assert table.limbs == 3
+    assert table.reward("000", "001") == Reward(1.5, -0.25, 3.0)
+    assert table.reward("001", "000") == Reward(-1.5, 0.25, -3.0)
+    assert RewardTable.from_text(p.read_text(), "reply").arcs == table.arcs
+
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        (
+            "from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta,weight,seconds\n000,001,1,2,3\n",
+            ":2: expected 11 fields, got 5",
+        ),
+        (
+            "from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta,weight,seconds\n"
+            "000,001,1,2,3,4,x,0,0,0,0\n",
+            ":2: field 'var_dx': 'x' is not a number",
+        ),
+        ("from,to,dx,dy,dtheta,count\n000,001,1,2,3,4\n", ":1: header must be"),
+        ("# only a comment\n", ":1: header must be"),
+    ],
+)
+def test_bad_learned_tables_name_the_line_and_field(text: str, message: str) -> None:
+    with pytest.raises(RewardTableError, match=message):
+        RewardTable.from_text(text, "learned-rewards.csv")

@@ -12,6 +12,11 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+# The columns of a reward table, and of the daemon's learned table (its learner's statistics
+# after the rewards: daemon/src/learning.rs).
+PLAIN_COLUMNS = ("from", "to", "dx", "dy", "dtheta")
+LEARNED_COLUMNS = (*PLAIN_COLUMNS, "count", "var_dx", "var_dy", "var_dtheta", "weight", "seconds")
+
 
 class RewardTableError(ValueError):
     """A reward table file is malformed; the message names the file, line and field."""
@@ -61,54 +66,71 @@ class RewardTable:
 
     @classmethod
     def from_csv(cls, path: str | Path) -> RewardTable:
-        """Reads `from,to,dx,dy,dtheta` (the format of examples/paper-rewards.csv)."""
+        """Reads a reward table file (see `from_text`)."""
         path = Path(path)
         try:
             text = path.read_text()
         except OSError as e:
             raise RewardTableError(f"cannot read reward table {path}: {e.strerror}") from None
-        rows = csv.reader(text.splitlines())
-        header = next(rows, None)
-        expected = ["from", "to", "dx", "dy", "dtheta"]
-        if header is None or [h.strip() for h in header] != expected:
-            raise RewardTableError(
-                f"{path}:1: header must be {','.join(expected)}, got {','.join(header or [])!r}"
-            )
+        return cls.from_text(text, str(path))
+
+    @classmethod
+    def from_text(cls, text: str, source: str) -> RewardTable:
+        """Parses `from,to,dx,dy,dtheta` (examples/paper-rewards.csv) or the daemon's learned
+        table, which adds the learner's statistics columns (learned-rewards.csv, `softgait
+        rewards`); lines starting with `#` are comments, as the planner reads them. Errors name
+        `source`, the line and the field."""
         arcs: dict[tuple[str, str], Reward] = {}
         limbs: int | None = None
-        for line_no, row in enumerate(rows, start=2):
-            if not row or all(not c.strip() for c in row):
+        header: list[str] | None = None
+        for line_no, line in enumerate(text.splitlines(), start=1):
+            if line_no == 1:
+                line = line.removeprefix("\ufeff")
+            if not line.strip() or line.lstrip().startswith("#"):
                 continue
-            if len(row) != 5:
-                raise RewardTableError(f"{path}:{line_no}: expected 5 fields, got {len(row)}")
+            row = next(csv.reader([line]))
+            if header is None:
+                header = [h.strip() for h in row]
+                if header not in (list(PLAIN_COLUMNS), list(LEARNED_COLUMNS)):
+                    raise RewardTableError(
+                        f"{source}:{line_no}: header must be {','.join(PLAIN_COLUMNS)} or "
+                        f"{','.join(LEARNED_COLUMNS)}, got {line!r}"
+                    )
+                continue
+            if len(row) != len(header):
+                raise RewardTableError(
+                    f"{source}:{line_no}: expected {len(header)} fields, got {len(row)}"
+                )
             a, b = row[0].strip(), row[1].strip()
             for name, state in (("from", a), ("to", b)):
                 if not state or any(ch not in "01" for ch in state):
                     raise RewardTableError(
-                        f"{path}:{line_no}: field {name!r}: state {state!r} must be digits 0/1"
+                        f"{source}:{line_no}: field {name!r}: state {state!r} must be digits 0/1"
                     )
             if limbs is None:
                 limbs = len(a)
             if len(a) != limbs or len(b) != limbs:
                 raise RewardTableError(
-                    f"{path}:{line_no}: states must have {limbs} limbs, got {a!r} -> {b!r}"
+                    f"{source}:{line_no}: states must have {limbs} limbs, got {a!r} -> {b!r}"
                 )
             if a == b:
-                raise RewardTableError(f"{path}:{line_no}: arc {a} -> {b} is a self-loop")
+                raise RewardTableError(f"{source}:{line_no}: arc {a} -> {b} is a self-loop")
             values = []
-            for name, cell in zip(("dx", "dy", "dtheta"), row[2:], strict=True):
+            for name, cell in zip(header[2:], row[2:], strict=True):
                 try:
                     v = float(cell)
                 except ValueError:
                     raise RewardTableError(
-                        f"{path}:{line_no}: field {name!r}: {cell.strip()!r} is not a number"
+                        f"{source}:{line_no}: field {name!r}: {cell.strip()!r} is not a number"
                     ) from None
                 if not math.isfinite(v):
-                    raise RewardTableError(f"{path}:{line_no}: field {name!r} is not finite")
+                    raise RewardTableError(f"{source}:{line_no}: field {name!r} is not finite")
                 values.append(v)
             if (a, b) in arcs:
-                raise RewardTableError(f"{path}:{line_no}: arc {a} -> {b} appears twice")
-            arcs[(a, b)] = Reward(*values)
+                raise RewardTableError(f"{source}:{line_no}: arc {a} -> {b} appears twice")
+            arcs[(a, b)] = Reward(*values[:3])
+        if header is None:
+            raise RewardTableError(f"{source}:1: header must be {','.join(PLAIN_COLUMNS)}")
         if limbs is None:
-            raise RewardTableError(f"{path}: no arcs")
-        return cls(limbs, arcs, str(path))
+            raise RewardTableError(f"{source}: no arcs")
+        return cls(limbs, arcs, source)
