@@ -1186,25 +1186,13 @@ fn positive(v: &Validator<'_>, key: &str, x: f64) -> Result<(), ConfigError> {
 mod tests {
     use super::*;
 
-    const GOOD: &str = r#"
-[bus]
-interface = "vcan0"
-
-[[limb]]
-name = "front"
-node = 1
-channel = 0
-
-[[limb]]
-name = "left"
-node = 1
-channel = 1
-
-[[limb]]
-name = "right"
-node = 1
-channel = 2
-
+    // The paper robot's wiring (the fixture the other tests share), then this test's settings.
+    const GOOD: &str = concat!(
+        include_str!(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../tests/fixtures/paper-robot.toml"
+        )),
+        r#"
 [loop]
 rate_hz = 500
 priority = 80
@@ -1224,7 +1212,8 @@ l_max = 15
 
 [learning]
 prior = "rewards.csv"
-"#;
+"#
+    );
 
     /// 1-based line of the first occurrence of `needle`.
     fn line_of(text: &str, needle: &str) -> usize {

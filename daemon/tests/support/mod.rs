@@ -2,23 +2,12 @@
 
 /// The paper's three-limb robot on one board (node 1, channels 0..2): the `[bus]` and `[[limb]]`
 /// part of a config, which each test completes with its own timing, task and state directory.
+/// The one fixture the Python harness reads too (tests/fixtures/paper-robot.toml).
 #[allow(dead_code)] // not every test binary uses every helper
-pub const PAPER_ROBOT_WIRING: &str = r#"
-[bus]
-interface = "vcan0"
-[[limb]]
-name = "front"
-node = 1
-channel = 0
-[[limb]]
-name = "left"
-node = 1
-channel = 1
-[[limb]]
-name = "right"
-node = 1
-channel = 2
-"#;
+pub const PAPER_ROBOT_WIRING: &str = include_str!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../tests/fixtures/paper-robot.toml"
+));
 
 /// The paper's reward table (examples/paper-rewards.csv) as text.
 #[allow(dead_code)] // not every test binary uses every helper
