@@ -24,7 +24,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 VCAN = os.environ.get("SOFTGAIT_VCAN", "vcan0")
 BIN = Path(os.environ.get("SOFTGAIT_BIN_DIR", "target/release"))
@@ -34,31 +36,34 @@ VISION = Path(sys.executable).parent / "softgait-vision"
 WINDOW_S = float(os.environ.get("SOFTGAIT_FIGURES_WINDOW_S", "20"))
 FAULTS = [int(c) for c in os.environ.get("SOFTGAIT_FIGURES_FAULTS", "012012")]
 
-# The robot config is the daemon vcan test's, so the figures are of the robot that test checks.
-sys.path.insert(0, str(ROOT / "daemon" / "tests" / "vcan"))
-import test_softgaitd_vcan as vcan_test  # noqa: E402
+# The robot config is the daemon vcan tests' (the harness's), so the figures are of the robot that
+# those tests check.
+sys.path.insert(0, str(ROOT / "tests"))
+from harness import Json, candump_frames, json_object, vcan_config, write_config  # noqa: E402
 
 
 def config(tmp: Path) -> Path:
-    """The vcan test's robot at 1 kHz with memory locked, seeded with the paper's table."""
-    return vcan_test.config(
-        tmp, f"softgait/figures-{os.getpid()}", rate_hz=1000, bus="", loop="lock_memory = true",
-        learning=f'prior = "{PAPER}"',
+    """The vcan tests' robot at 1 kHz with memory locked, seeded with the paper's table."""
+    doc = vcan_config(
+        tmp, f"softgait/figures-{os.getpid()}", rate_hz=1000, bus={},
+        loop={"lock_memory": True}, learning={"prior": str(PAPER)},
         socket_path=Path(f"/tmp/softgait-figures-{os.getpid()}.sock"),
     )  # fmt: skip
+    doc["bus"]["interface"] = VCAN  # this script's (vcan0 without SOFTGAIT_VCAN)
+    return write_config(tmp / "robot.toml", doc, "vcan_figures: the vcan tests' robot at 1 kHz")
 
 
-def status(cfg: Path) -> dict:
+def status(cfg: Path) -> Json:
     r = subprocess.run(
         [BIN / "softgait", "status", "--json", "--config", cfg],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
-    return json.loads(r.stdout) if r.returncode == 0 else {}
+    return json_object(r.stdout) if r.returncode == 0 else {}
 
 
-def wait_for(cfg: Path, what: str, cond, timeout_s: float) -> dict:
+def wait_for(cfg: Path, what: str, cond: Callable[[Json], object], timeout_s: float) -> Json:
     deadline = time.monotonic() + timeout_s
-    st: dict = {}
+    st: Json = {}
     while time.monotonic() < deadline:
         st = status(cfg)
         if st and cond(st["status"]):
@@ -66,16 +71,6 @@ def wait_for(cfg: Path, what: str, cond, timeout_s: float) -> dict:
         time.sleep(0.5)
     log = (cfg.parent / "logs").read_text()[-4000:]
     raise SystemExit(f"vcan_figures: {what} not within {timeout_s} s; status {st}\n{log}")
-
-
-def frames(path: Path) -> list[tuple[float, int, bytes]]:
-    out = []
-    for line in path.read_text().splitlines():
-        parts = line.split()
-        if len(parts) == 3 and "#" in parts[2]:
-            ident, data = parts[2].split("#", 1)
-            out.append((float(parts[0].strip("()")), int(ident, 16), bytes.fromhex(data)))
-    return out
 
 
 def cpu_ticks(pid: int) -> int:
@@ -96,7 +91,7 @@ def main() -> None:
     control = tmp / "sma-control"
     control.write_text("")
     dump_path = tmp / "candump.log"
-    procs = []
+    procs: list[subprocess.Popen[Any]] = []
     with dump_path.open("w") as dump, (tmp / "logs").open("w") as log:
         procs.append(subprocess.Popen(["candump", "-ta", "-L", VCAN], stdout=dump))
         sma = subprocess.Popen(
@@ -151,19 +146,18 @@ def main() -> None:
                 gen = status(cfg)["status"]["plan"]["generation"]
                 with control.open("a") as f:
                     f.write(f"1.{ch}:open-circuit\n")
-                st = wait_for(
-                    cfg,
-                    f"re-plan around limb {limb}",
-                    lambda s, limb=limb, gen=gen: (
+
+                def replanned(s: Json, limb: int = limb, gen: int = gen) -> bool:
+                    return bool(
                         limb in s["faulty_limbs"]
                         and s["plan"]["generation"] > gen
                         and s["running_generation"] == s["plan"]["generation"]
-                    ),
-                    120,
-                )
+                    )
+
+                st = wait_for(cfg, f"re-plan around limb {limb}", replanned, 120)
                 time.sleep(1.0)
                 dump.flush()
-                fr = frames(dump_path)
+                fr = candump_frames(dump_path)
                 emcy = next(
                     t for t, i, d in fr
                     if i == 0x081 and t >= mark and d[:2] == b"\x01\xff" and d[3] == ch

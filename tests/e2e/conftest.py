@@ -3,10 +3,13 @@
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+import pytest
+
+# tests/: `import harness` is tests/harness, shared with daemon/tests/vcan.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def pytest_addoption(parser):
+def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
         "--artifacts",
         default=None,

@@ -21,9 +21,10 @@ import shutil
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
-from harness import PAPER, SLOW, Robot, copy_artifacts, plan_on, read_rewards, read_truth
+from harness import PAPER, SLOW, Json, Robot, copy_artifacts, plan_on, read_rewards, read_truth
 
 TRUE = read_rewards(PAPER.read_text())
 
@@ -32,7 +33,9 @@ def say(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-def progress(robot: Robot, until, what: str, timeout: float, every: float = 3.0) -> dict:
+def progress(
+    robot: Robot, until: Callable[[Json], object], what: str, timeout: float, every: float = 3.0
+) -> Json:
     """Prints one line of progress every `every` seconds until `until(status)` holds."""
     deadline = time.monotonic() + timeout
     next_print = 0.0
@@ -53,7 +56,7 @@ def progress(robot: Robot, until, what: str, timeout: float, every: float = 3.0)
         time.sleep(0.5)
 
 
-def show_plan(s: dict, title: str) -> None:
+def show_plan(s: Json, title: str) -> None:
     p = s["plan"]
     j = p["planned"]
     say(f"{title}: J(L) = ({j[0]:.1f}, {j[1]:.1f}, {j[2]:.1f}) over {len(p['walk']) - 1} "

@@ -14,7 +14,17 @@ from pathlib import Path
 
 import pytest
 
-from harness import PAPER, SLOW, VCAN, Robot, copy_artifacts, plan_on, read_rewards, walk_reward
+from harness import (
+    PAPER,
+    SLOW,
+    VCAN,
+    Robot,
+    Table,
+    copy_artifacts,
+    plan_on,
+    read_rewards,
+    walk_reward,
+)
 
 pytestmark = pytest.mark.skipif(not VCAN, reason="needs vcan: run through tests/vm/vcan-run")
 
@@ -22,7 +32,7 @@ SURFACE_S = 45  # seconds of walking on the old surface (the physics runs in rea
 HEADER = "from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta,weight,seconds"
 
 
-def learned_state(table: dict, path: Path) -> None:
+def learned_state(table: Table, path: Path) -> None:
     """A state directory's learned-rewards.csv, as the daemon writes it, from a known table."""
     lines = [HEADER]
     for (a, b), (dx, dy, dth) in sorted(table.items()):
@@ -30,7 +40,9 @@ def learned_state(table: dict, path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def test_surface_change_is_detected_relearned_and_replanned(tmp_path, request):
+def test_surface_change_is_detected_relearned_and_replanned(
+    tmp_path: Path, request: pytest.FixtureRequest
+) -> None:
     true = read_rewards(PAPER.read_text())
     slippery = {a: (-dx, dy, dth) for a, (dx, dy, dth) in true.items()}
     new_csv = tmp_path / "slippery.csv"
@@ -50,7 +62,7 @@ def test_surface_change_is_detected_relearned_and_replanned(tmp_path, request):
         assert s["drifts"] == 0
         # The camera started before the daemon: its clock is ahead, so this is after the change.
         time.sleep(max(0.0, SURFACE_S - (time.monotonic() - t_start)) + 2)
-        s = robot.status()
+        s = robot.status_now()
         false_alarms, gen0 = s["drifts"], s["plan"]["generation"]
         print(f"drifts declared on the unchanged surface: {false_alarms}")
         s = robot.wait_status(

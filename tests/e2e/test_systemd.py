@@ -10,7 +10,6 @@ a busybox script. `systemd-analyze security` checks those settings statically.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shutil
@@ -19,11 +18,11 @@ from pathlib import Path
 
 import pytest
 
-from harness import REPO, SLOW, VCAN, VISION, Robot, exe
+from harness import REPO, SLOW, VCAN, VISION, Json, Robot, exe, json_object
 
 UNITS = REPO / "systemd"
-ANALYZE = shutil.which("systemd-analyze")
-needs_analyze = pytest.mark.skipif(ANALYZE is None, reason="systemd-analyze is not installed")
+ANALYZE = shutil.which("systemd-analyze") or ""
+needs_analyze = pytest.mark.skipif(not ANALYZE, reason="systemd-analyze is not installed")
 UID = 64_990  # stands in for the sysusers.d "softgait" system user (no passwd entry needed)
 
 
@@ -47,7 +46,7 @@ def limits_argv(rtprio: str | None = None, memlock: str | None = None) -> list[s
 
 
 @needs_analyze
-def test_units_verify_clean(tmp_path):
+def test_units_verify_clean(tmp_path: Path) -> None:
     # verify insists that ExecStart= exists; on a build machine the install paths do not, so the
     # units are checked as written (only that complaint allowed) and as installed (a copy with the
     # built programs at those paths: nothing at all allowed).
@@ -79,7 +78,7 @@ def test_units_verify_clean(tmp_path):
 @pytest.mark.parametrize(
     ("unit", "limit"), [("softgaitd.service", 2.0), ("softgait-vision.service", 2.0)]
 )
-def test_security_exposure(unit, limit):
+def test_security_exposure(unit: str, limit: float) -> None:
     out = subprocess.run(
         [ANALYZE, "security", "--offline=yes", "--no-pager", str(UNITS / unit)],
         capture_output=True, text=True, check=False,
@@ -91,7 +90,7 @@ def test_security_exposure(unit, limit):
     assert score <= limit, f"{unit} scores {score}, above {limit}:\n{out.stdout}"
 
 
-def bench_as_user(*limits: str) -> dict:
+def bench_as_user(*limits: str) -> Json:
     argv = [*limits_argv(*limits), exe("softgaitd"), "--bench-loop", "1", "--rate", "200",
             "--priority", "80", "--json"]  # fmt: skip
     out = subprocess.run(argv, capture_output=True, text=True, timeout=120 * SLOW, check=False)
@@ -100,12 +99,12 @@ def bench_as_user(*limits: str) -> dict:
             "this root may not raise resource limits (a container); tests/run runs it in the VM"
         )
     assert out.returncode == 0, f"{' '.join(argv)}:\n{out.stderr}"
-    return json.loads(out.stdout)
+    return json_object(out.stdout)
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="setpriv to another user needs root")
 @pytest.mark.skipif(not shutil.which("setpriv"), reason="util-linux setpriv is missing")
-def test_rt_and_memlock_come_from_the_units_limits():
+def test_rt_and_memlock_come_from_the_units_limits() -> None:
     granted = bench_as_user()
     assert granted["fifo"] and granted["locked"], (
         f"as uid {UID} with the unit's limits: {granted['warnings']}"
@@ -119,7 +118,7 @@ def test_rt_and_memlock_come_from_the_units_limits():
 
 @pytest.mark.skipif(not VCAN, reason="needs vcan: run through tests/vm/vcan-run")
 @pytest.mark.skipif(os.geteuid() != 0, reason="setpriv to another user needs root")
-def test_daemon_walks_as_the_units_user_with_its_limits(tmp_path):
+def test_daemon_walks_as_the_units_user_with_its_limits(tmp_path: Path) -> None:
     # The unit's user owns the state and runtime folders (StateDirectory=, RuntimeDirectory=), and
     # the camera runs as the same user (iceoryx2's shared memory is owner-only).
     base = Path("/tmp") / f"softgait-e2e-unit-{os.getpid()}"
@@ -134,10 +133,12 @@ def test_daemon_walks_as_the_units_user_with_its_limits(tmp_path):
     iox = robot.dir / "iceoryx2.toml"
     iox.write_text(f'[global]\nroot-path = "{base}/iceoryx2/"\nprefix = "iox2e2e_"\n')
     os.chown(iox, UID, UID)
-    cfg = robot.config.read_text().replace("[loop]\n", "[loop]\npriority = 80\n")
-    cfg = cfg.replace("[pose]\n", '[pose]\niceoryx2_config = "iceoryx2.toml"\n')
-    cfg = cfg.replace("lock_memory = false", "lock_memory = true")
-    robot.config.write_text(cfg)
+    robot.override_config(
+        {
+            "loop": {"priority": 80, "lock_memory": True},
+            "pose": {"iceoryx2_config": "iceoryx2.toml"},
+        }
+    )
     robot.wrap = limits_argv()
     try:
         robot.start("--noise-xy", "0.02")

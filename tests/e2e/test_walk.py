@@ -13,6 +13,7 @@ import json
 import math
 import signal
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -21,11 +22,13 @@ from harness import (
     PAPER,
     SLOW,
     VCAN,
+    Json,
     Robot,
     body_dx,
     command_duties,
     copy_artifacts,
     plan_on,
+    pose_of,
     read_rewards,
     walk_reward,
 )
@@ -37,7 +40,9 @@ TRUE = read_rewards(PAPER.read_text())
 
 
 @pytest.fixture(scope="module")
-def robot(tmp_path_factory, request):
+def robot(
+    tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest
+) -> Iterator[Robot]:
     r = Robot(tmp_path_factory.mktemp("walk"))
     r.start(*NOISE)
     yield r
@@ -47,7 +52,7 @@ def robot(tmp_path_factory, request):
         copy_artifacts(r, Path(out) / "walk")
 
 
-def walking(s: dict) -> bool:
+def walking(s: Json) -> bool:
     """Walking a planned gait that the loop has adopted."""
     plan = s.get("plan")
     return (
@@ -57,11 +62,11 @@ def walking(s: dict) -> bool:
     )
 
 
-def adopted(gen: int):
+def adopted(gen: int) -> Callable[[Json], bool]:
     return lambda s: (s.get("running_generation") or 0) >= gen and s["mode"] == "walking"
 
 
-def truth_after(robot: Robot, t_ns: int) -> list[dict]:
+def truth_after(robot: Robot, t_ns: int) -> list[dict[str, str]]:
     return [r for r in robot.transitions() if int(r["t_ns"]) >= t_ns]
 
 
@@ -71,7 +76,7 @@ def follows_walk(states: list[str], walk: list[str]) -> int:
     return sum((a, b) in arcs for a, b in itertools.pairwise(states))
 
 
-def test_learns_from_scratch_then_walks_plus_x(robot: Robot):
+def test_learns_from_scratch_then_walks_plus_x(robot: Robot) -> None:
     s = robot.wait_status(lambda s: s["mode"] == "exploring", 60 * SLOW, "it explores")
     assert s["plan"] is None or s["plan"]["kind"] == "explore", s["plan"]
     s = robot.wait_status(walking, 600 * SLOW, "exploration ends and a gait is walked")
@@ -138,8 +143,8 @@ def test_learns_from_scratch_then_walks_plus_x(robot: Robot):
     )
 
 
-def test_task_change_swaps_the_gait(robot: Robot):
-    s = robot.status()
+def test_task_change_swaps_the_gait(robot: Robot) -> None:
+    s = robot.status_now()
     old = s["plan"]["walk"]
     robot.task("-x")
     s = robot.wait_status(
@@ -172,7 +177,7 @@ def test_task_change_swaps_the_gait(robot: Robot):
     )  # fmt: skip
 
 
-def test_limb_2_fails_mid_walk(robot: Robot):
+def test_limb_2_fails_mid_walk(robot: Robot) -> None:
     before = robot.status()
     assert before is not None and walking(before)
     samples = before["accepted"]
@@ -203,12 +208,12 @@ def test_limb_2_fails_mid_walk(robot: Robot):
     assert all(x[1] == "0" for x in states), f"limb 2 moved after the fault: {states}"
     assert body_dx(rows[0], rows[-1]) > 0, f"no +x progress after the fault: {states}"
     assert follows_walk(states, walk) >= len(states) - 3, f"{states} vs gait {walk}"
-    assert robot.status()["accepted"] > samples, "learning goes on"
+    assert robot.status_now()["accepted"] > samples, "learning goes on"
 
 
-def test_limb_2_repaired_comes_back(robot: Robot):
+def test_limb_2_repaired_comes_back(robot: Robot) -> None:
     """The coil is repaired (sma-sim clears the fault): the full gait is planned again."""
-    s0 = robot.status()
+    s0 = robot.status_now()
     assert 2 in s0["faulty_limbs"], "needs the fault of test_limb_2_fails_mid_walk"
     robot.inject("1.1:clear")
     robot.wait_status(
@@ -218,12 +223,12 @@ def test_limb_2_repaired_comes_back(robot: Robot):
     )  # fmt: skip
 
 
-def test_camera_dies_and_comes_back(robot: Robot):
+def test_camera_dies_and_comes_back(robot: Robot) -> None:
     robot.signal("camera", signal.SIGKILL)
     robot.procs["camera"].wait(30)
     # Dead: no pose can be captured after this (the poses' clock, CLOCK_MONOTONIC, as here).
     killed_ns = time.monotonic_ns()
-    s0 = robot.status()
+    s0 = robot.status_now()
     s = robot.wait_status(
         lambda s: not s["vision_fresh"] and s["without_pose"] > s0["without_pose"] + 2,
         90 * SLOW, "transitions go on without poses",
@@ -231,12 +236,12 @@ def test_camera_dies_and_comes_back(robot: Robot):
     assert s["mode"] == "walking", "walks open-loop"
     accepted = s["accepted"]
     time.sleep(3 * SLOW)
-    s = robot.status()
+    s = robot.status_now()
     assert s["accepted"] == accepted, "learning is paused while the camera is gone"
     assert s["drifts"] == s0["drifts"], "no drift declared from missing poses"
     # The camera comes back where the robot really is (the boards kept walking it).
     last = robot.transitions()
-    start = (last[-1]["x"], last[-1]["y"], last[-1]["theta_deg"]) if last else None
+    start = pose_of(last[-1]) if last else None
     restarted_ns = time.monotonic_ns()
     robot.start_camera(*NOISE, truth=robot.dir / "truth-2.csv", start=start)
     s = robot.wait_status(
@@ -268,13 +273,13 @@ def test_camera_dies_and_comes_back(robot: Robot):
     assert sum(e < 0.3 for e, _ in off) >= 52, f"dx errors, worst: {off[-5:]}"
 
 
-def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
+def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot) -> None:
     from softgait_vision import PosePublisher
 
-    s0 = robot.status()
+    s0 = robot.status_now()
     rewards0 = read_rewards(robot.rewards())
     # Bus: frames on the daemon's ids with wrong lengths, and a flood of them.
-    bus = robot.bus
+    bus = robot.recorder
     for i in range(2000):
         bus.send(0x181, bytes([i % 256]))  # a status frame one byte long
         bus.send(0x081, b"\xff")  # a truncated EMCY
@@ -300,7 +305,7 @@ def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
         answer = json.loads(reply)
         assert answer.get("ok") is False and answer.get("error"), f"{payload[:30]!r}: {answer}"
     time.sleep(2 * SLOW)
-    s = robot.status()
+    s = robot.status_now()
     assert s["mode"] == "walking" and s["plan"]["walk"] == s0["plan"]["walk"], "the gait stays"
     io = s["loop"].get("io") or {}
     can_io, vision = io.get("can") or {}, io.get("vision") or {}
@@ -331,7 +336,7 @@ def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot):
     assert close >= close0 - 1, f"{close0} arcs within 0.3 of the truth before, {close} after"
 
 
-def test_a_second_publisher_alternating_0_and_1e300_poisons_nothing(robot: Robot):
+def test_a_second_publisher_alternating_0_and_1e300_poisons_nothing(robot: Robot) -> None:
     """The issue's attack: a second pose publisher on the daemon's service alternating between 0
     and 1e300. Before, it re-anchored the teleport check, the learner restarted arcs from it, and
     the saved table (dx -2.9e302, var_dx inf) made the daemon refuse to start. Now: no re-anchor,
@@ -340,7 +345,7 @@ def test_a_second_publisher_alternating_0_and_1e300_poisons_nothing(robot: Robot
     SIGTERM scenario after this one restarts from the file saved here."""
     from softgait_vision import PosePublisher
 
-    s0 = robot.status()
+    s0 = robot.status_now()
     rewards0 = read_rewards(robot.rewards())
     v0 = s0["loop"]["io"]["vision"]
     deadline = time.monotonic() + 6.0 * SLOW
@@ -351,7 +356,7 @@ def test_a_second_publisher_alternating_0_and_1e300_poisons_nothing(robot: Robot
             bad.publish(x, x, 0.0, capture_ns=time.monotonic_ns())
             sent += 1
             time.sleep(0.01)
-    s = robot.status()
+    s = robot.status_now()
     vision = s["loop"]["io"]["vision"]
     assert vision["reanchors"] == v0.get("reanchors", 0), f"re-anchored on the attacker: {vision}"
     assert vision["rejected_malformed"] - v0["rejected_malformed"] >= sent // 3, vision
@@ -368,15 +373,15 @@ def test_a_second_publisher_alternating_0_and_1e300_poisons_nothing(robot: Robot
     print(f"second publisher: {sent} poses; vision {vision}")
 
 
-def test_sigterm_zeroes_every_channel_and_restarts_without_exploring(robot: Robot):
-    s0 = robot.status()
+def test_sigterm_zeroes_every_channel_and_restarts_without_exploring(robot: Robot) -> None:
+    s0 = robot.status_now()
     assert walking(s0)
     tick = 1.0 / robot.timing.rate_hz
     t_kill = time.time()
     robot.signal("softgaitd", signal.SIGTERM)
     assert robot.wait_exit("softgaitd", 30 * SLOW) == 0, robot.log("softgaitd")[-2000:]
     time.sleep(0.5)
-    cmds = robot.bus.commands(since=t_kill)
+    cmds = robot.recorder.commands(since=t_kill)
     assert cmds, "no command frame after SIGTERM: the safe state was never sent"
     # At most one tick's command (already under way when the signal came) may still heat.
     first_zero = next((i for i, f in enumerate(cmds) if not any(command_duties(f))), None)
@@ -397,7 +402,7 @@ def test_sigterm_zeroes_every_channel_and_restarts_without_exploring(robot: Robo
     print(f"restart to a plan: {time.monotonic() - t_restart:.1f} s")
 
 
-def test_sigkill_boards_time_out_and_rewards_survive(robot: Robot):
+def test_sigkill_boards_time_out_and_rewards_survive(robot: Robot) -> None:
     robot.wait_status(walking, 60 * SLOW, "walking again")
     flushed = (robot.state / "learned-rewards.csv").read_text()
     t_kill = time.time()
@@ -406,13 +411,13 @@ def test_sigkill_boards_time_out_and_rewards_survive(robot: Robot):
     timeout = robot.timing.board_heartbeat_timeout_ms / 1000
     time.sleep(timeout + 1.0 * SLOW)
     # The boards noticed the daemon's heartbeat stop and switched every output off by themselves.
-    late = [f for f in robot.bus.statuses(since=t_kill + timeout + 0.5 * SLOW)]
+    late = [f for f in robot.recorder.statuses(since=t_kill + timeout + 0.5 * SLOW)]
     assert late, "the boards stopped reporting"
     assert all(f.data[2] == 0 for f in late), (
         f"a channel still driven {timeout:.2f}s after the daemon died: "
         f"{[(f.data[0], f.data[2]) for f in late if f.data[2]][:5]}"
     )
-    assert not robot.bus.commands(since=t_kill + 0.05), "commands after SIGKILL"
+    assert not robot.recorder.commands(since=t_kill + 0.05), "commands after SIGKILL"
     kept = (robot.state / "learned-rewards.csv").read_text()
     assert read_rewards(kept) == read_rewards(flushed) or len(read_rewards(kept)) == 56
     robot.start_daemon()

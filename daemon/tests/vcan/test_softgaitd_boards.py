@@ -15,7 +15,6 @@ for the emulated guest (15-50x slower); what is asserted is order and cause, nev
 """
 
 import itertools
-import json
 import os
 import signal
 import socket
@@ -23,16 +22,15 @@ import struct
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from test_softgaitd_vcan import BIN, PAPER, VCAN, config
+
+from harness import HOST, PAPER, SLOW, VCAN, Json, Robot, Timing, vcan_config
 
 pytestmark = pytest.mark.skipif(not VCAN, reason="needs a vcan interface (tests/vm/vcan-run)")
 
-HOST = os.environ.get("SOFTGAIT_VCAN_HOST", "native")
-# Timeouts only (never a pass/fail criterion on their own).
-SLOW = {"native": 1.0, "vm-kvm": 2.0}.get(HOST, 6.0)
 DAEMON_HB = 0x77F
 BOARD_HB = 0x701
 EMCY = 0x081
@@ -40,13 +38,16 @@ COMMAND = 0x201
 STATUS = 0x181
 NMT = 0x000
 
+CanFrame = tuple[float, int, bytes]
+OnFrame = Callable[[CanFrame], None]
+
 
 class Recorder:
     """Every frame on the bus from a raw CAN socket: (monotonic time, id, data). It survives the
     interface being deleted (it reopens it by name)."""
 
-    def __init__(self, on_frame=None) -> None:
-        self.frames: list[tuple[float, int, bytes]] = []
+    def __init__(self, on_frame: OnFrame | None = None) -> None:
+        self.frames: list[CanFrame] = []
         self.lock = threading.Lock()
         self.done = threading.Event()
         self.on_frame = on_frame
@@ -84,7 +85,7 @@ class Recorder:
         if sock is not None:
             sock.close()
 
-    def get(self) -> list[tuple[float, int, bytes]]:
+    def get(self) -> list[CanFrame]:
         with self.lock:
             return list(self.frames)
 
@@ -93,108 +94,73 @@ class Recorder:
         self.thread.join(timeout=5)
 
 
-class Bench:
-    """sma-sim (board 1, 3 channels) and softgaitd walking the paper's prior, no camera."""
-
-    def __init__(self, tmp: Path, name: str, consumer_timeout_ms: int, on_frame=None) -> None:
-        self.tmp = tmp
-        self.consumer_timeout_ms = consumer_timeout_ms
-        self.cfg = config(tmp, f"softgait/test-{os.getpid()}-{name}", learning=f'prior = "{PAPER}"')
-        self.logs = {k: open(tmp / f"{k}.log", "w") for k in ("sma", "daemon")}
-        self.rec = Recorder(on_frame)
-        self.sma: subprocess.Popen | None = None
-        self.start_sma()
-        self.daemon = subprocess.Popen(
-            [BIN / "softgaitd", "--config", self.cfg],
-            stdout=self.logs["daemon"], stderr=subprocess.STDOUT,
-        )  # fmt: skip
-
-    def start_sma(self) -> None:
-        # 600 ms to activate: a limb heats long enough for the test to catch it heating.
-        self.sma = subprocess.Popen(
-            [BIN / "sma-sim", "--iface", VCAN, "--board", "1:3", "--activate-ms", "600",
-             "--relax-ms", "300", "--heartbeat-timeout-ms", str(self.consumer_timeout_ms)],
-            stdout=subprocess.PIPE, stderr=self.logs["sma"], text=True,
-        )  # fmt: skip
-        assert self.sma.stdout is not None
-        line = self.sma.stdout.readline()
-        assert line.startswith("sma-sim: ready"), line
-
-    def status(self) -> dict:
-        r = subprocess.run(
-            [BIN / "softgait", "status", "--json", "--config", self.cfg],
-            capture_output=True, text=True, timeout=60,
-        )  # fmt: skip
-        return json_or_error(r)
-
-    def wait_for(self, what: str, cond, timeout_s: float, whole: bool = False) -> dict:
-        """Polls the status until cond(status) (cond(the whole reply) with `whole`)."""
-        deadline = time.monotonic() + timeout_s
-        st: dict = {}
-        while time.monotonic() < deadline:
-            assert self.daemon.poll() is None, f"softgaitd exited: {self.log('daemon')[-3000:]}"
-            st = self.status()
-            if "status" in st and cond(st if whole else st["status"]):
-                return st
-            time.sleep(0.5)
-        raise AssertionError(f"{what}: not within {timeout_s} s; last status {st}\n"
-                             f"{self.log('daemon')[-3000:]}")  # fmt: skip
-
-    def walking(self, s: dict) -> bool:
-        return (
-            s["mode"] == "walking"
-            and s["plan"] is not None
-            and s["plan"]["kind"] == "task"
-            and s["running_generation"] == s["plan"]["generation"]
-            and s["faulty_limbs"] == []
-        )
-
-    def log(self, k: str) -> str:
-        self.logs[k].flush()
-        return (self.tmp / f"{k}.log").read_text()
-
-    def close(self) -> None:
-        for p in (self.daemon, self.sma):
-            if p is not None and p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=60)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
-        self.rec.close()
-        for f in self.logs.values():
-            f.close()
+def bench(
+    tmp: Path, name: str, consumer_timeout_ms: int, on_frame: OnFrame | None = None
+) -> tuple[Robot, Recorder]:
+    """sma-sim (board 1, 3 channels) and softgaitd walking the paper's prior, no camera; the
+    recorder on the bus."""
+    service = f"softgait/test-{os.getpid()}-{name}"
+    # 600 ms to activate: a limb heats long enough for the test to catch it heating.
+    timing = Timing(activate_ms=600, relax_ms=300, board_heartbeat_timeout_ms=consumer_timeout_ms)
+    doc = vcan_config(tmp, service, learning={"prior": str(PAPER)})
+    robot = Robot(tmp, timing=timing, service=service, doc=doc)
+    rec = Recorder(on_frame)
+    robot.start_boards()
+    robot.start_daemon()
+    return robot, rec
 
 
-def json_or_error(r: subprocess.CompletedProcess) -> dict:
-    if r.returncode != 0:
-        return {"error": r.stderr}
-    return json.loads(r.stdout)
+def wait_for(
+    robot: Robot, what: str, cond: Callable[[Json], object], timeout_s: float, whole: bool = False
+) -> Json:
+    """Polls the status until cond(status) (cond(the whole reply) with `whole`)."""
+    return robot.wait_cli(
+        what,
+        lambda s, lp: cond({"status": s, "loop": lp} if whole else s),
+        timeout_s,
+        poll=0.5,
+    )
 
 
-def consumer_timeouts(frames: list[tuple[float, int, bytes]]) -> list[float]:
+def walking(s: Json) -> bool:
+    return bool(
+        s["mode"] == "walking"
+        and s["plan"] is not None
+        and s["plan"]["kind"] == "task"
+        and s["running_generation"] == s["plan"]["generation"]
+        and s["faulty_limbs"] == []
+    )
+
+
+def close(robot: Robot, rec: Recorder) -> None:
+    robot.stop()
+    rec.close()
+
+
+def consumer_timeouts(frames: list[CanFrame]) -> list[float]:
     """Times of the board's EMCY command_timeout (0x8130) frames."""
     return [t for t, i, d in frames if i == EMCY and d[:2] == b"\x30\x81"]
 
 
-def test_the_heartbeat_runs_before_the_boards_start_so_no_board_times_out_at_start(tmp_path):
+def test_the_heartbeat_runs_before_the_boards_start_so_no_board_times_out_at_start(
+    tmp_path: Path,
+) -> None:
     # The boards' default consumer timeout natively; the guest's scheduling needs more.
     timeout_ms = 100 if HOST == "native" else 600
-    bench = Bench(tmp_path, "start", timeout_ms)
+    robot, rec = bench(tmp_path, "start", timeout_ms)
     try:
-        bench.wait_for("walking the prior's +x gait", bench.walking, 300 * SLOW)
+        wait_for(robot, "walking the prior's +x gait", walking, 300 * SLOW)
         # Watch the operational board for a while (many consumer timeouts long).
         deadline = time.monotonic() + 60 * SLOW
         while time.monotonic() < deadline:
-            f = bench.rec.get()
+            f = rec.get()
             status = [t for t, i, _d in f if i == STATUS]
             if status and status[-1] - status[0] > max(3.0, 10 * timeout_ms / 1000) + 1:
                 break
             time.sleep(0.2)
-        frames = bench.rec.get()
+        frames = rec.get()
     finally:
-        bench.close()
+        close(robot, rec)
     starts = [t for t, i, d in frames if i == NMT and d[:1] == b"\x01"]
     assert starts, "no NMT start"
     beats = [t for t, i, _d in frames if i == DAEMON_HB]
@@ -218,63 +184,66 @@ def test_the_heartbeat_runs_before_the_boards_start_so_no_board_times_out_at_sta
     )
 
 
-def test_kill_9_sma_sim_while_a_limb_heats_names_the_board_and_walks_again(tmp_path):
+def test_kill_9_sma_sim_while_a_limb_heats_names_the_board_and_walks_again(tmp_path: Path) -> None:
     heating = threading.Event()
 
-    def on_frame(frame: tuple[float, int, bytes]) -> None:
+    def on_frame(frame: CanFrame) -> None:
         # A command with the activate duty (100 %) on any limb: a limb heats.
         _t, ident, data = frame
         if ident == COMMAND and len(data) == 5 and 100 in data[1:4]:
             heating.set()
 
-    bench = Bench(tmp_path, "kill", 100 if HOST == "native" else 600, on_frame)
+    robot, rec = bench(tmp_path, "kill", 100 if HOST == "native" else 600, on_frame)
     try:
-        bench.wait_for("walking the prior's +x gait", bench.walking, 300 * SLOW)
+        wait_for(robot, "walking the prior's +x gait", walking, 300 * SLOW)
         heating.clear()
         assert heating.wait(120 * SLOW), "no limb heated while walking"
-        assert bench.sma is not None
-        bench.sma.send_signal(signal.SIGKILL)  # at once: mid-heat
-        bench.sma.wait()
-        st = bench.wait_for(
-            "a limb fault", lambda s: s["faulty_limbs"] and s["last_fault"], 120 * SLOW
+        robot.procs["sma-sim"].send_signal(signal.SIGKILL)  # at once: mid-heat
+        robot.procs["sma-sim"].wait()
+        st = wait_for(
+            robot, "a limb fault", lambda s: s["faulty_limbs"] and s["last_fault"], 120 * SLOW
         )
         fault = st["status"]["last_fault"]
         print(f"after kill -9: {fault!r}, faulty limbs {st['status']['faulty_limbs']}")
         assert "board silent" in fault, fault
         # Then the board timeout: every limb of the board is seen faulted.
-        bench.wait_for(
+        wait_for(
+            robot,
             "the whole board silent",
             lambda j: j["loop"]["io"]["can"]["faulted_mask"] == 0b111,
             120 * SLOW,
             whole=True,
         )
-        log = bench.log("daemon")
+        log = robot.log("softgaitd")
         assert "on-time limit" not in log, log[-3000:]
 
         # sma-sim again: its boards boot, pre-operational; the daemon starts them and walks.
         seen = st["status"]["observations"]
-        bench.start_sma()
-        st = bench.wait_for("walking again, no faulty limb", bench.walking, 300 * SLOW)
+        robot.start_boards()
+        st = wait_for(robot, "walking again, no faulty limb", walking, 300 * SLOW)
         seen = max(seen, st["status"]["observations"])
         # (A later fault is not this one's business: a starved guest can miss a heat limit.)
-        bench.wait_for("transitions again", lambda s: s["observations"] > seen + 3, 300 * SLOW)
+        wait_for(robot, "transitions again", lambda s: s["observations"] > seen + 3, 300 * SLOW)
     finally:
-        bench.close()
+        close(robot, rec)
 
 
 def ip(*args: str) -> None:
     subprocess.run(["ip", "link", *args], check=True)
 
 
-def test_vcan_deleted_and_re_added_while_walking_the_daemon_recovers_without_a_restart(tmp_path):
-    bench = Bench(tmp_path, "relink", 100 if HOST == "native" else 600)
+def test_vcan_deleted_and_re_added_while_walking_the_daemon_recovers_without_a_restart(
+    tmp_path: Path,
+) -> None:
+    robot, rec = bench(tmp_path, "relink", 100 if HOST == "native" else 600)
     try:
-        bench.wait_for("walking the prior's +x gait", bench.walking, 300 * SLOW)
-        seen = bench.status()["status"]["observations"]
-        bench.wait_for("walking", lambda s: s["observations"] > seen, 120 * SLOW)
+        wait_for(robot, "walking the prior's +x gait", walking, 300 * SLOW)
+        seen = robot.cli_status()["status"]["observations"]
+        wait_for(robot, "walking", lambda s: s["observations"] > seen, 120 * SLOW)
         ip("del", VCAN)
         try:
-            st = bench.wait_for(
+            st = wait_for(
+                robot,
                 "every limb faulted: the interface is down",
                 lambda s: s["faulty_limbs"] == [1, 2, 3],
                 120 * SLOW,
@@ -287,10 +256,10 @@ def test_vcan_deleted_and_re_added_while_walking_the_daemon_recovers_without_a_r
         fault = st["status"]["last_fault"]
         print(f"vcan deleted: {fault!r}")
         assert "CAN interface down" in fault, fault
-        assert "on-time limit" not in bench.log("daemon")
-        st = bench.wait_for("walking again, no faulty limb", bench.walking, 300 * SLOW)
+        assert "on-time limit" not in robot.log("softgaitd")
+        st = wait_for(robot, "walking again, no faulty limb", walking, 300 * SLOW)
         seen = st["status"]["observations"]
-        bench.wait_for("transitions again", lambda s: s["observations"] > seen + 3, 300 * SLOW)
-        assert bench.daemon.poll() is None
+        wait_for(robot, "transitions again", lambda s: s["observations"] > seen + 3, 300 * SLOW)
+        assert robot.daemon.poll() is None
     finally:
-        bench.close()
+        close(robot, rec)

@@ -16,256 +16,56 @@ emulated guest is 15-50 times slower than a real machine; timeouts are loose for
 import csv
 import itertools
 import json
-import os
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-VCAN = os.environ.get("SOFTGAIT_VCAN")
-BIN = Path(os.environ.get("SOFTGAIT_BIN_DIR", "target/release"))
-ROOT = Path(__file__).resolve().parents[3]
-PAPER = ROOT / "examples" / "paper-rewards.csv"
-VISION = Path(sys.executable).parent / "softgait-vision"
+from harness import (
+    PAPER,
+    VCAN,
+    WATCHDOG_S,
+    Json,
+    Robot,
+    exe,
+    plan_on,
+    read_rewards,
+    vcan_camera,
+    vcan_robot,
+)
+
 pytestmark = pytest.mark.skipif(not VCAN, reason="needs a vcan interface (tests/vm/vcan-run)")
-
-RATE_HZ = 200
-# systemd's watchdog interval given to the daemon; it pings every third of it.
-WATCHDOG_S = 3.0
-
-
-def config(
-    tmp: Path,
-    service: str,
-    loop_extra: str = "",
-    *,
-    rate_hz: int = RATE_HZ,
-    bus: str = "heartbeat_ms = 20\ncommand_ms = 20",
-    loop: str = "lock_memory = false\nno_deep_idle = false",
-    learning: str = "explore_repetitions = 1",
-    socket_path: Path | None = None,
-) -> Path:
-    """The paper's robot on VCAN, as this test and daemon/benches/vcan_figures.py run it."""
-    text = f"""
-[bus]
-interface = "{VCAN}"
-board_timeout_ms = 1500
-{bus}
-[[limb]]
-name = "front"
-node = 1
-channel = 0
-[[limb]]
-name = "left"
-node = 1
-channel = 1
-[[limb]]
-name = "right"
-node = 1
-channel = 2
-[loop]
-rate_hz = {rate_hz}
-{loop}
-{loop_extra}
-[transition]
-timeout_s = 4.0
-settle_s = 0.8
-[sma]
-activate_duty = 100
-hold_duty = 30
-max_heat_s = 1.5
-[task]
-objective = "+x"
-eps_y = 1
-eps_theta = 5
-l_max = 15
-[learning]
-{learning}
-[pose]
-service = "{service}"
-stale_ms = 1500
-[state]
-dir = "{tmp / "state"}"
-[control]
-socket = "{socket_path or tmp / "control.sock"}"
-"""
-    path = tmp / "robot.toml"
-    path.write_text(text)
-    return path
-
-
-class NotifyListener:
-    """The service manager's end of sd_notify: a datagram socket, every message timestamped."""
-
-    def __init__(self, path: Path, control: Path) -> None:
-        self.path = path
-        self.control = control
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(str(path))
-        self.sock.settimeout(0.2)
-        # (monotonic time, message, whether the control socket existed on arrival)
-        self.messages: list[tuple[float, str, bool]] = []
-        self.lock = threading.Lock()
-        self.done = threading.Event()
-        self.thread = threading.Thread(target=self.run, daemon=True)
-        self.thread.start()
-
-    def run(self) -> None:
-        while not self.done.is_set():
-            try:
-                data = self.sock.recv(4096)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            with self.lock:
-                self.messages.append((time.monotonic(), data.decode(), self.control.exists()))
-
-    def got(self, msg: str) -> list[tuple[float, bool]]:
-        with self.lock:
-            return [(t, c) for t, m, c in self.messages if msg in m.split("\n")]
-
-    def close(self) -> None:
-        self.done.set()
-        self.thread.join(timeout=5)
-        self.sock.close()
-
-
-class Robot:
-    """sma-sim + softgait-vision sim + softgaitd (under a listener for its sd_notify), and
-    candump on the bus."""
-
-    def __init__(self, tmp: Path, name: str, loop_extra: str = "", vision: bool = True) -> None:
-        self.tmp = tmp
-        self.control = tmp / "sma-control"
-        self.control.write_text("")
-        self.cfg = config(tmp, f"softgait/test-{os.getpid()}-{name}", loop_extra)
-        self.logs = {k: open(tmp / f"{k}.log", "w") for k in ("sma", "vision", "daemon")}
-        self.dump = open(tmp / "candump.log", "w")
-        self.candump = subprocess.Popen(["candump", "-ta", "-L", VCAN], stdout=self.dump)
-        self.sma = subprocess.Popen(
-            [BIN / "sma-sim", "--iface", VCAN, "--board", "1:3", "--activate-ms", "300",
-             "--relax-ms", "300", "--heartbeat-timeout-ms", "600", "--control", self.control],
-            stdout=subprocess.PIPE, stderr=self.logs["sma"], text=True,
-        )  # fmt: skip
-        assert self.sma.stdout is not None
-        line = self.sma.stdout.readline()
-        assert line.startswith("sma-sim: ready"), line
-        self.vision = self.start_vision() if vision else None
-        self.notify = NotifyListener(tmp / "notify.sock", tmp / "control.sock")
-        env = {k: v for k, v in os.environ.items() if k != "WATCHDOG_PID"}
-        env["NOTIFY_SOCKET"] = str(self.notify.path)
-        env["WATCHDOG_USEC"] = str(int(WATCHDOG_S * 1e6))
-        self.daemon = subprocess.Popen(
-            [BIN / "softgaitd", "--config", self.cfg],
-            stdout=self.logs["daemon"], stderr=subprocess.STDOUT, env=env,
-        )  # fmt: skip
-
-    def start_vision(self) -> subprocess.Popen:
-        return subprocess.Popen(
-            [VISION, "sim", "--rewards", PAPER, "--can-interface", "socketcan", "--can-channel",
-             VCAN, "--robot-config", self.cfg, "--rate", "30", "--coincidence-ms", "600"],
-            stdout=self.logs["vision"], stderr=subprocess.STDOUT,
-        )  # fmt: skip
-
-    def status(self) -> dict:
-        r = subprocess.run(
-            [BIN / "softgait", "status", "--json", "--config", self.cfg],
-            capture_output=True, text=True, timeout=60,
-        )  # fmt: skip
-        if r.returncode != 0:
-            return {"error": r.stderr}
-        return json.loads(r.stdout)
-
-    def wait_for(self, what: str, cond, timeout_s: float) -> dict:
-        deadline = time.monotonic() + timeout_s
-        st: dict = {}
-        while time.monotonic() < deadline:
-            assert self.daemon.poll() is None, f"softgaitd exited: {self.log('daemon')}"
-            st = self.status()
-            if "status" in st and cond(st["status"], st["loop"]):
-                return st
-            time.sleep(1.0)
-        raise AssertionError(f"{what}: not within {timeout_s} s; last status {st}\n"
-                             f"{self.log('daemon')[-3000:]}")  # fmt: skip
-
-    def log(self, k: str) -> str:
-        self.logs[k].flush()
-        return (self.tmp / f"{k}.log").read_text()
-
-    def stop_daemon(self) -> tuple[int, float, float]:
-        """SIGTERM; (exit code, wall time and monotonic time of the signal)."""
-        t, mono = time.time(), time.monotonic()
-        self.daemon.send_signal(signal.SIGTERM)
-        return self.daemon.wait(timeout=120), t, mono
-
-    def close(self) -> None:
-        for p in (self.daemon, self.vision, self.sma, self.candump):
-            if p is not None and p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=60)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-        self.notify.close()
-        for f in [*self.logs.values(), self.dump]:
-            f.close()
-
-    def frames(self) -> list[tuple[float, int, bytes]]:
-        """candump -L lines: (time, id, data)."""
-        out = []
-        self.dump.flush()
-        for line in (self.tmp / "candump.log").read_text().splitlines():
-            parts = line.split()
-            if len(parts) != 3 or "#" not in parts[2]:
-                continue
-            ident, data = parts[2].split("#", 1)
-            out.append((float(parts[0].strip("()")), int(ident, 16), bytes.fromhex(data)))
-        return out
-
-
-def paper_table() -> dict[tuple[str, str], tuple[float, float, float]]:
-    with PAPER.open() as f:
-        return {(r["from"], r["to"]): (float(r["dx"]), float(r["dy"]), float(r["dtheta"]))
-                for r in csv.DictReader(f)}  # fmt: skip
-
-
-def paper_plan() -> list[str]:
-    r = subprocess.run(
-        [BIN / "softgait", "plan", "--rewards", PAPER, "--task", "+x", "--eps-y", "1",
-         "--eps-theta", "5", "--l-max", "15", "--json"],
-        capture_output=True, text=True, check=True,
-    )  # fmt: skip
-    return json.loads(r.stdout)["walk"]
 
 
 @pytest.fixture
-def robot(tmp_path, request):
-    r = Robot(tmp_path, request.node.name)
+def robot(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[Robot]:
+    r = vcan_robot(tmp_path, request.node.name)
     yield r
-    r.close()
+    r.stop()
 
 
-def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_safe(robot):
+def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_safe(
+    robot: Robot,
+) -> None:
     # 0. sd_notify: READY=1 once, when the control socket exists and the loop runs.
     deadline = time.monotonic() + 120
-    while not robot.notify.got("READY=1") and time.monotonic() < deadline:
-        assert robot.daemon.poll() is None, f"softgaitd exited: {robot.log('daemon')}"
+    while not robot.sd_notify.got("READY=1") and time.monotonic() < deadline:
+        assert robot.daemon.poll() is None, f"softgaitd exited: {robot.log('softgaitd')}"
         time.sleep(0.2)
-    ready = robot.notify.got("READY=1")
-    assert len(ready) == 1, (robot.notify.messages, robot.log("daemon")[-3000:])
+    ready = robot.sd_notify.got("READY=1")
+    assert len(ready) == 1, (robot.sd_notify.messages, robot.log("softgaitd")[-3000:])
     assert ready[0][1], "READY=1 before the control socket existed"
-    st = robot.status()
+    st = robot.cli_status()
     assert st.get("loop", {}).get("ticks", 0) > 0, f"READY=1 but the loop does not tick: {st}"
 
     # 1. No prior: explore every arc once, learn, plan +x; the table learned through real frames
     # and shared memory is the paper's, and so is the plan.
-    st = robot.wait_for(
+    st = robot.wait_cli(
         "learned and walking the +x plan",
         lambda s, _l: (
             s["mode"] == "walking"
@@ -275,27 +75,27 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
         ),
         timeout_s=900,
     )
-    learned = robot.tmp / "state" / "learned-rewards.csv"
+    learned = robot.state / "learned-rewards.csv"
     assert learned.exists(), "learned rewards not persisted"
     got = subprocess.run(
-        [BIN / "softgait", "rewards", "--config", robot.cfg],
+        [exe("softgait"), "rewards", "--config", str(robot.config)],
         capture_output=True, text=True, check=True,
     ).stdout  # fmt: skip
     rows = list(csv.DictReader(got.splitlines()))
-    truth = paper_table()
+    truth = read_rewards(PAPER.read_text(), str(PAPER))
     assert len(rows) == len(truth) == 56, got
     for r in rows:
         want = truth[(r["from"], r["to"])]
         have = (float(r["dx"]), float(r["dy"]), float(r["dtheta"]))
         assert have == pytest.approx(want, abs=1e-3), (r, want)
     # The plan's +x objective is the optimum the planner finds on the paper's table.
-    want_walk = paper_plan()
+    want_walk = plan_on(PAPER)["walk"]
     want_x = sum(truth[(a, b)][0] for a, b in itertools.pairwise(want_walk))
     assert st["status"]["plan"]["planned"][0] == pytest.approx(want_x, abs=1e-3), st["status"]
     assert st["loop"]["io"]["vision"]["fresh"] is True
     assert st["loop"]["io"]["can"]["invalid_frames"] == 0
     # It walks +x: a whole period observed with the planned reward.
-    st = robot.wait_for(
+    st = robot.wait_cli(
         "a full +x period observed",
         lambda s, _l: s["last_period"] is not None and s["last_period"]["observed"][0] > 1.0,
         timeout_s=300,
@@ -307,7 +107,7 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     generation = st["status"]["plan"]["generation"]
     with robot.control.open("a") as f:
         f.write("1.1:open-circuit\n")
-    st = robot.wait_for(
+    st = robot.wait_cli(
         "re-planned around limb 2",
         lambda s, _l: (
             s["faulty_limbs"] == [2]
@@ -321,13 +121,13 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     assert "limb 2 (left): open circuit" in st["status"]["last_fault"], st["status"]["last_fault"]
     # The re-planned gait is walked: transitions go on.
     seen = st["status"]["observations"]
-    robot.wait_for("walking without limb 2", lambda s, _l: s["observations"] > seen + 3, 300)
+    robot.wait_cli("walking without limb 2", lambda s, _l: s["observations"] > seen + 3, 300)
 
     # 3. The camera process dies (SIGKILL: iceoryx2 reports nothing): the daemon notices the dead
     # publisher, walks on open-loop with learning paused, and resumes when a camera returns.
-    robot.vision.kill()
-    robot.vision.wait()
-    st = robot.wait_for(
+    robot.procs["camera"].kill()
+    robot.procs["camera"].wait()
+    st = robot.wait_cli(
         "vision lost",
         lambda s, lp: (
             not s["vision_fresh"]
@@ -337,14 +137,15 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
         timeout_s=120,
     )
     blind = st["status"]["without_pose"]
-    robot.wait_for("walking open-loop", lambda s, _l: s["without_pose"] > blind + 2, 300)
+    robot.wait_cli("walking open-loop", lambda s, _l: s["without_pose"] > blind + 2, 300)
     # One clear warning for the killed camera (its node seen dead), however long it stays away.
-    died = [ln for ln in robot.log("daemon").splitlines() if "a pose publisher died or left" in ln]
+    lines = robot.log("softgaitd").splitlines()
+    died = [ln for ln in lines if "a pose publisher died or left" in ln]
     assert len(died) == 1, died
     assert 'how="died"' in died[0], died
-    robot.vision = robot.start_vision()
+    vcan_camera(robot)
     accepted = st["status"]["accepted"]
-    robot.wait_for(
+    robot.wait_cli(
         "vision back, learning again",
         lambda s, lp: (
             s["vision_fresh"]
@@ -353,7 +154,7 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
         ),
         timeout_s=300,
     )
-    log = robot.log("daemon")
+    log = robot.log("softgaitd")
     assert log.count("a pose publisher died or left") == 1, log[-3000:]
     # The first camera at start, and the one that came back.
     assert log.count("a pose publisher is live") == 2, log[-3000:]
@@ -362,9 +163,9 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     # on the interface, written here with cansend. First error-passive (CAN_ERR_CRTL with
     # CAN_ERR_CRTL_TX_PASSIVE, 128 transmit errors): shown and logged, but the boards are still
     # commanded; CAN_ERR_CRTL_ACTIVE ends it.
-    faulty = robot.status()["status"]["faulty_limbs"]
+    faulty = robot.cli_status()["status"]["faulty_limbs"]
     subprocess.run(["cansend", VCAN, "20000004#0020000000008000"], check=True)
-    st = robot.wait_for(
+    st = robot.wait_cli(
         "error-passive shown",
         lambda _s, lp: lp["io"]["can"]["state"] == "error-passive",
         timeout_s=60,
@@ -372,22 +173,22 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     assert st["status"]["faulty_limbs"] == faulty and not st["loop"]["io"]["can"]["bus_off"], st
     assert st["loop"]["io"]["can"]["error_passives"] == 1, st["loop"]["io"]["can"]
     subprocess.run(["cansend", VCAN, "20000004#0040000000000000"], check=True)
-    robot.wait_for(
+    robot.wait_cli(
         "error-active again",
         lambda _s, lp: lp["io"]["can"]["state"] == "error-active",
         timeout_s=60,
     )
-    assert robot.log("daemon").count("CAN error-passive") == 1
+    assert robot.log("softgaitd").count("CAN error-passive") == 1
 
     # Then bus-off (CAN_ERR_BUSOFF). Off the bus nothing is heard, so the boards are paused
     # (SIGSTOP) until the controller "restarts" (CAN_ERR_RESTARTED). Every limb is faulted and
     # every channel commanded 0 while off; then the limbs come back.
-    generation = robot.status()["status"]["plan"]["generation"]
-    robot.sma.send_signal(signal.SIGSTOP)
+    generation = robot.cli_status()["status"]["plan"]["generation"]
+    robot.procs["sma-sim"].send_signal(signal.SIGSTOP)
     time.sleep(0.5)
     t_off = time.time()
     subprocess.run(["cansend", VCAN, "20000040#0000000000000000"], check=True)
-    st = robot.wait_for(
+    st = robot.wait_cli(
         "bus-off: every limb faulted",
         lambda s, lp: (
             lp["io"]["can"]["bus_off"]
@@ -409,8 +210,8 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     assert all(d[1:4] == b"\0\0\0" for t, d in commands if t >= zero), "heated while bus-off"
     print(f"bus-off error frame -> all-zero command frame: {(zero - t_off) * 1e3:.1f} ms")
     subprocess.run(["cansend", VCAN, "20000100#0000000000000000"], check=True)
-    robot.sma.send_signal(signal.SIGCONT)
-    st = robot.wait_for(
+    robot.procs["sma-sim"].send_signal(signal.SIGCONT)
+    st = robot.wait_cli(
         "bus back: limbs 1 and 3 recovered, a new gait running",
         lambda s, lp: (
             not lp["io"]["can"]["bus_off"]
@@ -425,8 +226,8 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     )
     assert st["status"]["last_error"] is None, st["status"]
     seen = st["status"]["observations"]
-    robot.wait_for("walking after the bus-off", lambda s, _l: s["observations"] > seen + 2, 300)
-    log = robot.log("daemon")
+    robot.wait_cli("walking after the bus-off", lambda s, _l: s["observations"] > seen + 2, 300)
+    log = robot.log("softgaitd")
     # The bus-off warning once (the limb fault it causes names it as the cause, too).
     assert log.count("CAN bus-off: the controller left the bus") == 1, log[-3000:]
     assert "limb 1 (front): CAN bus-off" in log, log[-3000:]
@@ -435,14 +236,14 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     # 5. SIGTERM: every channel to zero at once (within a tick, plus the guest's slowness), the
     # boards NMT-stopped, the rewards flushed, exit 0.
     code, t_signal, mono_signal = robot.stop_daemon()
-    assert code == 0, robot.log("daemon")
+    assert code == 0, robot.log("softgaitd")
     time.sleep(0.5)
     # The watchdog was pinged all along (learning, walking, the fault, the camera's death) at
     # a third of the interval. The properties, not the host's luck: on average no faster than
     # that (a late ping followed by an on-time one is a short gap, and fine), and never a gap
     # long enough for systemd to act.
-    pings = [t for t, _c in robot.notify.got("WATCHDOG=1") if t < mono_signal]
-    assert len(pings) >= 10, robot.notify.messages
+    pings = [t for t, _c in robot.sd_notify.got("WATCHDOG=1") if t < mono_signal]
+    assert len(pings) >= 10, robot.sd_notify.messages
     assert pings[0] >= ready[0][0], "WATCHDOG=1 before READY=1"
     gaps = sorted(b - a for a, b in itertools.pairwise([ready[0][0], *pings]))
     mean = (pings[-1] - ready[0][0]) / len(pings)
@@ -450,8 +251,8 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
           f"(min/mean/max; interval {WATCHDOG_S} s)")  # fmt: skip
     assert mean > WATCHDOG_S / 3 * 0.9, f"pinged faster than needed: mean gap {mean:.3f} s"
     assert gaps[-1] < WATCHDOG_S, gaps[-5:]
-    stopping = robot.notify.got("STOPPING=1")
-    assert len(stopping) == 1 and stopping[0][0] >= mono_signal, robot.notify.messages
+    stopping = robot.sd_notify.got("STOPPING=1")
+    assert len(stopping) == 1 and stopping[0][0] >= mono_signal, robot.sd_notify.messages
     time.sleep(0.5)
     frames = robot.frames()
     commands = [(t, d) for t, i, d in frames if i == 0x201]
@@ -467,14 +268,14 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     nmt_stop = [t for t, i, d in frames if i == 0x000 and d[:1] == b"\x02" and t >= first_safe]
     assert nmt_stop, "no NMT stop after the safe state"
     assert learned.exists()
-    assert "softgaitd stopped" in robot.log("daemon")
+    assert "softgaitd stopped" in robot.log("softgaitd")
 
 
-def test_the_control_socket_answers_whatever_other_clients_do(robot):
+def test_the_control_socket_answers_whatever_other_clients_do(robot: Robot) -> None:
     """30 clients that keep asking for the graph and never read, and 200 task changes in one
     write: `softgait status` is still answered promptly, and the tasks coalesce."""
-    st = robot.wait_for("a gait", lambda s, _: s["mode"] in ("exploring", "walking"), timeout_s=180)
-    sock_path = str(robot.tmp / "control.sock")
+    st = robot.wait_cli("a gait", lambda s, _: s["mode"] in ("exploring", "walking"), timeout_s=180)
+    sock_path = str(robot.socket)
     stop = threading.Event()
 
     def raw_status() -> float:
@@ -525,7 +326,7 @@ def test_the_control_socket_answers_whatever_other_clients_do(robot):
         cli = 0.0
         for _ in range(3):
             t0 = time.monotonic()
-            st = robot.status()
+            st = robot.cli_status()
             cli = max(cli, time.monotonic() - t0)
             assert "status" in st, st
         attacked = max(raw_status() for _ in range(10))
@@ -540,7 +341,7 @@ def test_the_control_socket_answers_whatever_other_clients_do(robot):
             s.connect(sock_path)
             s.sendall(batch.encode())
             behind_tasks = raw_status()
-            replies = []
+            replies: list[Json] = []
             buf = b""
             while len(replies) < 200:
                 chunk = s.recv(65536)
@@ -563,7 +364,7 @@ def test_the_control_socket_answers_whatever_other_clients_do(robot):
     assert 1 <= len(applied) <= 3 and applied[-1] == 199, applied
     # The old socket on the supervisor thread took 6 s and more per round of these clients.
     assert max(attacked, behind_tasks) < 3.0, (attacked, behind_tasks)
-    assert robot.daemon.poll() is None, robot.log("daemon")
+    assert robot.daemon.poll() is None, robot.log("softgaitd")
     # The robot still answers and still has its gait; the last task is the daemon's.
-    st = robot.status()
+    st = robot.cli_status()
     assert st["status"]["mode"] in ("exploring", "walking"), st

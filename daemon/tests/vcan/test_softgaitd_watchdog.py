@@ -16,10 +16,12 @@ import itertools
 import os
 import subprocess
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from test_softgaitd_vcan import VCAN, WATCHDOG_S, Robot
+
+from harness import VCAN, VCAN_LOOP, WATCHDOG_S, Robot, vcan_robot
 
 pytestmark = pytest.mark.skipif(not VCAN, reason="needs a vcan interface (tests/vm/vcan-run)")
 
@@ -41,32 +43,35 @@ def rt_thread(pid: int) -> tuple[int, int, int, set[int]]:
 
 def wait_pings(robot: Robot, n: int, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
-    while len(robot.notify.got("WATCHDOG=1")) < n:
-        assert time.monotonic() < deadline, (robot.notify.messages, robot.log("daemon")[-3000:])
-        assert robot.daemon.poll() is None, robot.log("daemon")
+    while len(robot.sd_notify.got("WATCHDOG=1")) < n:
+        assert time.monotonic() < deadline, (
+            robot.sd_notify.messages,
+            robot.log("softgaitd")[-3000:],
+        )
+        assert robot.daemon.poll() is None, robot.log("softgaitd")
         time.sleep(0.2)
 
 
 @pytest.fixture
-def robot(tmp_path, request):
-    r = Robot(
+def robot(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[Robot]:
+    r = vcan_robot(
         tmp_path,
         request.node.name,
-        loop_extra=f"priority = {LOOP_PRIORITY}\ncpu = {LOOP_CPU}",
+        loop={**VCAN_LOOP, "priority": LOOP_PRIORITY, "cpu": LOOP_CPU},
         vision=False,
     )
     yield r
-    r.close()
+    r.stop()
 
 
-def test_watchdog_pings_stop_while_the_loop_is_starved_and_resume_after(robot):
+def test_watchdog_pings_stop_while_the_loop_is_starved_and_resume_after(robot: Robot) -> None:
     assert (os.cpu_count() or 1) >= 2, "needs 2 CPUs (SOFTGAIT_VM_SMP=2 in the guest)"
     wait_pings(robot, 3, timeout_s=120)
-    assert len(robot.notify.got("READY=1")) == 1
+    assert len(robot.sd_notify.got("READY=1")) == 1
     tid, policy, prio, cpus = rt_thread(robot.daemon.pid)
     assert (policy, prio, cpus) == (os.SCHED_FIFO, LOOP_PRIORITY, {LOOP_CPU}), (
         f"the loop thread {tid} is not SCHED_FIFO {LOOP_PRIORITY} on CPU {LOOP_CPU}: "
-        f"{policy, prio, cpus}\n{robot.log('daemon')[-2000:]}"
+        f"{policy, prio, cpus}\n{robot.log('softgaitd')[-2000:]}"
     )
 
     # The hog: a shell busy loop, SCHED_FIFO 99 on the loop's CPU.
@@ -78,9 +83,9 @@ def test_watchdog_pings_stop_while_the_loop_is_starved_and_resume_after(robot):
         time.sleep(WATCHDOG_S)
         # The rest of the daemon runs: its control socket answers, and the loop's tick counter
         # stands still.
-        a = robot.status()
+        a = robot.cli_status()
         time.sleep(STALL_S - WATCHDOG_S - 2)
-        b = robot.status()
+        b = robot.cli_status()
         assert "loop" in a and "loop" in b, (a, b)
         assert b["loop"]["ticks"] == a["loop"]["ticks"], "the loop kept ticking under the hog"
         remaining = t_start + STALL_S - time.monotonic()
@@ -90,17 +95,20 @@ def test_watchdog_pings_stop_while_the_loop_is_starved_and_resume_after(robot):
         hog.kill()
         hog.wait()
     t_end = time.monotonic()
-    assert robot.daemon.poll() is None, robot.log("daemon")
+    assert robot.daemon.poll() is None, robot.log("softgaitd")
 
     # Pings again once the loop ticks, and the loop really ticks.
     deadline = t_end + 3 * WATCHDOG_S
-    while not [t for t, _c in robot.notify.got("WATCHDOG=1") if t > t_end]:
-        assert time.monotonic() < deadline, (robot.notify.messages, robot.log("daemon")[-3000:])
+    while not [t for t, _c in robot.sd_notify.got("WATCHDOG=1") if t > t_end]:
+        assert time.monotonic() < deadline, (
+            robot.sd_notify.messages,
+            robot.log("softgaitd")[-3000:],
+        )
         time.sleep(0.2)
-    c = robot.status()
+    c = robot.cli_status()
     assert c["loop"]["ticks"] > b["loop"]["ticks"], (b["loop"], c["loop"])
 
-    pings = [t for t, _c in robot.notify.got("WATCHDOG=1")]
+    pings = [t for t, _c in robot.sd_notify.got("WATCHDOG=1")]
     during = [round(t - t_start, 2) for t in pings if t_start + WATCHDOG_S < t < t_end]
     before = [t for t in pings if t < t_start]
     after = [t for t in pings if t > t_end]
@@ -115,6 +123,6 @@ def test_watchdog_pings_stop_while_the_loop_is_starved_and_resume_after(robot):
     # Resumes promptly: the gate pings within a ping period (a third of the interval) of the
     # loop's first tick; two intervals leave room for a guest on a loaded host to schedule it.
     assert after[0] - t_end < 2 * WATCHDOG_S, "no ping within two intervals of the loop's return"
-    log = robot.log("daemon")
+    log = robot.log("softgaitd")
     assert log.count("the real-time loop made no progress: watchdog not pinged") == 1, log[-3000:]
     assert log.count("the real-time loop makes progress again") == 1, log[-3000:]
