@@ -7,15 +7,17 @@ command, state or EMCY code). Run: python dbc_vectors.py"""
 import json
 import pathlib
 import sys
+from typing import Any
 
 import cantools
+from cantools.database.can import Database as CanDatabase
 
 HERE = pathlib.Path(__file__).resolve().parent.parent
 FAULTS = ["open_circuit", "overcurrent", "overtemperature", "on_time_limit", "command_timeout"]
 FAULT_SIGNALS = ["OpenCircuit", "Overcurrent", "Overtemperature", "OnTimeLimit", "CommandTimeout"]
 
 
-def expected_signals(d: dict) -> dict:
+def expected_signals(d: dict[str, Any]) -> dict[str, Any]:
     k = d["kind"]
     if k == "nmt":
         return {"Command": d["command"], "Node": d["node"]}
@@ -24,7 +26,7 @@ def expected_signals(d: dict) -> dict:
     if k == "command":
         return {"Seq": d["seq"], **{f"Duty{i}": v for i, v in enumerate(d["duty_pct"])}}
     if k == "status":
-        s = {
+        s: dict[str, Any] = {
             "Channel": d["channel"],
             "SeqSeen": d["seq_seen"],
             "Duty": d["duty_pct"],
@@ -46,15 +48,18 @@ def expected_signals(d: dict) -> dict:
 NOT_SEEN_BY_A_DBC = {"emcy error register voltage bit (never set by our boards)"}
 
 
-def flagged(db: cantools.database.Database, fid: int, data: bytes) -> str | None:
+def flagged(db: CanDatabase, fid: int, data: bytes) -> str | None:
     """Why cantools' reading of the DBC calls this frame invalid, or None."""
     msg = db.get_message_by_frame_id(fid)
     try:
         values = msg.decode(data, decode_choices=False, allow_excess=False)
     except cantools.database.DecodeError as e:
         return f"does not decode: {e}"
+    assert isinstance(values, dict), values
     for sig in msg.signals:
         v = values[sig.name]
+        # decode_choices=False: every value is a number.
+        assert isinstance(v, int | float), (sig.name, v)
         if sig.minimum is not None and v < sig.minimum:
             return f"{sig.name} = {v} below {sig.minimum}"
         if sig.maximum is not None and v > sig.maximum:
@@ -66,6 +71,7 @@ def flagged(db: cantools.database.Database, fid: int, data: bytes) -> str | None
 
 def main() -> int:
     db = cantools.database.load_file(str(HERE / "sma.dbc"), strict=True)
+    assert isinstance(db, CanDatabase), f"sma.dbc is not a CAN database: {type(db)}"
     vectors = json.loads((HERE / "test-vectors.json").read_text())["vectors"]
     ids = {m.frame_id for m in db.messages}
     checked, failures = 0, []
@@ -84,17 +90,21 @@ def main() -> int:
             continue
         if why is not None:
             failures.append(f"{v['name']}: valid but flagged: {why}")
-        got = {
-            k: (str(x) if hasattr(x, "name") else x)
-            for k, x in db.decode_message(fid, data).items()
-        }
+        decoded = db.decode_message(fid, data)
+        assert isinstance(decoded, dict), decoded
+        got = {k: (str(x) if hasattr(x, "name") else x) for k, x in decoded.items()}
         want = expected_signals(v["decoded"])
         for key, val in want.items():
             g = got.get(key)
-            same = abs(g - val) < 1e-6 if isinstance(val, float) else g == val
+            if isinstance(val, float):
+                same = isinstance(g, int | float) and abs(g - val) < 1e-6
+            else:
+                same = g == val
             if not same:
                 failures.append(f"{v['name']}: {key} decodes to {g!r}, vectors say {val!r}")
-        enc = db.encode_message(fid, db.decode_message(fid, data, decode_choices=False))
+        raw = db.decode_message(fid, data, decode_choices=False)
+        assert isinstance(raw, dict), raw
+        enc = db.encode_message(fid, raw)
         if enc != data:
             failures.append(f"{v['name']}: re-encodes to {enc.hex()}, vectors say {data.hex()}")
         checked += 1

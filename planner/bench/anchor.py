@@ -20,17 +20,21 @@ import highspy
 import networkx as nx
 import numpy as np
 
+# (from, to) -> (dx, dy, dtheta)
+Rewards = dict[tuple[str, str], tuple[float, float, float]]
 
-def read_rewards(path):
+
+def read_rewards(path: str) -> Rewards:
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     return {
-        (r["from"], r["to"]): (float(r["dx"]), float(r["dy"]), float(r["dtheta"]))
-        for r in rows
+        (r["from"], r["to"]): (float(r["dx"]), float(r["dy"]), float(r["dtheta"])) for r in rows
     }
 
 
-def plan(rewards, sign, l_max, eps_y, eps_theta):
+def plan(
+    rewards: Rewards, sign: float, l_max: int, eps_y: float, eps_theta: float
+) -> tuple[float, int, float, float]:
     """One run of the pipeline: graph, simple cycles, ILP over cycles. Returns (J^x, timings)."""
     t0 = time.perf_counter()
     g = nx.DiGraph()
@@ -43,7 +47,7 @@ def plan(rewards, sign, l_max, eps_y, eps_theta):
     j = np.zeros((k, 3))
     lengths = np.zeros(k)
     for i, c in enumerate(cycles):
-        for a, b in zip(c, c[1:] + c[:1]):
+        for a, b in zip(c, c[1:] + c[:1], strict=True):
             j[i] += g.edges[a, b]["r"]
         lengths[i] = len(c)
     h = highspy.Highs()
@@ -74,7 +78,7 @@ def plan(rewards, sign, l_max, eps_y, eps_theta):
     return jx, k, (t1 - t0) * 1e3, (t2 - t1) * 1e3
 
 
-def main():
+def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("rewards")
     ap.add_argument("--runs", type=int, default=5)
@@ -84,7 +88,9 @@ def main():
     a = ap.parse_args()
     rewards = read_rewards(a.rewards)
     for task, sign in (("+x", 1.0), ("-x", -1.0)):
-        totals, enum_ms, ilp_ms = [], [], []
+        totals: list[float] = []
+        enum_ms: list[float] = []
+        ilp_ms: list[float] = []
         for _ in range(a.runs):
             jx, k, te, ti = plan(rewards, sign, a.l_max, a.eps_y, a.eps_theta)
             totals.append(te + ti)

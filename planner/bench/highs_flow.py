@@ -19,22 +19,24 @@ import time
 import highspy
 import numpy as np
 
+# (from, to, dx, dy, dtheta)
+Arc = tuple[str, str, float, float, float]
 
-def read_table(path):
+
+def read_table(path: str) -> list[Arc]:
     with open(path, newline="") as f:
         rows = [r for r in csv.DictReader(f)]
-    return [
-        (r["from"], r["to"], float(r["dx"]), float(r["dy"]), float(r["dtheta"]))
-        for r in rows
-    ]
+    return [(r["from"], r["to"], float(r["dx"]), float(r["dy"]), float(r["dtheta"])) for r in rows]
 
 
-def read_times(path):
+def read_times(path: str) -> dict[tuple[str, str], float]:
     with open(path, newline="") as f:
         return {(r["from"], r["to"]): float(r["seconds"]) for r in csv.DictReader(f)}
 
 
-def solve(arcs, a, times):
+def solve(
+    arcs: list[Arc], a: argparse.Namespace, times: dict[tuple[str, str], float] | None
+) -> tuple[float, str, float, float]:
     t0 = time.perf_counter()
     states = sorted({s for arc in arcs for s in arc[:2]})
     pos = {s: i for i, s in enumerate(states)}
@@ -55,7 +57,8 @@ def solve(arcs, a, times):
     h.changeColsCost(k, idx, -sign * x)
     h.changeColsIntegrality(k, idx, np.full(k, highspy.HighsVarType.kInteger))
     for s in states:
-        cols, coef = [], []
+        cols: list[int] = []
+        coef: list[float] = []
         for i, arc in enumerate(arcs):
             if pos[arc[0]] == pos[s]:
                 cols.append(i)
@@ -72,12 +75,12 @@ def solve(arcs, a, times):
         h.addRow(-inf, a.t_max, k, idx, t)
     h.run()
     ms = (time.perf_counter() - t0) * 1e3
-    status = h.modelStatusToString(h.getModelStatus())
+    status: str = h.modelStatusToString(h.getModelStatus())
     info = h.getInfo()
-    return ms, status, sign * float(x @ np.round(h.getSolution().col_value)), info.mip_gap
+    return ms, status, sign * float(x @ np.round(h.getSolution().col_value)), float(info.mip_gap)
 
 
-def main():
+def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("tables", nargs="+")
     ap.add_argument("--task", choices=["+x", "-x"], default="+x")

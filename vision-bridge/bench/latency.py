@@ -14,6 +14,7 @@ import subprocess
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 from softgait_vision import PosePublisher
 
@@ -27,7 +28,7 @@ def probe_path() -> Path:
     return target / "release" / "examples" / "pose_probe"
 
 
-def run(probe: Path, rate_hz: float, seconds: float, spin: bool, rt: bool) -> dict:
+def run(probe: Path, rate_hz: float, seconds: float, spin: bool, rt: bool) -> dict[str, Any]:
     service = f"softgait/bench/{uuid.uuid4().hex[:8]}"
     count = int(rate_hz * seconds)
     cmd = [str(probe), "receive", "--service", service, "--count", str(count), "--quiet",
@@ -50,7 +51,7 @@ def run(probe: Path, rate_hz: float, seconds: float, spin: bool, rt: bool) -> di
             while (delay := next_t - time.monotonic()) > 0:
                 time.sleep(delay if delay > 0.0005 else 0)
         out, _ = proc.communicate(timeout=60)
-    result = json.loads(out.splitlines()[-1])
+    result: dict[str, Any] = json.loads(out.splitlines()[-1])
     result["rate_hz"] = rate_hz
     result["mode"] = "spin" if spin else "wait"
     return result

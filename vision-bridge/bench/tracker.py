@@ -136,8 +136,8 @@ def conditions(s: Scenes) -> dict[str, tuple[Degrade, dict[str, object]]]:
     d05 = np.array([[-0.05, 0, 0, 0, 0]])
     d15 = np.array([[-0.15, 0, 0, 0, 0]])
     nudged = synth.nudge(s.view, 5, 0)
-    cal05 = {"calibration": CameraCalibration(k, d05, s.size)}
-    cal15 = {"calibration": CameraCalibration(k, d15, s.size)}
+    cal05: dict[str, object] = {"calibration": CameraCalibration(k, d05, s.size)}
+    cal15: dict[str, object] = {"calibration": CameraCalibration(k, d15, s.size)}
 
     def nudge_frame(im: np.ndarray, i: int) -> np.ndarray:
         # Good frames first, then the camera knocked 5 px with two references covered.
@@ -232,7 +232,7 @@ def timestamps(n: int) -> None:
         rng = np.random.default_rng(2)
         with tempfile.TemporaryDirectory() as tmp:
             video = Path(tmp) / "walk.avi"
-            w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, s.size)
+            w = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 30.0, s.size)
             for i in range(n):
                 im = s.frame(i)
                 im = synth.sensor_noise(im, sigma, rng) if sigma else im

@@ -7,8 +7,9 @@ import os
 import subprocess
 import sys
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -42,7 +43,7 @@ def pose_probe() -> Path:
     return path
 
 
-def run_json_lines(cmd: list[str | Path], timeout: float = 30) -> list[dict]:
+def run_json_lines(cmd: list[str | Path], timeout: float = 30) -> list[dict[str, Any]]:
     """Runs a command that prints JSON lines; fails the test with its stderr if it fails."""
     done = subprocess.run(
         [str(c) for c in cmd], capture_output=True, text=True, timeout=timeout, check=False
@@ -65,14 +66,18 @@ class Probe:
             raise AssertionError(f"{cmd} exited before it was ready:\n{err}")
         assert json.loads(first) == {"ready": True}, first
 
-    def finish(self, timeout: float = 30) -> list[dict]:
+    def finish(self, timeout: float = 30) -> list[dict[str, Any]]:
         out, err = self.proc.communicate(timeout=timeout)
         assert self.proc.returncode == 0, f"probe failed ({self.proc.returncode}):\n{err}"
         return [json.loads(line) for line in out.splitlines() if line.startswith("{")]
 
 
+# start_probe(cmd): a Probe, killed at the test's end if it still runs.
+StartProbe = Callable[[list[str | Path]], Probe]
+
+
 @pytest.fixture
-def start_probe() -> Iterator:
+def start_probe() -> Iterator[StartProbe]:
     started: list[Probe] = []
 
     def start(cmd: list[str | Path]) -> Probe:

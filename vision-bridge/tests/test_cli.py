@@ -8,18 +8,20 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
-from conftest import run_json_lines
+from conftest import StartProbe, run_json_lines
 from test_ground_truth import PAPER
 
-from softgait_vision import PosePublisher, PoseSubscriber
+from softgait_vision import PosePublisher, PoseSubscriber, Received
 
 VENV_BIN = Path(sys.executable).parent
 
 
-def cli(*args, timeout=30):
+def cli(*args: object, timeout: float = 30) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "softgait_vision.cli", *map(str, args)],
         capture_output=True,
@@ -29,7 +31,7 @@ def cli(*args, timeout=30):
     )
 
 
-def test_console_script_is_installed():
+def test_console_script_is_installed() -> None:
     assert (VENV_BIN / "softgait-vision").is_file()
 
 
@@ -121,14 +123,14 @@ def test_console_script_is_installed():
         (["frobnicate"], "invalid choice"),
     ],
 )
-def test_bad_arguments_give_clear_errors(args, message):
+def test_bad_arguments_give_clear_errors(args: list[str], message: str) -> None:
     done = cli(*args)
     assert done.returncode == 2, done.stderr
     assert message in done.stderr, done.stderr
     assert "Traceback" not in done.stderr
 
 
-def start_sim(service, *extra):
+def start_sim(service: str, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [
             VENV_BIN / "softgait-vision",
@@ -153,9 +155,9 @@ def start_sim(service, *extra):
     )
 
 
-def wait_for_poses(service, n=3):
+def wait_for_poses(service: str, n: int = 3) -> list[Received]:
     with PoseSubscriber(service) as sub:
-        got = []
+        got: list[Received] = []
         deadline = time.monotonic() + 15
         while len(got) < n and time.monotonic() < deadline:
             got += sub.receive(0.2)
@@ -164,7 +166,9 @@ def wait_for_poses(service, n=3):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_signals_exit_cleanly_without_a_dead_node(service, pose_probe, sig):
+def test_signals_exit_cleanly_without_a_dead_node(
+    service: str, pose_probe: Path, sig: signal.Signals
+) -> None:
     proc = start_sim(service)
     try:
         wait_for_poses(service)
@@ -180,17 +184,24 @@ def test_signals_exit_cleanly_without_a_dead_node(service, pose_probe, sig):
     assert health["publishers_before"] == 0
 
 
-def test_a_killed_publisher_is_found_dead_and_cleaned(service, pose_probe, start_probe):
+def test_a_killed_publisher_is_found_dead_and_cleaned(
+    service: str, pose_probe: Path, start_probe: StartProbe
+) -> None:
     """The daemon's situation: subscribed while the camera is SIGKILLed and restarted."""
     watch = start_probe(
         [pose_probe, "watch", "--service", service, "--duration-ms", "60000", "--interval-ms", "50"]
     )
-    lines = queue.Queue()
-    threading.Thread(
-        target=lambda: [lines.put(json.loads(x)) for x in watch.proc.stdout], daemon=True
-    ).start()
+    lines: queue.Queue[dict[str, Any]] = queue.Queue()
+    out = watch.proc.stdout
+    assert out is not None
 
-    def until(predicate, what):
+    def read() -> None:
+        for x in out:
+            lines.put(json.loads(x))
+
+    threading.Thread(target=read, daemon=True).start()
+
+    def until(predicate: Callable[[dict[str, Any]], bool], what: str) -> dict[str, Any]:
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:
             try:
@@ -218,7 +229,7 @@ def test_a_killed_publisher_is_found_dead_and_cleaned(service, pose_probe, start
         watch.proc.kill()
 
 
-def test_echo_prints_poses(service):
+def test_echo_prints_poses(service: str) -> None:
     proc = start_sim(service)
     try:
         wait_for_poses(service, 1)
@@ -241,7 +252,7 @@ def test_echo_prints_poses(service):
     assert all(p["receive_ns"] >= p["publish_ns"] >= p["capture_ns"] for p in poses)
 
 
-def test_a_users_own_publisher_unwinds_on_sigterm(service, pose_probe):
+def test_a_users_own_publisher_unwinds_on_sigterm(service: str, pose_probe: Path) -> None:
     """The three-line API in someone's script: SIGTERM removes the node (exit status 128+15)."""
     script = (
         "import time\n"
@@ -265,7 +276,7 @@ def test_a_users_own_publisher_unwinds_on_sigterm(service, pose_probe):
     assert health["publishers_before"] == 0 and health["dead_nodes_removed"] == 0
 
 
-def test_a_new_publisher_cleans_up_after_a_killed_one(service):
+def test_a_new_publisher_cleans_up_after_a_killed_one(service: str) -> None:
     script = (
         "import time\n"
         "from softgait_vision import PosePublisher\n"
@@ -288,8 +299,8 @@ def test_a_new_publisher_cleans_up_after_a_killed_one(service):
 
 
 def test_sim_takes_limbs_service_and_iceoryx2_config_from_the_daemon_config(
-    service, tmp_path, pose_probe, start_probe
-):
+    service: str, tmp_path: Path, pose_probe: Path, start_probe: StartProbe
+) -> None:
     (tmp_path / "iox.toml").write_text('[global]\nprefix = "sgrobot_"\n')
     limbs = "".join(f"[[limb]]\nnode = 1\nchannel = {c}\n" for c in range(3))
     robot = tmp_path / "robot.toml"
@@ -315,7 +326,9 @@ def test_sim_takes_limbs_service_and_iceoryx2_config_from_the_daemon_config(
 
 
 @pytest.mark.parametrize("command", ["sim", "aruco"])
-def test_a_camera_that_cannot_publish_says_why_and_exits_1(service, tmp_path, command):
+def test_a_camera_that_cannot_publish_says_why_and_exits_1(
+    service: str, tmp_path: Path, command: str
+) -> None:
     """Every publisher slot of the pose service taken (real iceoryx2): the camera must not run
     silently publishing nothing; it names the service and the limit and exits 1."""
     from softgait_vision import SERVICE_SETTINGS
@@ -327,7 +340,7 @@ def test_a_camera_that_cannot_publish_says_why_and_exits_1(service, tmp_path, co
         import numpy as np
 
         video = tmp_path / "one.avi"
-        writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (64, 48))
+        writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 30.0, (64, 48))
         writer.write(np.full((48, 64, 3), 200, np.uint8))
         writer.release()
         refs = ["1:0:0", "2:600:0", "3:600:400", "4:0:400"]

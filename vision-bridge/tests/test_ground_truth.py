@@ -2,6 +2,7 @@
 
 import itertools
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -9,46 +10,50 @@ import pytest
 
 from softgait_vision.protocol import Status
 from softgait_vision.rewards import Pose2, Reward, RewardTable, RewardTableError
-from softgait_vision.sim import DEFAULT_LIMBS, GroundTruth, SimConfigError
+from softgait_vision.sim import DEFAULT_LIMBS, GroundTruth, SimConfigError, Transition
 
 PAPER = Path(__file__).resolve().parents[2] / "examples" / "paper-rewards.csv"
 MS = 1_000_000
 
 
-def se2(x, y, theta_deg):
+def se2(x: float, y: float, theta_deg: float) -> np.ndarray:
     t = math.radians(theta_deg)
     return np.array([[math.cos(t), -math.sin(t), x], [math.sin(t), math.cos(t), y], [0, 0, 1]])
 
 
-def expected_pose(table, states, start=(0.0, 0.0, 0.0)):
+def expected_pose(
+    table: RewardTable,
+    states: Sequence[str],
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> tuple[float, float, float]:
     """Independent check: multiply homogeneous SE(2) matrices of the table's rewards."""
     m = se2(*start)
     for a, b in itertools.pairwise(states):
-        r = table.reward(a, b)
+        r = table.arcs[a, b]
         m = m @ se2(r.dx, r.dy, r.dtheta_deg)
-    return m[0, 2], m[1, 2], math.degrees(math.atan2(m[1, 0], m[0, 0]))
+    return float(m[0, 2]), float(m[1, 2]), math.degrees(math.atan2(m[1, 0], m[0, 0]))
 
 
-def status(channel, activated, node=1):
+def status(channel: int, activated: bool, node: int = 1) -> Status:
     return Status(node, channel, 0, 100 if activated else 0, 0, 25.0, activated, ())
 
 
-def feed(gt, t_ms, channel, activated):
+def feed(gt: GroundTruth, t_ms: int, channel: int, activated: bool) -> list[Transition]:
     return gt.on_status(status(channel, activated), t_ms * MS)
 
 
 @pytest.fixture
-def table():
+def table() -> RewardTable:
     return RewardTable.from_csv(PAPER)
 
 
-def test_paper_table_loads(table):
+def test_paper_table_loads(table: RewardTable) -> None:
     assert table.limbs == 3 and len(table.arcs) == 56
-    r = table.reward("001", "111")
+    r = table.arcs["001", "111"]
     assert (r.dx, r.dy, r.dtheta_deg) == (3.5, 0.5, 0.0)
 
 
-def test_a_gait_composes_in_se2(table):
+def test_a_gait_composes_in_se2(table: RewardTable) -> None:
     gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
     states = ["000", "100", "110", "010", "011", "111", "000", "010", "100"]
     t = 0
@@ -65,10 +70,10 @@ def test_a_gait_composes_in_se2(table):
     assert gt.pose.x == pytest.approx(x) and gt.pose.y == pytest.approx(y)
     assert math.degrees(gt.pose.theta) == pytest.approx(th)
     # Rotation matters: 010 -> 100 turns 30 deg, so the following steps are not plain sums.
-    assert abs(gt.pose.y - sum(table.reward(a, b).dy for a, b in itertools.pairwise(states))) > 0.1
+    assert abs(gt.pose.y - sum(table.arcs[a, b].dy for a, b in itertools.pairwise(states))) > 0.1
 
 
-def test_limbs_switching_together_are_one_arc(table):
+def test_limbs_switching_together_are_one_arc(table: RewardTable) -> None:
     gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
     feed(gt, 0, 1, True)
     feed(gt, 5, 2, True)  # within the window: 000 -> 011 is one arc
@@ -79,7 +84,7 @@ def test_limbs_switching_together_are_one_arc(table):
     assert (gt.pose.x, gt.pose.y) == pytest.approx((x, y))
 
 
-def test_staggered_switching_passes_through_the_uncommanded_state(table):
+def test_staggered_switching_passes_through_the_uncommanded_state(table: RewardTable) -> None:
     gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
     feed(gt, 0, 2, True)
     feed(gt, 300, 1, True)  # 300 ms later: 000 -> 001, then 001 -> 011
@@ -90,7 +95,7 @@ def test_staggered_switching_passes_through_the_uncommanded_state(table):
     assert math.degrees(gt.pose.theta) == pytest.approx(th)
 
 
-def test_a_flicker_inside_the_window_moves_nothing(table):
+def test_a_flicker_inside_the_window_moves_nothing(table: RewardTable) -> None:
     gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
     feed(gt, 0, 0, True)
     feed(gt, 10, 0, False)
@@ -98,14 +103,16 @@ def test_a_flicker_inside_the_window_moves_nothing(table):
     assert gt.transitions == [] and gt.pose == Pose2()
 
 
-def test_unmapped_channels_are_ignored(table):
+def test_unmapped_channels_are_ignored(table: RewardTable) -> None:
     gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=0, initial="000")
     gt.on_status(status(3, True), 0)
     gt.on_status(status(0, True, node=2), 0)
     assert gt.state == "000" and gt.transitions == []
 
 
-def test_a_camera_started_mid_walk_learns_the_state_before_moving_anything(table):
+def test_a_camera_started_mid_walk_learns_the_state_before_moving_anything(
+    table: RewardTable,
+) -> None:
     """Started while the robot stands in 110, the camera must not invent the arc 000 -> 110."""
     gt = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25)
     assert not gt.synced
@@ -124,12 +131,12 @@ def test_a_camera_started_mid_walk_learns_the_state_before_moving_anything(table
     assert (gt.pose.x, gt.pose.y) == pytest.approx((x, y))
 
 
-def test_a_bad_initial_state_is_named(table):
+def test_a_bad_initial_state_is_named(table: RewardTable) -> None:
     with pytest.raises(SimConfigError, match="initial state '01' must be 3 digits"):
         GroundTruth(table, DEFAULT_LIMBS, initial="01")
 
 
-def test_limb_count_must_match_the_table(table):
+def test_limb_count_must_match_the_table(table: RewardTable) -> None:
     with pytest.raises(SimConfigError, match="2 limbs mapped but reward table"):
         GroundTruth(table, [(1, 0), (1, 1)])
     with pytest.raises(SimConfigError, match="share"):
@@ -149,7 +156,7 @@ def test_limb_count_must_match_the_table(table):
         ("from,to,dx,dy,dtheta\n", "no arcs"),
     ],
 )
-def test_bad_reward_tables_name_the_problem(tmp_path, text, message):
+def test_bad_reward_tables_name_the_problem(tmp_path: Path, text: str, message: str) -> None:
     p = tmp_path / "r.csv"
     p.write_text(text)
     with pytest.raises(RewardTableError, match=message):
@@ -168,8 +175,8 @@ def test_the_daemons_learned_table_reads_with_its_statistics_columns(tmp_path: P
     )
     table = RewardTable.from_csv(p)
     assert table.limbs == 3
-    assert table.reward("000", "001") == Reward(1.5, -0.25, 3.0)
-    assert table.reward("001", "000") == Reward(-1.5, 0.25, -3.0)
+    assert table.arcs["000", "001"] == Reward(1.5, -0.25, 3.0)
+    assert table.arcs["001", "000"] == Reward(-1.5, 0.25, -3.0)
     assert RewardTable.from_text(p.read_text(), "reply").arcs == table.arcs
 
 

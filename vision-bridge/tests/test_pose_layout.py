@@ -2,6 +2,7 @@
 
 import ctypes
 import dataclasses
+from pathlib import Path
 
 from conftest import run_json_lines
 
@@ -9,7 +10,7 @@ from softgait_vision import FLAG_SIMULATED, FLAG_VALID, SERVICE_SETTINGS, Pose
 from softgait_vision.pose import pose_layout
 
 
-def test_python_layout_is_packed_64_bytes():
+def test_python_layout_is_packed_64_bytes() -> None:
     end = 0
     for name, offset, size in pose_layout():
         assert offset == end, f"{name} does not follow the previous field"
@@ -18,7 +19,7 @@ def test_python_layout_is_packed_64_bytes():
     assert ctypes.alignment(Pose) == 8
 
 
-def test_layout_matches_rust(pose_probe):
+def test_layout_matches_rust(pose_probe: Path) -> None:
     (rust,) = run_json_lines([pose_probe, "layout"])
     assert rust["type_name"] == Pose.type_name()
     assert rust["size"] == ctypes.sizeof(Pose)

@@ -2,6 +2,7 @@
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -13,12 +14,12 @@ STATUS = [v for v in VECTORS if v.get("decoded", {}).get("kind") == "status"]
 STATUS_ERRORS = [v for v in VECTORS if "error" in v and 0x180 <= int(v["id"], 16) <= 0x1FF]
 
 
-def test_there_are_vectors():
+def test_there_are_vectors() -> None:
     assert len(STATUS) >= 4 and len(STATUS_ERRORS) >= 4
 
 
 @pytest.mark.parametrize("v", STATUS, ids=[v["name"] for v in STATUS])
-def test_status_vectors_decode_and_encode(v):
+def test_status_vectors_decode_and_encode(v: dict[str, Any]) -> None:
     can_id, data = int(v["id"], 16), bytes.fromhex(v["data"])
     s = decode_status(can_id, data)
     d = v["decoded"]
@@ -36,13 +37,13 @@ def test_status_vectors_decode_and_encode(v):
 
 
 @pytest.mark.parametrize("v", STATUS_ERRORS, ids=[v["name"] for v in STATUS_ERRORS])
-def test_bad_status_frames_are_rejected(v):
+def test_bad_status_frames_are_rejected(v: dict[str, Any]) -> None:
     with pytest.raises(FrameError) as e:
         decode_status(int(v["id"], 16), bytes.fromhex(v["data"]))
     assert e.value.kind == v["error"]
 
 
-def test_dbc_agrees_with_the_decoder():
+def test_dbc_agrees_with_the_decoder() -> None:
     cantools = pytest.importorskip("cantools")
     db = cantools.database.load_file(str(DRIVER_CAN / "sma.dbc"))
     for v in STATUS:
@@ -54,6 +55,6 @@ def test_dbc_agrees_with_the_decoder():
         assert signals["Temperature"] == pytest.approx(s.temperature_c)
 
 
-def test_encode_round_trip():
+def test_encode_round_trip() -> None:
     s = Status(5, 2, 9, 30, 1234, -3.5, True, ("overcurrent",))
     assert decode_status(*encode_status(s)) == s

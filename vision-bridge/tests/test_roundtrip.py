@@ -4,9 +4,11 @@ import ctypes
 import dataclasses
 import math
 import time
+from pathlib import Path
 
 import iceoryx2 as iox2
 import pytest
+from conftest import StartProbe
 
 from softgait_vision import (
     FLAG_VALID,
@@ -14,10 +16,11 @@ from softgait_vision import (
     PosePublisher,
     PoseSubscriber,
     PoseTransportError,
+    Received,
 )
 
 
-def test_python_to_python(service):
+def test_python_to_python(service: str) -> None:
     with PoseSubscriber(service) as sub, PosePublisher(service, source_id=3) as pub:
         t0 = time.monotonic_ns()
         sent = [
@@ -36,7 +39,7 @@ def test_python_to_python(service):
         assert sub.drain() == []
 
 
-def test_buffer_keeps_the_newest_sixteen(service):
+def test_buffer_keeps_the_newest_sixteen(service: str) -> None:
     with PoseSubscriber(service) as sub, PosePublisher(service) as pub:
         for i in range(40):
             pub.publish(float(i), 0.0, 0.0)
@@ -44,7 +47,7 @@ def test_buffer_keeps_the_newest_sixteen(service):
         assert [r.pose.sequence for r in got] == list(range(24, 40))
 
 
-def test_python_to_rust(service, pose_probe, start_probe):
+def test_python_to_rust(service: str, pose_probe: Path, start_probe: StartProbe) -> None:
     probe = start_probe([pose_probe, "receive", "--service", service, "--count", "12"])
     with PosePublisher(service, source_id=9) as pub:
         assert pub.wait_for_subscriber(5.0)
@@ -59,7 +62,9 @@ def test_python_to_rust(service, pose_probe, start_probe):
     assert stats["accepted"] == 12 and stats["frames_lost"] == 0
 
 
-def test_rust_validation_of_python_poses(service, pose_probe, start_probe):
+def test_rust_validation_of_python_poses(
+    service: str, pose_probe: Path, start_probe: StartProbe
+) -> None:
     probe = start_probe([pose_probe, "receive", "--service", service, "--count", "4"])
     with PosePublisher(service) as pub:
         assert pub.wait_for_subscriber(5.0)
@@ -76,7 +81,7 @@ def test_rust_validation_of_python_poses(service, pose_probe, start_probe):
     assert "NonMonotonic" in verdicts[3]["rejection"]
 
 
-def test_rust_to_python(service, pose_probe):
+def test_rust_to_python(service: str, pose_probe: Path) -> None:
     import subprocess
 
     with PoseSubscriber(service) as sub:
@@ -85,7 +90,7 @@ def test_rust_to_python(service, pose_probe):
             stdout=subprocess.PIPE,
             text=True,
         )
-        got = []
+        got: list[Received] = []
         deadline = time.monotonic() + 10
         while len(got) < 10 and time.monotonic() < deadline:
             got += sub.receive(0.2)
@@ -94,12 +99,13 @@ def test_rust_to_python(service, pose_probe):
     assert [r.pose.sequence for r in got] == list(range(10))
     for r in got:
         i = r.pose.sequence
-        assert (r.pose.x, r.pose.y, r.pose.theta) == (i, 2.0 * i, pytest.approx(0.01 * i))
+        assert (r.pose.x, r.pose.y) == (i, 2.0 * i)
+        assert r.pose.theta == pytest.approx(0.01 * i)
         assert r.pose.flags == FLAG_VALID and r.pose.source_id == 42
         assert r.pose.quality == 0.5
 
 
-def test_a_different_layout_is_refused(service):
+def test_a_different_layout_is_refused(service: str) -> None:
     class WrongPose(ctypes.Structure):
         _fields_ = [("x", ctypes.c_double)]
 
@@ -122,7 +128,7 @@ def test_a_different_layout_is_refused(service):
         del node
 
 
-def test_bad_service_name_and_config_are_clear(tmp_path):
+def test_bad_service_name_and_config_are_clear(tmp_path: Path) -> None:
     with pytest.raises(PoseTransportError, match="invalid pose service name"):
         PosePublisher("")
     with pytest.raises(PoseTransportError, match="no such file"):
@@ -135,7 +141,9 @@ def test_bad_service_name_and_config_are_clear(tmp_path):
         PosePublisher("softgait/x", source_id=-1)
 
 
-def test_config_file_separates_the_two_sides(service, tmp_path, pose_probe, start_probe):
+def test_config_file_separates_the_two_sides(
+    service: str, tmp_path: Path, pose_probe: Path, start_probe: StartProbe
+) -> None:
     config = tmp_path / "iceoryx2.toml"
     config.write_text('[global]\nprefix = "sgtest_"\n')
     probe = start_probe(
@@ -162,7 +170,9 @@ def test_config_file_separates_the_two_sides(service, tmp_path, pose_probe, star
     assert lines[0]["pose"]["x"] == 7.0
 
 
-def test_a_service_created_by_rust_has_the_python_settings(service, pose_probe, start_probe):
+def test_a_service_created_by_rust_has_the_python_settings(
+    service: str, pose_probe: Path, start_probe: StartProbe
+) -> None:
     """The Rust side creates the service; what iceoryx2 stored is what Python asks for."""
     probe = start_probe([pose_probe, "receive", "--service", service, "--count", "1"])
     with PosePublisher(service) as pub:

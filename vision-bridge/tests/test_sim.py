@@ -8,12 +8,13 @@ import threading
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
 from test_ground_truth import PAPER, expected_pose
 
-from softgait_vision import FLAG_SIMULATED, PosePublisher, PoseSubscriber
+from softgait_vision import FLAG_SIMULATED, PosePublisher, PoseSubscriber, Received
 from softgait_vision.protocol import Status, encode_status
 from softgait_vision.rewards import RewardTable
 from softgait_vision.sim import (
@@ -31,20 +32,22 @@ from softgait_vision.sim import (
 REPO = Path(__file__).resolve().parents[2]
 
 
-def send_state(bus, state, node=1):
+def send_state(bus: can.BusABC, state: str, node: int = 1) -> None:
     """What a board reports every status period: one frame per channel."""
     for ch, bit in enumerate(state):
         can_id, data = encode_status(Status(node, ch, 0, 0, 0, 25.0, bit == "1", ()))
         bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
 
 
-def start_camera(cam):
+def start_camera(cam: SyntheticCamera) -> threading.Thread:
     thread = threading.Thread(target=cam.run, daemon=True)
     thread.start()
     return thread
 
 
-def test_status_frames_on_the_virtual_bus_move_the_published_pose(service, tmp_path):
+def test_status_frames_on_the_virtual_bus_move_the_published_pose(
+    service: str, tmp_path: Path
+) -> None:
     channel = f"vcan-{uuid.uuid4().hex[:8]}"
     table = RewardTable.from_csv(PAPER)
     board = can.Bus(interface="virtual", channel=channel)
@@ -96,7 +99,7 @@ def test_status_frames_on_the_virtual_bus_move_the_published_pose(service, tmp_p
     assert seqs == list(range(len(seqs)))
 
 
-def test_noise_dropouts_outliers_latency_and_surface_change(service):
+def test_noise_dropouts_outliers_latency_and_surface_change(service: str) -> None:
     channel = f"vcan-{uuid.uuid4().hex[:8]}"
     table = RewardTable.from_csv(PAPER)
     ice = RewardTable(
@@ -138,7 +141,7 @@ def test_noise_dropouts_outliers_latency_and_surface_change(service):
         received += sub.drain()
     board.shutdown()
     camera_bus.shutdown()
-    assert truth.transitions[0].reward == table.reward("000", "001")
+    assert truth.transitions[0].reward == table.arcs["000", "001"]
     assert truth.transitions[1].reward == ice.reward("001", "111")
     ages = sorted(r.age_ns for r in received)
     assert ages[0] >= 30_000_000, "the latency was not applied"
@@ -169,12 +172,12 @@ def test_noise_dropouts_outliers_latency_and_surface_change(service):
         ({"noise_xy": -1.0}, "noise-xy must be >= 0"),
     ],
 )
-def test_bad_camera_options(kwargs, message):
+def test_bad_camera_options(kwargs: dict[str, Any], message: str) -> None:
     with pytest.raises(SimConfigError, match=message):
         CameraModel(**kwargs)
 
 
-def test_limbs_from_the_daemon_config(tmp_path):
+def test_limbs_from_the_daemon_config(tmp_path: Path) -> None:
     config = tmp_path / "robot.toml"
     config.write_text(
         "[bus]\ninterface = 'vcan0'\n"
@@ -193,7 +196,7 @@ def test_limbs_from_the_daemon_config(tmp_path):
         assert limbs_from_robot_config(paper) == DEFAULT_LIMBS
 
 
-def test_no_pose_is_published_before_every_limb_has_reported(service):
+def test_no_pose_is_published_before_every_limb_has_reported(service: str) -> None:
     """A camera started mid-walk publishes only once it knows the state, then the true motion."""
     channel = f"vcan-{uuid.uuid4().hex[:8]}"
     table = RewardTable.from_csv(PAPER)
@@ -219,18 +222,18 @@ def test_no_pose_is_published_before_every_limb_has_reported(service):
     camera_bus.shutdown()
     assert before == [], "published a pose before the robot's state was known"
     assert [(t.from_state, t.to_state) for t in truth.transitions] == [("011", "111")]
-    r = table.reward("011", "111")
+    r = table.arcs["011", "111"]
     last = after[-1].pose
     assert (last.x, last.y) == pytest.approx((r.dx, r.dy))
 
 
-def test_garbage_on_the_bus_is_counted_and_ignored(service):
+def test_garbage_on_the_bus_is_counted_and_ignored(service: str) -> None:
     channel = f"vcan-{uuid.uuid4().hex[:8]}"
     table = RewardTable.from_csv(PAPER)
     board = can.Bus(interface="virtual", channel=channel)
     camera_bus = can.Bus(interface="virtual", channel=channel)
     truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
-    logs = []
+    logs: list[str] = []
     with PosePublisher(service) as pub:
         cam = SyntheticCamera(
             camera_bus, truth, CameraModel(), publisher_sink(pub), log=logs.append
@@ -256,7 +259,7 @@ def test_garbage_on_the_bus_is_counted_and_ignored(service):
     assert [(t.from_state, t.to_state) for t in truth.transitions] == [("000", "100")]
 
 
-def test_a_camera_behind_its_can_socket_shows_the_robot_as_it_was_at_capture(service):
+def test_a_camera_behind_its_can_socket_shows_the_robot_as_it_was_at_capture(service: str) -> None:
     """Status frames queued while the camera was busy (a slow start, a loaded machine) keep the
     time they were received, and all of them are applied before the next frame is captured: the
     camera never publishes a stale pose with a fresh capture time (which the daemon would learn
@@ -277,7 +280,7 @@ def test_a_camera_behind_its_can_socket_shows_the_robot_as_it_was_at_capture(ser
     with PoseSubscriber(service) as sub, PosePublisher(service) as pub:
         cam = SyntheticCamera(camera_bus, truth, CameraModel(rate_hz=100.0), publisher_sink(pub))
         thread = start_camera(cam)
-        poses = []
+        poses: list[Received] = []
         deadline = time.monotonic() + 5
         while not poses and time.monotonic() < deadline:
             poses = sub.receive(0.05)

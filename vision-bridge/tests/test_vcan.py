@@ -20,17 +20,17 @@ from softgait_vision import PoseSubscriber
 from softgait_vision.protocol import Status, encode_status
 from softgait_vision.rewards import RewardTable
 
-VCAN = os.environ.get("SOFTGAIT_VCAN")
+VCAN = os.environ.get("SOFTGAIT_VCAN", "")
 pytestmark = pytest.mark.skipif(not VCAN, reason="needs a vcan interface (tests/vm/vcan-run)")
 
 
-def send_state(bus, state):
+def send_state(bus: can.BusABC, state: str) -> None:
     for ch, bit in enumerate(state):
         can_id, data = encode_status(Status(1, ch, 0, 0, 0, 25.0, bit == "1", ()))
         bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
 
 
-def test_sim_process_on_vcan_publishes_the_composed_rewards(service, tmp_path):
+def test_sim_process_on_vcan_publishes_the_composed_rewards(service: str, tmp_path: Path) -> None:
     truth_csv = tmp_path / "truth.csv"
     board = can.Bus(interface="socketcan", channel=VCAN)
     sim = subprocess.Popen(

@@ -154,14 +154,14 @@ def cover_marker(
 def nudge(table_to_image: np.ndarray, dx_px: float, dy_px: float) -> np.ndarray:
     """The same view after the camera was knocked: the image shifted by (dx, dy) pixels."""
     shift = np.array([[1, 0, dx_px], [0, 1, dy_px], [0, 0, 1]], dtype=np.float64)
-    return shift @ table_to_image
+    return np.asarray(shift @ table_to_image)
 
 
 def rotation(rx_deg: float, ry_deg: float, rz_deg: float) -> np.ndarray:
     rvec = np.radians([rx_deg, ry_deg, 0.0])
     tilt = np.asarray(cv2.Rodrigues(rvec)[0])
     c, s = math.cos(math.radians(rz_deg)), math.sin(math.radians(rz_deg))
-    return tilt @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return np.asarray(tilt @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]))
 
 
 def planar_view(

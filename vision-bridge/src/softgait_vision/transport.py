@@ -281,7 +281,7 @@ class PosePublisher(_Port):
         pose.source_id = self.source_id
         pose.reserved = 0
         pose.publish_ns = time.monotonic_ns()
-        sent = pose.copy()
+        sent: Pose = pose.copy()  # iceoryx2's payload is untyped
         try:
             sample.assume_init().send()
         except Exception as e:
