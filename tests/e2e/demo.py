@@ -24,7 +24,18 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from harness import PAPER, SLOW, Json, Robot, copy_artifacts, plan_on, read_rewards, read_truth
+# Run as a script (./demo): the shared harness, tests/harness, from tests/ as conftest.py puts it.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from harness import (
+    PAPER,
+    SLOW,
+    Json,
+    Robot,
+    copy_artifacts,
+    plan_on,
+    read_rewards,
+    read_truth,
+)
 
 TRUE = read_rewards(PAPER.read_text())
 
