@@ -12,6 +12,7 @@ import pytest
 
 from harness import (
     PAPER,
+    REPO,
     VCAN,
     Robot,
     dumps,
@@ -37,6 +38,9 @@ def check_config(path: Path) -> subprocess.CompletedProcess[str]:
 def test_every_variant_is_the_fixture_and_softgaitd_accepts_it(tmp_path: Path) -> None:
     fixture = paper_robot()
     assert [(limb["node"], limb["channel"]) for limb in fixture["limb"]] == [(1, 0), (1, 1), (1, 2)]
+    # The commented example config is the same robot.
+    example = tomllib.loads((REPO / "examples" / "paper-robot.toml").read_text())
+    assert example["limb"] == fixture["limb"]
     e2e = Robot(tmp_path / "e2e", prior=PAPER, reps=2)
     vcan = Robot(tmp_path / "vcan", doc=vcan_config(tmp_path / "vcan", "softgait/harness-test"))
     figures = tmp_path / "figures.toml"
