@@ -180,6 +180,18 @@ def test_the_daemons_learned_table_reads_with_its_statistics_columns(tmp_path: P
     assert RewardTable.from_text(p.read_text(), "reply").arcs == table.arcs
 
 
+def test_softgait_rewards_output_reads_with_its_sample_statistics() -> None:
+    # `softgait rewards` prints the means with their sample statistics (the planner's Stats
+    # column set); the e2e harness reads the daemon's table that way.
+    text = (
+        "from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta\n"
+        "000,001,1.5,-0.25,3,4,0.01,0.02,0.5\n001,000,-1.5,0.25,-3,0,0,0,0\n"
+    )
+    table = RewardTable.from_text(text, "softgait rewards")
+    assert table.arcs["000", "001"] == Reward(1.5, -0.25, 3.0)
+    assert len(table.arcs) == 2
+
+
 @pytest.mark.parametrize(
     "text,message",
     [

@@ -15,7 +15,11 @@ from pathlib import Path
 # The columns of a reward table, and of the daemon's learned table (its learner's statistics
 # after the rewards: daemon/src/learning.rs).
 PLAIN_COLUMNS = ("from", "to", "dx", "dy", "dtheta")
-LEARNED_COLUMNS = (*PLAIN_COLUMNS, "count", "var_dx", "var_dy", "var_dtheta", "weight", "seconds")
+# The planner's three column sets (planner/src/rewards/csv.rs): the means, with their sample
+# statistics (`softgait rewards`), and the learner's file (learned-rewards.csv).
+STATS_COLUMNS = (*PLAIN_COLUMNS, "count", "var_dx", "var_dy", "var_dtheta")
+LEARNED_COLUMNS = (*STATS_COLUMNS, "weight", "seconds")
+HEADERS = (PLAIN_COLUMNS, STATS_COLUMNS, LEARNED_COLUMNS)
 
 
 class RewardTableError(ValueError):
@@ -76,9 +80,8 @@ class RewardTable:
 
     @classmethod
     def from_text(cls, text: str, source: str) -> RewardTable:
-        """Parses `from,to,dx,dy,dtheta` (examples/paper-rewards.csv) or the daemon's learned
-        table, which adds the learner's statistics columns (learned-rewards.csv, `softgait
-        rewards`); lines starting with `#` are comments, as the planner reads them. Errors name
+        """Parses `from,to,dx,dy,dtheta` (examples/paper-rewards.csv), the same with the sample
+        statistics (`softgait rewards`), or the learner's file (learned-rewards.csv); lines starting with `#` are comments, as the planner reads them. Errors name
         `source`, the line and the field."""
         arcs: dict[tuple[str, str], Reward] = {}
         limbs: int | None = None
@@ -91,10 +94,10 @@ class RewardTable:
             row = next(csv.reader([line]))
             if header is None:
                 header = [h.strip() for h in row]
-                if header not in (list(PLAIN_COLUMNS), list(LEARNED_COLUMNS)):
+                if tuple(header) not in HEADERS:
+                    forms = " or ".join(",".join(h) for h in HEADERS)
                     raise RewardTableError(
-                        f"{source}:{line_no}: header must be {','.join(PLAIN_COLUMNS)} or "
-                        f"{','.join(LEARNED_COLUMNS)}, got {line!r}"
+                        f"{source}:{line_no}: header must be {forms}, got {line!r}"
                     )
                 continue
             if len(row) != len(header):
