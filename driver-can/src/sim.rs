@@ -58,21 +58,46 @@ impl Default for ThermalParams {
     }
 }
 
+/// Board parameters the simulator refuses, or a fault for a channel the board lacks.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error(
+        "temperatures must be ambient < relax < activate, got {ambient} < {relax} < {activate}"
+    )]
+    Temperatures {
+        ambient: f64,
+        relax: f64,
+        activate: f64,
+    },
+    #[error("activate and relax times must be positive")]
+    Times,
+    #[error("board {node}: {channels} channels, a board has 1..={max}", max = MAX_CHANNELS)]
+    Channels { node: NodeId, channels: usize },
+    #[error("board {node} has no channel {channel} (it has {channels})")]
+    NoChannel {
+        node: NodeId,
+        channel: usize,
+        channels: usize,
+    },
+}
+
 impl ThermalParams {
     /// First-order model dT/dt = (duty * gain - (T - ambient)) / tau, with tau and gain chosen so
     /// that cooling from activate_c to relax_c takes relax_time and heating from ambient to
     /// activate_c at full duty takes activate_time.
-    pub fn tau_and_gain(&self) -> Result<(f64, f64), String> {
+    pub fn tau_and_gain(&self) -> Result<(f64, f64), SimError> {
         let (a, on, off) = (self.ambient_c, self.activate_c, self.relax_c);
         if !(a < off && off < on) {
-            return Err(format!(
-                "temperatures must be ambient < relax < activate, got {a} < {off} < {on}"
-            ));
+            return Err(SimError::Temperatures {
+                ambient: a,
+                relax: off,
+                activate: on,
+            });
         }
         let t_rel = self.relax_time.as_secs_f64();
         let t_act = self.activate_time.as_secs_f64();
         if t_rel <= 0.0 || t_act <= 0.0 {
-            return Err("activate and relax times must be positive".into());
+            return Err(SimError::Times);
         }
         let tau = t_rel / ((on - a) / (off - a)).ln();
         let gain = (on - a) / (1.0 - (-t_act / tau).exp());
@@ -187,12 +212,12 @@ pub struct Board {
 }
 
 impl Board {
-    pub fn new(node: NodeId, p: BoardParams, now_ns: u64) -> Result<Board, String> {
+    pub fn new(node: NodeId, p: BoardParams, now_ns: u64) -> Result<Board, SimError> {
         if p.channels == 0 || p.channels > MAX_CHANNELS {
-            return Err(format!(
-                "board {node}: {} channels, a board has 1..={MAX_CHANNELS}",
-                p.channels
-            ));
+            return Err(SimError::Channels {
+                node,
+                channels: p.channels,
+            });
         }
         let (tau, gain) = p.thermal.tau_and_gain()?;
         let ch = (0..p.channels)
@@ -257,15 +282,15 @@ impl Board {
     }
 
     /// Injects (or clears) a fault; `channel: None` means every channel / the board.
-    pub fn inject(&mut self, what: Injection, channel: Option<usize>) -> Result<(), String> {
+    pub fn inject(&mut self, what: Injection, channel: Option<usize>) -> Result<(), SimError> {
         if let Some(c) = channel
             && c >= self.ch.len()
         {
-            return Err(format!(
-                "board {} has no channel {c} (it has {})",
-                self.node,
-                self.ch.len()
-            ));
+            return Err(SimError::NoChannel {
+                node: self.node,
+                channel: c,
+                channels: self.ch.len(),
+            });
         }
         let range = match channel {
             Some(c) => c..c + 1,

@@ -7,8 +7,8 @@
 
 use clap::Parser;
 use softgait::config::Config;
-use softgait::notify::{WatchdogDecision, WatchdogGate};
 use softgait::rt::bench_report_json;
+use softgait::service::notify::{WatchdogDecision, WatchdogGate};
 use softgait_rt::run::{RtSettings, bench_loop};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -181,10 +181,10 @@ fn init_tracing() {
 /// The daemon: see the module docs.
 fn run(path: &std::path::Path) -> anyhow::Result<()> {
     use anyhow::Context;
-    use softgait::control::ControlServer;
     use softgait::io::{CanHardware, RobotIo, VisionSource};
     use softgait::pose::{PoseMonitor, PoseServiceConfig, PoseSubscriber, PoseValidation};
     use softgait::rt::LoopStats;
+    use softgait::service::control::ControlServer;
     use softgait::service::threads::run_thread;
     use softgait::service::watch::{
         BusWatch, PublisherChange, PublisherWatch, pose_cfg_for_monitor,
@@ -208,8 +208,8 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
         signal_hook::flag::register(sig, Arc::clone(&stop_loop))
             .context("installing the signal handlers")?;
     }
-    let notifier = softgait::notify::Notifier::from_env().map_err(|e| anyhow::anyhow!(e))?;
-    let watchdog = softgait::notify::watchdog_interval();
+    let notifier = softgait::service::notify::Notifier::from_env()?;
+    let watchdog = softgait::service::notify::watchdog_interval();
 
     let sup = Supervisor::new(cfg.clone()).context("starting the supervisor")?;
     // The error names the socket.

@@ -439,38 +439,53 @@ pub struct ControlServer {
     drop_log: crate::rt::RateLimiter,
 }
 
+/// Why the control socket cannot be bound.
 #[derive(Debug, thiserror::Error)]
 pub enum ControlError {
-    #[error("control socket {path}: {message}")]
-    Io { path: String, message: String },
+    /// Something else is at the path.
+    #[error("control socket {path}: {what}")]
+    Occupied { path: String, what: &'static str },
+    /// A step of binding failed (the step named, the system's error kept).
+    #[error("control socket {path}: {step}: {source}")]
+    Io {
+        path: String,
+        step: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 impl ControlServer {
     /// Binds `path` with mode 0660. A stale socket file left by a dead daemon is replaced; a
     /// live one (something accepts connections) or a non-socket file is an error.
     pub fn bind(path: &Path) -> Result<ControlServer, ControlError> {
-        let err = |message: String| ControlError::Io {
-            path: path.display().to_string(),
-            message,
+        let name = || path.display().to_string();
+        let occupied = |what| ControlError::Occupied { path: name(), what };
+        let err = |step| {
+            move |source| ControlError::Io {
+                path: name(),
+                step,
+                source,
+            }
         };
         if let Ok(meta) = std::fs::symlink_metadata(path) {
             if !meta.file_type().is_socket() {
-                return Err(err("exists and is not a socket".into()));
+                return Err(occupied("exists and is not a socket"));
             }
             if UnixStream::connect(path).is_ok() {
-                return Err(err("another daemon is listening on it".into()));
+                return Err(occupied("another daemon is listening on it"));
             }
-            std::fs::remove_file(path).map_err(|e| err(format!("cannot remove stale: {e}")))?;
+            std::fs::remove_file(path).map_err(err("cannot remove the stale socket"))?;
         }
         if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(|e| err(e.to_string()))?;
+            std::fs::create_dir_all(dir).map_err(err("cannot create its folder"))?;
         }
-        let listener = UnixListener::bind(path).map_err(|e| err(e.to_string()))?;
+        let listener = UnixListener::bind(path).map_err(err("cannot bind"))?;
         std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o660))
-            .map_err(|e| err(format!("chmod 0660: {e}")))?;
+            .map_err(err("chmod 0660"))?;
         listener
             .set_nonblocking(true)
-            .map_err(|e| err(e.to_string()))?;
+            .map_err(err("cannot make it non-blocking"))?;
         Ok(ControlServer {
             listener,
             path: path.to_path_buf(),

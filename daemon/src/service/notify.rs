@@ -5,6 +5,23 @@ use std::os::linux::net::SocketAddrExt;
 use std::os::unix::net::{SocketAddr, UnixDatagram};
 use std::time::Duration;
 
+/// The notification socket cannot be used, or a notification was not sent.
+#[derive(Debug, thiserror::Error)]
+pub enum NotifyError {
+    #[error("NOTIFY_SOCKET {path:?}: {source}")]
+    Socket {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("sd_notify {state:?}: {source}")]
+    Send {
+        state: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
 /// Where notifications go; `None` when not started by systemd (then every call is a no-op).
 pub struct Notifier {
     sock: Option<(UnixDatagram, SocketAddr)>,
@@ -12,21 +29,24 @@ pub struct Notifier {
 
 impl Notifier {
     /// From `$NOTIFY_SOCKET`; a socket that cannot be used is reported once and ignored.
-    pub fn from_env() -> Result<Notifier, String> {
+    pub fn from_env() -> Result<Notifier, NotifyError> {
         let Some(path) = std::env::var_os("NOTIFY_SOCKET") else {
             return Ok(Notifier { sock: None });
         };
         let path = path.to_string_lossy().into_owned();
+        let socket = |source| NotifyError::Socket {
+            path: path.clone(),
+            source,
+        };
         let addr = if let Some(name) = path.strip_prefix('@') {
             SocketAddr::from_abstract_name(name.as_bytes())
         } else {
             SocketAddr::from_pathname(&path)
         }
-        .map_err(|e| format!("NOTIFY_SOCKET {path:?}: {e}"))?;
-        let sock = UnixDatagram::unbound().map_err(|e| format!("NOTIFY_SOCKET {path:?}: {e}"))?;
+        .map_err(socket)?;
+        let sock = UnixDatagram::unbound().map_err(socket)?;
         // Never block the daemon on a reader that is slow or gone: a full queue drops the ping.
-        sock.set_nonblocking(true)
-            .map_err(|e| format!("NOTIFY_SOCKET {path:?}: {e}"))?;
+        sock.set_nonblocking(true).map_err(socket)?;
         Ok(Notifier {
             sock: Some((sock, addr)),
         })
@@ -37,10 +57,13 @@ impl Notifier {
     }
 
     /// Sends one state line set ("READY=1", "WATCHDOG=1", "STOPPING=1", "STATUS=...").
-    pub fn notify(&self, state: &str) -> Result<(), String> {
+    pub fn notify(&self, state: &str) -> Result<(), NotifyError> {
         if let Some((sock, addr)) = &self.sock {
             sock.send_to_addr(state.as_bytes(), addr)
-                .map_err(|e| format!("sd_notify {state:?}: {e}"))?;
+                .map_err(|source| NotifyError::Send {
+                    state: state.into(),
+                    source,
+                })?;
         }
         Ok(())
     }

@@ -145,7 +145,7 @@ impl Sim {
         let Some((b, _)) = self.boards.iter_mut().find(|(b, _)| b.node == node) else {
             bail!("no board {node}");
         };
-        b.inject(what, channel).map_err(anyhow::Error::msg)?;
+        b.inject(what, channel)?;
         eprintln!(
             "sma-sim: board {node}{}: {what:?}",
             channel.map(|c| format!(" channel {c}")).unwrap_or_default()
@@ -249,8 +249,7 @@ fn main() -> Result<()> {
     }
     let mut sim = Sim { boards: Vec::new() };
     for (node, channels) in layout {
-        let board = Board::new(node, BoardParams { channels, ..params }, start)
-            .map_err(anyhow::Error::msg)?;
+        let board = Board::new(node, BoardParams { channels, ..params }, start)?;
         let bus = Bus::open(BusConfig::new(&args.iface, Filters::BOARD))
             .with_context(|| format!("board {node}"))?;
         sim.boards.push((board, bus));
