@@ -12,9 +12,9 @@
 
 use serde_json::Value;
 use softgait::config::Config;
-use softgait::control::ControlServer;
 use softgait::pose::Pose;
 use softgait::rt::LoopStats;
+use softgait::service::control::ControlServer;
 use softgait::service::threads::run_thread;
 use softgait::supervisor::Supervisor;
 use softgait_rt::clock::monotonic_ns;

@@ -501,7 +501,7 @@ impl Config {
 
     /// Loop period in nanoseconds.
     pub fn period_ns(&self) -> u64 {
-        1_000_000_000 / u64::from(self.rt.rate_hz.max(1))
+        softgait_rt::clock::period_ns(self.rt.rate_hz)
     }
 }
 

@@ -7,9 +7,9 @@
 mod support;
 use serde_json::{Value, json};
 use softgait::config::Config;
-use softgait::control::ControlServer;
 use softgait::pose::Pose;
 use softgait::rt::LoopStats;
+use softgait::service::control::ControlServer;
 use softgait::service::threads::run_thread;
 use softgait::supervisor::Supervisor;
 use softgait_rt::executor::{ExecParams, Executor};

@@ -22,9 +22,9 @@ use planner::graph::Graph;
 use planner::model::Model;
 use planner::optimize::{Bound, Objective, PlanRequest, plan};
 use softgait::config::{Drift as DriftConfig, Learning as LearningConfig};
-use softgait::drift::{DriftDetector, GaitDriftTest};
-use softgait::learning::{Learner, body_frame_reward, exploration_gait};
 use softgait::pose::{Pose, flags};
+use softgait::supervisor::drift::{DriftDetector, GaitDriftTest};
+use softgait::supervisor::learning::{Learner, body_frame_reward, exploration_gait};
 use softgait_rt::events::Observation;
 use support::paper_truth;
 
@@ -338,7 +338,7 @@ fn life(sc: &Scenario, seed: u64, h: f64) -> (Learner, Gait, Sim, Detectors) {
                     );
                 }
             }
-            std::fs::write(dir.join(softgait::learning::LEARNED_FILE), text).unwrap();
+            std::fs::write(dir.join(softgait::supervisor::learning::LEARNED_FILE), text).unwrap();
             assert!(l.load(&dir).unwrap());
             std::fs::remove_dir_all(&dir).ok();
         }

@@ -5,7 +5,7 @@
 
 mod support;
 use softgait::config::Config;
-use softgait::learning::LEARNED_FILE;
+use softgait::supervisor::learning::LEARNED_FILE;
 use softgait::supervisor::{BEFORE_DRIFT_FILE, Mode, Supervisor};
 use softgait_rt::events::LoopEvent;
 use softgait_rt::executor::{ExecParams, Executor, tick};
@@ -327,7 +327,7 @@ fn a_learned_file_the_daemon_cannot_use_is_kept_aside_and_the_robot_starts_anywa
 #[test]
 fn the_control_socket_drives_the_supervisor() {
     use serde_json::{Value, json};
-    use softgait::control::{ControlServer, dispatch};
+    use softgait::service::control::{ControlServer, dispatch};
     use std::io::{BufRead, BufReader, Write};
     use std::os::unix::net::UnixStream;
 

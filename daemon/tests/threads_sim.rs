@@ -6,11 +6,11 @@
 mod support;
 use serde_json::{Value, json};
 use softgait::config::Config;
-use softgait::control::ControlServer;
-use softgait::learning::LEARNED_FILE;
 use softgait::rt::LoopStats;
+use softgait::service::control::ControlServer;
 use softgait::service::threads::run_thread;
 use softgait::supervisor::Supervisor;
+use softgait::supervisor::learning::LEARNED_FILE;
 use softgait_rt::executor::{ExecParams, Executor};
 use softgait_rt::ring::ring;
 use softgait_rt::run::{LoopParts, RtSettings, run_loop};

@@ -12,10 +12,10 @@
 //! It has no clock and no thread of its own: [`Supervisor::poll`] is given the time, so tests
 //! drive it with a simulated clock; the daemon calls it from its supervisor thread.
 
+use self::drift::{GaitDriftTest, PeriodReport};
+use self::journal::ObservationLog;
+use self::learning::{Learner, Update, exploration_gait};
 use crate::config::{Config, MAX_LIMBS, Timing};
-use crate::drift::{GaitDriftTest, PeriodReport};
-use crate::journal::ObservationLog;
-use crate::learning::{Learner, Update, exploration_gait};
 use planner::gait::Gait;
 use planner::graph::{Graph, Transition};
 use planner::model::Model;
@@ -29,6 +29,9 @@ use softgait_rt::slot::Offer;
 use std::path::PathBuf;
 use tracing::{info, warn};
 
+pub mod drift;
+pub mod journal;
+pub mod learning;
 mod request;
 
 pub use request::{SupervisorError, TaskChangeError};
@@ -130,7 +133,7 @@ impl Supervisor {
             // is a crash loop), and it is data the user paid for: keep it aside, say so, go on
             // from the prior or by exploring.
             Err(e) => {
-                let kept = keep_aside(&state_dir.join(crate::learning::LEARNED_FILE))
+                let kept = keep_aside(&state_dir.join(self::learning::LEARNED_FILE))
                     .map_err(SupervisorError::Learn)?;
                 let why = format!(
                     "learned rewards not used: {e}; the file is kept as {}",
@@ -776,7 +779,7 @@ pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
 
 /// Moves an unusable state file aside as `NAME.rejected-K.csv` (K the first free number), so
 /// nothing the robot learned is ever deleted; returns the new path.
-fn keep_aside(path: &std::path::Path) -> Result<PathBuf, crate::learning::LearnError> {
+fn keep_aside(path: &std::path::Path) -> Result<PathBuf, self::learning::LearnError> {
     let stem = path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
@@ -788,15 +791,13 @@ fn keep_aside(path: &std::path::Path) -> Result<PathBuf, crate::learning::LearnE
             continue;
         }
         return std::fs::rename(path, &to).map(|()| to).map_err(|source| {
-            crate::learning::LearnError::File {
+            self::learning::LearnError::File {
                 path: path.display().to_string(),
                 source,
             }
         });
     }
-    Err(crate::learning::LearnError::Io {
+    Err(self::learning::LearnError::TooManyRejected {
         path: path.display().to_string(),
-        message: "10,000 rejected copies already kept beside it: clean up the state directory"
-            .into(),
     })
 }

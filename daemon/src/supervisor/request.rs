@@ -12,7 +12,7 @@ pub enum SupervisorError {
     #[error("the task: {0}")]
     Task(#[source] planner::TaskError),
     #[error("{0}")]
-    Learn(#[from] crate::learning::LearnError),
+    Learn(#[from] super::learning::LearnError),
     /// The prior table cannot be read, parsed or learned from.
     #[error("prior rewards {path}: {source}")]
     Prior {

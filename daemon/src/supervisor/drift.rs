@@ -53,8 +53,8 @@
 //!
 //! The decision and its evidence are returned as data so they can go to the log and the status.
 
+use super::learning::{Learner, PeriodPrediction, Update};
 use crate::config::Drift as DriftConfig;
-use crate::learning::{Learner, PeriodPrediction, Update};
 use planner::gait::Gait;
 use softgait_rt::events::Observation;
 

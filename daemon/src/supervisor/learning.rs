@@ -148,8 +148,9 @@ pub enum Update {
 
 #[derive(Debug, thiserror::Error)]
 pub enum LearnError {
-    #[error("{path}: {message}")]
-    Io { path: String, message: String },
+    /// Too many rejected copies of a learned file are kept already (none is deleted).
+    #[error("{path}: 10,000 rejected copies already kept beside it: clean up the state directory")]
+    TooManyRejected { path: String },
     #[error("{path}: {source}")]
     File {
         path: String,
@@ -188,7 +189,7 @@ pub enum LearnError {
         source: CsvError,
     },
     #[error("exploration: {0}")]
-    Explore(String),
+    Explore(#[source] planner::GaitError),
 }
 
 /// The reward estimates of every arc of one robot.
@@ -395,7 +396,7 @@ impl Learner {
         r
     }
 
-    /// What the estimates predict for one period of `gait` (see [`crate::drift`] for why this
+    /// What the estimates predict for one period of `gait` (see [`crate::supervisor::drift`] for why this
     /// variance): J(L) = the sum over the walk of the arcs' means, and per component
     ///   sigma^2 = sum over the walk of s_i^2  +  sum over the arcs of (u_i s_i)^2 / n_i,
     /// the period's own noise plus the uncertainty of the means (arc i used u_i times a period,
@@ -478,9 +479,9 @@ impl Learner {
                 source,
             },
         )?;
-        std::fs::create_dir_all(dir).map_err(|e| LearnError::Io {
+        std::fs::create_dir_all(dir).map_err(|source| LearnError::File {
             path: dir.display().to_string(),
-            message: e.to_string(),
+            source,
         })?;
         atomic_write(&path, out.as_bytes())?;
         Ok(path)
@@ -584,16 +585,16 @@ pub fn exploration_gait(graph: &Graph, k: u32, start: Option<usize>) -> Result<G
     let start = start
         .and_then(|s| model.state(s).ok())
         .filter(|&s| graph.contains_state(s) && !graph.successors(s).is_empty());
-    Gait::from_circulation(&c, start, &model).map_err(|e| LearnError::Explore(e.to_string()))
+    Gait::from_circulation(&c, start, &model).map_err(LearnError::Explore)
 }
 
 /// Writes `bytes` to `path` so that a crash leaves either the old or the new file, never a
 /// torn one: write a temporary file in the same directory, fsync it, rename it over `path`,
 /// then fsync the directory so the rename itself is durable.
 pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), LearnError> {
-    let io = |e: std::io::Error, p: &Path| LearnError::Io {
+    let io = |source: std::io::Error, p: &Path| LearnError::File {
         path: p.display().to_string(),
-        message: e.to_string(),
+        source,
     };
     let dir = path.parent().unwrap_or(Path::new("."));
     let name = path

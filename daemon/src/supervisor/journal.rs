@@ -12,8 +12,8 @@ use std::fs::{File, OpenOptions};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
+use super::learning::Update;
 use crate::config::state_string;
-use crate::learning::Update;
 use softgait_rt::events::Observation;
 
 pub const OBSERVATIONS_FILE: &str = "observations.csv";
