@@ -28,6 +28,8 @@ struct Cli {
 enum Command {
     /// Plan an optimal gait from a reward table (the paper's ILP), offline.
     Plan(Box<PlanArgs>),
+    /// Plan a route to a goal on a table with obstacles, over gait periods, offline.
+    Route(Box<RouteArgs>),
     /// Subcommands that talk to the running daemon (softgait::cli_control).
     #[command(flatten)]
     Control(softgait::cli_control::ControlCommand),
@@ -96,10 +98,55 @@ struct PlanArgs {
     solver: String,
 }
 
+#[derive(Args)]
+struct RouteArgs {
+    /// Reward table, CSV with the header from,to,dx,dy,dtheta (the learned table's columns too).
+    #[arg(long, value_name = "FILE")]
+    rewards: PathBuf,
+    /// The table: TOML with [table] bounds and robot_radius, [[circle]], [[polygon]].
+    #[arg(long, value_name = "FILE")]
+    map: PathBuf,
+    /// Where the robot is: X,Y,THETA (theta in degrees).
+    #[arg(long, value_name = "X,Y,THETA", allow_hyphen_values = true)]
+    start: String,
+    /// The robot's behaviour state (digits, limb 1 leftmost), e.g. 000.
+    #[arg(long, value_name = "STATE")]
+    state: String,
+    /// Where to go: X,Y, or X,Y,THETA to arrive with a heading (degrees).
+    #[arg(long, value_name = "X,Y[,THETA]", allow_hyphen_values = true)]
+    goal: String,
+    /// How close to the goal counts as arrived (the rewards' length unit); default: a quarter
+    /// of the longest gait period of the library.
+    #[arg(long, value_name = "D")]
+    tolerance: Option<f64>,
+    /// How close to the goal's heading counts, degrees (with a goal heading).
+    #[arg(long, value_name = "DEG", default_value_t = 15.0)]
+    heading_tolerance: f64,
+    /// Transition times, CSV with the header from,to,seconds (default 1 s each).
+    #[arg(long, value_name = "FILE")]
+    times: Option<PathBuf>,
+    /// Limb K (1 = leftmost digit) is stuck relaxed (0): the library is planned without it.
+    #[arg(long, value_name = "K")]
+    fail_limb: Option<usize>,
+    /// Behaviours per limb (2 for SMA limbs).
+    #[arg(long, default_value_t = 2, value_name = "B")]
+    behaviours: usize,
+    /// Time limit for the route search, seconds.
+    #[arg(long, default_value_t = 5.0, value_name = "SECONDS")]
+    time_limit: f64,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+    /// Draw the table, the obstacles and the route (each segment's gait) as SVG.
+    #[arg(long, value_name = "FILE")]
+    svg: Option<PathBuf>,
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Plan(args) => plan_command(*args),
+        Command::Route(args) => route_command(*args),
         Command::Control(c) => softgait::cli_control::run(c)
             .map(|()| ExitCode::SUCCESS)
             .map_err(Into::into),
@@ -503,4 +550,185 @@ fn print_human(
         how.push_str(&format!(", {k} simple cycles"));
     }
     println!("solve      {solve_ms:.2} ms, {proof} ({how})");
+}
+
+/// `X,Y` or `X,Y,THETA`, each finite.
+fn parse_numbers(flag: &str, text: &str, lens: &[usize]) -> Result<Vec<f64>> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| anyhow!("{flag} {text:?}: {e}"))?;
+    if !lens.contains(&v.len()) || !v.iter().all(|x| x.is_finite()) {
+        bail!(
+            "{flag} {text:?}: expected {} finite numbers separated by commas",
+            lens.iter()
+                .map(|n| n.to_string())
+                .collect::<Vec<_>>()
+                .join(" or ")
+        );
+    }
+    Ok(v)
+}
+
+fn route_command(a: RouteArgs) -> Result<ExitCode> {
+    use planner::motion::Pose2;
+    use planner::route::{Goal, LibrarySpec, RouteRequest, gait_library, plan_route};
+    let text = read(&a.rewards, "the reward table")?;
+    let rewards = parse_bounded(&a.rewards, &text, max_rows(&text, a.behaviours), |t| {
+        Rewards::from_csv_inferred(t, a.behaviours)
+    })?;
+    let model = rewards.model();
+    let map = softgait::map::read_map(&a.map)?;
+    let mut graph = Graph::complete(model);
+    if let Some(k) = a.fail_limb {
+        let s = model
+            .stuck_limb(k, 0)
+            .map_err(|e| anyhow!("--fail-limb: {e}"))?;
+        graph.apply_stuck_limb(s);
+    }
+    let state = model
+        .parse_state(&a.state)
+        .map_err(|e| anyhow!("--state: {e}"))?;
+    if !graph.contains_state(state) {
+        bail!(
+            "--state {}: impossible with limb {} stuck",
+            a.state,
+            a.fail_limb.unwrap_or(0)
+        );
+    }
+    let times = match &a.times {
+        Some(path) => {
+            let text = read(path, "the transition times")?;
+            let n = model.state_count();
+            parse_bounded(path, &text, n * (n - 1), |t| {
+                TransitionTimes::from_csv(t, model)
+            })?
+        }
+        None => TransitionTimes::uniform(model, 1.0),
+    };
+    let start = parse_numbers("--start", &a.start, &[3])?;
+    let goal_v = parse_numbers("--goal", &a.goal, &[2, 3])?;
+    if !(a.time_limit.is_finite() && a.time_limit > 0.0) {
+        bail!("--time-limit: must be a positive number of seconds");
+    }
+    if !(a.heading_tolerance.is_finite() && a.heading_tolerance >= 0.0) {
+        bail!("--heading-tolerance: must be a number of degrees >= 0");
+    }
+    let t0 = Instant::now();
+    let (library, missing) = gait_library(&graph, &rewards, &times, &LibrarySpec::default());
+    let longest = library
+        .iter()
+        .map(|p| p.period.x.hypot(p.period.y))
+        .fold(0.0, f64::max);
+    if library.is_empty() || longest <= 0.0 {
+        let why: Vec<String> = missing.iter().map(|(n, e)| format!("{n}: {e}")).collect();
+        bail!(
+            "no gait moves the robot on these rewards ({})",
+            why.join("; ")
+        );
+    }
+    let tolerance = a.tolerance.unwrap_or(longest / 4.0);
+    if !(tolerance.is_finite() && tolerance > 0.0) {
+        bail!("--tolerance: must be a positive number");
+    }
+    let goal = Goal {
+        x: goal_v[0],
+        y: goal_v[1],
+        tolerance,
+        heading: goal_v
+            .get(2)
+            .map(|h| (h.to_radians(), a.heading_tolerance.to_radians())),
+    };
+    let gaits: Vec<_> = library.iter().map(|p| p.gait.clone()).collect();
+    let req = RouteRequest {
+        map: &map,
+        graph: &graph,
+        rewards: &rewards,
+        times: &times,
+        library: &gaits,
+        start: Pose2::new(start[0], start[1], start[2].to_radians()),
+        start_state: state,
+        goal,
+        cell: longest / 2.0,
+        cell_deg: 20.0,
+        max_expansions: 500_000,
+        time_limit_s: Some(a.time_limit),
+    };
+    let routed = plan_route(&req);
+    let plan_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let route = match routed {
+        Ok(r) => r,
+        Err(e) => {
+            if a.json {
+                println!(
+                    "{}",
+                    json!({"reached": false, "error": e.to_string(), "plan_ms": plan_ms})
+                );
+            }
+            eprintln!("softgait: no route: {e}");
+            return Ok(ExitCode::from(1));
+        }
+    };
+    if let Some(path) = &a.svg {
+        let svg = render::route_svg(&map, &route, None, Some(goal));
+        std::fs::write(path, svg).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let states = |w: &[planner::State]| names(&model, w);
+    if a.json {
+        let poses: Vec<[f64; 3]> = route
+            .poses
+            .iter()
+            .map(|p| [p.x, p.y, p.heading_deg()])
+            .collect();
+        let segments: Vec<_> = route
+            .segments
+            .iter()
+            .map(|s| json!({"gait": s.gait, "walk": states(&s.walk), "periods": s.periods}))
+            .collect();
+        println!(
+            "{}",
+            json!({
+                "reached": true,
+                "walk": states(&route.walk),
+                "poses": poses,
+                "segments": segments,
+                "transitions": route.transitions(),
+                "time_s": route.time_s,
+                "plan_ms": plan_ms,
+                "optimal": route.optimal,
+                "tolerance": tolerance,
+            })
+        );
+    } else {
+        let end = route.poses[route.poses.len() - 1];
+        println!(
+            "route      {} transitions, {:.1} s, planned in {plan_ms:.1} ms{}",
+            route.transitions(),
+            route.time_s,
+            if route.optimal {
+                ", optimal on its lattice"
+            } else {
+                " (the search's budget ran out first)"
+            }
+        );
+        println!(
+            "ends at    ({:.2}, {:.2}, {:.1} deg), tolerance {tolerance}",
+            end.x,
+            end.y,
+            end.heading_deg()
+        );
+        for s in &route.segments {
+            println!(
+                "  {:16} x{:<3} {}",
+                s.gait,
+                s.periods,
+                states(&s.walk).join(" ")
+            );
+        }
+        for (name, why) in &missing {
+            println!("no gait for {name}: {why}");
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
