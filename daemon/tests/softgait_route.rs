@@ -85,7 +85,7 @@ fn a_goal_behind_an_obstacle_is_reached_clear_of_it() {
                 "transition {k} hits the circle"
             );
             assert!(
-                px >= 15.0 && px <= 285.0 && py >= 15.0 && py <= 185.0,
+                (15.0..=285.0).contains(&px) && (15.0..=185.0).contains(&py),
                 "off the table at {k}"
             );
         }

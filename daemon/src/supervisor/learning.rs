@@ -396,7 +396,7 @@ impl Learner {
         r
     }
 
-    /// What the estimates predict for one period of `gait` (see [`crate::supervisor::drift`] for why this
+    /// What the estimates predict for one period of `gait` (see [`super::drift`] for why this
     /// variance): J(L) = the sum over the walk of the arcs' means, and per component
     ///   sigma^2 = sum over the walk of s_i^2  +  sum over the arcs of (u_i s_i)^2 / n_i,
     /// the period's own noise plus the uncertainty of the means (arc i used u_i times a period,

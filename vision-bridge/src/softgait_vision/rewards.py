@@ -81,8 +81,9 @@ class RewardTable:
     @classmethod
     def from_text(cls, text: str, source: str) -> RewardTable:
         """Parses `from,to,dx,dy,dtheta` (examples/paper-rewards.csv), the same with the sample
-        statistics (`softgait rewards`), or the learner's file (learned-rewards.csv); lines starting with `#` are comments, as the planner reads them. Errors name
-        `source`, the line and the field."""
+        statistics (`softgait rewards`), or the learner's file (learned-rewards.csv); lines
+        starting with `#` are comments, as the planner reads them. Errors name `source`, the line
+        and the field."""
         arcs: dict[tuple[str, str], Reward] = {}
         limbs: int | None = None
         header: list[str] | None = None
