@@ -198,6 +198,8 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
         ),
         timeout_s=120,
     )
+    # The daemon's status said bus-off by now: every command frame from here on is all-zero.
+    t_known = time.time()
     assert st["loop"]["io"]["can"]["bus_offs"] == 1, st["loop"]["io"]["can"]
     s = st["status"]
     print(f"bus-off: mode {s['mode']}, last fault {s['last_fault']!r}, error {s['last_error']!r}")
@@ -207,7 +209,15 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     assert commands, "no command frames after the bus-off"
     zero = next((t for t, d in commands if d[1:4] == b"\0\0\0"), None)
     assert zero is not None and zero - t_off < 1.0, commands[:5]
-    assert all(d[1:4] == b"\0\0\0" for t, d in commands if t >= zero), "heated while bus-off"
+    # Not "every frame after the first zero one": a gait in its relaxed state commands zeros
+    # too, so the first zero frame after the error frame need not be the safe state (a
+    # clean-clone run with a CPU hog on the host failed that way).
+    heated = [
+        (round(t - t_off, 3), d[1:4].hex())
+        for t, d in commands
+        if t >= t_known and d[1:4] != b"\0\0\0"
+    ]
+    assert not heated, f"heated after the daemon reported bus-off: {heated[:5]}"
     print(f"bus-off error frame -> all-zero command frame: {(zero - t_off) * 1e3:.1f} ms")
     subprocess.run(["cansend", VCAN, "20000100#0000000000000000"], check=True)
     robot.procs["sma-sim"].send_signal(signal.SIGCONT)
