@@ -128,6 +128,11 @@ fn an_enclosed_goal_and_a_goal_off_the_table_are_refused_with_the_reason() {
             "250,100",
             "--tolerance",
             "5",
+            // The search must run out of places, not of time: bounded by its moves only (the
+            // default 5 s limit made this depend on the host's load; a loaded clean-clone run
+            // hit it after 9,062 moves).
+            "--time-limit",
+            "3600",
         ],
     );
     assert_eq!(out.status.code(), Some(1));
