@@ -380,6 +380,7 @@ fn main() {
                 .unwrap_or(20.0),
             max_expansions: 200_000,
             time_limit_s: Some(2.0),
+            end_state: None,
         };
         let t0 = Instant::now();
         let route = plan_route(&req);

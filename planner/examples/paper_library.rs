@@ -96,6 +96,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         cell_deg: 10.0,
         max_expansions: 500_000,
         time_limit_s: Some(5.0),
+        end_state: None,
     };
     let t0 = std::time::Instant::now();
     let r = plan_route(&req)?;

@@ -464,6 +464,10 @@ pub struct RouteRequest<'a> {
     pub max_expansions: usize,
     /// And at most this long, in seconds (None: no limit but `max_expansions`).
     pub time_limit_s: Option<f64>,
+    /// The state the route must end in, by one more transition from wherever it arrives (a
+    /// robot that stops relaxes: its limbs cannot be held on, so the daemon ends routes in the
+    /// relaxed state and counts that last arc's motion); None: it may end in any state.
+    pub end_state: Option<State>,
 }
 
 /// One piece of a route: a transit to a gait, periods of it, or the final prefix.
@@ -550,6 +554,8 @@ struct Node {
     parent: Option<usize>,
     /// The move that led here, and how many of its transitions (all, or a prefix for an arrival).
     step: Option<(usize, usize)>,
+    /// An arrival that ends with one more transition into [`RouteRequest::end_state`].
+    settle: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -676,13 +682,47 @@ pub fn plan_route(req: &RouteRequest<'_>) -> Result<Route, RouteError> {
         return Err(RouteError::NoGait);
     }
     let mut reach: f64 = 0.0;
+    let mut settle_reach: f64 = 0.0;
     for m in moves.values().flatten() {
         for (p, &t) in m.rel.iter().zip(&m.cum_t) {
             reach = reach.max(p.distance(Pose2::ORIGIN) - v_move * t);
         }
     }
+    // The last transition into the end state moves the robot too: at most its longest arc.
+    if let Some(r) = req.end_state {
+        for s in req.graph.states().into_iter().filter(|&s| s != r) {
+            if let Some(m) = req.rewards.mean(Transition::new(s, r))
+                && m.is_finite()
+            {
+                settle_reach = settle_reach.max(m.dx.hypot(m.dy));
+            }
+        }
+    }
+    let reach = reach + settle_reach;
     let h =
         |p: Pose2| ((p.x - goal.x).hypot(p.y - goal.y) - goal.tolerance - reach).max(0.0) / v_move;
+    // Where a route that stops at pose p in state s ends: there, or (with an end state) one
+    // transition further; None when that transition is not allowed, unknown, or hits something.
+    let settle_of = |p: Pose2, s: State| -> Option<(Pose2, f64, State, bool)> {
+        match req.end_state {
+            Some(r) if r != s => {
+                let tr = Transition::new(s, r);
+                if !req.graph.contains(tr) {
+                    return None;
+                }
+                let (rw, dt) = (req.rewards.mean(tr)?, req.times.get(tr)?);
+                if !(rw.is_finite() && dt.is_finite() && dt > 0.0) {
+                    return None;
+                }
+                let q = p.then(rw);
+                req.map
+                    .contact_along([p.x, p.y], [q.x, q.y])
+                    .is_none()
+                    .then_some((q, dt, r, true))
+            }
+            _ => Some((p, 0.0, s, false)),
+        }
+    };
 
     let clock = std::time::Instant::now();
     let mut nodes = vec![Node {
@@ -691,11 +731,24 @@ pub fn plan_route(req: &RouteRequest<'_>) -> Result<Route, RouteError> {
         g: 0.0,
         parent: None,
         step: None,
+        settle: false,
     }];
     let mut heap = BinaryHeap::new();
     let mut closed: HashMap<(i64, i64, i64, State), ()> = HashMap::new();
-    if goal.reached(start) {
-        return Ok(build(req, &nodes, &moves, 0, true, 0));
+    if let Some((q, dt, state, settle)) = settle_of(start, req.start_state)
+        && goal.reached(q)
+    {
+        if settle {
+            nodes.push(Node {
+                pose: q,
+                state,
+                g: dt,
+                parent: Some(0),
+                step: None,
+                settle,
+            });
+        }
+        return Ok(build(req, &nodes, &moves, nodes.len() - 1, true, 0));
     }
     heap.push(Queued {
         f: h(start),
@@ -739,14 +792,17 @@ pub fn plan_route(req: &RouteRequest<'_>) -> Result<Route, RouteError> {
                     break;
                 }
                 prev = [p.x, p.y];
-                let g = n.g + m.cum_t[k];
-                if goal.reached(p) {
+                if let Some((p, dt, state, settle)) = settle_of(p, m.states[k + 1])
+                    && goal.reached(p)
+                {
+                    let g = n.g + m.cum_t[k] + dt;
                     nodes.push(Node {
                         pose: p,
-                        state: m.states[k + 1],
+                        state,
                         g,
                         parent: Some(q.node),
                         step: Some((mi, k + 1)),
+                        settle,
                     });
                     heap.push(Queued {
                         f: g,
@@ -773,6 +829,7 @@ pub fn plan_route(req: &RouteRequest<'_>) -> Result<Route, RouteError> {
                 g,
                 parent: Some(q.node),
                 step: Some((mi, m.rel.len())),
+                settle: false,
             });
             heap.push(Queued {
                 f: g + h(end),
@@ -826,6 +883,8 @@ pub fn follow_path(
             start: pose,
             start_state: state,
             goal,
+            // Only the last leg stops; the others flow into the next.
+            end_state: if last { req.end_state } else { None },
             ..req.clone()
         };
         let leg = plan_route(&leg_req)?;
@@ -919,36 +978,20 @@ fn build(
     let mut segments: Vec<Segment> = Vec::new();
     for w in chain.windows(2) {
         let (from, to) = (nodes[w[0]], nodes[w[1]]);
-        let Some((mi, k)) = to.step else { continue };
-        let Some(m) = moves.get(&from.state).and_then(|ms| ms.get(mi)) else {
-            continue;
-        };
-        for j in 0..k {
-            walk.push(m.states[j + 1]);
-            poses.push(from.pose.compose(m.rel[j]));
+        if let Some((mi, k)) = to.step
+            && let Some(m) = moves.get(&from.state).and_then(|ms| ms.get(mi))
+        {
+            add_move(req, m, from.pose, k, &mut walk, &mut poses, &mut segments);
         }
-        if m.transit > 0 {
+        if to.settle {
+            let from_state = walk[walk.len() - 1];
+            walk.push(to.state);
+            poses.push(to.pose);
             segments.push(Segment {
-                gait: "transit".into(),
-                walk: m.states[..=m.transit.min(k)].to_vec(),
+                gait: "settle".into(),
+                walk: vec![from_state, to.state],
                 periods: 0,
             });
-        }
-        if k > m.transit {
-            let name = req.library[m.gait].name.clone();
-            let whole = k == m.states.len() - 1;
-            let part = m.states[m.transit..=k].to_vec();
-            match segments.last_mut() {
-                Some(seg) if seg.gait == name && whole && seg.periods > 0 => {
-                    seg.periods += 1;
-                    seg.walk.extend_from_slice(&part[1..]);
-                }
-                _ => segments.push(Segment {
-                    gait: name,
-                    walk: part,
-                    periods: u32::from(whole),
-                }),
-            }
         }
     }
     Route {
@@ -958,6 +1001,45 @@ fn build(
         time_s: nodes[last].g,
         optimal,
         expansions,
+    }
+}
+
+/// Appends the first `k` transitions of move `m`, started at `at`, to a route being built.
+fn add_move(
+    req: &RouteRequest<'_>,
+    m: &Move,
+    at: Pose2,
+    k: usize,
+    walk: &mut Vec<State>,
+    poses: &mut Vec<Pose2>,
+    segments: &mut Vec<Segment>,
+) {
+    for j in 0..k {
+        walk.push(m.states[j + 1]);
+        poses.push(at.compose(m.rel[j]));
+    }
+    if m.transit > 0 {
+        segments.push(Segment {
+            gait: "transit".into(),
+            walk: m.states[..=m.transit.min(k)].to_vec(),
+            periods: 0,
+        });
+    }
+    if k > m.transit {
+        let name = req.library[m.gait].name.clone();
+        let whole = k == m.states.len() - 1;
+        let part = m.states[m.transit..=k].to_vec();
+        match segments.last_mut() {
+            Some(seg) if seg.gait == name && whole && seg.periods > 0 => {
+                seg.periods += 1;
+                seg.walk.extend_from_slice(&part[1..]);
+            }
+            _ => segments.push(Segment {
+                gait: name,
+                walk: part,
+                periods: u32::from(whole),
+            }),
+        }
     }
 }
 
@@ -1033,6 +1115,7 @@ mod tests {
             cell_deg: 10.0,
             max_expansions: 200_000,
             time_limit_s: None,
+            end_state: None,
         }
     }
 
@@ -1055,6 +1138,33 @@ mod tests {
         assert!((end.x - 4.0).hypot(end.y - 1.0) <= 0.3, "{end:?}");
         assert!(r.optimal);
         assert_eq!(r.poses.len(), r.walk.len());
+    }
+
+    #[test]
+    fn a_route_with_an_end_state_ends_there_and_counts_the_last_arc() {
+        let (g, rw, times, lib) = robot(1.0, 30.0);
+        let map = Map::table([0.0, 0.0, 10.0, 3.0], 0.2);
+        let relaxed = g.model().state(0).unwrap();
+        let mut req = request(&map, &g, &rw, &times, &lib, (4.0, 1.0));
+        let free = plan_route(&req).unwrap();
+        assert_ne!(free.walk.last(), Some(&relaxed), "{:?}", free.walk);
+        req.end_state = Some(relaxed);
+        let r = plan_route(&req).unwrap();
+        assert_eq!(r.walk.last(), Some(&relaxed), "{:?}", r.walk);
+        // The poses are the exact composition of every arc, the settling one included.
+        let mut p = req.start;
+        for (w, pose) in r.walk.windows(2).zip(&r.poses[1..]) {
+            p = p.then(rw.mean(Transition::new(w[0], w[1])).unwrap());
+            assert!(p.distance(*pose) < 1e-9);
+        }
+        assert!((p.x - 4.0).hypot(p.y - 1.0) <= 0.3, "{p:?}");
+        assert!(r.time_s >= free.time_s);
+        // Already at the goal but not relaxed: one settling transition.
+        req.start_state = g.model().parse_state("10").unwrap();
+        req.goal.x = 1.05;
+        let settle = plan_route(&req).unwrap();
+        assert_eq!(settle.walk, vec![req.start_state, relaxed]);
+        assert_eq!(settle.segments[0].gait, "settle");
     }
 
     #[test]
@@ -1207,6 +1317,7 @@ mod tests {
             goal in (0.5f64..9.5, 0.5f64..5.5),
             turn in 15.0f64..60.0,
             fwd in 0.3f64..0.9,
+            end_relaxed in any::<bool>(),
         ) {
             let (g, rw, times, lib) = robot(fwd, turn);
             let mut map = Map::table([0.0, 0.0, 10.0, 6.0], 0.2);
@@ -1217,8 +1328,14 @@ mod tests {
             }
             let mut req = request(&map, &g, &rw, &times, &lib, goal);
             req.max_expansions = 20_000;
+            if end_relaxed {
+                req.end_state = Some(g.model().state(0).unwrap());
+            }
             match plan_route(&req) {
                 Ok(r) => {
+                    if let Some(s) = req.end_state {
+                        prop_assert_eq!(r.walk.last(), Some(&s));
+                    }
                     prop_assert!(resimulated_clear(&map, &rw, &r).is_ok(), "{:?}", resimulated_clear(&map, &rw, &r));
                     let end = r.poses[r.poses.len() - 1];
                     prop_assert!((end.x - goal.0).hypot(end.y - goal.1) <= 0.3 + 1e-9);

@@ -654,6 +654,7 @@ fn route_command(a: RouteArgs) -> Result<ExitCode> {
         cell_deg: 20.0,
         max_expansions: 500_000,
         time_limit_s: Some(a.time_limit),
+        end_state: None,
     };
     let routed = plan_route(&req);
     let plan_ms = t0.elapsed().as_secs_f64() * 1e3;
