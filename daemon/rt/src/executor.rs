@@ -274,7 +274,11 @@ impl Executor {
         // Stuck limbs are cooled by the new gait whatever they do now, so the entry point is
         // looked up with them relaxed.
         let entry = self.state & !(new.stuck_mask as u16);
-        let cursor = if let Some(pos) = new.pos_on_walk(entry) {
+        let cursor = if new.open {
+            // A route was planned from one state and pose: entered anywhere else it would walk
+            // somewhere else.
+            (new.walk.first() == Some(&entry)).then_some((Cursor::Walk { pos: 0 }, 0))
+        } else if let Some(pos) = new.pos_on_walk(entry) {
             Some((Cursor::Walk { pos }, 0))
         } else {
             let path = new.transit_from(entry);
@@ -360,8 +364,10 @@ impl Executor {
         };
         let (walk_pos, period_end, cursor) = match self.cursor {
             Cursor::Walk { pos } => {
-                let last = g.walk.len() - 2;
-                let next = if pos >= last { 0 } else { pos + 1 };
+                let last = g.walk.len().saturating_sub(2);
+                // A route's walk does not wrap: past its end there is no target, and the loop
+                // stands.
+                let next = if pos >= last && !g.open { 0 } else { pos + 1 };
                 (Some(pos as u16), pos >= last, Cursor::Walk { pos: next })
             }
             Cursor::Transit { origin, i } => {
@@ -691,6 +697,68 @@ mod tests {
         // It stays safe until a new gait comes.
         b.run(1_000);
         assert!(b.robot.last_commands.is_safe());
+    }
+
+    fn route(generation: u64, walk: &[&str], graph: &Graph) -> Box<GaitProgram> {
+        let m = graph.model();
+        let states: Vec<_> = walk.iter().map(|s| m.parse_state(s).unwrap()).collect();
+        Box::new(GaitProgram::route(generation, &states, graph, 0, [0.0; 3]).unwrap())
+    }
+
+    #[test]
+    fn a_route_is_walked_once_then_the_robot_stands_cool() {
+        let mut b = Bench::new();
+        let g = graph();
+        b.offer
+            .offer(route(1, &["000", "011", "111", "001", "000"], &g));
+        let ev = b.run(20_000);
+        let walked: Vec<_> = transitions(&ev).iter().map(|o| (o.from, o.to)).collect();
+        assert_eq!(
+            walked,
+            [
+                (0, st("011")),
+                (st("011"), st("111")),
+                (st("111"), st("001")),
+                (st("001"), 0)
+            ]
+        );
+        let obs = transitions(&ev);
+        assert!(obs[3].period_end && obs[..3].iter().all(|o| !o.period_end));
+        assert_eq!(b.ex.current_transition(), None);
+        assert!(b.ex.commands.is_safe(), "stands cool");
+        assert_eq!(b.ex.stats.faults, 0);
+    }
+
+    #[test]
+    fn a_route_is_entered_only_where_it_starts_and_one_state_stops_at_the_boundary() {
+        let mut b = Bench::new();
+        let g = graph();
+        b.offer
+            .offer(program(1, &["000", "011", "111", "000"], &g, 0));
+        b.run(500); // mid-way through 000 -> 011
+        // Planned from 111, but the loop reaches 011 first: refused, gait 1 walks on.
+        b.offer.offer(route(2, &["111", "000"], &g));
+        let ev = b.run(700);
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            LoopEvent::Refused { generation: 2, state, .. } if *state == st("011")
+        )));
+        assert_eq!(b.ex.generation(), Some(1));
+        assert_eq!(b.ex.current_transition(), Some((st("011"), st("111"))));
+        // A route of one state, the one the loop reaches next: it stops there.
+        b.offer.offer(route(3, &["111"], &g));
+        let ev = b.run(5_000);
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            LoopEvent::Adopted { generation: 3, state, .. } if *state == st("111")
+        )));
+        let after: Vec<_> = transitions(&ev)
+            .into_iter()
+            .filter(|o| o.generation == 3)
+            .collect();
+        assert!(after.is_empty(), "{after:?}");
+        assert_eq!(b.ex.current_transition(), None);
+        assert!(b.ex.commands.is_safe());
     }
 
     #[test]

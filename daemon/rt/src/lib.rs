@@ -13,6 +13,7 @@
 //! | [`events`] | `LoopEvent` and what it carries, `EventSink` |
 //! | [`executor`] | the gait state machine, `tick` |
 //! | [`ring`], [`slot`] | the wait-free event ring and gait slot between the loop and the supervisor |
+//! | [`latest`] | `PoseCell`: the latest accepted pose, a seqlock the supervisor reads |
 //! | [`clock`] | `monotonic_ns`, `sleep_until_ns`, `period_ns` |
 //! | [`run`] | `RtSettings`, `Ticker`, `LatencyHistogram`, `LoopStats`, `run_loop`, `bench_loop` |
 //! | `sim` | `SimRobot` (feature `sim`, a test double) |
@@ -21,6 +22,7 @@ pub mod clock;
 pub mod events;
 pub mod executor;
 pub mod hardware;
+pub mod latest;
 pub mod program;
 pub mod ring;
 pub mod run;

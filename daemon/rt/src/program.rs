@@ -9,6 +9,9 @@ pub enum GaitKind {
     Explore,
     /// The optimum of the task's ILP.
     Task,
+    /// A navigator's route: an open walk, walked once; the loop stands (everything cool) at its
+    /// end.
+    Route,
 }
 
 /// Errors building a [`GaitProgram`].
@@ -18,6 +21,8 @@ pub enum ProgramError {
     Empty,
     #[error("the gait's walk is not closed")]
     NotClosed,
+    #[error("a route's walk has no state")]
+    NoState,
     #[error("the gait uses {0}, which the graph does not allow")]
     NotAllowed(String),
     #[error("the robot has {0} limbs; the executor drives at most {MAX_LIMBS}")]
@@ -33,8 +38,10 @@ pub struct GaitProgram {
     pub generation: u64,
     pub kind: GaitKind,
     limbs: usize,
-    /// State indices, first = last.
+    /// State indices, first = last (a gait); or an open walk (a route).
     pub(crate) walk: Vec<u16>,
+    /// A route: walked once from its first state, never entered by transit or elsewhere.
+    pub(crate) open: bool,
     /// For each state index: its first position on the walk, or NONE.
     walk_pos_of: Vec<u16>,
     /// For each state index off the walk: its transit path onto the walk (states after it, the
@@ -131,6 +138,7 @@ impl GaitProgram {
             kind,
             limbs,
             walk,
+            open: false,
             walk_pos_of,
             transit_off,
             transit_len,
@@ -140,14 +148,62 @@ impl GaitProgram {
         })
     }
 
-    /// The closed walk as state indices (first = last).
+    /// A route's program: `walk` (every state from the one the robot will be in when the loop
+    /// adopts it, one per transition) is walked once; then the loop stands, everything cool.
+    /// The loop adopts it only in `walk[0]` (else it reports `Refused`, and the navigator plans
+    /// again from there). One state alone is a stop at the next transition boundary.
+    pub fn route(
+        generation: u64,
+        walk: &[planner::State],
+        graph: &planner::graph::Graph,
+        stuck_mask: u32,
+        planned: [f64; 3],
+    ) -> Result<GaitProgram, ProgramError> {
+        let model = graph.model();
+        let limbs = model.limbs();
+        if limbs > MAX_LIMBS {
+            return Err(ProgramError::TooManyLimbs(limbs));
+        }
+        if walk.is_empty() {
+            return Err(ProgramError::NoState);
+        }
+        for w in walk.windows(2) {
+            let t = planner::graph::Transition::new(w[0], w[1]);
+            if !graph.contains(t) {
+                return Err(ProgramError::NotAllowed(planner::gait::transition_name(
+                    &model, t,
+                )));
+            }
+        }
+        let n = model.state_count();
+        Ok(GaitProgram {
+            generation,
+            kind: GaitKind::Route,
+            limbs,
+            walk: walk.iter().map(|s| s.index() as u16).collect(),
+            open: true,
+            walk_pos_of: vec![NONE; n],
+            transit_off: vec![0; n],
+            transit_len: vec![0; n],
+            transit: Vec::new(),
+            stuck_mask,
+            planned,
+        })
+    }
+
+    /// Whether this is a route (an open walk, walked once).
+    pub fn is_route(&self) -> bool {
+        self.open
+    }
+
+    /// The closed walk as state indices (first = last); a route's open walk.
     pub fn walk(&self) -> &[u16] {
         &self.walk
     }
 
-    /// Transitions per period.
+    /// Transitions per period (a route's: all of them).
     pub fn period_len(&self) -> usize {
-        self.walk.len() - 1
+        self.walk.len().saturating_sub(1)
     }
 
     /// The transit path from state `s` onto the walk (excluding s); empty if s is on the walk or

@@ -7,12 +7,12 @@ pub(crate) use loom::cell::UnsafeCell;
 #[cfg(feature = "loom")]
 pub(crate) use loom::sync::Arc;
 #[cfg(feature = "loom")]
-pub(crate) use loom::sync::atomic::{AtomicPtr, AtomicU64, AtomicUsize, Ordering};
+pub(crate) use loom::sync::atomic::{AtomicPtr, AtomicU64, AtomicUsize, Ordering, fence};
 
 #[cfg(not(feature = "loom"))]
 pub(crate) use std::sync::Arc;
 #[cfg(not(feature = "loom"))]
-pub(crate) use std::sync::atomic::{AtomicPtr, AtomicU64, AtomicUsize, Ordering};
+pub(crate) use std::sync::atomic::{AtomicPtr, AtomicU64, AtomicUsize, Ordering, fence};
 
 /// std's UnsafeCell with loom's access API (`with`, `with_mut`), so one code path serves both.
 #[cfg(not(feature = "loom"))]
