@@ -171,6 +171,13 @@ def build_parser() -> argparse.ArgumentParser:
         "state is unknown, and nothing is published, until every limb has reported",
     )
     sim.add_argument(
+        "--map",
+        type=Path,
+        metavar="TOML",
+        help="the table and its obstacles (the daemon's map): report every collision of the "
+        "robot's disc with an obstacle or the table's edge (logged, counted, in --truth-csv)",
+    )
+    sim.add_argument(
         "--truth-csv",
         type=Path,
         metavar="FILE",
@@ -322,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _run_sim(args: argparse.Namespace) -> int:
     import can
 
+    from .map import read_map
     from .rewards import Pose2, RewardTable
     from .sim import (
         DEFAULT_LIMBS,
@@ -338,6 +346,7 @@ def _run_sim(args: argparse.Namespace) -> int:
     from .transport import PosePublisher, Shutdown
 
     table = RewardTable.from_csv(args.rewards)
+    table_map = read_map(args.map) if args.map else None
     if args.robot_config:
         limbs = limbs_from_robot_config(args.robot_config)
         service, iox_config = pose_service_from_robot_config(args.robot_config)
@@ -366,7 +375,7 @@ def _run_sim(args: argparse.Namespace) -> int:
         raise UsageError(f"--start {x} {y} {theta_deg}: the initial pose must be finite")
     truth = GroundTruth(
         table, limbs, start=Pose2(x, y, math.radians(theta_deg)),
-        coincidence_ms=args.coincidence_ms, initial=args.initial_state,
+        coincidence_ms=args.coincidence_ms, initial=args.initial_state, map=table_map,
     )  # fmt: skip
     for change in changes:
         GroundTruth(change.table, limbs)  # the same limb count, checked before starting
@@ -400,7 +409,13 @@ def _run_sim(args: argparse.Namespace) -> int:
             )  # fmt: skip
             print(
                 f"softgait-vision sim: {len(limbs)} limbs on {args.can_interface}:"
-                f"{args.can_channel}, {args.rate:g} Hz, publishing on {args.service!r}",
+                f"{args.can_channel}, {args.rate:g} Hz, publishing on {args.service!r}"
+                + (
+                    f"; map {args.map}: {len(table_map.circles)} circles, "
+                    f"{len(table_map.polygons)} polygons, robot radius {table_map.robot_radius:g}"
+                    if table_map
+                    else ""
+                ),
                 file=sys.stderr,
             )
             try:
@@ -410,10 +425,11 @@ def _run_sim(args: argparse.Namespace) -> int:
             except (can.CanError, OSError) as e:
                 print(f"softgait-vision sim: error: CAN {args.can_channel}: {e}", file=sys.stderr)
                 status = 1
+            collisions = f"{len(truth.collisions)} collisions, " if table_map else ""
             print(
                 f"softgait-vision sim: {len(truth.transitions)} transitions, "
                 f"{cam.frames_published} poses published, {cam.bad_frames} bad status frames, "
-                f"state {truth.state}, pose "
+                f"{collisions}state {truth.state}, pose "
                 f"({truth.pose.x:.3f}, {truth.pose.y:.3f}, "
                 f"{math.degrees(truth.pose.theta):.2f} deg)",
                 file=sys.stderr,

@@ -31,6 +31,15 @@ Ground truth, precisely (what happens when limbs do not switch together):
   that falls behind its socket (a slow start, a loaded machine) so still shows the robot as it was
   at each capture instant, instead of replaying a backlog of reports as if they were new (which
   merged several transitions into one made-up arc and put moves in the wrong frames).
+
+Collisions, with a map (`GroundTruth(map=...)`, `--map`; softgait_vision.map): each applied arc
+is a step, and the robot's disc (the map's robot_radius, centred on the pose) swept along the
+straight segment from the old position to the new one is tested against every circle, every
+polygon and the table's edge, so a step that jumps across a thin obstacle still hits it. A
+collision is an episode per obstacle: it counts once when contact begins (something the swept disc
+touches that the disc did not touch before the step), not again while the disc stays in contact;
+leaving and touching again is a second one. A start pose already in contact counts as a collision
+at start. Each is in `GroundTruth.collisions`, logged, counted on exit and written to the truth CSV.
 """
 
 from __future__ import annotations
@@ -47,6 +56,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from .map import Map
 from .pose import FLAG_SIMULATED
 from .protocol import FrameError, Status, decode_status, is_status_id
 from .rewards import Pose2, Reward, RewardTable, wrap_angle
@@ -127,6 +137,19 @@ def check_limbs(limbs: list[tuple[int, int]], table: RewardTable) -> None:
 
 
 @dataclass(frozen=True)
+class Collision:
+    """Contact with an obstacle began: at t_ns, the step from_state -> to_state (both empty for a
+    start pose in contact) took the robot's disc into `obstacle` ("circle 0", "polygon 1",
+    "edge"); `pose` is the pose after the step."""
+
+    t_ns: int
+    obstacle: str
+    pose: Pose2
+    from_state: str
+    to_state: str
+
+
+@dataclass(frozen=True)
 class Transition:
     t_ns: int
     from_state: str
@@ -134,6 +157,10 @@ class Transition:
     reward: Reward | None
     pose: Pose2
     """The pose after the transition."""
+    collisions: tuple[Collision, ...] = ()
+    """The collisions the step began (with a map)."""
+    contacts: tuple[str, ...] = ()
+    """What the disc touches at `pose` (with a map)."""
 
 
 class GroundTruth:
@@ -147,6 +174,8 @@ class GroundTruth:
         start: Pose2 | None = None,
         coincidence_ms: float = 25.0,
         initial: str | None = None,
+        map: Map | None = None,
+        now_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         check_limbs(limbs, table)
         if not (coincidence_ms >= 0 and math.isfinite(coincidence_ms)):
@@ -164,6 +193,14 @@ class GroundTruth:
         self.pending_since: int | None = None
         self.transitions: list[Transition] = []
         self.unknown_arcs = 0
+        self.map = map
+        self.collisions: list[Collision] = []
+        self.contacts: tuple[str, ...] = ()
+        """What the robot's disc touches now (with a map)."""
+        if map is not None:
+            self.contacts = tuple(map.contacts_at((self.pose.x, self.pose.y)))
+            t0 = now_ns()
+            self.collisions += [Collision(t0, o, self.pose, "", "") for o in self.contacts]
 
     def on_status(self, status: Status, t_ns: int) -> list[Transition]:
         """Takes one status report at t_ns; returns the transitions it completed."""
@@ -190,11 +227,22 @@ class GroundTruth:
         if new == self.state:
             return []
         reward = self.table.reward(self.state, new)
+        old = self.pose
         if reward is None:
             self.unknown_arcs += 1
         else:
             self.pose = self.pose.compose(reward)
-        transition = Transition(t0, self.state, new, reward, self.pose)
+        began: tuple[Collision, ...] = ()
+        if self.map is not None:
+            swept = self.map.contacts_along((old.x, old.y), (self.pose.x, self.pose.y))
+            began = tuple(
+                Collision(t0, o, self.pose, self.state, new)
+                for o in swept
+                if o not in self.contacts
+            )
+            self.collisions += began
+            self.contacts = tuple(self.map.contacts_at((self.pose.x, self.pose.y)))
+        transition = Transition(t0, self.state, new, reward, self.pose, began, self.contacts)
         self.state = new
         self.transitions.append(transition)
         return [transition]
@@ -258,27 +306,49 @@ class CameraModel:
 
 TRUTH_COLUMNS = [
     "kind", "t_ns", "state", "from", "to", "x", "y", "theta_deg",
-    "seq", "published", "seen_x", "seen_y", "seen_theta_deg", "outlier",
+    "seq", "published", "seen_x", "seen_y", "seen_theta_deg", "outlier", "contact",
 ]  # fmt: skip
 
 
 class TruthWriter:
-    """Ground truth as CSV: one row per transition and one per camera frame."""
+    """Ground truth as CSV: one row per transition, per collision and per camera frame.
+
+    Lines end in "\n" and each row is flushed as written, so a reader tailing the file sees
+    whole rows. `contact`: for a collision row the obstacle hit ("circle 0", "polygon 1",
+    "edge"); for transition and frame rows what the disc touches at that pose, joined by ";"
+    (empty without a map, or when nothing)."""
 
     def __init__(self, stream: IO[str]) -> None:
         self.stream = stream
-        self.writer = csv.writer(stream)
-        self.writer.writerow(TRUTH_COLUMNS)
+        self.writer = csv.writer(stream, lineterminator="\n")
+        self._row(TRUTH_COLUMNS)
+
+    def _row(self, row: list[Any]) -> None:
+        self.writer.writerow(row)
+        self.stream.flush()
 
     def transition(self, t: Transition) -> None:
-        self.writer.writerow(
+        self._row(
             ["transition", t.t_ns, t.to_state, t.from_state, t.to_state,
              f"{t.pose.x:.6f}", f"{t.pose.y:.6f}", f"{math.degrees(t.pose.theta):.6f}",
-             "", "", "", "", "", ""]
+             "", "", "", "", "", "", ";".join(t.contacts)]
+        )  # fmt: skip
+
+    def collision(self, c: Collision, state: str) -> None:
+        self._row(
+            ["collision", c.t_ns, state, c.from_state, c.to_state,
+             f"{c.pose.x:.6f}", f"{c.pose.y:.6f}", f"{math.degrees(c.pose.theta):.6f}",
+             "", "", "", "", "", "", c.obstacle]
         )  # fmt: skip
 
     def frame(
-        self, t_ns: int, state: str, truth: Pose2, seq: int, seen: tuple[Pose2, bool] | None
+        self,
+        t_ns: int,
+        state: str,
+        truth: Pose2,
+        seq: int,
+        seen: tuple[Pose2, bool] | None,
+        contacts: tuple[str, ...] = (),
     ) -> None:
         row: list[Any] = [
             "frame",
@@ -296,7 +366,8 @@ class TruthWriter:
         else:
             p, outlier = seen
             row += [1, f"{p.x:.6f}", f"{p.y:.6f}", f"{math.degrees(p.theta):.6f}", int(outlier)]
-        self.writer.writerow(row)
+        row.append(";".join(contacts))
+        self._row(row)
 
     def flush(self) -> None:
         self.stream.flush()
@@ -341,6 +412,20 @@ class SyntheticCamera:
         self.bad_frames = 0
         self.stopped = False
         self._queue: list[tuple[int, int, int, Pose2]] = []  # (publish_at, seq, capture, pose)
+        self.collisions_reported = 0
+        for c in truth.collisions:  # a start pose in contact
+            self._on_collision(c, truth.state)
+
+    def _on_collision(self, c: Collision, state: str) -> None:
+        self.collisions_reported += 1
+        n = self.collisions_reported
+        how = f"after arc {c.from_state} -> {c.to_state}" if c.from_state else "at the start pose"
+        self.log(
+            f"warning: collision {n}: the robot hit {c.obstacle} {how}, at "
+            f"({c.pose.x:.3f}, {c.pose.y:.3f}, {math.degrees(c.pose.theta):.2f} deg)"
+        )
+        if self.truth_writer:
+            self.truth_writer.collision(c, state)
 
     def stop(self) -> None:
         self.stopped = True
@@ -351,6 +436,8 @@ class SyntheticCamera:
                 self.log(f"no reward for arc {t.from_state} -> {t.to_state}; robot not moved")
             if self.truth_writer:
                 self.truth_writer.transition(t)
+            for c in t.collisions:
+                self._on_collision(c, t.to_state)
 
     def _capture(self) -> None:
         # A camera sees the robot as it is at the capture instant, so every status frame the
@@ -364,7 +451,9 @@ class SyntheticCamera:
         self._on_transitions(self.truth.advance(now))
         seen = self.camera.observe(self.truth.pose)
         if self.truth_writer:
-            self.truth_writer.frame(now, self.truth.state, self.truth.pose, self.sequence, seen)
+            self.truth_writer.frame(
+                now, self.truth.state, self.truth.pose, self.sequence, seen, self.truth.contacts
+            )
         if seen is not None:
             publish_at = now + round(self.camera.latency_ms * 1e6)
             heapq.heappush(self._queue, (publish_at, self.sequence, now, seen[0]))
