@@ -184,13 +184,27 @@ def walk_reward(table: Table, walk: Sequence[str]) -> tuple[float, float, float]
     return (j[0], j[1], j[2])
 
 
-def read_truth(path: Path) -> tuple[list[dict[str, str]], list[dict[str, str]]]:
-    """The camera's truth CSV: (transition rows, frame rows)."""
+def _truth_rows(path: Path) -> list[dict[str, str]]:
     if not path.exists():
-        return [], []
-    with path.open() as f:
-        rows = list(csv.DictReader(f))
+        return []
+    with path.open(newline="") as f:
+        # A camera still writing may have left a last row unfinished: only whole lines count.
+        text = f.read()
+    return list(csv.DictReader(text[: text.rfind("\n") + 1].splitlines()))
+
+
+def read_truth(path: Path) -> tuple[list[dict[str, str]], list[dict[str, str]]]:
+    """The camera's truth CSV: (transition rows, frame rows); collision rows: `collisions`."""
+    rows = _truth_rows(path)
     return [r for r in rows if r["kind"] == "transition"], [r for r in rows if r["kind"] == "frame"]
+
+
+def collisions(path: Path) -> list[dict[str, str]]:
+    """The camera's collisions (`softgait-vision sim --map`) from its truth CSV, in order: rows
+    with `contact` the obstacle hit ("circle 0", "polygon 1", "edge"), `t_ns`, `from` and `to`
+    (the step's arc; both empty for a start pose in contact), `state` and `x`, `y`, `theta_deg`
+    (the pose after the step)."""
+    return [r for r in _truth_rows(path) if r["kind"] == "collision"]
 
 
 def pose_of(row: Mapping[str, str]) -> tuple[float, float, float]:
@@ -443,9 +457,11 @@ class Robot:
         truth: Path | None = None,
         truth_csv: bool = True,
         start: tuple[float, float, float] | None = None,
+        map: Path | None = None,
     ) -> None:
         """The synthetic camera on the paper's table (or `rewards`), writing its ground truth to
-        self.truth (or `truth`) unless truth_csv is False."""
+        self.truth (or `truth`) unless truth_csv is False; with `map` (a map TOML, `--map`) it
+        reports the robot's collisions (`collisions(self.truth)`, `self.collisions()`)."""
         t = self.timing
         argv = [
             VISION, "sim", "--rewards", str(rewards), "--can-channel", VCAN,
@@ -456,6 +472,8 @@ class Robot:
             argv += ["--truth-csv", str(truth or self.truth)]
         if start is not None:
             argv += ["--start", *(str(v) for v in start)]
+        if map is not None:
+            argv += ["--map", str(map)]
         self._start("camera", [*self.wrap, *argv])
 
     def start_candump(self) -> None:
@@ -673,6 +691,10 @@ class Robot:
 
     def transitions(self) -> list[dict[str, str]]:
         return read_truth(self.truth)[0]
+
+    def collisions(self) -> list[dict[str, str]]:
+        """The camera's collisions so far (a camera started with a map): see `collisions`."""
+        return collisions(self.truth)
 
 
 def copy_artifacts(robot: Robot, dest: Path) -> None:
