@@ -313,10 +313,10 @@ TRUTH_COLUMNS = [
 class TruthWriter:
     """Ground truth as CSV: one row per transition, per collision and per camera frame.
 
-    Lines end in "\n" and each row is flushed as written, so a reader tailing the file sees
-    whole rows. `contact`: for a collision row the obstacle hit ("circle 0", "polygon 1",
-    "edge"); for transition and frame rows what the disc touches at that pose, joined by ";"
-    (empty without a map, or when nothing)."""
+    Lines end in LF (not csv's default CRLF) and each row is flushed as written, so a reader
+    tailing the file sees whole rows. `contact`: for a collision row the obstacle hit
+    ("circle 0", "polygon 1", "edge"); for transition and frame rows what the disc touches at
+    that pose, joined by ";" (empty without a map, or when nothing)."""
 
     def __init__(self, stream: IO[str]) -> None:
         self.stream = stream
