@@ -1,0 +1,75 @@
+//! The socket thread's body: reads answered from the snapshot, commands through the mailbox.
+
+use super::command::Command;
+use super::reply::{bad_request, limb_error, status_reply, superseded_reply};
+use super::server::{ControlServer, Reply};
+use super::snapshot::Shared;
+use crate::protocol::Request;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use tracing::info;
+
+/// The socket thread's body: serves `server` until `stop`, answering reads from the shared
+/// snapshot and passing commands through the mailbox.
+pub fn serve(
+    mut server: ControlServer,
+    shared: &Shared,
+    stats: &crate::rt::LoopStats,
+    stop: &AtomicBool,
+) {
+    let mut next_ticket = 1u64;
+    info!(socket = %server.path().display(), "control socket served");
+    while !stop.load(Ordering::Acquire) {
+        let snap = shared.snapshot();
+        let more = server.pump(
+            |line, waiting, next| {
+                let req = match Request::parse(line) {
+                    Ok(r) => r,
+                    Err(e) => return Some(Reply::Now(bad_request(e))),
+                };
+                // A read behind a command waits for it, so that it shows its effect.
+                if waiting && req.is_read() {
+                    return None;
+                }
+                Some(match req {
+                    Request::Status => Reply::Now(status_reply(&snap.status, snap.rate_hz, stats)),
+                    Request::Rewards => Reply::Line(Arc::clone(&snap.rewards)),
+                    Request::Gait => Reply::Line(Arc::clone(&snap.gait)),
+                    Request::Graph => Reply::Line(Arc::clone(&snap.graph)),
+                    Request::Fault { limb, .. } if !(1..=snap.limbs).contains(&limb) => {
+                        Reply::Now(limb_error(limb, snap.limbs))
+                    }
+                    // Followed by another task in what the client sent: replaced at once, so
+                    // that only the last of a pipelined batch is planned, however slowly this
+                    // thread gets through the batch.
+                    Request::Task { .. }
+                        if next.is_some_and(|n| {
+                            matches!(Request::parse(n.trim()), Ok(Request::Task { .. }))
+                        }) =>
+                    {
+                        shared.mailbox.superseded.fetch_add(1, Ordering::Relaxed);
+                        Reply::Now(superseded_reply("task request"))
+                    }
+                    Request::Task { task } => {
+                        next_ticket += 1;
+                        shared.mailbox.submit(Command::Task(task), next_ticket);
+                        Reply::Later(next_ticket)
+                    }
+                    Request::Fault { action, limb } => {
+                        next_ticket += 1;
+                        shared
+                            .mailbox
+                            .submit(Command::Fault { action, limb }, next_ticket);
+                        Reply::Later(next_ticket)
+                    }
+                })
+            },
+            &mut |out: &mut Vec<(u64, String)>| shared.mailbox.take_replies(out),
+        );
+        // Woken by a client; the supervisor's replies are looked for at least every 5 ms.
+        if !more {
+            server.wait(Duration::from_millis(5));
+        }
+    }
+}

@@ -1,0 +1,269 @@
+//! The socket, the mailbox and the request parser, driven on this thread.
+
+use super::mailbox::Mailbox;
+use super::{Command, ControlServer, FaultAction, Reply, Request};
+use serde_json::{Value, json};
+use std::io::Write;
+use std::io::{BufRead, BufReader};
+use std::os::unix::fs::PermissionsExt;
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::PathBuf;
+use std::time::Duration;
+
+fn sock(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("softgait-ctl-{name}-{}.sock", std::process::id()))
+}
+
+/// Sends lines and reads one reply per line while polling the server on this thread.
+fn exchange(server: &mut ControlServer, lines: &[&str]) -> Vec<Value> {
+    let mut client = UnixStream::connect(server.path()).unwrap();
+    for l in lines {
+        client.write_all(l.as_bytes()).unwrap();
+        client.write_all(b"\n").unwrap();
+    }
+    client
+        .set_read_timeout(Some(Duration::from_millis(20)))
+        .unwrap();
+    let mut reader = BufReader::new(client);
+    let mut out = Vec::new();
+    for _ in 0..500 {
+        server.poll(|line| {
+            let v: Value = serde_json::from_str(line).unwrap_or(json!(null));
+            if v.get("cmd") == Some(&json!("echo")) {
+                json!({"ok": true, "echo": v["x"]}).to_string()
+            } else {
+                json!({"ok": false, "error": "bad request"}).to_string()
+            }
+        });
+        let mut s = String::new();
+        if reader.read_line(&mut s).is_ok() && !s.is_empty() {
+            out.push(serde_json::from_str(&s).unwrap());
+            if out.len() == lines.len() {
+                break;
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn socket_is_0660_answers_lines_and_survives_garbage() {
+    let path = sock("basic");
+    let mut server = ControlServer::bind(&path).unwrap();
+    let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o660);
+    let replies = exchange(
+        &mut server,
+        &[
+            r#"{"cmd":"echo","x":1}"#,
+            "this is not json",
+            r#"{"cmd":"echo","x":2}"#,
+        ],
+    );
+    assert_eq!(replies.len(), 3);
+    assert_eq!(replies[0]["echo"], json!(1));
+    assert_eq!(replies[1]["ok"], json!(false));
+    assert_eq!(replies[2]["echo"], json!(2));
+    // A second server on the same live socket is refused; after drop, it is free again.
+    assert!(ControlServer::bind(&path).is_err());
+    drop(server);
+    assert!(!path.exists());
+}
+
+#[test]
+fn stale_socket_is_replaced_but_a_plain_file_is_not() {
+    let path = sock("stale");
+    {
+        let _l = UnixListener::bind(&path).unwrap();
+    } // closed, file left behind: stale
+    assert!(path.exists());
+    let server = ControlServer::bind(&path).unwrap();
+    drop(server);
+    std::fs::write(&path, "not a socket").unwrap();
+    let e = ControlServer::bind(&path).err().unwrap().to_string();
+    assert!(e.contains("not a socket"), "{e}");
+    std::fs::remove_file(&path).unwrap();
+}
+
+#[test]
+fn the_mailbox_coalesces_tasks_and_a_limbs_actions_and_gives_faults_first() {
+    let mb = Mailbox::default();
+    let task = |l: u32| match Request::parse(&format!(
+        r#"{{"cmd":"task","task":{{"objective":"+x","l_max":{l}}}}}"#
+    )) {
+        Ok(Request::Task { task }) => task,
+        other => panic!("{other:?}"),
+    };
+    mb.submit(Command::Task(task(3)), 1);
+    mb.submit(Command::Task(task(4)), 2);
+    mb.submit(
+        Command::Fault {
+            action: FaultAction::Set,
+            limb: 2,
+        },
+        3,
+    );
+    mb.submit(
+        Command::Fault {
+            action: FaultAction::Clear,
+            limb: 2,
+        },
+        4,
+    );
+    mb.submit(
+        Command::Fault {
+            action: FaultAction::Set,
+            limb: 1,
+        },
+        5,
+    );
+    let mut done = Vec::new();
+    mb.take_replies(&mut done);
+    let tickets: Vec<u64> = done.iter().map(|d| d.0).collect();
+    assert_eq!(tickets, [1, 3], "the replaced ones are answered at once");
+    assert!(
+        done.iter()
+            .all(|d| { serde_json::from_str::<Value>(&d.1).unwrap()["superseded"] == json!(true) })
+    );
+    assert_eq!(mb.superseded(), 1);
+    let taken: Vec<(Command, u64)> = std::iter::from_fn(|| mb.take()).collect();
+    assert_eq!(
+        taken,
+        [
+            (
+                Command::Fault {
+                    action: FaultAction::Clear,
+                    limb: 2
+                },
+                4
+            ),
+            (
+                Command::Fault {
+                    action: FaultAction::Set,
+                    limb: 1
+                },
+                5
+            ),
+            (Command::Task(task(4)), 2),
+        ]
+    );
+}
+
+#[test]
+fn a_read_behind_a_command_waits_for_it_and_replies_keep_their_order() {
+    let path = sock("order");
+    let mut server = ControlServer::bind(&path).unwrap();
+    let mut client = UnixStream::connect(server.path()).unwrap();
+    client
+        .write_all(b"{\"cmd\":\"task\"}\n{\"cmd\":\"status\"}\n")
+        .unwrap();
+    client
+        .set_read_timeout(Some(Duration::from_millis(20)))
+        .unwrap();
+    let mut reader = BufReader::new(client);
+    // The command is answered on the 50th pass; the status line must not be answered before.
+    let mut asked = Vec::new();
+    let mut out = Vec::new();
+    for pass in 0..200 {
+        let done = pass == 50;
+        server.pump(
+            |line, waiting, _| {
+                if line.contains("task") {
+                    asked.push("task");
+                    Some(Reply::Later(7))
+                } else if waiting {
+                    None
+                } else {
+                    asked.push("status");
+                    Some(Reply::Now(
+                        json!({"ok": true, "what": "status"}).to_string(),
+                    ))
+                }
+            },
+            &mut |d: &mut Vec<(u64, String)>| {
+                if done {
+                    d.push((7, json!({"ok": true, "what": "task"}).to_string()));
+                }
+            },
+        );
+        let mut s = String::new();
+        if reader.read_line(&mut s).is_ok() && !s.is_empty() {
+            out.push(serde_json::from_str::<Value>(&s).unwrap()["what"].clone());
+            if out.len() == 2 {
+                break;
+            }
+        }
+        if pass < 50 {
+            assert_eq!(asked, ["task"], "the status was answered before the task");
+        }
+    }
+    assert_eq!(out, [json!("task"), json!("status")]);
+}
+
+#[test]
+fn a_client_that_stops_reading_is_dropped_and_others_are_served() {
+    let path = sock("stall");
+    let mut server = ControlServer::bind(&path).unwrap();
+    server.set_stall(Duration::from_millis(300));
+    let big = json!({"ok": true, "svg": "x".repeat(100_000)}).to_string();
+    // Never reads; asks for big replies.
+    let mut hog = UnixStream::connect(server.path()).unwrap();
+    hog.set_nonblocking(true).unwrap();
+    let t0 = std::time::Instant::now();
+    let mut polite_answered = 0;
+    while t0.elapsed() < Duration::from_secs(30) {
+        let _ = hog.write(b"{\"cmd\":\"graph\"}\n");
+        server.poll(|_| big.clone());
+        if server.client_count() == 0 {
+            break;
+        }
+        // Meanwhile another client is answered at once.
+        if polite_answered < 3 {
+            let replies = exchange(&mut server, &[r#"{"cmd":"echo","x":1}"#]);
+            assert_eq!(replies.len(), 1);
+            polite_answered += 1;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(
+        server.client_count(),
+        0,
+        "the client that stopped reading is still there"
+    );
+    assert_eq!(polite_answered, 3);
+}
+
+#[test]
+fn requests_parse_and_bad_ones_are_named() {
+    let r = Request::parse(r#"{"cmd":"fault","action":"set","limb":2}"#).unwrap();
+    assert_eq!(
+        r,
+        Request::Fault {
+            action: FaultAction::Set,
+            limb: 2
+        }
+    );
+    let r = Request::parse(r#"{"cmd":"task","task":{"objective":"-x","l_max":10,"eps_y":[-1,2]}}"#)
+        .unwrap();
+    match r {
+        Request::Task { task } => {
+            assert_eq!(task.objective.to_string(), "-x");
+            assert_eq!(task.eps_y.unwrap().hi, 2.0);
+        }
+        other => panic!("{other:?}"),
+    }
+    let e = Request::parse(r#"{"cmd":"fly"}"#).unwrap_err().to_string();
+    assert!(e.contains("unknown command `fly`"), "{e}");
+    let e = Request::parse(r#"{"cmd":"status","limb":1}"#)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("takes no `limb`"), "{e}");
+    let e = Request::parse(r#"{"cmd":"status","extra":1}"#)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unknown field `extra`"), "{e}");
+    let e = Request::parse(r#"{"cmd":"fault","action":"set"}"#)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("needs `limb`"), "{e}");
+}
