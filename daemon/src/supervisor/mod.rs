@@ -15,7 +15,7 @@
 use self::drift::{GaitDriftTest, PeriodReport};
 use self::journal::ObservationLog;
 use self::learning::{Learner, Update, exploration_gait};
-use crate::config::{Config, MAX_LIMBS, Timing};
+use crate::config::{Config, Timing};
 use planner::gait::Gait;
 use planner::graph::{Graph, Transition};
 use planner::model::Model;
@@ -32,8 +32,12 @@ use tracing::{info, warn};
 pub mod drift;
 pub mod journal;
 pub mod learning;
+mod limb_health;
 mod request;
 
+pub use limb_health::{
+    FLAP_HOLD_MAX_NS, FLAP_HOLD_NS, FLAP_WINDOW_NS, HeldOff, LimbHealth, Recovered, flap_hold_ns,
+};
 pub use request::{SupervisorError, TaskChangeError};
 
 /// Where the rewards learned before a drift are kept when re-exploring starts over.
@@ -67,10 +71,8 @@ pub struct Supervisor {
     learner: Learner,
     /// The drift test of the task gait the loop runs.
     drift: Option<GaitDriftTest>,
-    /// Faulty limbs, state layout.
-    stuck: u32,
-    /// Of those, the ones the hardware reported (they return when the hardware recovers).
-    hw_stuck: u32,
+    /// Faulty limbs: the operator's and the loop's, flapping ones held off.
+    health: LimbHealth,
     mode: Mode,
     next_generation: u64,
     /// The latest plan offered.
@@ -87,35 +89,11 @@ pub struct Supervisor {
     state_dir: PathBuf,
     /// observations.csv; None when off in the config or after a write failed (said once).
     journal: Option<ObservationLog>,
-    /// Per limb (index limb - 1): hardware faults in a row less than [`FLAP_WINDOW_NS`] apart,
-    /// and when the last one was.
-    flaps: [(u32, u64); MAX_LIMBS],
-    /// Per limb: recovered hardware held out of the gait until then (a flapping limb).
-    back_at: [Option<u64>; MAX_LIMBS],
     /// Implausible samples are warned about at most every few seconds (an attacker's poses
     /// must not flood the journal).
     implausible_warned: crate::rt::RateLimiter,
     /// Why the supervisor last stopped (the status's `last_error` while it still says so).
     stopped_why: Option<String>,
-}
-
-/// A hardware fault this soon after the same limb's previous one makes it a flapping limb (a coil
-/// that trips on overtemperature each time it is used again, a loose connector).
-pub const FLAP_WINDOW_NS: u64 = 60_000_000_000;
-/// A flapping limb's recovery waits this long after its second fault in a row, doubling with each
-/// further one up to [`FLAP_HOLD_MAX_NS`]: without it the daemon re-plans twice per trip and
-/// walks a gait that fails again at once.
-pub const FLAP_HOLD_NS: u64 = 5_000_000_000;
-pub const FLAP_HOLD_MAX_NS: u64 = 300_000_000_000;
-
-/// How long a limb that recovered after `faults` hardware faults in a row waits to return.
-pub fn flap_hold_ns(faults: u32) -> u64 {
-    match faults {
-        0 | 1 => 0,
-        n => FLAP_HOLD_NS
-            .saturating_mul(1 << (n - 2).min(16))
-            .min(FLAP_HOLD_MAX_NS),
-    }
 }
 
 impl Supervisor {
@@ -172,13 +150,10 @@ impl Supervisor {
         };
         Ok(Supervisor {
             journal,
-            flaps: [(0, 0); MAX_LIMBS],
-            back_at: [None; MAX_LIMBS],
             model,
             learner,
             drift: None,
-            stuck: 0,
-            hw_stuck: 0,
+            health: LimbHealth::new(cfg.limbs.len()),
             mode: Mode::Stopped,
             next_generation: 1,
             plan: None,
@@ -233,7 +208,7 @@ impl Supervisor {
         let mut g = Graph::complete(self.model);
         let m = self.model.limbs();
         for k in 1..=m {
-            if self.stuck & limb_bit(m, k) != 0
+            if self.stuck() & limb_bit(m, k) != 0
                 && let Ok(s) = self.model.stuck_limb(k, 0)
             {
                 g.apply_stuck_limb(s);
@@ -264,14 +239,7 @@ impl Supervisor {
         }
         self.status.dropped_events = events.dropped();
         // Flapping limbs whose hold-off is over return.
-        let m = self.model.limbs();
-        let mut due = 0;
-        for k in 1..=m {
-            if self.back_at[k - 1].is_some_and(|t| now_ns >= t) {
-                self.back_at[k - 1] = None;
-                due |= limb_bit(m, k);
-            }
-        }
+        let due = self.health.due(now_ns);
         if due != 0 {
             self.hardware_back(due, "held-off limb returns", offer);
         }
@@ -298,10 +266,7 @@ impl Supervisor {
     pub fn clear_fault(&mut self, k: usize, offer: &mut Offer<GaitProgram>) {
         let m = self.model.limbs();
         if (1..=m).contains(&k) {
-            self.stuck &= !limb_bit(m, k);
-            self.hw_stuck &= !limb_bit(m, k);
-            self.back_at[k - 1] = None; // the operator's word ends a flapping limb's hold-off
-            self.flaps[k - 1] = (0, 0);
+            self.health.clear(k); // the operator's word ends a flapping limb's hold-off
             self.update_faulty();
             self.replan(offer, "fault cleared");
         }
@@ -311,7 +276,7 @@ impl Supervisor {
     pub fn set_fault(&mut self, k: usize, offer: &mut Offer<GaitProgram>) {
         let m = self.model.limbs();
         if (1..=m).contains(&k) {
-            self.stuck |= limb_bit(m, k);
+            self.health.set(k);
             self.update_faulty();
             self.replan(offer, "fault set by the operator");
         }
@@ -373,7 +338,7 @@ impl Supervisor {
         let rewards = self.learner.rewards();
         let m = self.model.limbs();
         let stuck = (1..=m)
-            .find(|&k| self.stuck & limb_bit(m, k) != 0)
+            .find(|&k| self.stuck() & limb_bit(m, k) != 0)
             .and_then(|k| self.model.stuck_limb(k, 0).ok());
         let title = format!("softgait: {} ({:?})", self.cfg.task.objective, self.mode);
         Some(planner::render::svg(
@@ -385,11 +350,13 @@ impl Supervisor {
         ))
     }
 
+    /// Faulty limbs, state layout.
+    fn stuck(&self) -> u32 {
+        self.health.stuck_mask()
+    }
+
     fn update_faulty(&mut self) {
-        let m = self.model.limbs();
-        self.status.faulty_limbs = (1..=m)
-            .filter(|&k| self.stuck & limb_bit(m, k) != 0)
-            .collect();
+        self.status.faulty_limbs = self.health.stuck_limbs();
     }
 
     fn handle(&mut self, e: LoopEvent, offer: &mut Offer<GaitProgram>) {
@@ -500,26 +467,23 @@ impl Supervisor {
                 info!(generation, "the loop adopted a new gait");
             }
             LoopEvent::HardwareRecovered { limbs, t_ns } => {
-                let m = self.model.limbs();
-                let mut back = 0;
-                for k in (1..=m).filter(|&k| limbs & self.hw_stuck & limb_bit(m, k) != 0) {
-                    let faults = self.flaps[k - 1].0;
-                    let hold = flap_hold_ns(faults);
-                    if hold == 0 {
-                        back |= limb_bit(m, k);
-                    } else if self.back_at[k - 1].is_none() {
-                        let name = self.cfg.limbs.get(k - 1).map_or("?", |l| l.name.as_str());
-                        warn!(
-                            limb = k,
-                            name,
-                            faults,
-                            hold_s = hold as f64 / 1e9,
-                            "a flapping limb recovered: kept out of the gait for a while \
-                             (faults this close together: overheating at sma.hold_duty? a loose \
-                             connector?)"
-                        );
-                        self.back_at[k - 1] = Some(t_ns.saturating_add(hold));
-                    }
+                let Recovered { back, held } = self.health.recovered(limbs, t_ns);
+                for HeldOff {
+                    limb: k,
+                    faults,
+                    hold_ns: hold,
+                } in held
+                {
+                    let name = self.cfg.limbs.get(k - 1).map_or("?", |l| l.name.as_str());
+                    warn!(
+                        limb = k,
+                        name,
+                        faults,
+                        hold_s = hold as f64 / 1e9,
+                        "a flapping limb recovered: kept out of the gait for a while \
+                         (faults this close together: overheating at sma.hold_duty? a loose \
+                         connector?)"
+                    );
                 }
                 if back != 0 {
                     self.hardware_back(back, "hardware recovered", offer);
@@ -541,7 +505,7 @@ impl Supervisor {
 
     /// Limbs whose hardware recovered return to the graph: re-explore or re-plan.
     fn hardware_back(&mut self, back: u32, why: &str, offer: &mut Offer<GaitProgram>) {
-        let back = back & self.hw_stuck;
+        let back = self.health.returned(back);
         if back == 0 {
             return;
         }
@@ -552,8 +516,6 @@ impl Supervisor {
         if self.status.last_error.as_deref() == Some(ALL_FAULTED) {
             self.status.last_error = None;
         }
-        self.hw_stuck &= !back;
-        self.stuck &= !back;
         self.update_faulty();
         if self.mode == Mode::Exploring {
             self.explore(offer, why);
@@ -594,20 +556,13 @@ impl Supervisor {
         warn!(fault = %text, "limb fault: re-planning without those limbs");
         self.status.last_fault = Some(text);
         self.status.last_fault_ns = Some(f.t_ns);
-        self.stuck |= f.limbs & ((1u32 << m) - 1);
-        if f.kind == FaultKind::Hardware {
-            self.hw_stuck |= f.limbs & ((1u32 << m) - 1);
-            for &k in &limbs {
-                let (n, last) = self.flaps[k - 1];
-                let again = n > 0 && f.t_ns.saturating_sub(last) < FLAP_WINDOW_NS;
-                self.flaps[k - 1] = (if again { n + 1 } else { 1 }, f.t_ns);
-            }
-        }
+        self.health
+            .fault(f.limbs, f.kind == FaultKind::Hardware, f.t_ns);
         self.update_faulty();
         // The loop cools everything and waits; it enters the new gait from the relaxed state.
         self.last_state = 0;
         let all = (1u32 << m) - 1;
-        if self.stuck & all == all {
+        if self.stuck() & all == all {
             // Nothing can move (every board unreachable, as on a CAN bus-off): no plan; the
             // mode to return to is kept for when a limb recovers.
             self.status.mode = Mode::Stopped;
@@ -719,7 +674,7 @@ impl Supervisor {
             .learner
             .predict_period(gait)
             .map_or([0.0; 3], |p| p.sigma);
-        match GaitProgram::new(generation, kind, gait, graph, self.stuck, planned) {
+        match GaitProgram::new(generation, kind, gait, graph, self.stuck(), planned) {
             Ok(program) => {
                 offer.offer(Box::new(program));
                 self.gait = Some((gait.clone(), graph.clone()));
@@ -740,7 +695,7 @@ impl Supervisor {
                     optimal,
                     solve_ms,
                     stuck_limbs: (1..=m)
-                        .filter(|&k| self.stuck & limb_bit(m, k) != 0)
+                        .filter(|&k| self.stuck() & limb_bit(m, k) != 0)
                         .collect(),
                 };
                 self.plan = Some(summary.clone());
