@@ -20,8 +20,9 @@ impl PoseMonitor {
         })
     }
 
-    /// See [`PoseSubscriber::check_publishers`]. Lists files under /dev/shm and /tmp/iceoryx2:
-    /// call it every second or so from a normal-priority thread.
+    /// See [`PoseSubscriber::check_publishers`](super::PoseSubscriber::check_publishers). Lists
+    /// files under /dev/shm and /tmp/iceoryx2: call it every second or so from a normal-priority
+    /// thread.
     pub fn check_publishers(&self) -> Result<PublisherHealth, PoseError> {
         self.service.check_publishers()
     }

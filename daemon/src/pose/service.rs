@@ -207,7 +207,8 @@ impl PoseService {
     }
 }
 
-/// The publishers on the service, as found by [`PoseSubscriber::check_publishers`].
+/// The publishers on the service, as found by
+/// [`PoseSubscriber::check_publishers`](super::PoseSubscriber::check_publishers).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct PublisherHealth {
     /// Publishers whose node is alive.
@@ -221,7 +222,7 @@ pub struct PublisherHealth {
 }
 
 /// One node with publishers on the pose service (a camera process), as
-/// [`PoseMonitor::check_publisher_nodes`] found it.
+/// [`PoseMonitor::check_publisher_nodes`](super::PoseMonitor::check_publisher_nodes) found it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PublisherNode {
     /// iceoryx2's unique node id: a restarted camera is a new node.

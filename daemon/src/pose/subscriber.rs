@@ -72,7 +72,7 @@ pub enum PoseRejection {
         /// The offending value.
         quality: f32,
     },
-    /// The camera saw no robot in this frame ([`flags::VALID`] clear).
+    /// The camera saw no robot in this frame ([`flags::VALID`](super::flags::VALID) clear).
     #[error("the camera did not find the robot in frame {sequence}")]
     NotDetected {
         /// The frame.
