@@ -182,6 +182,64 @@ impl WatchdogGate {
     }
 }
 
+/// The main thread's side of the watchdog: pings through the [`WatchdogGate`] and logs what it
+/// decides (a stall and its end once each; a failing ping once until one goes through again).
+#[derive(Debug)]
+pub struct WatchdogPinger {
+    /// None: no watchdog asked for (`$WATCHDOG_USEC` unset).
+    gate: Option<WatchdogGate>,
+    failing: bool,
+}
+
+impl WatchdogPinger {
+    /// `interval`: [`watchdog_interval`]; the other arguments as for [`WatchdogGate::new`].
+    pub fn new(interval: Option<Duration>, loop_period_ns: u64, now_ns: u64, ticks: u64) -> Self {
+        WatchdogPinger {
+            gate: interval.map(|w| WatchdogGate::new(w, loop_period_ns, now_ns, ticks)),
+            failing: false,
+        }
+    }
+
+    /// One look at the loop's tick counter: pings only while the loop makes progress, so a
+    /// stuck loop lets systemd act.
+    pub fn poll(&mut self, notifier: &Notifier, now_ns: u64, ticks: u64) {
+        use tracing::{info, warn};
+        let Some(g) = self.gate.as_mut() else {
+            return;
+        };
+        match g.poll(now_ns, ticks) {
+            WatchdogDecision::Wait => {}
+            d @ (WatchdogDecision::Ping | WatchdogDecision::PingResumed { .. }) => {
+                if let WatchdogDecision::PingResumed { stalled_ns } = d {
+                    info!(
+                        stalled_s = stalled_ns as f64 / 1e9,
+                        "the real-time loop makes progress again: watchdog pinged"
+                    );
+                }
+                match notifier.notify("WATCHDOG=1") {
+                    // Once until a ping goes through again (a full queue drops pings).
+                    Err(e) if !self.failing => {
+                        warn!("{e}");
+                        self.failing = true;
+                    }
+                    Err(_) => {}
+                    Ok(()) => self.failing = false,
+                }
+            }
+            WatchdogDecision::Withhold {
+                since_ns,
+                ticks,
+                first: true,
+            } => warn!(
+                ticks,
+                stalled_s = since_ns as f64 / 1e9,
+                "the real-time loop made no progress: watchdog not pinged"
+            ),
+            WatchdogDecision::Withhold { .. } => {}
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

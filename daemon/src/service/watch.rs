@@ -147,6 +147,95 @@ pub fn pose_cfg_for_monitor(cfg: &Config) -> crate::pose::PoseServiceConfig {
     }
 }
 
+/// Looks at the pose publishers every second (iceoryx2 reports no dead publisher, so the main
+/// thread looks, off the loop): counts them into the loop's statistics and logs each camera that
+/// died, left or appeared, and a failing check once until one succeeds again.
+pub struct PoseWatch {
+    /// None: the monitor could not be opened (said once); nothing is checked.
+    monitor: Option<crate::pose::PoseMonitor>,
+    publishers: PublisherWatch,
+    last_check: std::time::Instant,
+    failing: bool,
+}
+
+impl PoseWatch {
+    pub fn new(cfg: &Config) -> PoseWatch {
+        use std::time::{Duration, Instant};
+        let monitor = match crate::pose::PoseMonitor::new(&pose_cfg_for_monitor(cfg)) {
+            Ok(m) => Some(m),
+            Err(e) => {
+                tracing::warn!("pose publisher monitor unavailable: {e}");
+                None
+            }
+        };
+        PoseWatch {
+            monitor,
+            publishers: PublisherWatch::default(),
+            last_check: Instant::now() - Duration::from_secs(10),
+            failing: false,
+        }
+    }
+
+    /// Checks the publishers if a second passed since the last check.
+    pub fn check(&mut self, io: &crate::io::IoStats) {
+        use std::sync::atomic::Ordering;
+        use std::time::{Duration, Instant};
+        use tracing::{info, warn};
+        let Some(m) = &self.monitor else {
+            return;
+        };
+        if self.last_check.elapsed() < Duration::from_secs(1) {
+            return;
+        }
+        self.last_check = Instant::now();
+        let mut nodes = Vec::new();
+        match m.check_publisher_nodes(|n| nodes.push(n)) {
+            Ok(h) => {
+                io.pose_publishers_alive
+                    .store(h.alive_publishers as u64, Ordering::Relaxed);
+                io.pose_publishers_dead
+                    .store(h.dead_publishers as u64, Ordering::Relaxed);
+                for change in self.publishers.update(&nodes) {
+                    match change {
+                        PublisherChange::Gone { name, id, died } => {
+                            let how = if died { "died" } else { "left" };
+                            let id = format!("{id:x}");
+                            let alive = h.alive_publishers;
+                            if alive == 0 {
+                                warn!(
+                                    node = %name, id, how, alive_publishers = alive,
+                                    "a pose publisher died or left; walking open-loop until \
+                                     poses return"
+                                );
+                            } else {
+                                warn!(
+                                    node = %name, id, how, alive_publishers = alive,
+                                    "a pose publisher died or left; others still publish"
+                                );
+                            }
+                        }
+                        PublisherChange::Live { name, id } => info!(
+                            node = %name,
+                            id = %format_args!("{id:x}"),
+                            alive_publishers = h.alive_publishers,
+                            "a pose publisher is live"
+                        ),
+                    }
+                }
+            }
+            Err(e) => {
+                // Once until a check succeeds again, not every second.
+                if !self.failing {
+                    warn!("checking the pose publishers: {e}");
+                }
+                self.failing = true;
+                return;
+            }
+        }
+        self.failing = false;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
