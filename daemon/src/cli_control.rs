@@ -1,10 +1,11 @@
 //! The `softgait` subcommands that talk to a running daemon over its control socket
-//! (`status`, `task`, `fault`, `rewards`, `gait`, `graph`, `watch`). The protocol is
+//! (`status`, `task`, `fault`, `rewards`, `gait`, `graph`, `watch`, and navigation's `map`,
+//! `goto`, `follow`, `stop`). The protocol is
 //! [`crate::protocol`]'s types: one request line, one reply line, both with the version.
 
 use crate::protocol::{
-    CommandReply, FaultAction, GaitReply, GraphReply, PlanSummary, ReplyError, Request,
-    RewardsReply, StatusReply, parse_reply,
+    CommandReply, FaultAction, GaitReply, GoalSpec, GraphReply, NavPhase, NavReply, NavStatus,
+    PathSpec, PlanSummary, ReplyError, Request, RewardsReply, RouteReply, StatusReply, parse_reply,
 };
 use planner::{Objective, Task, TaskError, TaskField};
 use std::io::{ErrorKind, Read, Write};
@@ -48,6 +49,13 @@ pub enum CliError {
         path: String,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Map(#[from] crate::map::MapFileError),
+    #[error("{path}: {what}")]
+    PathFile { path: String, what: String },
+    /// `goto --wait` / `follow --wait`: the navigator gave up or was stopped.
+    #[error("navigation {phase}: {why}")]
+    NotArrived { phase: &'static str, why: String },
 }
 
 /// Where to find the daemon.
@@ -131,6 +139,69 @@ pub enum ControlCommand {
         /// Where to write the SVG.
         #[arg(long, value_name = "FILE")]
         svg: PathBuf,
+    },
+    /// Send the table to navigate on: TOML with [table] bounds and robot_radius, [[circle]],
+    /// [[polygon]] (the format of `softgait route --map`).
+    Map {
+        #[command(flatten)]
+        at: SocketArgs,
+        /// The map file.
+        file: PathBuf,
+    },
+    /// Go to a goal on the map, closed loop on the camera (the robot stops at its next
+    /// transition boundary, plans at rest, walks the route, re-plans when it strays).
+    Goto {
+        #[command(flatten)]
+        at: SocketArgs,
+        /// Goal x, in the rewards' length unit.
+        #[arg(allow_hyphen_values = true)]
+        x: f64,
+        /// Goal y.
+        #[arg(allow_hyphen_values = true)]
+        y: f64,
+        /// Arrive with this heading, degrees.
+        #[arg(long, value_name = "DEG", allow_hyphen_values = true)]
+        theta: Option<f64>,
+        /// How close counts as arrived (default: a quarter of the longest gait's stride).
+        #[arg(long, value_name = "D")]
+        tolerance: Option<f64>,
+        /// How close to --theta counts, degrees (default 15).
+        #[arg(long, value_name = "DEG")]
+        heading_tolerance: Option<f64>,
+        /// Wait until the robot arrives (exit 0) or the navigator gives up (exit 1), printing
+        /// its progress.
+        #[arg(long)]
+        wait: bool,
+        /// Print the navigator's status as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Follow a path: a CSV of waypoints `x,y` (a header line `x,y` and `#` comments allowed),
+    /// the robot's center within --half-width of the polyline.
+    Follow {
+        #[command(flatten)]
+        at: SocketArgs,
+        /// The waypoints file.
+        file: PathBuf,
+        /// How far from the path the robot's center may stray.
+        #[arg(long, value_name = "D")]
+        half_width: f64,
+        /// How close to the last waypoint counts as arrived.
+        #[arg(long, value_name = "D")]
+        tolerance: Option<f64>,
+        /// Wait until the robot arrives or the navigator gives up.
+        #[arg(long)]
+        wait: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Stop at the next transition boundary and stand relaxed (ends a goal or a task; `task`
+    /// or `goto` moves the robot again).
+    Stop {
+        #[command(flatten)]
+        at: SocketArgs,
+        #[arg(long)]
+        json: bool,
     },
     /// A live view: the status, refreshed.
     Watch {
@@ -375,6 +446,61 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
             })?;
             println!("wrote {}", svg.display());
         }
+        ControlCommand::Map { at, file } => {
+            let map = crate::map::read_map(&file)?;
+            let r: NavReply = request(&at.path()?, &Request::Map { map }, at.timeout()?)?;
+            nav_reply_out(&r, false);
+        }
+        ControlCommand::Goto {
+            at,
+            x,
+            y,
+            theta,
+            tolerance,
+            heading_tolerance,
+            wait,
+            json,
+        } => {
+            let goal = GoalSpec {
+                x,
+                y,
+                theta_deg: theta,
+                tolerance,
+                heading_tolerance_deg: heading_tolerance,
+            };
+            goal.check()
+                .map_err(|e| CliError::Usage(format!("goto: {e}")))?;
+            let r: NavReply = request(&at.path()?, &Request::Goto { goal }, at.timeout()?)?;
+            nav_reply_out(&r, json);
+            if wait {
+                wait_for_arrival(&at, json)?;
+            }
+        }
+        ControlCommand::Follow {
+            at,
+            file,
+            half_width,
+            tolerance,
+            wait,
+            json,
+        } => {
+            let path = PathSpec {
+                points: read_path(&file)?,
+                half_width,
+                tolerance,
+            };
+            path.check()
+                .map_err(|e| CliError::Usage(format!("follow: {e}")))?;
+            let r: NavReply = request(&at.path()?, &Request::Follow { path }, at.timeout()?)?;
+            nav_reply_out(&r, json);
+            if wait {
+                wait_for_arrival(&at, json)?;
+            }
+        }
+        ControlCommand::Stop { at, json } => {
+            let r: NavReply = request(&at.path()?, &Request::Stop, at.timeout()?)?;
+            nav_reply_out(&r, json);
+        }
         ControlCommand::Watch {
             at,
             interval,
@@ -404,6 +530,130 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
         }
     }
     Ok(())
+}
+
+/// `softgait follow`'s file: `x,y` per line, at most [`crate::protocol::MAX_WAYPOINTS`].
+pub fn read_path(path: &std::path::Path) -> Result<Vec<[f64; 2]>, CliError> {
+    let shown = path.display().to_string();
+    let bad = |what: String| CliError::PathFile {
+        path: shown.clone(),
+        what,
+    };
+    let text = crate::config::read_text_bounded(path, crate::map::MAX_MAP_BYTES)
+        .map_err(|e| bad(e.to_string()))?;
+    let mut points = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let l = line.trim().trim_start_matches('\u{feff}');
+        if l.is_empty() || l.starts_with('#') || (i == 0 && l.replace(' ', "") == "x,y") {
+            continue;
+        }
+        let v: Vec<&str> = l.split(',').map(str::trim).collect();
+        let xy = match v.as_slice() {
+            [x, y] => x.parse::<f64>().ok().zip(y.parse::<f64>().ok()),
+            _ => None,
+        };
+        match xy {
+            Some((x, y)) if x.is_finite() && y.is_finite() => points.push([x, y]),
+            _ => {
+                return Err(bad(format!(
+                    "line {}: expected `x,y` numbers, got `{l}`",
+                    i + 1
+                )));
+            }
+        }
+        if points.len() > crate::protocol::MAX_WAYPOINTS {
+            return Err(bad(format!(
+                "more than {} waypoints",
+                crate::protocol::MAX_WAYPOINTS
+            )));
+        }
+    }
+    if points.is_empty() {
+        return Err(bad("no waypoints".into()));
+    }
+    Ok(points)
+}
+
+/// After `goto`/`follow --wait`: polls the status until the navigator arrives or gives up.
+fn wait_for_arrival(at: &SocketArgs, json: bool) -> Result<(), CliError> {
+    let (path, timeout) = (at.path()?, at.timeout()?);
+    let mut last = String::new();
+    loop {
+        let r: StatusReply = request(&path, &Request::Status, timeout)?;
+        let Some(n) = r.status.navigation else {
+            return Err(CliError::NotArrived {
+                phase: "gone",
+                why: "the daemon has no goal (restarted?)".into(),
+            });
+        };
+        let text = if json {
+            serde_json::to_string(&n).unwrap_or_default()
+        } else {
+            nav_line(&n)
+        };
+        if text != last {
+            println!("{text}");
+            last = text;
+        }
+        match n.phase {
+            NavPhase::Arrived => return Ok(()),
+            NavPhase::Failed | NavPhase::Cancelled => {
+                return Err(CliError::NotArrived {
+                    phase: n.phase.name(),
+                    why: n.why.unwrap_or_default(),
+                });
+            }
+            _ => std::thread::sleep(Duration::from_millis(250)),
+        }
+    }
+}
+
+fn nav_reply_out(r: &NavReply, json: bool) {
+    if json {
+        println!("{}", crate::protocol::ok_line(r).trim_end());
+        return;
+    }
+    if let Some(m) = &r.message {
+        println!("{m}");
+    }
+    match &r.navigation {
+        Some(n) => println!("{}", nav_line(n)),
+        None => println!("mode: {}", r.mode.name()),
+    }
+}
+
+/// The navigator's status as one line.
+pub fn nav_line(n: &NavStatus) -> String {
+    let mut t = format!(
+        "{} {}: goal ({:.1}, {:.1}){} within {:.2}",
+        n.target,
+        n.phase.name(),
+        n.goal[0],
+        n.goal[1],
+        n.heading_deg
+            .map(|h| format!(" heading {h:.0} deg"))
+            .unwrap_or_default(),
+        n.tolerance
+    );
+    if let (Some(p), Some(d)) = (n.pose, n.distance_left) {
+        t.push_str(&format!(
+            "; at ({:.1}, {:.1}, {:.0} deg), {d:.1} to go",
+            p[0], p[1], p[2]
+        ));
+    }
+    if n.phase == NavPhase::Walking {
+        t.push_str(&format!(
+            "; {} transitions left, ETA {:.1} s, gait {}",
+            n.transitions_left,
+            n.eta_s.unwrap_or(0.0),
+            n.gait.as_deref().unwrap_or("-")
+        ));
+    }
+    t.push_str(&format!("; {} re-plans", n.replans));
+    if let Some(w) = &n.why {
+        t.push_str(&format!(" ({w})"));
+    }
+    t
 }
 
 fn list(limbs: &[usize]) -> String {
@@ -504,8 +754,25 @@ pub fn render_status(r: &StatusReply) -> String {
         "can:         rx {} tx {} invalid {} errors {} bus-off {}",
         can.rx_frames, can.tx_frames, can.invalid_frames, can.error_frames, can.bus_off
     ));
+    if let Some(n) = &s.navigation {
+        line(format!("navigation:  {}", nav_line(n)));
+        if !n.remaining.is_empty() {
+            line(format!("route left:  {}", n.remaining.join(", ")));
+        }
+    }
     if let Some(e) = &s.last_error {
         line(format!("last error:  {e}"));
     }
     out
+}
+
+/// `softgait route --live --svg F`: the daemon's table, route and walked path.
+pub fn live_route_svg(at: &SocketArgs, svg: &std::path::Path) -> Result<(), CliError> {
+    let r: RouteReply = request(&at.path()?, &Request::Route, at.timeout()?)?;
+    std::fs::write(svg, &r.svg).map_err(|source| CliError::File {
+        path: svg.display().to_string(),
+        source,
+    })?;
+    println!("wrote {}", svg.display());
+    Ok(())
 }

@@ -12,6 +12,10 @@
 //! {"version":1,"cmd":"task","task":{"objective":"+x","eps_y":1,"eps_theta":[-5,5],"l_max":15}}
 //! {"version":1,"cmd":"fault","action":"set","limb":2}          (or "clear")
 //! {"version":1,"cmd":"rewards"} {"version":1,"cmd":"gait"} {"version":1,"cmd":"graph"}
+//! {"version":1,"cmd":"map","map":{"bounds":[0,0,300,200],"robot_radius":15,"circles":[{"center":[150,100],"radius":40}]}}
+//! {"version":1,"cmd":"goto","goal":{"x":250,"y":100,"theta_deg":90,"tolerance":5}}
+//! {"version":1,"cmd":"follow","path":{"points":[[100,50],[200,150]],"half_width":20}}
+//! {"version":1,"cmd":"stop"} {"version":1,"cmd":"route"}
 //! ```
 //!
 //! Replies: `{"ok":true,"version":1,...}` with the command's data ([`StatusReply`],
@@ -19,6 +23,7 @@
 //! `{"ok":false,"version":1,"error":"..."}` ([`ErrorReply`]). This module depends on the
 //! planner's task vocabulary and serde only.
 
+use planner::route::{Map, MapError};
 use planner::{Task, TaskError};
 use serde::{Deserialize, Serialize};
 
@@ -40,6 +45,93 @@ pub enum Request {
     Rewards,
     Gait,
     Graph,
+    /// The table to navigate on (checked by [`Map::validate`] when parsed).
+    Map {
+        map: Map,
+    },
+    /// Go to a goal (navigation mode).
+    Goto {
+        goal: GoalSpec,
+    },
+    /// Follow a path of waypoints (navigation mode).
+    Follow {
+        path: PathSpec,
+    },
+    /// Stop at the next transition boundary and stand, relaxed.
+    Stop,
+    /// The table, the planned route and the walked path, as SVG.
+    Route,
+}
+
+/// Where `goto` goes. Lengths in the rewards' unit, angles in degrees.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalSpec {
+    pub x: f64,
+    pub y: f64,
+    /// Arrive with this heading.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub theta_deg: Option<f64>,
+    /// How close counts as arrived (default: a quarter of the longest gait period's stride).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<f64>,
+    /// How close to `theta_deg` counts (default 15).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heading_tolerance_deg: Option<f64>,
+}
+
+/// What `follow` follows: waypoints in order, the robot's center within `half_width` of the
+/// polyline from where it is through them, the last one within `tolerance`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PathSpec {
+    pub points: Vec<[f64; 2]>,
+    pub half_width: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<f64>,
+}
+
+/// Most waypoints of a path (the planner's limit).
+pub const MAX_WAYPOINTS: usize = 1024;
+
+impl GoalSpec {
+    /// Finite numbers, tolerances > 0 (a heading tolerance may be 0).
+    pub fn check(&self) -> Result<(), &'static str> {
+        if !(self.x.is_finite() && self.y.is_finite()) {
+            return Err("x and y must be finite numbers");
+        }
+        if self.theta_deg.is_some_and(|t| !t.is_finite()) {
+            return Err("theta_deg must be a finite number of degrees");
+        }
+        if self.tolerance.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
+            return Err("tolerance must be a positive number");
+        }
+        if self
+            .heading_tolerance_deg
+            .is_some_and(|t| !(t.is_finite() && (0.0..=180.0).contains(&t)))
+        {
+            return Err("heading_tolerance_deg must be 0 to 180 degrees");
+        }
+        Ok(())
+    }
+}
+
+impl PathSpec {
+    pub fn check(&self) -> Result<(), &'static str> {
+        if self.points.is_empty() || self.points.len() > MAX_WAYPOINTS {
+            return Err("points: 1 to 1024 waypoints");
+        }
+        if self.points.iter().flatten().any(|v| !v.is_finite()) {
+            return Err("points: every coordinate must be a finite number");
+        }
+        if !(self.half_width.is_finite() && self.half_width > 0.0) {
+            return Err("half_width must be a positive number");
+        }
+        if self.tolerance.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
+            return Err("tolerance must be a positive number");
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -66,7 +158,10 @@ pub enum RequestError {
     Json(#[from] serde_json::Error),
     #[error("the request speaks control protocol {client}, softgaitd speaks {VERSION}")]
     Version { client: u32 },
-    #[error("unknown command `{0}` (status, task, fault, rewards, gait, graph)")]
+    #[error(
+        "unknown command `{0}` (status, task, fault, rewards, gait, graph, map, goto, follow, \
+         stop, route)"
+    )]
     UnknownCommand(String),
     #[error("`{cmd}` takes no `{field}`")]
     Unexpected { cmd: String, field: &'static str },
@@ -79,6 +174,12 @@ pub enum RequestError {
         .0.problem()
     )]
     Task(#[source] TaskError),
+    #[error("map: {0}")]
+    Map(#[source] MapError),
+    #[error("goal: {0}")]
+    Goal(&'static str),
+    #[error("path: {0}")]
+    Path(&'static str),
 }
 
 /// The wire form: every field any command takes; [`Request::parse`] checks that each command
@@ -95,6 +196,12 @@ struct Wire {
     action: Option<FaultAction>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     limb: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    map: Option<Map>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    goal: Option<GoalSpec>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    path: Option<PathSpec>,
 }
 
 /// Only the version, read before the rest: a request of another version is refused as such,
@@ -132,32 +239,56 @@ impl Request {
             cmd: cmd.to_string(),
             what,
         };
+        // Each command takes exactly its own fields.
+        let own: &[&str] = match cmd {
+            "task" => &["task"],
+            "fault" => &["action", "limb"],
+            "map" => &["map"],
+            "goto" => &["goal"],
+            "follow" => &["path"],
+            _ => &[],
+        };
+        for (field, present) in [
+            ("task", w.task.is_some()),
+            ("action", w.action.is_some()),
+            ("limb", w.limb.is_some()),
+            ("map", w.map.is_some()),
+            ("goal", w.goal.is_some()),
+            ("path", w.path.is_some()),
+        ] {
+            unexpected(field, present && !own.contains(&field))?;
+        }
         match cmd {
-            "status" | "rewards" | "gait" | "graph" => {
-                unexpected("task", w.task.is_some())?;
-                unexpected("action", w.action.is_some())?;
-                unexpected("limb", w.limb.is_some())?;
-                Ok(match cmd {
-                    "status" => Request::Status,
-                    "rewards" => Request::Rewards,
-                    "gait" => Request::Gait,
-                    _ => Request::Graph,
-                })
-            }
+            "status" => Ok(Request::Status),
+            "rewards" => Ok(Request::Rewards),
+            "gait" => Ok(Request::Gait),
+            "graph" => Ok(Request::Graph),
+            "stop" => Ok(Request::Stop),
+            "route" => Ok(Request::Route),
             "task" => {
-                unexpected("action", w.action.is_some())?;
-                unexpected("limb", w.limb.is_some())?;
                 let task = w.task.ok_or_else(|| missing("a `task` object"))?;
                 // Checked before the supervisor ever sees the task.
                 task.validate().map_err(RequestError::Task)?;
                 Ok(Request::Task { task })
             }
-            "fault" => {
-                unexpected("task", w.task.is_some())?;
-                Ok(Request::Fault {
-                    action: w.action.ok_or_else(|| missing("`action`: set or clear"))?,
-                    limb: w.limb.ok_or_else(|| missing("`limb` (1-based)"))?,
-                })
+            "fault" => Ok(Request::Fault {
+                action: w.action.ok_or_else(|| missing("`action`: set or clear"))?,
+                limb: w.limb.ok_or_else(|| missing("`limb` (1-based)"))?,
+            }),
+            "map" => {
+                let map = w.map.ok_or_else(|| missing("a `map` object"))?;
+                map.validate().map_err(RequestError::Map)?;
+                Ok(Request::Map { map })
+            }
+            "goto" => {
+                let goal = w.goal.ok_or_else(|| missing("a `goal` object"))?;
+                goal.check().map_err(RequestError::Goal)?;
+                Ok(Request::Goto { goal })
+            }
+            "follow" => {
+                let path = w.path.ok_or_else(|| missing("a `path` object"))?;
+                path.check().map_err(RequestError::Path)?;
+                Ok(Request::Follow { path })
             }
             other => Err(RequestError::UnknownCommand(other.to_string())),
         }
@@ -171,6 +302,9 @@ impl Request {
             task: None,
             action: None,
             limb: None,
+            map: None,
+            goal: None,
+            path: None,
         };
         w.cmd = match self {
             Request::Status => "status",
@@ -186,6 +320,20 @@ impl Request {
             Request::Rewards => "rewards",
             Request::Gait => "gait",
             Request::Graph => "graph",
+            Request::Map { map } => {
+                w.map = Some(map.clone());
+                "map"
+            }
+            Request::Goto { goal } => {
+                w.goal = Some(goal.clone());
+                "goto"
+            }
+            Request::Follow { path } => {
+                w.path = Some(path.clone());
+                "follow"
+            }
+            Request::Stop => "stop",
+            Request::Route => "route",
         }
         .to_string();
         // A struct of strings, numbers and a task: serialising it cannot fail.
@@ -194,7 +342,10 @@ impl Request {
 
     /// Whether it only reads (answered from the snapshot) rather than commands the supervisor.
     pub fn is_read(&self) -> bool {
-        !matches!(self, Request::Task { .. } | Request::Fault { .. })
+        matches!(
+            self,
+            Request::Status | Request::Rewards | Request::Gait | Request::Graph | Request::Route
+        )
     }
 }
 
@@ -332,6 +483,21 @@ pub struct GaitReply {
     pub strip: String,
 }
 
+/// The reply to `map`, `goto`, `follow` and `stop`: what the navigator does now.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NavReply {
+    pub mode: Mode,
+    pub navigation: Option<NavStatus>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub message: Option<String>,
+}
+
+/// The reply to `route`: the table, the route planned and the path walked, as SVG.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RouteReply {
+    pub svg: String,
+}
+
 /// The reply to `graph`: the live graph as SVG.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GraphReply {
@@ -348,6 +514,8 @@ pub enum Mode {
     Walking,
     /// No gait can be run (planning failed, or nothing moves); everything is cool.
     Stopped,
+    /// Going to a goal or along a path, closed loop on the camera.
+    Navigating,
 }
 
 impl Mode {
@@ -356,6 +524,7 @@ impl Mode {
             Mode::Exploring => "exploring",
             Mode::Walking => "walking",
             Mode::Stopped => "stopped",
+            Mode::Navigating => "navigating",
         }
     }
 }
@@ -368,6 +537,8 @@ pub enum PlanKind {
     Explore,
     /// The task's optimal gait.
     Task,
+    /// A navigator's route (walked once).
+    Route,
 }
 
 impl PlanKind {
@@ -375,6 +546,7 @@ impl PlanKind {
         match self {
             PlanKind::Explore => "explore",
             PlanKind::Task => "task",
+            PlanKind::Route => "route",
         }
     }
 }
@@ -426,6 +598,71 @@ pub struct Status {
     pub last_error: Option<String>,
     /// Events the loop had to drop because the ring was full.
     pub dropped_events: u64,
+    /// The navigator's view while it has a goal (and after: arrived, or why not).
+    #[serde(default)]
+    pub navigation: Option<NavStatus>,
+}
+
+/// Where the navigator is in going to its goal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NavPhase {
+    /// Walking a route.
+    Walking,
+    /// Told the loop to stop at its next transition boundary.
+    Stopping,
+    /// Standing relaxed, until it can plan (the limbs relaxed, a fresh pose).
+    Standing,
+    Arrived,
+    /// No route (said in `why`): the robot stands.
+    Failed,
+    /// Stopped by the operator.
+    Cancelled,
+}
+
+impl NavPhase {
+    pub fn name(self) -> &'static str {
+        match self {
+            NavPhase::Walking => "walking",
+            NavPhase::Stopping => "stopping",
+            NavPhase::Standing => "standing",
+            NavPhase::Arrived => "arrived",
+            NavPhase::Failed => "failed",
+            NavPhase::Cancelled => "cancelled",
+        }
+    }
+}
+
+/// The navigator's status. Poses are `[x, y, theta_deg]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NavStatus {
+    pub phase: NavPhase,
+    /// Why it stands, stopped or failed.
+    pub why: Option<String>,
+    /// `goto` or `follow`.
+    pub target: String,
+    pub goal: [f64; 2],
+    pub heading_deg: Option<f64>,
+    pub tolerance: f64,
+    /// Waypoints of a path not yet passed (the last one included).
+    pub waypoints_left: usize,
+    /// The last measured pose.
+    pub pose: Option<[f64; 3]>,
+    /// Straight-line distance from `pose` to the goal.
+    pub distance_left: Option<f64>,
+    /// Of the route being walked: transitions left, their time, the gait walked now.
+    pub transitions_left: usize,
+    pub eta_s: Option<f64>,
+    pub gait: Option<String>,
+    /// The segments left: each gait with its periods.
+    pub remaining: Vec<String>,
+    /// How far the last measured pose was from the route's prediction.
+    pub deviation: Option<f64>,
+    pub replans: u64,
+    /// Of the last route planned.
+    pub plan_ms: Option<f64>,
+    pub optimal: bool,
+    pub routes: u64,
 }
 
 /// The drift test's view of the last gait period.
@@ -579,6 +816,26 @@ mod tests {
             adopted_ns: None,
             last_error: None,
             dropped_events: 0,
+            navigation: Some(NavStatus {
+                phase: NavPhase::Walking,
+                why: None,
+                target: "goto".into(),
+                goal: [90.0, 0.0],
+                heading_deg: Some(45.0),
+                tolerance: 4.0,
+                waypoints_left: 1,
+                pose: Some([10.0, 2.0, 5.0]),
+                distance_left: Some(80.0),
+                transitions_left: 40,
+                eta_s: Some(20.0),
+                gait: Some("translate +x".into()),
+                remaining: vec!["translate +x x8".into(), "settle".into()],
+                deviation: Some(0.5),
+                replans: 1,
+                plan_ms: Some(30.0),
+                optimal: true,
+                routes: 2,
+            }),
         }
     }
 
@@ -779,6 +1036,38 @@ mod tests {
             Request::Rewards,
             Request::Gait,
             Request::Graph,
+            Request::Map {
+                map: Map {
+                    bounds: [0.0, 0.0, 100.0, 50.0],
+                    robot_radius: 3.0,
+                    circles: vec![planner::route::Circle {
+                        center: [40.0, 20.0],
+                        radius: 5.0,
+                    }],
+                    polygons: vec![planner::route::Polygon {
+                        points: vec![[60.0, 0.0], [70.0, 0.0], [65.0, 10.0]],
+                    }],
+                    corridor: None,
+                },
+            },
+            Request::Goto {
+                goal: GoalSpec {
+                    x: 90.0,
+                    y: -1.5,
+                    theta_deg: Some(-90.0),
+                    tolerance: Some(2.0),
+                    heading_tolerance_deg: None,
+                },
+            },
+            Request::Follow {
+                path: PathSpec {
+                    points: vec![[1.0, 2.0], [3.0, 4.0]],
+                    half_width: 5.0,
+                    tolerance: None,
+                },
+            },
+            Request::Stop,
+            Request::Route,
         ] {
             let line = r.to_line();
             assert!(
@@ -811,5 +1100,42 @@ mod tests {
         assert_eq!(cause.field(), Some(planner::TaskField::LMax));
         let e = err(r#"{"cmd":"task","task":{"objective":"+x"}}"#);
         assert_eq!(e, "task: give l_max or t_max");
+    }
+
+    #[test]
+    fn bad_navigation_requests_are_named() {
+        let err = |line: &str| Request::parse(line).unwrap_err().to_string();
+        assert!(err(r#"{"cmd":"goto"}"#).contains("`goto` needs a `goal` object"));
+        assert!(err(r#"{"cmd":"stop","goal":{"x":1,"y":2}}"#).contains("`stop` takes no `goal`"));
+        assert!(err(r#"{"cmd":"goto","goal":{"x":1,"y":2},"limb":1}"#).contains("takes no `limb`"));
+        assert!(err(r#"{"cmd":"goto","goal":{"x":1}}"#).contains("missing field `y`"));
+        assert!(
+            err(r#"{"cmd":"goto","goal":{"x":1,"y":2,"tolerance":-1}}"#)
+                .contains("goal: tolerance must be a positive number")
+        );
+        let e = err(r#"{"cmd":"goto","goal":{"x":1e999,"y":2}}"#);
+        assert!(e.contains("number out of range"), "{e}");
+        assert!(
+            err(r#"{"cmd":"goto","goal":{"x":1,"y":2,"heading_tolerance_deg":400}}"#)
+                .contains("0 to 180")
+        );
+        assert!(
+            err(r#"{"cmd":"follow","path":{"points":[],"half_width":1}}"#)
+                .contains("path: points: 1 to 1024 waypoints")
+        );
+        assert!(
+            err(r#"{"cmd":"follow","path":{"points":[[1,2]],"half_width":0}}"#)
+                .contains("half_width must be a positive number")
+        );
+        let e = err(r#"{"cmd":"map","map":{"bounds":[0,0,-1,1],"robot_radius":1}}"#);
+        assert!(e.starts_with("map: table bounds"), "{e}");
+        let e = err(
+            r#"{"cmd":"map","map":{"bounds":[0,0,10,10],"robot_radius":1,"circles":[{"center":[1,1],"radius":-2}]}}"#,
+        );
+        assert!(e.starts_with("map: circle 0"), "{e}");
+        assert!(
+            err(r#"{"cmd":"map","map":{"bounds":[0,0,1,1],"robot_radius":1,"trees":[]}}"#)
+                .contains("unknown field `trees`")
+        );
     }
 }

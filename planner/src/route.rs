@@ -29,6 +29,8 @@ use thiserror::Error;
 
 /// A circular obstacle.
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct Circle {
     pub center: [f64; 2],
     pub radius: f64,
@@ -36,24 +38,36 @@ pub struct Circle {
 
 /// A polygonal obstacle: its corners in order (either direction), at least three.
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct Polygon {
     pub points: Vec<[f64; 2]>,
 }
 
 /// The table and what is on it, in the rewards' length unit.
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct Map {
     /// [x0, y0, x1, y1]: the table's edges.
     pub bounds: [f64; 4],
     pub robot_radius: f64,
+    #[cfg_attr(feature = "serde", serde(default))]
     pub circles: Vec<Circle>,
+    #[cfg_attr(feature = "serde", serde(default))]
     pub polygons: Vec<Polygon>,
     /// When following a path: the robot's center stays within `half_width` of the polyline.
+    #[cfg_attr(
+        feature = "serde",
+        serde(default, skip_serializing_if = "Option::is_none")
+    )]
     pub corridor: Option<Corridor>,
 }
 
 /// A path to follow: waypoints in order, and how far from the polyline the center may stray.
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct Corridor {
     pub points: Vec<[f64; 2]>,
     pub half_width: f64,
@@ -415,6 +429,37 @@ pub fn gait_library(
         });
     }
     (out, missing)
+}
+
+/// The search lattice and the default arrival tolerance for a library, by one rule for every
+/// caller (the command line, the daemon's navigator): cells half the longest period's stride
+/// and 20 degrees, a tolerance a quarter of that stride.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lattice {
+    pub cell: f64,
+    pub cell_deg: f64,
+    /// The longest period's straight-line stride.
+    pub stride: f64,
+}
+
+impl Lattice {
+    /// None when no gait of the library moves the robot.
+    pub fn of(library: &[PlannedGait]) -> Option<Lattice> {
+        let stride = library
+            .iter()
+            .map(|p| p.period.x.hypot(p.period.y))
+            .filter(|d| d.is_finite())
+            .fold(0.0, f64::max);
+        (stride > 0.0).then_some(Lattice {
+            cell: stride / 2.0,
+            cell_deg: 20.0,
+            stride,
+        })
+    }
+
+    pub fn default_tolerance(&self) -> f64 {
+        self.stride / 4.0
+    }
 }
 
 /// Whether two closed walks are the same cycle entered at different states.
@@ -906,7 +951,9 @@ pub fn follow_path(
     whole.ok_or(RouteError::Map(MapError::Corridor))
 }
 
-fn check_goal(map: &Map, goal: Goal) -> Result<(), RouteError> {
+/// Refuses a goal the robot's disc cannot be at: off the table by more than the tolerance, or
+/// with its whole tolerance disc inside obstacles (what [`plan_route`] checks before searching).
+pub fn check_goal(map: &Map, goal: Goal) -> Result<(), RouteError> {
     let [x0, y0, x1, y1] = map.bounds;
     let r = map.robot_radius;
     // The nearest place on the table the disc's center may be.

@@ -276,8 +276,8 @@ impl Executor {
         let entry = self.state & !(new.stuck_mask as u16);
         let cursor = if new.open {
             // A route was planned from one state and pose: entered anywhere else it would walk
-            // somewhere else.
-            (new.walk.first() == Some(&entry)).then_some((Cursor::Walk { pos: 0 }, 0))
+            // somewhere else. A stop (no state) is entered anywhere.
+            (new.walk.first().is_none_or(|&s| s == entry)).then_some((Cursor::Walk { pos: 0 }, 0))
         } else if let Some(pos) = new.pos_on_walk(entry) {
             Some((Cursor::Walk { pos }, 0))
         } else {
@@ -730,7 +730,7 @@ mod tests {
     }
 
     #[test]
-    fn a_route_is_entered_only_where_it_starts_and_one_state_stops_at_the_boundary() {
+    fn a_route_is_entered_only_where_it_starts_and_a_stop_at_the_next_boundary() {
         let mut b = Bench::new();
         let g = graph();
         b.offer
@@ -745,8 +745,8 @@ mod tests {
         )));
         assert_eq!(b.ex.generation(), Some(1));
         assert_eq!(b.ex.current_transition(), Some((st("011"), st("111"))));
-        // A route of one state, the one the loop reaches next: it stops there.
-        b.offer.offer(route(3, &["111"], &g));
+        // A stop: adopted wherever the loop is at its next boundary (111), where it stands.
+        b.offer.offer(Box::new(GaitProgram::stop(3, 3).unwrap()));
         let ev = b.run(5_000);
         assert!(ev.iter().any(|e| matches!(
             e,

@@ -151,7 +151,7 @@ impl GaitProgram {
     /// A route's program: `walk` (every state from the one the robot will be in when the loop
     /// adopts it, one per transition) is walked once; then the loop stands, everything cool.
     /// The loop adopts it only in `walk[0]` (else it reports `Refused`, and the navigator plans
-    /// again from there). One state alone is a stop at the next transition boundary.
+    /// again from there).
     pub fn route(
         generation: u64,
         walk: &[planner::State],
@@ -188,6 +188,28 @@ impl GaitProgram {
             transit: Vec::new(),
             stuck_mask,
             planned,
+        })
+    }
+
+    /// A stop: adopted in whatever state the loop is at its next transition boundary, where it
+    /// then stands, everything cool (so the limbs relax: the robot comes to rest in the relaxed
+    /// state).
+    pub fn stop(generation: u64, limbs: usize) -> Result<GaitProgram, ProgramError> {
+        if limbs > MAX_LIMBS {
+            return Err(ProgramError::TooManyLimbs(limbs));
+        }
+        Ok(GaitProgram {
+            generation,
+            kind: GaitKind::Route,
+            limbs,
+            walk: Vec::new(),
+            open: true,
+            walk_pos_of: Vec::new(),
+            transit_off: Vec::new(),
+            transit_len: Vec::new(),
+            transit: Vec::new(),
+            stuck_mask: 0,
+            planned: [0.0; 3],
         })
     }
 

@@ -100,21 +100,41 @@ struct PlanArgs {
 
 #[derive(Args)]
 struct RouteArgs {
+    /// Draw the running daemon's route instead (with --svg): the table, the route planned last
+    /// and the path walked.
+    #[arg(long, requires = "svg")]
+    live: bool,
+    #[command(flatten)]
+    at: softgait::cli_control::SocketArgs,
     /// Reward table, CSV with the header from,to,dx,dy,dtheta (the learned table's columns too).
-    #[arg(long, value_name = "FILE")]
-    rewards: PathBuf,
+    #[arg(long, value_name = "FILE", required_unless_present = "live")]
+    rewards: Option<PathBuf>,
     /// The table: TOML with [table] bounds and robot_radius, [[circle]], [[polygon]].
-    #[arg(long, value_name = "FILE")]
-    map: PathBuf,
+    #[arg(long, value_name = "FILE", required_unless_present = "live")]
+    map: Option<PathBuf>,
     /// Where the robot is: X,Y,THETA (theta in degrees).
-    #[arg(long, value_name = "X,Y,THETA", allow_hyphen_values = true)]
-    start: String,
+    #[arg(
+        long,
+        value_name = "X,Y,THETA",
+        allow_hyphen_values = true,
+        required_unless_present = "live"
+    )]
+    start: Option<String>,
     /// The robot's behaviour state (digits, limb 1 leftmost), e.g. 000.
-    #[arg(long, value_name = "STATE")]
-    state: String,
+    #[arg(long, value_name = "STATE", required_unless_present = "live")]
+    state: Option<String>,
     /// Where to go: X,Y, or X,Y,THETA to arrive with a heading (degrees).
-    #[arg(long, value_name = "X,Y[,THETA]", allow_hyphen_values = true)]
-    goal: String,
+    #[arg(
+        long,
+        value_name = "X,Y[,THETA]",
+        allow_hyphen_values = true,
+        required_unless_present = "live"
+    )]
+    goal: Option<String>,
+    /// End the route in this state (e.g. 000, relaxed: a robot that stops relaxes, and the
+    /// daemon's routes end so); default: wherever it arrives.
+    #[arg(long, value_name = "STATE")]
+    end_state: Option<String>,
     /// How close to the goal counts as arrived (the rewards' length unit); default: a quarter
     /// of the longest gait period of the library.
     #[arg(long, value_name = "D")]
@@ -573,13 +593,27 @@ fn parse_numbers(flag: &str, text: &str, lens: &[usize]) -> Result<Vec<f64>> {
 
 fn route_command(a: RouteArgs) -> Result<ExitCode> {
     use planner::motion::Pose2;
-    use planner::route::{Goal, LibrarySpec, RouteRequest, gait_library, plan_route};
-    let text = read(&a.rewards, "the reward table")?;
-    let rewards = parse_bounded(&a.rewards, &text, max_rows(&text, a.behaviours), |t| {
+    use planner::route::{Goal, Lattice, LibrarySpec, RouteRequest, gait_library, plan_route};
+    if a.live {
+        let svg = a.svg.as_deref().context("--live needs --svg FILE")?;
+        softgait::cli_control::live_route_svg(&a.at, svg)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    // clap requires these unless --live.
+    let need = |v: Option<String>, name: &str| v.with_context(|| format!("{name} is required"));
+    let rewards_path = a.rewards.clone().context("--rewards is required")?;
+    let map_path = a.map.clone().context("--map is required")?;
+    let (start_text, state_text, goal_text) = (
+        need(a.start.clone(), "--start")?,
+        need(a.state.clone(), "--state")?,
+        need(a.goal.clone(), "--goal")?,
+    );
+    let text = read(&rewards_path, "the reward table")?;
+    let rewards = parse_bounded(&rewards_path, &text, max_rows(&text, a.behaviours), |t| {
         Rewards::from_csv_inferred(t, a.behaviours)
     })?;
     let model = rewards.model();
-    let map = softgait::map::read_map(&a.map)?;
+    let map = softgait::map::read_map(&map_path)?;
     let mut graph = Graph::complete(model);
     if let Some(k) = a.fail_limb {
         let s = model
@@ -588,15 +622,27 @@ fn route_command(a: RouteArgs) -> Result<ExitCode> {
         graph.apply_stuck_limb(s);
     }
     let state = model
-        .parse_state(&a.state)
+        .parse_state(&state_text)
         .map_err(|e| anyhow!("--state: {e}"))?;
     if !graph.contains_state(state) {
         bail!(
             "--state {}: impossible with limb {} stuck",
-            a.state,
+            state_text,
             a.fail_limb.unwrap_or(0)
         );
     }
+    let end_state = match &a.end_state {
+        Some(t) => {
+            let s = model
+                .parse_state(t)
+                .map_err(|e| anyhow!("--end-state: {e}"))?;
+            if !graph.contains_state(s) {
+                bail!("--end-state {t}: impossible with the stuck limb");
+            }
+            Some(s)
+        }
+        None => None,
+    };
     let times = match &a.times {
         Some(path) => {
             let text = read(path, "the transition times")?;
@@ -607,8 +653,8 @@ fn route_command(a: RouteArgs) -> Result<ExitCode> {
         }
         None => TransitionTimes::uniform(model, 1.0),
     };
-    let start = parse_numbers("--start", &a.start, &[3])?;
-    let goal_v = parse_numbers("--goal", &a.goal, &[2, 3])?;
+    let start = parse_numbers("--start", &start_text, &[3])?;
+    let goal_v = parse_numbers("--goal", &goal_text, &[2, 3])?;
     if !(a.time_limit.is_finite() && a.time_limit > 0.0) {
         bail!("--time-limit: must be a positive number of seconds");
     }
@@ -617,18 +663,14 @@ fn route_command(a: RouteArgs) -> Result<ExitCode> {
     }
     let t0 = Instant::now();
     let (library, missing) = gait_library(&graph, &rewards, &times, &LibrarySpec::default());
-    let longest = library
-        .iter()
-        .map(|p| p.period.x.hypot(p.period.y))
-        .fold(0.0, f64::max);
-    if library.is_empty() || longest <= 0.0 {
+    let Some(lattice) = Lattice::of(&library) else {
         let why: Vec<String> = missing.iter().map(|(n, e)| format!("{n}: {e}")).collect();
         bail!(
             "no gait moves the robot on these rewards ({})",
             why.join("; ")
         );
-    }
-    let tolerance = a.tolerance.unwrap_or(longest / 4.0);
+    };
+    let tolerance = a.tolerance.unwrap_or(lattice.default_tolerance());
     if !(tolerance.is_finite() && tolerance > 0.0) {
         bail!("--tolerance: must be a positive number");
     }
@@ -650,11 +692,11 @@ fn route_command(a: RouteArgs) -> Result<ExitCode> {
         start: Pose2::new(start[0], start[1], start[2].to_radians()),
         start_state: state,
         goal,
-        cell: longest / 2.0,
-        cell_deg: 20.0,
+        cell: lattice.cell,
+        cell_deg: lattice.cell_deg,
         max_expansions: 500_000,
         time_limit_s: Some(a.time_limit),
-        end_state: None,
+        end_state,
     };
     let routed = plan_route(&req);
     let plan_ms = t0.elapsed().as_secs_f64() * 1e3;

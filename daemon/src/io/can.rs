@@ -455,6 +455,9 @@ impl Hardware for CanHardware {
         self.stats
             .hw_known
             .store(u64::from(fb.known), Ordering::Relaxed);
+        self.stats
+            .hw_activated
+            .store(u64::from(fb.activated), Ordering::Relaxed);
         self.publish();
         fb
     }

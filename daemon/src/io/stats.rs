@@ -23,6 +23,8 @@ pub struct IoStats {
     pub hw_faulted: AtomicU64,
     /// Limbs whose feedback is current.
     pub hw_known: AtomicU64,
+    /// Limbs the feedback reports activated (state layout).
+    pub hw_activated: AtomicU64,
     pub pose_received: AtomicU64,
     pub pose_accepted: AtomicU64,
     /// Rejected as NaN/infinite/bad quality.
@@ -41,6 +43,8 @@ pub struct IoStats {
     pub pose_last_capture_ns: AtomicU64,
     /// Whether the loop had a fresh pose on its last tick.
     pub pose_fresh: AtomicBool,
+    /// The newest accepted pose itself (the navigator reads where the robot stands).
+    pub pose_latest: softgait_rt::latest::PoseCell,
     /// Publishers alive / dead on the pose service (from the process's monitor thread).
     pub pose_publishers_alive: AtomicU64,
     pub pose_publishers_dead: AtomicU64,

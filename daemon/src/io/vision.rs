@@ -36,8 +36,14 @@ impl PoseSource for VisionSource {
         st.pose_reanchors.store(s.reanchors, Ordering::Relaxed);
         st.pose_frames_lost.store(s.frames_lost, Ordering::Relaxed);
         if let Some(p) = self.sub.last_accepted() {
-            st.pose_last_capture_ns
-                .store(p.capture_ns, Ordering::Relaxed);
+            // Stored once per new pose, not every tick.
+            if st
+                .pose_last_capture_ns
+                .swap(p.capture_ns, Ordering::Relaxed)
+                != p.capture_ns
+            {
+                st.pose_latest.store(p);
+            }
         }
         st.pose_fresh.store(pose.is_some(), Ordering::Relaxed);
         pose

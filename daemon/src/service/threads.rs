@@ -47,6 +47,7 @@ pub fn run_thread<const N: usize>(
         }
         while !stop.load(Ordering::Acquire) {
             let now = crate::rt::monotonic_ns();
+            sense(&mut sup, now, &stats);
             sup.poll(now, &mut events, &mut offer);
             let overruns = stats.overruns.load(Ordering::Relaxed);
             if overruns > overruns_seen
@@ -56,10 +57,11 @@ pub fn run_thread<const N: usize>(
                 overruns_seen = overruns;
             }
             // Each command after the loop's events: a fault's re-plan never waits behind socket
-            // work. At most what the mailbox can hold (one task, one action per limb) per round,
-            // each published, so that a flood of commands cannot keep the snapshot old.
+            // work. At most what the mailbox can hold (one intent, one map, one action per limb)
+            // per round, each published, so that a flood of commands cannot keep the snapshot
+            // old.
             publisher.publish(&sup, &shared);
-            for _ in 0..=MAX_LIMBS {
+            for _ in 0..MAX_LIMBS + 2 {
                 let Some((cmd, ticket)) = shared.mailbox.take() else {
                     break;
                 };
@@ -78,4 +80,16 @@ pub fn run_thread<const N: usize>(
     sup.poll(crate::rt::monotonic_ns(), &mut events, &mut offer);
     sup.save(crate::rt::monotonic_ns());
     sup
+}
+
+/// Hands the supervisor what the loop last saw: the accepted pose and the limbs' feedback.
+fn sense(sup: &mut Supervisor, now_ns: u64, stats: &crate::rt::LoopStats) {
+    let io = &stats.io;
+    let r = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed) as u32;
+    sup.sense(
+        now_ns,
+        io.pose_latest.load(),
+        r(&io.hw_activated),
+        r(&io.hw_known),
+    );
 }

@@ -33,11 +33,13 @@ pub mod drift;
 pub mod journal;
 pub mod learning;
 mod limb_health;
+pub mod navigation;
 mod request;
 
 pub use limb_health::{
     FLAP_HOLD_MAX_NS, FLAP_HOLD_NS, FLAP_WINDOW_NS, HeldOff, LimbHealth, Recovered, flap_hold_ns,
 };
+pub use navigation::{NavError, Navigator, Target};
 pub use request::{SupervisorError, TaskChangeError};
 
 /// Where the rewards learned before a drift are kept when re-exploring starts over.
@@ -94,6 +96,11 @@ pub struct Supervisor {
     implausible_warned: crate::rt::RateLimiter,
     /// Why the supervisor last stopped (the status's `last_error` while it still says so).
     stopped_why: Option<String>,
+    /// Going to a goal (see [`navigation`]).
+    nav: Navigator,
+    /// Standing by request, or after a goal: only a new task or goal moves the robot (a fault
+    /// or a recovered limb re-plans nothing).
+    held: bool,
 }
 
 impl Supervisor {
@@ -182,9 +189,12 @@ impl Supervisor {
                 adopted_ns: None,
                 last_error: start_warning,
                 dropped_events: 0,
+                navigation: None,
             },
             implausible_warned: crate::rt::RateLimiter::new(5_000_000_000),
             stopped_why: None,
+            nav: Navigator::default(),
+            held: false,
             state_dir,
             cfg,
         })
@@ -243,6 +253,7 @@ impl Supervisor {
         if due != 0 {
             self.hardware_back(due, "held-off limb returns", offer);
         }
+        self.nav_tick(now_ns, offer);
         if self.dirty && now_ns.saturating_sub(self.last_save_ns) >= self.save_interval_ns {
             self.save(now_ns);
         }
@@ -293,6 +304,10 @@ impl Supervisor {
         let old = std::mem::replace(&mut self.cfg.task, task);
         if self.mode == Mode::Exploring {
             return Ok(());
+        }
+        self.held = false;
+        if self.mode == Mode::Navigating {
+            self.nav_cancel("a task replaced the goal");
         }
         self.replan(offer, "task changed");
         if self.mode == Mode::Stopped {
@@ -436,6 +451,7 @@ impl Supervisor {
                             }
                         }
                     }
+                    Mode::Navigating => self.nav_transition(&o, offer),
                     Mode::Stopped => {}
                 }
             }
@@ -464,6 +480,7 @@ impl Supervisor {
                     }
                     _ => None,
                 };
+                self.nav_adopted(generation);
                 info!(generation, "the loop adopted a new gait");
             }
             LoopEvent::HardwareRecovered { limbs, t_ns } => {
@@ -488,6 +505,12 @@ impl Supervisor {
                 if back != 0 {
                     self.hardware_back(back, "hardware recovered", offer);
                 }
+            }
+            LoopEvent::Refused {
+                generation, state, ..
+            } if self.mode == Mode::Navigating => {
+                self.last_state = state;
+                self.nav_refused(generation, offer);
             }
             LoopEvent::Refused {
                 generation, state, ..
@@ -596,6 +619,12 @@ impl Supervisor {
 
     /// Plans the task on the current graph with the current estimates and offers the gait.
     fn replan(&mut self, offer: &mut Offer<GaitProgram>, why: &str) {
+        if self.mode == Mode::Navigating {
+            return self.nav_stop_and_replan(offer, why);
+        }
+        if self.held {
+            return;
+        }
         let graph = self.graph();
         let rewards = self.learner.rewards();
         let req = match self.request(&graph) {
@@ -684,6 +713,7 @@ impl Supervisor {
                     kind: match kind {
                         GaitKind::Explore => PlanKind::Explore,
                         GaitKind::Task => PlanKind::Task,
+                        GaitKind::Route => PlanKind::Route,
                     },
                     walk: gait
                         .walk()

@@ -1,18 +1,54 @@
 //! One command carried out on the supervisor, and one request line answered at once.
 
-use super::reply::{bad_request, gait_reply, graph_reply, limb_error, rewards_reply};
+use super::reply::{bad_request, gait_reply, graph_reply, limb_error, rewards_reply, route_reply};
 use crate::protocol::{
-    CommandReply, ErrorReply, FaultAction, LoopStatus, Request, StatusReply, ok_line,
+    CommandReply, ErrorReply, FaultAction, GoalSpec, LoopStatus, NavReply, PathSpec, Request,
+    StatusReply, ok_line,
 };
-use crate::supervisor::Supervisor;
+use crate::supervisor::{Supervisor, Target};
+use planner::route::Map;
 use softgait_rt::program::GaitProgram;
 use softgait_rt::slot::Offer;
 
-/// A command the supervisor carries out (a task change or a fault action).
+/// A command the supervisor carries out: what the robot does (a task, a goal, a path, a
+/// stop), a fault action, or the map.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Command {
     Task(planner::Task),
     Fault { action: FaultAction, limb: usize },
+    Map(Box<Map>),
+    Goto(GoalSpec),
+    Follow(PathSpec),
+    Stop,
+}
+
+impl Command {
+    /// The command of a request that commands (None for reads).
+    pub fn of(req: Request) -> Option<Command> {
+        Some(match req {
+            Request::Task { task } => Command::Task(task),
+            Request::Fault { action, limb } => Command::Fault { action, limb },
+            Request::Map { map } => Command::Map(Box::new(map)),
+            Request::Goto { goal } => Command::Goto(goal),
+            Request::Follow { path } => Command::Follow(path),
+            Request::Stop => Command::Stop,
+            Request::Status
+            | Request::Rewards
+            | Request::Gait
+            | Request::Graph
+            | Request::Route => {
+                return None;
+            }
+        })
+    }
+}
+
+fn nav_reply(sup: &Supervisor, message: Option<String>) -> String {
+    ok_line(&NavReply {
+        mode: sup.mode(),
+        navigation: sup.status().navigation.clone(),
+        message,
+    })
 }
 
 /// Carries out one command on the supervisor; the reply line for its client.
@@ -37,6 +73,22 @@ pub fn execute(cmd: Command, sup: &mut Supervisor, offer: &mut Offer<GaitProgram
                 st.plan.clone(),
             ))
         }
+        Command::Map(map) => match sup.set_map(*map, offer) {
+            Ok(()) => nav_reply(sup, Some("map set".into())),
+            Err(e) => ErrorReply::new(e).line(),
+        },
+        Command::Goto(goal) => match sup.navigate(Target::Goal(goal), offer) {
+            Ok(()) => nav_reply(sup, None),
+            Err(e) => ErrorReply::new(e).line(),
+        },
+        Command::Follow(path) => match sup.navigate(Target::Path(path), offer) {
+            Ok(()) => nav_reply(sup, None),
+            Err(e) => ErrorReply::new(e).line(),
+        },
+        Command::Stop => {
+            sup.stop_walking(offer);
+            nav_reply(sup, Some("stopping at the next transition boundary".into()))
+        }
     }
 }
 
@@ -58,10 +110,13 @@ pub fn dispatch(
             status: sup.status().clone(),
             rt: loop_status.clone(),
         }),
-        Request::Task { task } => execute(Command::Task(task), sup, offer),
-        Request::Fault { action, limb } => execute(Command::Fault { action, limb }, sup, offer),
         Request::Rewards => rewards_reply(sup),
         Request::Gait => gait_reply(sup),
         Request::Graph => graph_reply(sup),
+        Request::Route => route_reply(sup),
+        other => match Command::of(other) {
+            Some(cmd) => execute(cmd, sup, offer),
+            None => bad_request("not a command"),
+        },
     }
 }

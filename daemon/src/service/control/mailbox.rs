@@ -7,10 +7,12 @@ use std::sync::Mutex;
 use std::sync::atomic::Ordering;
 
 /// The commands waiting for the supervisor, and the replies waiting for their clients. Every
-/// part is bounded: one task, one action per limb, and the replies of those.
+/// part is bounded: one intent (a task, a goal, a path or a stop: what the robot should do; a
+/// newer one replaces it), one map, one action per limb, and the replies of those.
 #[derive(Debug, Default)]
 struct MailState {
-    task: Option<(planner::Task, u64)>,
+    intent: Option<(Command, u64)>,
+    map: Option<(Command, u64)>,
     faults: Vec<(usize, FaultAction, u64)>,
     done: Vec<(u64, String)>,
 }
@@ -33,9 +35,18 @@ impl Mailbox {
     pub fn submit(&self, cmd: Command, ticket: u64) {
         let mut st = self.lock();
         match cmd {
-            Command::Task(task) => {
-                if let Some((_, old)) = st.task.replace((task, ticket)) {
-                    st.done.push((old, superseded_reply("task request")));
+            Command::Map(_) => {
+                if let Some((_, old)) = st.map.replace((cmd, ticket)) {
+                    st.done.push((old, superseded_reply("map")));
+                }
+            }
+            Command::Task(_) | Command::Goto(_) | Command::Follow(_) | Command::Stop => {
+                let what = match &cmd {
+                    Command::Task(_) => "task request",
+                    _ => "request of what the robot should do",
+                };
+                if let Some((_, old)) = st.intent.replace((cmd, ticket)) {
+                    st.done.push((old, superseded_reply(what)));
                     self.superseded.fetch_add(1, Ordering::Relaxed);
                 }
             }
@@ -52,14 +63,14 @@ impl Mailbox {
     }
 
     /// The next command for the supervisor: fault actions first (in the order given), then
-    /// the latest task.
+    /// the map (a goal sent after it is planned on it), then the latest intent.
     pub fn take(&self) -> Option<(Command, u64)> {
         let mut st = self.lock();
         if !st.faults.is_empty() {
             let (limb, action, t) = st.faults.remove(0);
             return Some((Command::Fault { action, limb }, t));
         }
-        st.task.take().map(|(task, t)| (Command::Task(task), t))
+        st.map.take().or_else(|| st.intent.take())
     }
 
     /// The supervisor's reply to the command of `ticket`.

@@ -2,7 +2,7 @@
 
 use crate::protocol::{
     CanStatus, CommandReply, ErrorReply, GaitReply, GraphReply, IoStatus, LoopStatus, RewardsReply,
-    Status, StatusReply, VisionStatus, ok_line,
+    RouteReply, Status, StatusReply, VisionStatus, ok_line,
 };
 use crate::supervisor::Supervisor;
 use std::sync::Arc;
@@ -37,6 +37,13 @@ pub(super) fn graph_reply(sup: &Supervisor) -> String {
     match sup.graph_svg() {
         Some(svg) => ok_line(&GraphReply { svg }),
         None => ErrorReply::new("no gait yet").line(),
+    }
+}
+
+pub(super) fn route_reply(sup: &Supervisor) -> String {
+    match sup.route_svg() {
+        Some(svg) => ok_line(&RouteReply { svg }),
+        None => ErrorReply::new("no route yet (send a map, then goto or follow)").line(),
     }
 }
 

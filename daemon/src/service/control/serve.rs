@@ -37,6 +37,7 @@ pub fn serve(
                     Request::Rewards => Reply::Line(Arc::clone(&snap.rewards)),
                     Request::Gait => Reply::Line(Arc::clone(&snap.gait)),
                     Request::Graph => Reply::Line(Arc::clone(&snap.graph)),
+                    Request::Route => Reply::Line(Arc::clone(&snap.route)),
                     Request::Fault { limb, .. } if !(1..=snap.limbs).contains(&limb) => {
                         Reply::Now(limb_error(limb, snap.limbs))
                     }
@@ -51,18 +52,15 @@ pub fn serve(
                         shared.mailbox.superseded.fetch_add(1, Ordering::Relaxed);
                         Reply::Now(superseded_reply("task request"))
                     }
-                    Request::Task { task } => {
-                        next_ticket += 1;
-                        shared.mailbox.submit(Command::Task(task), next_ticket);
-                        Reply::Later(next_ticket)
-                    }
-                    Request::Fault { action, limb } => {
-                        next_ticket += 1;
-                        shared
-                            .mailbox
-                            .submit(Command::Fault { action, limb }, next_ticket);
-                        Reply::Later(next_ticket)
-                    }
+                    other => match Command::of(other) {
+                        Some(cmd) => {
+                            next_ticket += 1;
+                            shared.mailbox.submit(cmd, next_ticket);
+                            Reply::Later(next_ticket)
+                        }
+                        // Every read is answered above.
+                        None => Reply::Now(bad_request("not a command")),
+                    },
                 })
             },
             &mut |out: &mut Vec<(u64, String)>| shared.mailbox.take_replies(out),

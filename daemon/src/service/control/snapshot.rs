@@ -1,7 +1,7 @@
 //! What the supervisor publishes for the socket thread to answer reads from.
 
 use super::mailbox::Mailbox;
-use super::reply::{gait_reply, graph_reply, line_of, rewards_reply};
+use super::reply::{gait_reply, graph_reply, line_of, rewards_reply, route_reply};
 use crate::protocol::Status;
 use crate::supervisor::Supervisor;
 use std::sync::{Arc, Mutex};
@@ -17,6 +17,7 @@ pub struct Snapshot {
     pub rewards: Arc<[u8]>,
     pub gait: Arc<[u8]>,
     pub graph: Arc<[u8]>,
+    pub route: Arc<[u8]>,
 }
 
 /// What the supervisor thread and the socket thread share.
@@ -36,6 +37,7 @@ impl Shared {
                 rewards: line_of(rewards_reply(sup)),
                 gait: line_of(gait_reply(sup)),
                 graph: line_of(graph_reply(sup)),
+                route: line_of(route_reply(sup)),
             })),
             mailbox: Mailbox::default(),
         }
@@ -46,16 +48,20 @@ impl Shared {
     }
 }
 
+/// What, when it changes, makes the rendered parts stale: the plan's generation, the faulty
+/// limbs, the mode, the task, the navigator's route count.
+type Major = (Option<u64>, Vec<usize>, String, String, u64);
+
 /// The supervisor side of the snapshot: the status after every poll, the rendered parts
 /// (rewards, strip, SVG) when the plan, the faults or the mode change, and at most every
 /// [`Publisher::HEAVY_EVERY`] while only learning changes them.
 #[derive(Debug, Default)]
 pub struct Publisher {
-    major: Option<(Option<u64>, Vec<usize>, String, String)>,
+    major: Option<Major>,
     observations: u64,
     last_heavy: Option<Instant>,
     last_status: Option<Instant>,
-    status_key: Option<[u64; 14]>,
+    status_key: Option<[u64; 18]>,
 }
 
 impl Publisher {
@@ -81,6 +87,7 @@ impl Publisher {
             st.faulty_limbs.clone(),
             format!("{:?}", st.mode),
             sup.task().objective.to_string(),
+            st.navigation.as_ref().map_or(0, |n| n.routes + 1),
         );
         let old = shared.snapshot();
         let heavy = self.major.as_ref() != Some(&major)
@@ -107,6 +114,16 @@ impl Publisher {
             st.last_period
                 .as_ref()
                 .map_or(0, |p| u64::from(p.period) + 1),
+            // The navigator's progress.
+            st.navigation.as_ref().map_or(0, |n| n.phase as u64 + 1),
+            st.navigation.as_ref().map_or(0, |n| n.replans),
+            st.navigation
+                .as_ref()
+                .map_or(0, |n| n.transitions_left as u64),
+            st.navigation
+                .as_ref()
+                .and_then(|n| n.why.as_ref())
+                .map_or(0, |w| w.len() as u64 + 1),
         ];
         let due = self
             .last_status
@@ -134,6 +151,7 @@ impl Publisher {
                 rewards: line_of(rewards_reply(sup)),
                 gait: line_of(gait_reply(sup)),
                 graph: line_of(graph_reply(sup)),
+                route: line_of(route_reply(sup)),
             }
         } else {
             Snapshot {
