@@ -19,8 +19,8 @@ from harness import (
     SLOW,
     VCAN,
     Robot,
-    Table,
     copy_artifacts,
+    learned_state,
     plan_on,
     read_rewards,
     walk_reward,
@@ -29,15 +29,6 @@ from harness import (
 pytestmark = pytest.mark.skipif(not VCAN, reason="needs vcan: run through tests/vm/vcan-run")
 
 SURFACE_S = 45  # seconds of walking on the old surface (the physics runs in real time)
-HEADER = "from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta,weight,seconds"
-
-
-def learned_state(table: Table, path: Path) -> None:
-    """A state directory's learned-rewards.csv, as the daemon writes it, from a known table."""
-    lines = [HEADER]
-    for (a, b), (dx, dy, dth) in sorted(table.items()):
-        lines.append(f"{a},{b},{dx},{dy},{dth},5,0.0004,0.0004,0.04,5,0.4")
-    path.write_text("\n".join(lines) + "\n")
 
 
 def test_surface_change_is_detected_relearned_and_replanned(

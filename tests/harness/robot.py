@@ -492,10 +492,10 @@ class Robot:
             env["WATCHDOG_USEC"] = str(int(watchdog_s * 1e6))
         return self._start("softgaitd", [*self.wrap, *argv], env)
 
-    def start(self, *camera_args: str, rewards: Path = PAPER) -> None:
+    def start(self, *camera_args: str, rewards: Path = PAPER, map: Path | None = None) -> None:
         self.bus = BusRecorder()
         self.start_boards("--daemon-node", str(DAEMON_NODE), "--on-time-limit-ms", "2000")
-        self.start_camera(*camera_args, rewards=rewards)
+        self.start_camera(*camera_args, rewards=rewards, map=map)
         self.start_daemon()
         self.wait_for(lambda: self.status() is not None, 60 * SLOW, "the control socket answers")
 
@@ -695,6 +695,18 @@ class Robot:
     def collisions(self) -> list[dict[str, str]]:
         """The camera's collisions so far (a camera started with a map): see `collisions`."""
         return collisions(self.truth)
+
+
+LEARNED_HEADER = "from,to,dx,dy,dtheta,count,var_dx,var_dy,var_dtheta,weight,seconds"
+
+
+def learned_state(table: Table, path: Path) -> None:
+    """A state directory's learned-rewards.csv, as the daemon writes it, from a known table (a
+    robot that learned it in an earlier run)."""
+    lines = [LEARNED_HEADER]
+    for (a, b), (dx, dy, dth) in sorted(table.items()):
+        lines.append(f"{a},{b},{dx},{dy},{dth},5,0.0004,0.0004,0.04,5,0.4")
+    path.write_text("\n".join(lines) + "\n")
 
 
 def copy_artifacts(robot: Robot, dest: Path) -> None:
