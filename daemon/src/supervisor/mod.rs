@@ -683,7 +683,9 @@ impl Supervisor {
                     generation,
                     kind: match kind {
                         GaitKind::Explore => PlanKind::Explore,
-                        GaitKind::Task => PlanKind::Task,
+                        // The supervisor offers no route (the navigator's, on its own
+                        // branch): this arm only keeps the crate building.
+                        GaitKind::Task | GaitKind::Route => PlanKind::Task,
                     },
                     walk: gait
                         .walk()
