@@ -575,3 +575,52 @@ fn a_flapping_limb_is_held_out_of_the_gait_longer_each_time() {
     assert!(w.sup.status().faulty_limbs.is_empty());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_camera_gap_at_the_end_of_the_first_lap_costs_only_the_missing_arcs() {
+    // Issue 13 item 2: the poses of the last two arcs of the first lap are lost (a camera gap
+    // over transitions 55 and 56 of 56). Exploring used to walk a whole second lap to pick them
+    // up (113 transitions); now a walk over the missing arcs only.
+    let dir = temp_dir("gap");
+    let mut w = World::new(config(&dir, false));
+    assert_eq!(w.sup.mode(), Mode::Exploring);
+    let lap = w.sup.status().plan.as_ref().unwrap().walk.len() - 1;
+    assert_eq!(lap, 56);
+    let gap = (lap as u64 - 2)..(lap as u64);
+    let mut done_at = None;
+    for i in 0..300_000u64 {
+        w.now += MS;
+        let pose = if gap.contains(&w.ex.stats.transitions) {
+            None
+        } else {
+            w.robot.camera
+        };
+        tick(
+            &mut w.ex,
+            &mut w.robot,
+            w.now,
+            pose.as_ref(),
+            &mut w.take,
+            &mut w.tx,
+        );
+        if i % 10 == 0 {
+            w.sup.poll(w.now, &mut w.rx, &mut w.offer);
+            if w.sup.mode() == Mode::Walking {
+                done_at = Some(w.ex.stats.transitions);
+                break;
+            }
+        }
+    }
+    let st = w.sup.status();
+    let transitions = done_at.unwrap_or_else(|| panic!("exploration did not finish: {st:?}"));
+    eprintln!(
+        "camera gap over the last two arcs of the first lap: exploring took {transitions} transitions"
+    );
+    assert!(st.without_pose >= 2, "{st:?}");
+    assert_eq!(st.coverage, (56, 56));
+    // The lap (whose first arc is lost too here: the simulated camera has no frame at t = 0),
+    // the transition already under way when the lap ended (its start pose lost in the gap), and
+    // a covering walk of the three missing arcs plus one connecting arc: 56 + 1 + 4 = 61.
+    assert!(transitions <= lap as u64 + 6, "{transitions} transitions");
+    std::fs::remove_dir_all(&dir).ok();
+}

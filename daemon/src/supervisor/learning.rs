@@ -9,8 +9,10 @@
 //! and the arc restarts from the new samples).
 //!
 //! With no prior, the robot explores first: a closed walk that uses every allowed arc k times
-//! (the graph of allowed transitions is complete on its states, hence Eulerian). Learned rewards
-//! persist in the state directory with atomic writes and are reloaded at start.
+//! (the graph of allowed transitions is complete on its states, hence Eulerian); arcs a lap
+//! left short of k samples are then walked by the shortest closed walk covering only them
+//! ([`covering_gait`]). Learned rewards persist in the state directory with atomic writes and are
+//! reloaded at start.
 
 use crate::config::{Learning as LearningConfig, MAX_STEP_LIMIT, state_string};
 use crate::pose::Pose;
@@ -190,6 +192,10 @@ pub enum LearnError {
     },
     #[error("exploration: {0}")]
     Explore(#[source] planner::GaitError),
+    /// A connecting walk between two states of the graph does not exist (never on a complete
+    /// graph).
+    #[error("exploration: no allowed walk from {from} to {to}")]
+    Unreachable { from: String, to: String },
 }
 
 /// The reward estimates of every arc of one robot.
@@ -454,6 +460,21 @@ impl Learner {
         (done, arcs.len())
     }
 
+    /// The arcs of `graph` still short of `k` own samples, each as many times as it still
+    /// needs (a prior or a rejected sample counts for nothing): what exploring has left to do.
+    pub fn missing(&self, graph: &Graph, k: u32) -> Circulation {
+        let mut c = Circulation::new();
+        for t in graph.transitions() {
+            let have = self
+                .get(t.from.index(), t.to.index())
+                .filter(|e| !e.prior_only)
+                .map_or(0, |e| e.count);
+            let need = u64::from(k).saturating_sub(have);
+            c.add(t, u32::try_from(need).unwrap_or(k));
+        }
+        c
+    }
+
     /// Whether every arc of `graph` has an estimate (own or prior), so a plan can be made.
     pub fn complete_on(&self, graph: &Graph) -> bool {
         graph
@@ -588,6 +609,108 @@ pub fn exploration_gait(graph: &Graph, k: u32, start: Option<usize>) -> Result<G
     Gait::from_circulation(&c, start, &model).map_err(LearnError::Explore)
 }
 
+/// The shortest closed walk on `graph` that starts at `start` (when it is on the graph) and
+/// uses every arc of `demand` at least as often as `demand` says: the demanded arcs plus the
+/// fewest connecting arcs (a directed Chinese-postman / rural-postman walk). With every arc
+/// demanded k times it is the full exploration lap ([`exploration_gait`]); after a lap that
+/// missed a few arcs, a short walk to those arcs only (issue 13: a camera gap over two arcs
+/// cost a whole second lap).
+///
+/// Why this is the minimum: the connecting arcs X must balance every state (each state left as
+/// often as entered) and join the demand's connected parts (and `start`) into one. A part P
+/// whose states are entered p_P times more than they are left (summed over its states where
+/// that is so) needs p_P arcs of X leaving it, and, when there are several parts, at least one
+/// however balanced it is: |X| >= sum over parts of max(p_P, 1), or p with a single part. The
+/// construction meets the bound on a complete graph (which the daemon's graph is, on the states
+/// it allows): the parts are put in a ring, each part's surplus states are listed against its
+/// deficit states (one stand-in state for a balanced part), and each surplus is joined to the
+/// next deficit in the ring, so that every part's last surplus leads into the next part. Where
+/// an arc is not allowed its shortest allowed path is used instead, which keeps the balance.
+pub fn covering_gait(
+    graph: &Graph,
+    demand: &Circulation,
+    start: Option<usize>,
+) -> Result<Gait, LearnError> {
+    let model = graph.model();
+    let start = start
+        .and_then(|s| model.state(s).ok())
+        .filter(|&s| graph.contains_state(s) && !graph.successors(s).is_empty());
+    let mut c = Circulation::new();
+    for (t, k) in demand.iter() {
+        if graph.contains(t) {
+            c.add(t, k);
+        }
+    }
+    if c.is_empty() {
+        return Ok(Gait::empty());
+    }
+    let mut parts = c.components();
+    if let Some(s) = start
+        && !parts.iter().any(|p| p.contains(&s))
+    {
+        parts.push(vec![s]);
+    }
+    // Net entries minus exits per state index.
+    let mut net = vec![0i64; model.state_count()];
+    for (t, k) in c.iter() {
+        net[t.to.index()] += i64::from(k);
+        net[t.from.index()] -= i64::from(k);
+    }
+    // Per part, in ring order: states that must be left more (surplus of entries) and states
+    // that must be entered more, with multiplicity; the same length within a part.
+    let ring = parts.len() > 1;
+    let (mut tails, mut heads) = (Vec::new(), Vec::new());
+    for part in &parts {
+        let before = tails.len();
+        for &s in part {
+            let d = net[s.index()];
+            for _ in 0..d.max(0) {
+                tails.push(s);
+            }
+            for _ in 0..(-d).max(0) {
+                heads.push(s);
+            }
+        }
+        if ring && tails.len() == before {
+            tails.push(part[0]);
+            heads.push(part[0]);
+        }
+    }
+    let n = tails.len();
+    for (i, &from) in tails.iter().enumerate() {
+        // In a ring each surplus goes to the next deficit, so a part's last one crosses into
+        // the next part; within one part any pairing balances (surplus and deficit states
+        // differ, so no pair is a self-loop).
+        let to = heads[if ring { (i + 1) % n } else { i }];
+        connect(graph, &mut c, from, to)?;
+    }
+    Gait::from_circulation(&c, start, &model).map_err(LearnError::Explore)
+}
+
+/// Adds the arc `from -> to` to `c`, or its shortest allowed path where the arc is not allowed.
+fn connect(
+    graph: &Graph,
+    c: &mut Circulation,
+    from: planner::model::State,
+    to: planner::model::State,
+) -> Result<(), LearnError> {
+    let t = Transition::new(from, to);
+    if graph.contains(t) {
+        c.add(t, 1);
+        return Ok(());
+    }
+    let model = graph.model();
+    let path =
+        planner::gait::transit_path(graph, from, to).ok_or_else(|| LearnError::Unreachable {
+            from: model.format_state(from),
+            to: model.format_state(to),
+        })?;
+    for w in path.windows(2) {
+        c.add(Transition::new(w[0], w[1]), 1);
+    }
+    Ok(())
+}
+
 /// Writes `bytes` to `path` so that a crash leaves either the old or the new file, never a
 /// torn one: write a temporary file in the same directory, fsync it, rename it over `path`,
 /// then fsync the directory so the rename itself is durable.
@@ -621,6 +744,7 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), LearnError> {
 mod tests {
     use super::*;
     use crate::pose::flags;
+    use planner::model::State;
 
     fn pose(x: f64, y: f64, theta_deg: f64) -> Pose {
         Pose {
@@ -1040,6 +1164,142 @@ mod tests {
             exploration_gait(&Graph::complete(model).with_stuck_limb(stuck), 1, Some(2)).unwrap();
         assert_eq!(g2.len(), 12);
         assert!(g2.walk().iter().all(|s| s.index() & 0b010 == 0));
+    }
+
+    /// A covering gait's checks: a closed walk on the graph from `start`, every demanded arc
+    /// at least as often as demanded; returns its length.
+    fn check_covering(graph: &Graph, demand: &Circulation, start: usize) -> usize {
+        let g = covering_gait(graph, demand, Some(start)).unwrap();
+        assert_eq!(g.start().map(|s| s.index()), Some(start), "{:?}", g.walk());
+        assert!(g.transitions().all(|t| graph.contains(t)));
+        let c = g.circulation();
+        for (t, k) in demand.iter() {
+            assert!(c.uses(t) >= k, "{t:?}: {} of {k}", c.uses(t));
+        }
+        g.len()
+    }
+
+    /// The lower bound on the connecting arcs, counted independently of the construction:
+    /// each part (with the start as a part of its own when off the demand) must be left by as
+    /// many extra arcs as its states are entered more than left, and by at least one when there
+    /// are several parts.
+    fn connecting_lower_bound(demand: &Circulation, start: State) -> usize {
+        let mut parts = demand.components();
+        if !parts.iter().any(|p| p.contains(&start)) {
+            parts.push(vec![start]);
+        }
+        let surplus = |part: &Vec<State>| -> usize {
+            part.iter()
+                .map(|&s| {
+                    let into: i64 = demand
+                        .iter()
+                        .filter(|(t, _)| t.to == s)
+                        .map(|(_, k)| i64::from(k))
+                        .sum();
+                    let out: i64 = demand
+                        .iter()
+                        .filter(|(t, _)| t.from == s)
+                        .map(|(_, k)| i64::from(k))
+                        .sum();
+                    (into - out).max(0) as usize
+                })
+                .sum()
+        };
+        let several = parts.len() > 1;
+        parts
+            .iter()
+            .map(|p| {
+                if several {
+                    surplus(p).max(1)
+                } else {
+                    surplus(p)
+                }
+            })
+            .sum()
+    }
+
+    #[test]
+    fn the_covering_walk_of_every_arc_is_the_full_lap() {
+        let model = Model::sma(3).unwrap();
+        let graph = Graph::complete(model);
+        let l = Learner::new(model, &cfg());
+        let missing = l.missing(&graph, 3);
+        assert_eq!(missing.len(), 56 * 3);
+        assert_eq!(check_covering(&graph, &missing, 5), 56 * 3);
+        assert_eq!(
+            covering_gait(&graph, &missing, Some(5)).unwrap(),
+            exploration_gait(&graph, 3, Some(5)).unwrap()
+        );
+        assert!(
+            covering_gait(&graph, &Circulation::new(), Some(5))
+                .unwrap()
+                .is_empty()
+        );
+    }
+
+    #[test]
+    fn after_a_lap_that_lost_two_arcs_only_they_are_walked_again() {
+        // Issue 13 item 2: the lap from 000 lost its last two arcs, 110 -> 111 -> 000, and the
+        // robot is heading to 001 (the lap's second state) when the supervisor re-plans.
+        let model = Model::sma(3).unwrap();
+        let graph = Graph::complete(model);
+        let mut l = Learner::new(model, &cfg());
+        for t in graph.transitions() {
+            let (a, b) = (t.from.index() as u16, t.to.index() as u16);
+            if (a, b) != (0b110, 0b111) && (a, b) != (0b111, 0) {
+                l.observe(&obs(a, b, pose(0.0, 0.0, 0.0), pose(1.0, 0.0, 0.0)));
+            }
+        }
+        assert_eq!(l.coverage(&graph, 1), (54, 56));
+        let missing = l.missing(&graph, 1);
+        assert_eq!(missing.len(), 2);
+        // 001 -> 110 -> 111 -> 000 -> 001: the two arcs and two connecting ones (the minimum:
+        // 001 is off the missing arcs, so it must be left once and the arcs' part entered once).
+        let g = covering_gait(&graph, &missing, Some(0b001)).unwrap();
+        let walk: Vec<usize> = g.walk().iter().map(|s| s.index()).collect();
+        assert_eq!(walk, [0b001, 0b110, 0b111, 0b000, 0b001]);
+        // Twice as many samples asked for: each missing arc twice, the rest once.
+        let missing2 = l.missing(&graph, 2);
+        assert_eq!(missing2.len(), 54 + 2 * 2);
+        let n = check_covering(&graph, &missing2, 0);
+        assert_eq!(
+            n,
+            missing2.len() + connecting_lower_bound(&missing2, model.state(0).unwrap())
+        );
+        // A prior counts for nothing: a seeded learner still has everything to explore.
+        let mut seeded = Learner::new(model, &cfg());
+        seeded.seed(&l.rewards(), 1.0).unwrap();
+        assert_eq!(seeded.missing(&graph, 1).len(), 56);
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+        /// Whatever arcs are missing, and from wherever, the covering walk covers them with the
+        /// fewest connecting arcs there can be; on the graph of a stuck limb too.
+        #[test]
+        fn the_covering_walk_is_minimal(
+            uses in proptest::collection::vec(proptest::prop_oneof![
+                4 => proptest::strategy::Just(0u32), 1 => 1u32..4], 64),
+            start in 0usize..8,
+            stuck in proptest::option::of(1usize..=3),
+        ) {
+            let model = Model::sma(3).unwrap();
+            let mut graph = Graph::complete(model);
+            if let Some(k) = stuck {
+                graph.apply_stuck_limb(model.stuck_limb(k, 0).unwrap());
+            }
+            let mut demand = Circulation::new();
+            for t in graph.transitions() {
+                demand.add(t, uses[t.from.index() * 8 + t.to.index()]);
+            }
+            let s = model.state(start).unwrap();
+            proptest::prop_assume!(graph.contains_state(s));
+            let n = if demand.is_empty() { 0 } else { check_covering(&graph, &demand, start) };
+            let want = if demand.is_empty() { 0 } else {
+                demand.len() + connecting_lower_bound(&demand, s)
+            };
+            proptest::prop_assert_eq!(n, want);
+        }
     }
 
     #[test]

@@ -14,7 +14,7 @@
 
 use self::drift::{GaitDriftTest, PeriodReport};
 use self::journal::ObservationLog;
-use self::learning::{Learner, Update, exploration_gait};
+use self::learning::{Learner, Update, covering_gait};
 use crate::config::{Config, Timing};
 use planner::gait::Gait;
 use planner::graph::{Graph, Transition};
@@ -412,6 +412,20 @@ impl Supervisor {
                         if done == all {
                             self.save(o.ended_ns);
                             self.replan(offer, "exploration complete");
+                        } else if o.period_end
+                            && self.plan.as_ref().is_some_and(|p| {
+                                p.generation == o.generation && p.kind == PlanKind::Explore
+                            })
+                        {
+                            // A lap ended with arcs still short (poses lost): walk to those
+                            // only, not a whole lap again. From where the robot is heading
+                            // now (the lap's second state), so that it enters without transit.
+                            let next = self
+                                .gait
+                                .as_ref()
+                                .and_then(|(g, _)| g.walk().get(1))
+                                .map_or(o.to, |s| s.index() as u16);
+                            self.explore_from(offer, "lap ended with arcs missing", next);
                         }
                     }
                     Mode::Walking => {
@@ -577,18 +591,37 @@ impl Supervisor {
     }
 
     fn explore(&mut self, offer: &mut Offer<GaitProgram>, why: &str) {
+        self.explore_from(offer, why, self.last_state);
+    }
+
+    /// Explores the arcs still short of their k samples (all of them from scratch) by the
+    /// shortest closed walk through `from`.
+    fn explore_from(&mut self, offer: &mut Offer<GaitProgram>, why: &str, from: u16) {
         let graph = self.graph();
+        let missing = self
+            .learner
+            .missing(&graph, self.cfg.learning.explore_repetitions);
+        if missing.is_empty() {
+            // E.g. a limb failed while exploring and every arc left is learned already.
+            return self.replan(offer, why);
+        }
         let start = self
             .model
-            .state(self.last_state as usize)
+            .state(from as usize)
             .ok()
             .filter(|s| graph.contains_state(*s))
             .map(|s| s.index());
-        match exploration_gait(&graph, self.cfg.learning.explore_repetitions, start) {
+        match covering_gait(&graph, &missing, start) {
             Ok(gait) => {
                 self.mode = Mode::Exploring;
                 self.offer_gait(offer, GaitKind::Explore, &gait, &graph, [0.0; 3], true, 0.0);
-                info!(why, arcs = graph.transition_count(), "exploring");
+                info!(
+                    why,
+                    arcs = graph.transition_count(),
+                    missing = missing.len(),
+                    walk = gait.len(),
+                    "exploring"
+                );
             }
             Err(e) => self.stop(format!("cannot explore: {e}")),
         }
