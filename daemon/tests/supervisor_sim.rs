@@ -134,6 +134,8 @@ fn learns_the_paper_table_from_scratch_then_walks_plus_x() {
     let dir = temp_dir("learn");
     let mut w = World::new(config(&dir, false));
     assert_eq!(w.sup.mode(), Mode::Exploring);
+    // Before the first observation: none of the 56 arcs learned (it said [0, 0]).
+    assert_eq!(w.sup.status().coverage, (0, 56));
     // 56 arcs once each, about 0.5 s per transition.
     assert!(
         w.run_until(120.0, |s| s.mode() == Mode::Walking),

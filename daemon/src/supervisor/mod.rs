@@ -148,7 +148,7 @@ impl Supervisor {
                 .inspect_err(|e| warn!(error = %e, "no observation log"))
                 .ok(),
         };
-        Ok(Supervisor {
+        let mut sup = Supervisor {
             journal,
             model,
             learner,
@@ -187,7 +187,11 @@ impl Supervisor {
             stopped_why: None,
             state_dir,
             cfg,
-        })
+        };
+        // Right from the start (every observation updates it), not (0, 0) until the first.
+        let k = u64::from(sup.cfg.learning.explore_repetitions);
+        sup.status.coverage = sup.learner.coverage(&sup.graph(), k);
+        Ok(sup)
     }
 
     pub fn learner(&self) -> &Learner {
