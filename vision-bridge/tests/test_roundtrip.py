@@ -3,6 +3,8 @@
 import ctypes
 import dataclasses
 import math
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -193,3 +195,22 @@ def test_a_service_created_by_rust_has_the_python_settings(
         assert pub.wait_for_subscriber(5.0)
         pub.publish(1.0, 2.0, 3.0)
         probe.finish()
+
+
+def test_a_node_without_a_config_file_logs_no_config_warning(service: str) -> None:
+    # Issue 13: iceoryx2's lookup of config files warned "No config file was loaded" on every
+    # start; the defaults are now given explicitly. In a fresh interpreter: the warning comes
+    # once per process, at the first node.
+    code = (
+        "import sys, iceoryx2 as iox2\n"
+        "from softgait_vision import PosePublisher\n"
+        "iox2.set_log_level(iox2.LogLevel.Debug)\n"
+        "with PosePublisher(sys.argv[1]) as pub:\n"
+        "    pub.publish(1.0, 2.0, 0.0)\n"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", code, service], capture_output=True, text=True, timeout=60
+    )
+    assert run.returncode == 0, run.stderr
+    logged = run.stdout + run.stderr
+    assert "No config file" not in logged, logged

@@ -15,8 +15,9 @@ use super::wire::{DEFAULT_SERVICE, ServiceSettings, WirePose};
 pub struct PoseServiceConfig {
     /// Service name (publish-subscribe and event share it).
     pub service: String,
-    /// iceoryx2 config file. `None` uses iceoryx2's lookup, which depends on the current
-    /// directory ($PWD/config, ~/.config, /etc): pass one explicitly on both sides in production.
+    /// iceoryx2 config file. `None` uses iceoryx2's built-in defaults (no lookup of config files,
+    /// which would depend on the current directory), as the camera's side does: to use a file,
+    /// name it on both sides.
     pub iceoryx2_config: Option<PathBuf>,
     /// The node's name, shown by `iox2 node list`.
     pub node_name: String,
@@ -170,14 +171,17 @@ impl PoseService {
         })?;
         // Disabled: iceoryx2's own SIGTERM/SIGINT handler would replace the daemon's and
         // swallow SIGTERM (see shared/notes/iceoryx2.md).
-        let mut builder = NodeBuilder::new()
+        // Without a file, iceoryx2's defaults given explicitly: left to itself it looks up
+        // config files (relative to the current directory too) and warns "No config file was
+        // loaded" on every start. The camera's side does the same (transport.py).
+        let iox_config = match &config.iceoryx2_config {
+            Some(path) => load_iceoryx2_config(path)?,
+            None => Config::default(),
+        };
+        let node = NodeBuilder::new()
             .name(&node_name)
-            .signal_handling_mode(SignalHandlingMode::Disabled);
-        if let Some(path) = &config.iceoryx2_config {
-            let iox_config = load_iceoryx2_config(path)?;
-            builder = builder.config(&iox_config);
-        }
-        let node = builder
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .config(&iox_config)
             .create::<ipc::Service>()
             .map_err(|e| iox_error("create a node", service, e))?;
         let pubsub = node

@@ -81,7 +81,11 @@ def _create_node(
     builder = (
         iox2.NodeBuilder.new().name(name).signal_handling_mode(iox2.SignalHandlingMode.Disabled)
     )
-    if iceoryx2_config is not None:
+    if iceoryx2_config is None:
+        # The defaults given explicitly, as the daemon does: iceoryx2's own lookup depends on
+        # the current directory and warns "No config file was loaded" when it finds none.
+        builder = builder.config(iox2.config.default())
+    else:
         path = Path(iceoryx2_config)
         if not path.is_file():
             raise PoseTransportError(f"cannot load iceoryx2 config {path}: no such file")
@@ -196,9 +200,9 @@ class PosePublisher(_Port):
     """Publishes robot poses; the three-line API for users' own vision code.
 
     service: iceoryx2 service name (the daemon's `pose.service`); iceoryx2_config: the iceoryx2
-    config file both sides must share (None: iceoryx2's own lookup, which depends on the current
-    directory); source_id: a number that tells cameras apart; handle_sigterm: make SIGTERM unwind
-    so that the node is removed on exit.
+    config file both sides must share (None: iceoryx2's built-in defaults, as the daemon's side
+    without `pose.iceoryx2_config`); source_id: a number that tells cameras apart;
+    handle_sigterm: make SIGTERM unwind so that the node is removed on exit.
     """
 
     def __init__(
