@@ -165,6 +165,34 @@ def wait_for_poses(service: str, n: int = 3) -> list[Received]:
     return got
 
 
+def test_sigusr1_switches_to_the_next_surface_change_table(service: str, tmp_path: Path) -> None:
+    ice = tmp_path / "ice.csv"
+    ice.write_text(Path(PAPER).read_text())
+    # The tables in order: the timed ones by time (this one brought forward), then signal= ones.
+    proc = start_sim(
+        service, "--surface-change", f"signal={ice}", "--surface-change", f"3600={PAPER}"
+    )
+    try:
+        wait_for_poses(service)  # running, so the handler is installed
+        for _ in range(3):
+            proc.send_signal(signal.SIGUSR1)
+            time.sleep(0.5)
+        assert proc.poll() is None, "SIGUSR1 killed the camera"
+        proc.send_signal(signal.SIGTERM)
+        _out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "SIGUSR1 (kill -USR1" in err, err
+    changes = [line for line in err.splitlines() if "surface change" in line]
+    assert changes == [
+        f"softgait-vision sim: surface change (on SIGUSR1): rewards from {PAPER}",
+        f"softgait-vision sim: surface change (on SIGUSR1): rewards from {ice}",
+        "softgait-vision sim: surface change on SIGUSR1, but no table is left: the surface stays",
+    ], err
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signals_exit_cleanly_without_a_dead_node(
     service: str, pose_probe: Path, sig: signal.Signals

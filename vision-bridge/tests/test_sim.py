@@ -163,6 +163,73 @@ def test_noise_dropouts_outliers_latency_and_surface_change(service: str) -> Non
     assert outliers >= 1, "no outlier among the received frames (5 % of about 90)"
 
 
+def test_a_requested_surface_change_switches_to_the_next_table(service: str) -> None:
+    # Issue 13: a surface change on request (the CLI's SIGUSR1), not only at a time after the
+    # camera's start that a user has to guess. Requests take the tables in order.
+    channel = f"vcan-{uuid.uuid4().hex[:8]}"
+    table = RewardTable.from_csv(PAPER)
+
+    def scaled(f: float, name: str) -> RewardTable:
+        arcs = {k: type(v)(v.dx * f, v.dy, v.dtheta_deg) for k, v in table.arcs.items()}
+        return RewardTable(3, arcs, name)
+
+    half, double = scaled(0.5, "half-dx"), scaled(2.0, "double-dx")
+    board = can.Bus(interface="virtual", channel=channel)
+    camera_bus = can.Bus(interface="virtual", channel=channel)
+    truth = GroundTruth(table, DEFAULT_LIMBS, coincidence_ms=25, initial="000")
+    logged: list[str] = []
+    with PosePublisher(service) as pub:
+        cam = SyntheticCamera(
+            camera_bus,
+            truth,
+            CameraModel(rate_hz=100.0),
+            publisher_sink(pub),
+            surface_changes=[SurfaceChange(None, half), SurfaceChange(None, double)],
+            log=logged.append,
+        )
+        thread = start_camera(cam)
+
+        def step(state: str) -> None:
+            n = len(truth.transitions)
+            deadline = time.monotonic() + 5
+            while len(truth.transitions) == n and time.monotonic() < deadline:
+                send_state(board, state)
+                time.sleep(0.02)
+
+        def request(why: str) -> None:
+            n = len(logged)
+            cam.request_surface_change(why)
+            deadline = time.monotonic() + 5
+            while len(logged) == n and time.monotonic() < deadline:
+                time.sleep(0.01)
+
+        step("001")  # the original table
+        time.sleep(0.5)  # no surface change comes by itself
+        step("011")
+        request("on SIGUSR1")
+        step("111")
+        request("on SIGUSR1")
+        step("110")
+        request("on SIGUSR1")  # none left
+        step("100")
+        cam.stop()
+        thread.join(5)
+    board.shutdown()
+    camera_bus.shutdown()
+    assert [t.reward for t in truth.transitions] == [
+        table.arcs["000", "001"],
+        table.arcs["001", "011"],
+        half.arcs["011", "111"],
+        double.arcs["111", "110"],
+        double.arcs["110", "100"],
+    ]
+    assert logged == [
+        "surface change (on SIGUSR1): rewards from half-dx",
+        "surface change (on SIGUSR1): rewards from double-dx",
+        "surface change on SIGUSR1, but no table is left: the surface stays",
+    ]
+
+
 @pytest.mark.parametrize(
     "kwargs,message",
     [

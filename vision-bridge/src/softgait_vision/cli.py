@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -148,7 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="SECONDS=CSV",
-        help="from SECONDS after start, use this reward table (repeatable)",
+        help="from SECONDS after start, use this reward table; signal=CSV: only when the "
+        "camera gets SIGUSR1, which switches to the next table given here (repeatable)",
     )
     sim.add_argument(
         "--coincidence-ms",
@@ -363,12 +366,15 @@ def _run_sim(args: argparse.Namespace) -> int:
     changes = []
     for spec in args.surface_change:
         at, sep, path = spec.partition("=")
+        at_s: float | None
         try:
-            at_s = float(at)
+            at_s = None if at == "signal" else float(at)
         except ValueError:
             at_s = -1.0
-        if not sep or not path or not (at_s >= 0 and math.isfinite(at_s)):
-            raise UsageError(f"--surface-change {spec!r}: expected SECONDS=CSV, e.g. 60=ice.csv")
+        if not sep or not path or not (at_s is None or (at_s >= 0 and math.isfinite(at_s))):
+            raise UsageError(
+                f"--surface-change {spec!r}: expected SECONDS=CSV or signal=CSV, e.g. 60=ice.csv"
+            )
         changes.append(SurfaceChange(at_s, RewardTable.from_csv(path)))
     x, y, theta_deg = args.start
     if not all(math.isfinite(v) for v in args.start):
@@ -418,6 +424,17 @@ def _run_sim(args: argparse.Namespace) -> int:
                 ),
                 file=sys.stderr,
             )
+            # A surface change when the user wants it, not at a time guessed in advance (and a
+            # SIGUSR1 with no table left is logged, not the default's death of the camera).
+            signal.signal(
+                signal.SIGUSR1, lambda _sig, _frame: cam.request_surface_change("on SIGUSR1")
+            )
+            if changes:
+                print(
+                    f"softgait-vision sim: SIGUSR1 (kill -USR1 {os.getpid()}) switches to the "
+                    "next --surface-change table",
+                    file=sys.stderr,
+                )
             try:
                 cam.run(args.duration)
             except (KeyboardInterrupt, Shutdown):

@@ -25,7 +25,9 @@ Ground truth, precisely (what happens when limbs do not switch together):
   own reward from the table, even though the daemon never commanded 001. Every pair of states is an
   arc of the complete graph, so every observed change has a reward; an arc missing from a sparse
   table moves the robot by nothing and is counted in `unknown_arcs`.
-* A surface change swaps the reward table at its time; arcs committed from then on use the new one.
+* A surface change swaps the reward table at its time, or when asked to
+  (`SyntheticCamera.request_surface_change`, which the CLI calls on SIGUSR1); arcs committed from
+  then on use the new one.
 * Time is the kernel's: a status report counts from when the CAN socket received it (its receive
   timestamp), and every report received before a frame is captured is applied before it. A camera
   that falls behind its socket (a slow start, a loaded machine) so still shows the robot as it was
@@ -379,7 +381,8 @@ Publish = Callable[[Pose2, int, int], None]
 
 @dataclass
 class SurfaceChange:
-    at_s: float
+    at_s: float | None
+    """Seconds after the camera's start; None: only when requested (SIGUSR1 in the CLI)."""
     table: RewardTable
 
 
@@ -404,7 +407,12 @@ class SyntheticCamera:
         self.truth = truth
         self.camera = camera
         self.publish = publish
-        self.surface_changes = sorted(surface_changes or [], key=lambda s: s.at_s)
+        # Timed changes in time order, then the ones only requested, in the order given: a
+        # request takes the first still pending, so it can also bring a timed one forward.
+        self.surface_changes = sorted(
+            surface_changes or [], key=lambda s: (s.at_s is None, s.at_s or 0.0)
+        )
+        self._change_requested: str | None = None
         self.truth_writer = truth_writer
         self.log = log or (lambda _msg: None)
         self.sequence = 0
@@ -429,6 +437,17 @@ class SyntheticCamera:
 
     def stop(self) -> None:
         self.stopped = True
+
+    def request_surface_change(self, why: str = "requested") -> None:
+        """Switches to the next pending surface change's table at the loop's next pass.
+
+        Only sets a flag, so a signal handler may call it; `why` goes into the log line."""
+        self._change_requested = why
+
+    def _change_surface(self, change: SurfaceChange, when: str) -> None:
+        check_limbs(list(self.truth.limb_index), change.table)
+        self.truth.table = change.table
+        self.log(f"surface change ({when}): rewards from {change.table.source}")
 
     def _on_transitions(self, done: list[Transition]) -> None:
         for t in done:
@@ -496,11 +515,14 @@ class SyntheticCamera:
             now = time.monotonic_ns()
             if end is not None and now >= end:
                 break
-            while changes and now >= start + changes[0].at_s * 1e9:
-                change = changes.pop(0)
-                check_limbs(list(self.truth.limb_index), change.table)
-                self.truth.table = change.table
-                self.log(f"surface change: rewards from {change.table.source}")
+            while changes and (at := changes[0].at_s) is not None and now >= start + at * 1e9:
+                self._change_surface(changes.pop(0), f"{at:g} s after start")
+            if (why := self._change_requested) is not None:
+                self._change_requested = None
+                if changes:
+                    self._change_surface(changes.pop(0), why)
+                else:
+                    self.log(f"surface change {why}, but no table is left: the surface stays")
             if now >= next_frame:
                 self._capture()
                 next_frame += period_ns
