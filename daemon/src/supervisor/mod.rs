@@ -683,7 +683,10 @@ impl Supervisor {
                     generation,
                     kind: match kind {
                         GaitKind::Explore => PlanKind::Explore,
-                        GaitKind::Task => PlanKind::Task,
+                        // The supervisor offers no routes yet (the navigation mode will);
+                        // arm here only so that this branch builds against softgait-rt's
+                        // route programs.
+                        GaitKind::Task | GaitKind::Route => PlanKind::Task,
                     },
                     walk: gait
                         .walk()
