@@ -426,6 +426,12 @@ pub struct Status {
     pub last_error: Option<String>,
     /// Events the loop had to drop because the ring was full.
     pub dropped_events: u64,
+    /// Faults the loop reported since the start (events, each of one or more limbs).
+    #[serde(default)]
+    pub faults: u64,
+    /// Task plans made since the start (every re-plan, the first one included).
+    #[serde(default)]
+    pub replans: u64,
 }
 
 /// The drift test's view of the last gait period.
@@ -449,6 +455,23 @@ pub struct LoopStatus {
     pub max_late_us: f64,
     pub rate_hz: u32,
     pub io: IoStatus,
+    /// The wake-up latency of every tick since the start, from the loop's live histogram
+    /// (absent from a daemon that does not share it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency: Option<LatencyStatus>,
+}
+
+/// Quantiles of the loop's wake-up latency (microseconds; a bucket's upper edge, capped at the
+/// maximum), with the count and sum of every tick's latency.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct LatencyStatus {
+    pub count: u64,
+    pub sum_us: f64,
+    pub p50_us: f64,
+    pub p90_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
 }
 
 /// The bus and the pose subscriber.
@@ -579,6 +602,8 @@ mod tests {
             adopted_ns: None,
             last_error: None,
             dropped_events: 0,
+            faults: 2,
+            replans: 3,
         }
     }
 
@@ -635,6 +660,15 @@ mod tests {
                     publishers_dead: 0,
                 },
             },
+            latency: Some(LatencyStatus {
+                count: 1000,
+                sum_us: 15_000.0,
+                p50_us: 12.0,
+                p90_us: 20.0,
+                p99_us: 41.0,
+                p999_us: 70.0,
+                max_us: 80.0,
+            }),
         }
     }
 

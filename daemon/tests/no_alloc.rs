@@ -50,11 +50,18 @@ fn loop_step_allocates_nothing_over_many_ticks_and_gait_swaps() {
             // Everything the loop uses is built before counting starts.
             let mut ex = Executor::new(params);
             let mut robot = SimRobot::new(3, vec![[0.5, 0.0, 1.0]; 64]);
+            // The loop's statistics too: run_loop publishes them (and records the live
+            // latency histogram) every tick.
+            let loop_stats = softgait_rt::run::LoopStats::default();
+            let mut ticker = softgait_rt::run::Ticker::new(MS, 0);
             alloc_count::arm();
             for i in 1..=TICKS {
                 let now = i * MS;
                 let pose = robot.camera;
                 tick(&mut ex, &mut robot, now, pose.as_ref(), &mut take, &mut tx);
+                let deadline = ticker.schedule(now);
+                ticker.complete(deadline, now + i % 50 * 1000);
+                loop_stats.publish(&ticker, i % 50 * 1000);
                 tick_no.store(i, Ordering::Release);
                 if i % 1000 == 0 {
                     // Let the supervisor thread run on a busy machine.
@@ -63,6 +70,7 @@ fn loop_step_allocates_nothing_over_many_ticks_and_gait_swaps() {
             }
             alloc_count::disarm();
             done.store(true, Ordering::Release);
+            assert_eq!(loop_stats.latency.snapshot().count(), TICKS);
             (ex.stats, robot.writes)
         })
     };

@@ -575,3 +575,85 @@ fn a_flapping_limb_is_held_out_of_the_gait_longer_each_time() {
     assert!(w.sup.status().faulty_limbs.is_empty());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// One event as a subscriber sees it: its level and its fields as text.
+type Logged = (tracing::Level, std::collections::BTreeMap<String, String>);
+
+/// Collects every event on this thread (the journald layer gets the same level and fields).
+struct Capture(std::sync::Arc<std::sync::Mutex<Vec<Logged>>>);
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for Capture {
+    fn on_event(&self, e: &tracing::Event<'_>, _: tracing_subscriber::layer::Context<'_, S>) {
+        struct Fields(std::collections::BTreeMap<String, String>);
+        impl tracing::field::Visit for Fields {
+            fn record_str(&mut self, f: &tracing::field::Field, v: &str) {
+                self.0.insert(f.name().into(), v.into());
+            }
+            fn record_debug(&mut self, f: &tracing::field::Field, v: &dyn std::fmt::Debug) {
+                self.0.insert(f.name().into(), format!("{v:?}"));
+            }
+        }
+        let mut fields = Fields(Default::default());
+        e.record(&mut fields);
+        self.0
+            .lock()
+            .unwrap()
+            .push((*e.metadata().level(), fields.0));
+    }
+}
+
+/// What `journalctl -p warning LIMB=3` and `journalctl MODE=walking` find: the supervisor's
+/// fault line is a warning with the limb and the cause as fields, its re-plan an info line with
+/// the mode and the gait, and exploring and stopping say their mode too. (The journald layer
+/// turns each field into an upper-cased journal field and each level into its priority:
+/// softgait::service::log.)
+#[test]
+fn a_fault_is_logged_as_a_warning_with_limb_and_cause_and_the_replan_with_mode_and_gait() {
+    use tracing_subscriber::layer::SubscriberExt;
+    let logged = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let subscriber = tracing_subscriber::registry().with(Capture(logged.clone()));
+    let dir = temp_dir("logfields");
+    let gait = tracing::subscriber::with_default(subscriber, || {
+        let mut w = World::new(config(&dir, false));
+        // Explores from scratch, plans, then limb 3's board reports an open coil.
+        assert!(w.run_until(600.0, |s| s.mode() == Mode::Walking));
+        w.robot.faulted = 0b001;
+        assert!(w.run_until(2.0, |s| s.status().faulty_limbs == vec![3]));
+        w.sup.status().plan.clone().unwrap()
+    });
+    let logged = logged.lock().unwrap();
+    let message = |i: usize| logged[i].1.get("message").cloned().unwrap_or_default();
+    let find = |text: &str, from: usize| {
+        (from..logged.len())
+            .find(|&i| message(i) == text)
+            .unwrap_or_else(|| panic!("no {text:?} after line {from}: {logged:?}"))
+    };
+    let explore = find("exploring", 0);
+    assert_eq!(logged[explore].0, tracing::Level::INFO);
+    assert_eq!(logged[explore].1["mode"], "exploring");
+    assert!(
+        logged[explore].1["gait"].starts_with("#1 "),
+        "{:?}",
+        logged[explore]
+    );
+    let first = find("re-planned", explore);
+    assert_eq!(logged[first].1["mode"], "walking");
+    let fault = find("limb fault: re-planning without those limbs", first);
+    let (level, f) = &logged[fault];
+    assert_eq!(*level, tracing::Level::WARN);
+    assert_eq!(f["limb"], "3");
+    assert_eq!(f["cause"], "hardware: open circuit");
+    assert!(f["fault"].contains("limb 3 (right): open circuit"), "{f:?}");
+    let replan = find("re-planned", fault);
+    let (level, f) = &logged[replan];
+    assert_eq!(*level, tracing::Level::INFO);
+    assert_eq!(f["mode"], "walking");
+    assert_eq!(f["why"], "limb fault");
+    // The gait of the line is the one planned without limb 3.
+    assert_eq!(
+        f["gait"],
+        format!("#{} {}", gait.generation, gait.walk.join(" "))
+    );
+    assert_eq!(gait.stuck_limbs, vec![3]);
+    std::fs::remove_dir_all(&dir).ok();
+}

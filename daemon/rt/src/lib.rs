@@ -15,7 +15,7 @@
 //! | [`ring`], [`slot`] | the wait-free event ring and gait slot between the loop and the supervisor |
 //! | [`latest`] | `PoseCell`: the latest accepted pose, a seqlock the supervisor reads |
 //! | [`clock`] | `monotonic_ns`, `sleep_until_ns`, `period_ns` |
-//! | [`run`] | `RtSettings`, `Ticker`, `LatencyHistogram`, `LoopStats`, `run_loop`, `bench_loop` |
+//! | [`run`] | `RtSettings`, `Ticker`, `LatencyHistogram`, `LiveHistogram`, `LoopStats`, `run_loop`, `bench_loop` |
 //! | `sim` | `SimRobot` (feature `sim`, a test double) |
 
 pub mod clock;

@@ -163,14 +163,20 @@ impl LatencyHistogram {
         }
     }
 
+    /// The bucket of a latency of `ns`.
     #[inline]
-    pub fn record(&mut self, ns: u64) {
-        let us = (ns / 1000) as usize;
-        let i = if us < Self::FINE {
+    fn bucket(ns: u64) -> usize {
+        let us = usize::try_from(ns / 1000).unwrap_or(usize::MAX);
+        if us < Self::FINE {
             us
         } else {
             (Self::FINE + (us - Self::FINE) / Self::COARSE_STEP).min(Self::BUCKETS - 1)
-        };
+        }
+    }
+
+    #[inline]
+    pub fn record(&mut self, ns: u64) {
+        let i = Self::bucket(ns);
         self.buckets[i] += 1;
         self.count += 1;
         if ns > self.max_ns {
@@ -236,6 +242,73 @@ impl LatencyHistogram {
     }
 }
 
+/// The live twin of [`LatencyHistogram`]: the same buckets as relaxed atomics, so the loop
+/// records into it wait-free (one `fetch_add` per tick, no lock, no allocation) while another
+/// thread reads it for the status. A reader may see a tick's bucket before its sum: each figure
+/// is off by at most the ticks recorded during the read, which is fine for monitoring.
+pub struct LiveHistogram {
+    /// Allocated once, at construction (168 KiB: kept off the stack).
+    buckets: Box<[AtomicU64]>,
+    sum_ns: AtomicU64,
+    max_ns: AtomicU64,
+}
+
+impl Default for LiveHistogram {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl std::fmt::Debug for LiveHistogram {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LiveHistogram")
+            .field("sum_ns", &self.sum_ns)
+            .field("max_ns", &self.max_ns)
+            .finish_non_exhaustive()
+    }
+}
+
+impl LiveHistogram {
+    pub fn new() -> Self {
+        LiveHistogram {
+            buckets: (0..LatencyHistogram::BUCKETS)
+                .map(|_| AtomicU64::new(0))
+                .collect(),
+            sum_ns: AtomicU64::new(0),
+            max_ns: AtomicU64::new(0),
+        }
+    }
+
+    /// Called by the loop: wait-free, allocation-free.
+    #[inline]
+    pub fn record(&self, ns: u64) {
+        if let Some(b) = self.buckets.get(LatencyHistogram::bucket(ns)) {
+            b.fetch_add(1, Ordering::Relaxed);
+        }
+        // Wrapping: a sum of u64 nanoseconds overflows after 584 years of latency.
+        self.sum_ns.fetch_add(ns, Ordering::Relaxed);
+        self.max_ns.fetch_max(ns, Ordering::Relaxed);
+    }
+
+    /// A copy for quantiles (allocates: for the reader's thread, never the loop's).
+    pub fn snapshot(&self) -> Box<LatencyHistogram> {
+        let mut h = Box::new(LatencyHistogram::new());
+        let mut count = 0u64;
+        for (dst, src) in h.buckets.iter_mut().zip(self.buckets.iter()) {
+            *dst = src.load(Ordering::Relaxed);
+            count = count.saturating_add(*dst);
+        }
+        h.count = count;
+        h.max_ns = self.max_ns.load(Ordering::Relaxed);
+        h
+    }
+
+    /// The sum of every latency recorded, in nanoseconds (for a summary's `_sum`).
+    pub fn sum_ns(&self) -> u64 {
+        self.sum_ns.load(Ordering::Relaxed)
+    }
+}
+
 /// Counters the loop publishes for the rest of the process (status, watchdog, warnings).
 /// Relaxed atomics: each value is meaningful on its own.
 #[derive(Debug, Default)]
@@ -244,6 +317,8 @@ pub struct LoopStats {
     pub overruns: AtomicU64,
     pub last_late_ns: AtomicU64,
     pub max_late_ns: AtomicU64,
+    /// Every tick's wake-up latency, live (the exit histogram is the loop's own copy).
+    pub latency: LiveHistogram,
 }
 
 impl LoopStats {
@@ -253,6 +328,7 @@ impl LoopStats {
         self.overruns.store(t.overruns, Ordering::Relaxed);
         self.last_late_ns.store(late_ns, Ordering::Relaxed);
         self.max_late_ns.fetch_max(late_ns, Ordering::Relaxed);
+        self.latency.record(late_ns);
     }
 }
 
@@ -566,6 +642,34 @@ mod tests {
         );
         h.record(10_000_000_000); // 10 s: overflow, quantile capped at the exact max
         assert_eq!(h.quantile_us(1.0), 10_000_000.0);
+    }
+
+    #[test]
+    fn the_live_histogram_gives_the_quantiles_of_the_exit_one() {
+        let live = LiveHistogram::new();
+        let mut exit = LatencyHistogram::new();
+        for us in 1..=1000u64 {
+            live.record(us * 1000 - 500);
+            exit.record(us * 1000 - 500);
+        }
+        live.record(50_000_000);
+        exit.record(50_000_000);
+        let snap = live.snapshot();
+        assert_eq!(snap.count(), 1001);
+        assert_eq!(snap.max_ns(), 50_000_000);
+        for q in [0.5, 0.9, 0.99, 0.999, 1.0] {
+            assert_eq!(snap.quantile_us(q), exit.quantile_us(q), "q = {q}");
+        }
+        assert_eq!(snap.quantile_us(0.5), 501.0); // rank 501 of 1001
+        assert_eq!(
+            live.sum_ns(),
+            (1..=1000u64).map(|us| us * 1000 - 500).sum::<u64>() + 50_000_000
+        );
+        // Published through LoopStats as the loop does.
+        let stats = LoopStats::default();
+        let t = Ticker::new(1000, 0);
+        stats.publish(&t, 7_000);
+        assert_eq!(stats.latency.snapshot().quantile_us(1.0), 7.0);
     }
 
     #[test]

@@ -155,24 +155,19 @@ fn bench(seconds: f64, args: &Args) -> ExitCode {
     ExitCode::SUCCESS
 }
 
-/// tracing to stderr; under journald (`$JOURNAL_STREAM`) without timestamps or colours, which
-/// journald adds or does not want; colours only on a terminal (a log file gets plain text). The
-/// ILP solver's per-solve chatter is filtered out.
+/// tracing to journald with priorities and fields when stderr is the journal, else to stderr
+/// (softgait::service::log). The ILP solver's per-solve chatter is filtered out.
 fn init_tracing() {
-    use std::io::IsTerminal;
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_env("SOFTGAIT_LOG")
         .unwrap_or_else(|_| EnvFilter::new("info"))
         .add_directive("microlp=warn".parse().expect("static directive"))
         .add_directive("good_lp=warn".parse().expect("static directive"));
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal());
-    if std::env::var_os("JOURNAL_STREAM").is_some() {
-        builder.without_time().with_ansi(false).init();
-    } else {
-        builder.init();
+    if let (_, Some(e)) = softgait::service::log::init(filter) {
+        tracing::warn!(
+            error = %e,
+            "journald's socket cannot be reached: logging as text to the journal's stream"
+        );
     }
     // A panic on any thread is logged like every other error, with the thread and the place
     // (the default hook's line would bypass the log's format and filters). The main thread

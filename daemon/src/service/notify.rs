@@ -33,7 +33,18 @@ impl Notifier {
         let Some(path) = std::env::var_os("NOTIFY_SOCKET") else {
             return Ok(Notifier { sock: None });
         };
-        let path = path.to_string_lossy().into_owned();
+        Notifier::to_address(&path.to_string_lossy())
+    }
+
+    /// A notifier that sends nothing (not started by systemd).
+    pub fn disabled() -> Notifier {
+        Notifier { sock: None }
+    }
+
+    /// To the socket `path` (a path, or an abstract name starting with `@`), as
+    /// `$NOTIFY_SOCKET` names it.
+    pub fn to_address(path: &str) -> Result<Notifier, NotifyError> {
+        let path = path.to_string();
         let socket = |source| NotifyError::Socket {
             path: path.clone(),
             source,

@@ -35,6 +35,10 @@ pub fn run_thread<const N: usize>(
     let mut publisher = Publisher::default();
     publisher.publish(&sup, &shared);
     let stop_control = AtomicBool::new(false);
+    // systemctl status's line; main reports a NOTIFY_SOCKET it cannot use.
+    let mut unit_status = super::unit_status::StatusNotifier::new(
+        super::notify::Notifier::from_env().unwrap_or_else(|_| super::notify::Notifier::disabled()),
+    );
     std::thread::scope(|scope| {
         if let Some(server) = control {
             let (shared, stats, stop_control) = (&shared, &*stats, &stop_control);
@@ -70,6 +74,13 @@ pub fn run_thread<const N: usize>(
                 sup.poll(crate::rt::monotonic_ns(), &mut events, &mut offer);
             }
             publisher.publish(&sup, &shared);
+            if unit_status.is_enabled() {
+                let text = super::unit_status::status_text(
+                    sup.status(),
+                    &sup.task().objective.to_string(),
+                );
+                unit_status.update(crate::rt::monotonic_ns(), &text);
+            }
             std::thread::sleep(std::time::Duration::from_millis(poll_ms.max(1)));
         }
         stop_control.store(true, Ordering::Release);

@@ -182,6 +182,8 @@ impl Supervisor {
                 adopted_ns: None,
                 last_error: start_warning,
                 dropped_events: 0,
+                faults: 0,
+                replans: 0,
             },
             implausible_warned: crate::rt::RateLimiter::new(5_000_000_000),
             stopped_why: None,
@@ -423,7 +425,13 @@ impl Supervisor {
                             self.status.last_period = Some(PeriodSummary::from(&report));
                             if let Some(d) = report.drift {
                                 self.status.drifts += 1;
-                                warn!(evidence = %d, "drift: the surface changed; re-exploring");
+                                warn!(
+                                    evidence = %d,
+                                    cause = "drift",
+                                    mode = self.mode.name(),
+                                    gait = %self.gait_text(),
+                                    "drift: the surface changed; re-exploring"
+                                );
                                 // The old surface's rewards are kept, not lost: saved aside.
                                 if let Err(e) =
                                     self.learner.save_as(&self.state_dir, BEFORE_DRIFT_FILE)
@@ -553,7 +561,19 @@ impl Supervisor {
             FaultKind::Hardware => what,
             _ => format!("{what}: limbs {limbs:?}"),
         };
-        warn!(fault = %text, "limb fault: re-planning without those limbs");
+        // The journal's LIMB and CAUSE: `journalctl LIMB=2`, `journalctl -p warning`.
+        let limb = limbs
+            .iter()
+            .map(|k| k.to_string())
+            .collect::<Vec<_>>()
+            .join(",");
+        warn!(
+            fault = %text,
+            limb = %limb,
+            cause = %fault_cause(&f, &limbs),
+            "limb fault: re-planning without those limbs"
+        );
+        self.status.faults += 1;
         self.status.last_fault = Some(text);
         self.status.last_fault_ns = Some(f.t_ns);
         self.health
@@ -567,7 +587,7 @@ impl Supervisor {
             // mode to return to is kept for when a limb recovers.
             self.status.mode = Mode::Stopped;
             self.status.last_error = Some(ALL_FAULTED.into());
-            warn!("{ALL_FAULTED}");
+            warn!(mode = Mode::Stopped.name(), "{ALL_FAULTED}");
             return;
         }
         match self.mode {
@@ -588,7 +608,13 @@ impl Supervisor {
             Ok(gait) => {
                 self.mode = Mode::Exploring;
                 self.offer_gait(offer, GaitKind::Explore, &gait, &graph, [0.0; 3], true, 0.0);
-                info!(why, arcs = graph.transition_count(), "exploring");
+                info!(
+                    why,
+                    arcs = graph.transition_count(),
+                    mode = self.mode.name(),
+                    gait = %self.gait_text(),
+                    "exploring"
+                );
             }
             Err(e) => self.stop(format!("cannot explore: {e}")),
         }
@@ -634,7 +660,17 @@ impl Supervisor {
                     p.optimal,
                     ms,
                 );
-                info!(why, solve_ms = ms, objective = ?planned, "re-planned");
+                if self.mode == Mode::Walking {
+                    self.status.replans += 1;
+                    info!(
+                        why,
+                        solve_ms = ms,
+                        objective = ?planned,
+                        mode = self.mode.name(),
+                        gait = %self.gait_text(),
+                        "re-planned"
+                    );
+                }
             }
             Err(e) => self.stop(format!("planning failed: {e}")),
         }
@@ -715,12 +751,40 @@ impl Supervisor {
         }
     }
 
+    /// The latest gait for the log's GAIT field: its generation and walk (`#3 000 011 000`).
+    fn gait_text(&self) -> String {
+        match &self.plan {
+            Some(p) => format!("#{} {}", p.generation, p.walk.join(" ")),
+            None => "none".into(),
+        }
+    }
+
     fn stop(&mut self, why: String) {
-        warn!(reason = %why, "no gait to run");
+        warn!(reason = %why, mode = Mode::Stopped.name(), "no gait to run");
         self.mode = Mode::Stopped;
         self.status.mode = Mode::Stopped;
         self.stopped_why = Some(why.clone());
         self.status.last_error = Some(why);
+    }
+}
+
+/// A fault's cause for the log's CAUSE field: the kind, and for a hardware fault what each
+/// limb's board reported.
+fn fault_cause(f: &FaultEvent, limbs: &[usize]) -> String {
+    match f.kind {
+        FaultKind::TransitionTimeout { .. } => "transition timeout".into(),
+        FaultKind::OnTimeLimit => "on-time limit".into(),
+        FaultKind::Hardware => {
+            let why: Vec<String> = limbs
+                .iter()
+                .map(|&k| {
+                    softgait_rt::hardware::cause::describe(
+                        f.causes.get(k - 1).copied().unwrap_or(0),
+                    )
+                })
+                .collect();
+            format!("hardware: {}", why.join("; "))
+        }
     }
 }
 

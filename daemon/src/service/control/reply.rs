@@ -1,8 +1,8 @@
 //! The reply lines: errors, the rendered reads and the status with the loop's counters.
 
 use crate::protocol::{
-    CanStatus, CommandReply, ErrorReply, GaitReply, GraphReply, IoStatus, LoopStatus, RewardsReply,
-    Status, StatusReply, VisionStatus, ok_line,
+    CanStatus, CommandReply, ErrorReply, GaitReply, GraphReply, IoStatus, LatencyStatus,
+    LoopStatus, RewardsReply, Status, StatusReply, VisionStatus, ok_line,
 };
 use crate::supervisor::Supervisor;
 use std::sync::Arc;
@@ -68,8 +68,23 @@ pub(super) fn status_reply(status: &Status, rate_hz: u32, stats: &crate::rt::Loo
             max_late_us: r(&stats.max_late_ns) as f64 / 1e3,
             rate_hz,
             io: io_status(&stats.io, now),
+            latency: Some(latency_status(&stats.latency)),
         },
     })
+}
+
+/// The live histogram's figures for the status (a 21k-bucket pass: on the control thread).
+pub fn latency_status(h: &softgait_rt::run::LiveHistogram) -> LatencyStatus {
+    let snap = h.snapshot();
+    LatencyStatus {
+        count: snap.count(),
+        sum_us: h.sum_ns() as f64 / 1e3,
+        p50_us: snap.quantile_us(0.50),
+        p90_us: snap.quantile_us(0.90),
+        p99_us: snap.quantile_us(0.99),
+        p999_us: snap.quantile_us(0.999),
+        max_us: snap.max_ns() as f64 / 1e3,
+    }
 }
 
 /// The bus and pose counters as the status reply's `loop.io`.

@@ -1,0 +1,138 @@
+//! Where the daemon's log goes: journald's native protocol when stderr is the journal (every
+//! line with its priority and the tracing fields as journal fields: `journalctl -p warning`,
+//! `journalctl LIMB=2`), else text on stderr.
+//!
+//! "stderr is the journal" is systemd's rule (sd_journal_stream_fd, systemd.exec's
+//! `$JOURNAL_STREAM`): the variable holds `DEVICE:INODE` of the stream systemd connected, and
+//! only when stderr is still that file (not redirected by a wrapper or a shell) does the
+//! process talk to journald directly.
+
+use std::ffi::OsStr;
+use tracing_journald::{Priority, PriorityMappings};
+
+/// Whether `$JOURNAL_STREAM` (`journal_stream`) names the file stderr is (`stderr`: its device
+/// and inode, None if it cannot be looked at).
+pub fn stderr_is_journal(journal_stream: Option<&OsStr>, stderr: Option<(u64, u64)>) -> bool {
+    let (Some(value), Some((dev, ino))) = (journal_stream.and_then(OsStr::to_str), stderr) else {
+        return false;
+    };
+    let Some((d, i)) = value.split_once(':') else {
+        return false;
+    };
+    d.parse::<u64>() == Ok(dev) && i.parse::<u64>() == Ok(ino)
+}
+
+/// stderr's device and inode.
+pub fn stderr_dev_ino() -> Option<(u64, u64)> {
+    use std::os::fd::AsFd;
+    use std::os::unix::fs::MetadataExt;
+    let fd = std::io::stderr().as_fd().try_clone_to_owned().ok()?;
+    let meta = std::fs::File::from(fd).metadata().ok()?;
+    Some((meta.dev(), meta.ino()))
+}
+
+/// The journal's priorities: syslog's usual meaning (info is 6, informational, not
+/// tracing-journald's default of 5, notice), so `-p notice` stays for what needs a look.
+pub fn priorities() -> PriorityMappings {
+    PriorityMappings {
+        error: Priority::Error,
+        warn: Priority::Warning,
+        info: Priority::Informational,
+        debug: Priority::Debug,
+        trace: Priority::Debug,
+    }
+}
+
+/// The journald layer: fields without a prefix (`limb` is `LIMB`, as `journalctl LIMB=2`
+/// expects; tracing-journald upper-cases the names), the priorities above, `softgaitd` as the
+/// syslog identifier. Fails when journald's socket cannot be reached.
+pub fn journald_layer() -> std::io::Result<tracing_journald::Layer> {
+    Ok(tracing_journald::layer()?
+        .with_field_prefix(None)
+        .with_priority_mappings(priorities())
+        .with_syslog_identifier("softgaitd".into()))
+}
+
+/// Where the log went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogTarget {
+    Journald,
+    /// stderr is the journal but its socket was not reachable: text, as journald's stream reads.
+    JournalStream,
+    Stderr,
+}
+
+/// Installs the global subscriber with `filter`: journald when stderr is the journal, else
+/// stderr (colours only on a terminal; no timestamps when the journal reads the stream, which
+/// adds its own). Returns where the log goes and, if journald was wanted but not reachable, why.
+pub fn init(filter: tracing_subscriber::EnvFilter) -> (LogTarget, Option<std::io::Error>) {
+    use std::io::IsTerminal;
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    let journal = stderr_is_journal(
+        std::env::var_os("JOURNAL_STREAM").as_deref(),
+        stderr_dev_ino(),
+    );
+    let mut why = None;
+    if journal {
+        match journald_layer() {
+            Ok(layer) => {
+                tracing_subscriber::registry()
+                    .with(filter)
+                    .with(layer)
+                    .init();
+                return (LogTarget::Journald, None);
+            }
+            Err(e) => why = Some(e),
+        }
+    }
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal());
+    // A stream journald reads (ours, or a parent's) wants neither timestamps nor colours.
+    if journal || std::env::var_os("JOURNAL_STREAM").is_some() {
+        builder.without_time().with_ansi(false).init();
+        (LogTarget::JournalStream, why)
+    } else {
+        builder.init();
+        (LogTarget::Stderr, why)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_journal_is_used_only_when_the_stream_is_stderr_itself() {
+        let is = |v: Option<&str>, s| stderr_is_journal(v.map(OsStr::new), s);
+        assert!(is(Some("8:1234"), Some((8, 1234))));
+        // Redirected (`softgaitd 2>log` in a unit): another file, text to it.
+        assert!(!is(Some("8:1234"), Some((8, 1235))));
+        assert!(!is(Some("9:1234"), Some((8, 1234))));
+        // Not started by systemd, or a stderr that cannot be looked at.
+        assert!(!is(None, Some((8, 1234))));
+        assert!(!is(Some("8:1234"), None));
+        // Malformed values are not the journal.
+        for bad in ["", "8", "8:", ":1234", "8:1234:5", "x:1", "8:-1", " 8:1234"] {
+            assert!(!is(Some(bad), Some((8, 1234))), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn this_process_stderr_matches_its_own_device_and_inode() {
+        let (dev, ino) = stderr_dev_ino().unwrap();
+        let v = format!("{dev}:{ino}");
+        assert!(stderr_is_journal(Some(OsStr::new(&v)), stderr_dev_ino()));
+    }
+
+    #[test]
+    fn warnings_are_warning_errors_error_and_info_informational() {
+        let p = priorities();
+        assert_eq!(p.error as u8, b'3');
+        assert_eq!(p.warn as u8, b'4');
+        assert_eq!(p.info as u8, b'6');
+        assert_eq!(p.debug as u8, b'7');
+    }
+}
