@@ -1,5 +1,5 @@
 //! The `softgait` subcommands that talk to a running daemon over its control socket
-//! (`status`, `task`, `fault`, `rewards`, `gait`, `graph`, `watch`). The protocol is
+//! (`status`, `task`, `fault`, `rewards`, `gait`, `graph`, `watch`, `metrics`). The protocol is
 //! [`crate::protocol`]'s types: one request line, one reply line, both with the version.
 
 use crate::protocol::{
@@ -45,6 +45,11 @@ pub enum CliError {
     Config(#[from] crate::config::ConfigError),
     #[error("cannot write {path}")]
     File {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("cannot read {path}")]
+    Read {
         path: String,
         source: std::io::Error,
     },
@@ -142,6 +147,20 @@ pub enum ControlCommand {
         /// Stop after this many refreshes (default: until interrupted).
         #[arg(long)]
         count: Option<u64>,
+    },
+    /// The status as OpenMetrics text, for node_exporter's textfile collector: loop latency
+    /// quantiles and overruns, bus and pose counters, coverage, re-plans, faults, drifts.
+    Metrics {
+        #[command(flatten)]
+        at: SocketArgs,
+        /// openmetrics, or prometheus: the older text format node_exporter's textfile
+        /// collector and promtool read (counters typed by their _total name).
+        #[arg(long, value_enum, default_value_t = crate::metrics::Format::Openmetrics)]
+        format: crate::metrics::Format,
+        /// Read a status reply (as `softgait status --json` prints it) from FILE instead of
+        /// asking the daemon: for tests and for checking a saved status.
+        #[arg(long, value_name = "FILE", hide = true)]
+        from_status: Option<PathBuf>,
     },
 }
 
@@ -301,6 +320,25 @@ pub fn request_line(
 /// Runs one control subcommand; prints its result on stdout.
 pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
     match cmd {
+        ControlCommand::Metrics {
+            at,
+            format,
+            from_status,
+        } => {
+            let r: StatusReply = match from_status {
+                Some(file) => {
+                    let text = crate::config::read_text_bounded(&file, MAX_REPLY as u64).map_err(
+                        |source| CliError::Read {
+                            path: file.display().to_string(),
+                            source,
+                        },
+                    )?;
+                    parse_reply(text.trim_end().as_bytes())?
+                }
+                None => request(&at.path()?, &Request::Status, at.timeout()?)?,
+            };
+            print!("{}", crate::metrics::render(&r, format));
+        }
         ControlCommand::Status { at, json } => {
             let r: StatusReply = request(&at.path()?, &Request::Status, at.timeout()?)?;
             if json {

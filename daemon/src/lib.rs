@@ -2,12 +2,13 @@
 //! is the `softgait-rt` crate (`daemon/rt/`); this crate holds the io beside the loop (`io`,
 //! `pose`), the supervisor side (`supervisor`, with its `learning`, `drift` and `journal`), the
 //! service side (`service`: control socket, sd_notify, watchers, threads), and what the command
-//! line shares with the daemon (`config`, `protocol`, `map`, `cli_control`).
+//! line shares with the daemon (`config`, `protocol`, `map`, `cli_control`, `metrics`).
 
 pub mod cli_control;
 pub mod config;
 pub mod io;
 pub mod map;
+pub mod metrics;
 pub mod pose;
 pub mod protocol;
 pub mod rt;

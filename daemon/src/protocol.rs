@@ -746,6 +746,31 @@ mod tests {
         assert!(v.get("superseded").is_none(), "{v}");
     }
 
+    /// A status from a daemon before the fault and re-plan counts and the live latency (a
+    /// saved `status --json`, `softgait metrics --from-status`) still reads, with those absent.
+    #[test]
+    fn a_status_without_the_newer_fields_still_reads() {
+        let mut v: serde_json::Value = serde_json::from_str(&ok_line(&StatusReply {
+            status: status(),
+            rt: loop_status(),
+        }))
+        .unwrap();
+        for (obj, key) in [
+            ("status", "faults"),
+            ("status", "replans"),
+            ("loop", "latency"),
+        ] {
+            assert!(
+                v[obj].as_object_mut().unwrap().remove(key).is_some(),
+                "{key}"
+            );
+        }
+        let r: StatusReply = parse_reply(v.to_string().as_bytes()).unwrap();
+        assert_eq!((r.status.faults, r.status.replans), (0, 0));
+        assert_eq!(r.rt.latency, None);
+        assert_eq!(r.status.drifts, 1);
+    }
+
     #[test]
     fn an_old_client_against_a_newer_daemon_is_told_both_versions() {
         let newer = format!(r#"{{"ok":true,"version":{},"csv":""}}"#, VERSION + 1);
