@@ -576,10 +576,17 @@ fn a_flapping_limb_is_held_out_of_the_gait_longer_each_time() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// One event as a subscriber sees it: its level and its fields as text.
-type Logged = (tracing::Level, std::collections::BTreeMap<String, String>);
+/// One event as a subscriber sees it: its thread, level and fields as text.
+type Logged = (
+    std::thread::ThreadId,
+    tracing::Level,
+    std::collections::BTreeMap<String, String>,
+);
 
-/// Collects every event on this thread (the journald layer gets the same level and fields).
+/// Collects every event (the journald layer gets the same level and fields). Installed as the
+/// global subscriber, not a thread's (`with_default`): with the other tests of this binary
+/// running beside it, a thread-scoped one missed events (tracing caches each call site's
+/// interest process-wide); each test reads its own thread's events.
 struct Capture(std::sync::Arc<std::sync::Mutex<Vec<Logged>>>);
 
 impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for Capture {
@@ -595,10 +602,9 @@ impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for Capture {
         }
         let mut fields = Fields(Default::default());
         e.record(&mut fields);
-        self.0
-            .lock()
-            .unwrap()
-            .push((*e.metadata().level(), fields.0));
+        if let Ok(mut all) = self.0.lock() {
+            all.push((std::thread::current().id(), *e.metadata().level(), fields.0));
+        }
     }
 }
 
@@ -610,18 +616,26 @@ impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for Capture {
 #[test]
 fn a_fault_is_logged_as_a_warning_with_limb_and_cause_and_the_replan_with_mode_and_gait() {
     use tracing_subscriber::layer::SubscriberExt;
-    let logged = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-    let subscriber = tracing_subscriber::registry().with(Capture(logged.clone()));
+    let all = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    tracing::subscriber::set_global_default(
+        tracing_subscriber::registry().with(Capture(all.clone())),
+    )
+    .expect("the only test here that installs a subscriber");
     let dir = temp_dir("logfields");
-    let gait = tracing::subscriber::with_default(subscriber, || {
-        let mut w = World::new(config(&dir, false));
-        // Explores from scratch, plans, then limb 3's board reports an open coil.
-        assert!(w.run_until(600.0, |s| s.mode() == Mode::Walking));
-        w.robot.faulted = 0b001;
-        assert!(w.run_until(2.0, |s| s.status().faulty_limbs == vec![3]));
-        w.sup.status().plan.clone().unwrap()
-    });
-    let logged = logged.lock().unwrap();
+    let mut w = World::new(config(&dir, false));
+    // Explores from scratch, plans, then limb 3's board reports an open coil.
+    assert!(w.run_until(600.0, |s| s.mode() == Mode::Walking));
+    w.robot.faulted = 0b001;
+    assert!(w.run_until(2.0, |s| s.status().faulty_limbs == vec![3]));
+    let gait = w.sup.status().plan.clone().unwrap();
+    let me = std::thread::current().id();
+    let logged: Vec<(tracing::Level, std::collections::BTreeMap<String, String>)> = all
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(t, ..)| *t == me)
+        .map(|(_, level, fields)| (*level, fields.clone()))
+        .collect();
     let message = |i: usize| logged[i].1.get("message").cloned().unwrap_or_default();
     let find = |text: &str, from: usize| {
         (from..logged.len())
