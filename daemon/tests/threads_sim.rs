@@ -82,6 +82,12 @@ fn two_threads_walk_take_a_fault_over_the_socket_and_stop_safe() {
     let sock = dir.join("control.sock");
     let control = ControlServer::bind(&sock).unwrap();
     let sup = Supervisor::new(cfg.clone()).unwrap();
+    // systemd's notify socket, as a datagram socket here: the supervisor thread sends STATUS=.
+    let notify_path = dir.join("notify.sock");
+    let notify = std::os::unix::net::UnixDatagram::bind(&notify_path).unwrap();
+    notify.set_nonblocking(true).unwrap();
+    // SAFETY: the only test of this binary, and no other thread runs yet.
+    unsafe { std::env::set_var("NOTIFY_SOCKET", &notify_path) };
 
     let rt = {
         let (stats, stop) = (Arc::clone(&stats), Arc::clone(&stop_loop));
@@ -110,6 +116,18 @@ fn two_threads_walk_take_a_fault_over_the_socket_and_stop_safe() {
             && st["status"]["observations"].as_u64().unwrap_or(0) > 5
     });
     let first = st["status"]["observations"].as_u64().unwrap();
+    // The loop's latency histogram, live: every tick so far, quantiles in order.
+    let lat = &st["loop"]["latency"];
+    let count = lat["count"].as_u64().unwrap();
+    assert!(
+        count + 50 >= st["loop"]["ticks"].as_u64().unwrap() && count > 1000,
+        "{st}"
+    );
+    let q = |k: &str| lat[k].as_f64().unwrap();
+    assert!(
+        q("p50_us") <= q("p99_us") && q("p99_us") <= q("max_us"),
+        "{lat}"
+    );
 
     let r = ask(&sock, r#"{"cmd":"fault","action":"set","limb":2}"#);
     assert_eq!(r["faulty_limbs"], json!([2]), "{r}");
@@ -121,6 +139,26 @@ fn two_threads_walk_take_a_fault_over_the_socket_and_stop_safe() {
     });
 
     // Stop: the loop writes the safe state, the supervisor saves.
+    // What systemctl status showed: walking the task's gait, then the same without limb 2.
+    std::thread::sleep(Duration::from_millis(300)); // one STATUS= interval
+    let mut lines = Vec::new();
+    let mut buf = [0u8; 1024];
+    while let Ok(n) = notify.recv(&mut buf) {
+        lines.push(String::from_utf8_lossy(&buf[..n]).into_owned());
+    }
+    let walking = lines
+        .iter()
+        .position(|l| l.starts_with("STATUS=walking +x, J = (") && l.contains(" transitions"));
+    let faulty = lines
+        .iter()
+        .rposition(|l| l.starts_with("STATUS=walking +x, J = (") && l.ends_with(", limb 2 faulty"));
+    assert!(walking.is_some() && walking < faulty, "{lines:?}");
+    assert_eq!(
+        lines.iter().filter(|l| l.starts_with("STATUS=")).count(),
+        lines.len(),
+        "{lines:?}"
+    );
+
     stop_loop.store(true, Ordering::Release);
     let (parts, _outcome, hist) = rt.join().unwrap();
     stop_sup.store(true, Ordering::Release);
