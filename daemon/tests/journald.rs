@@ -123,7 +123,7 @@ fn journald_child_in_its_own_namespace() {
     let find = |message: &str| {
         entries
             .iter()
-            .rfind(|e| e.get("MESSAGE").map(String::as_str) == Some(message))
+            .rfind(|e| e.get("MESSAGE").is_some_and(|m| m.starts_with(message)))
             .unwrap_or_else(|| panic!("no {message:?} in {entries:#?}"))
     };
     let fault = find("limb fault: re-planning without those limbs");
@@ -134,10 +134,20 @@ fn journald_child_in_its_own_namespace() {
     assert!(fault["FAULT"].contains("limb 3 (right): open circuit"));
     // No prefix: the fields are LIMB and CAUSE, not F_LIMB.
     assert!(!fault.keys().any(|k| k.starts_with("F_")), "{fault:?}");
+    // journalctl's default view (MESSAGE only) still says which limb and why, as the text log.
+    assert_eq!(
+        fault["MESSAGE"],
+        "limb fault: re-planning without those limbs fault=hardware fault: limb 3 (right): open \
+         circuit limb=3 cause=hardware: open circuit"
+    );
     let replan = find("re-planned");
     assert_eq!(replan["PRIORITY"], "6", "{replan:?}");
     assert_eq!(replan["MODE"], "walking");
     assert_eq!(replan["WHY"], "limb fault");
     assert!(replan["GAIT"].starts_with("#2 "), "{replan:?}");
+    assert!(
+        replan["MESSAGE"].starts_with("re-planned why=\"limb fault\" solve_ms="),
+        "{replan:?}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -45,12 +45,135 @@ pub fn priorities() -> PriorityMappings {
 
 /// The journald layer: fields without a prefix (`limb` is `LIMB`, as `journalctl LIMB=2`
 /// expects; tracing-journald upper-cases the names), the priorities above, `softgaitd` as the
-/// syslog identifier. Fails when journald's socket cannot be reached.
-pub fn journald_layer() -> std::io::Result<tracing_journald::Layer> {
-    Ok(tracing_journald::layer()?
-        .with_field_prefix(None)
-        .with_priority_mappings(priorities())
-        .with_syslog_identifier("softgaitd".into()))
+/// syslog identifier, and each event's fields also written into its MESSAGE
+/// ([`FieldsInMessage`]). Fails when journald's socket cannot be reached.
+pub fn journald_layer() -> std::io::Result<FieldsInMessage<tracing_journald::Layer>> {
+    Ok(FieldsInMessage(
+        tracing_journald::layer()?
+            .with_field_prefix(None)
+            .with_priority_mappings(priorities())
+            .with_syslog_identifier("softgaitd".into()),
+    ))
+}
+
+/// Gives the inner layer each event with its fields appended to the message as the text log
+/// writes them (`limb fault: ... limb=3 cause="..."`), the fields themselves unchanged.
+/// journalctl shows only MESSAGE by default: without this, `error = %e` and every other detail
+/// would be visible only with `-o verbose`.
+pub struct FieldsInMessage<L>(pub L);
+
+impl<S, L> tracing_subscriber::Layer<S> for FieldsInMessage<L>
+where
+    S: tracing::Subscriber,
+    L: tracing_subscriber::Layer<S>,
+{
+    fn on_register_dispatch(&self, subscriber: &tracing::Dispatch) {
+        self.0.on_register_dispatch(subscriber)
+    }
+    fn on_layer(&mut self, subscriber: &mut S) {
+        self.0.on_layer(subscriber)
+    }
+    fn register_callsite(
+        &self,
+        metadata: &'static tracing::Metadata<'static>,
+    ) -> tracing::subscriber::Interest {
+        self.0.register_callsite(metadata)
+    }
+    fn enabled(
+        &self,
+        metadata: &tracing::Metadata<'_>,
+        ctx: tracing_subscriber::layer::Context<'_, S>,
+    ) -> bool {
+        self.0.enabled(metadata, ctx)
+    }
+    fn on_new_span(
+        &self,
+        attrs: &tracing::span::Attributes<'_>,
+        id: &tracing::span::Id,
+        ctx: tracing_subscriber::layer::Context<'_, S>,
+    ) {
+        self.0.on_new_span(attrs, id, ctx)
+    }
+    fn on_record(
+        &self,
+        id: &tracing::span::Id,
+        values: &tracing::span::Record<'_>,
+        ctx: tracing_subscriber::layer::Context<'_, S>,
+    ) {
+        self.0.on_record(id, values, ctx)
+    }
+    fn on_enter(&self, id: &tracing::span::Id, ctx: tracing_subscriber::layer::Context<'_, S>) {
+        self.0.on_enter(id, ctx)
+    }
+    fn on_exit(&self, id: &tracing::span::Id, ctx: tracing_subscriber::layer::Context<'_, S>) {
+        self.0.on_exit(id, ctx)
+    }
+    fn on_close(&self, id: tracing::span::Id, ctx: tracing_subscriber::layer::Context<'_, S>) {
+        self.0.on_close(id, ctx)
+    }
+    fn on_event(&self, event: &tracing::Event<'_>, ctx: tracing_subscriber::layer::Context<'_, S>) {
+        let meta = event.metadata();
+        let fields = meta.fields();
+        let mut got = Recorded {
+            raw: vec![None; fields.len()],
+            message: String::new(),
+            rest: String::new(),
+        };
+        event.record(&mut got);
+        if got.rest.is_empty() || fields.field("message").is_none() {
+            return self.0.on_event(event, ctx);
+        }
+        let message = format!("{}{}", got.message, got.rest);
+        let message: &str = message.trim_start();
+        let values: Vec<Option<&dyn tracing::Value>> = fields
+            .iter()
+            .map(|f| {
+                if f.name() == "message" {
+                    Some(&message as &dyn tracing::Value)
+                } else {
+                    got.raw[f.index()]
+                        .as_ref()
+                        .map(|v| v as &dyn tracing::Value)
+                }
+            })
+            .collect();
+        let set = fields.value_set_all(&values);
+        self.0.on_event(&tracing::Event::new(meta, &set), ctx)
+    }
+}
+
+/// An event's values: each field's as the journal gets it (by the field's index), the message,
+/// and the other fields as ` name=value` (strings quoted, as the text log has them).
+struct Recorded {
+    raw: Vec<Option<String>>,
+    message: String,
+    rest: String,
+}
+
+impl tracing::field::Visit for Recorded {
+    fn record_str(&mut self, f: &tracing::field::Field, v: &str) {
+        if f.name() == "message" {
+            self.message = v.to_string();
+        } else {
+            use std::fmt::Write;
+            let _ = write!(self.rest, " {}={v:?}", f.name());
+        }
+        if let Some(slot) = self.raw.get_mut(f.index()) {
+            *slot = Some(v.to_string());
+        }
+    }
+    fn record_debug(&mut self, f: &tracing::field::Field, v: &dyn std::fmt::Debug) {
+        let text = format!("{v:?}");
+        if f.name() == "message" {
+            self.message = text.clone();
+        } else {
+            use std::fmt::Write;
+            let _ = write!(self.rest, " {}={text}", f.name());
+        }
+        if let Some(slot) = self.raw.get_mut(f.index()) {
+            *slot = Some(text);
+        }
+    }
 }
 
 /// Where the log went.
