@@ -131,8 +131,9 @@ where
                 if f.name() == "message" {
                     Some(&message as &dyn tracing::Value)
                 } else {
-                    got.raw[f.index()]
-                        .as_ref()
+                    got.raw
+                        .get(f.index())
+                        .and_then(Option::as_ref)
                         .map(|v| v as &dyn tracing::Value)
                 }
             })
