@@ -598,6 +598,12 @@ pub struct Status {
     pub last_error: Option<String>,
     /// Events the loop had to drop because the ring was full.
     pub dropped_events: u64,
+    /// Faults the loop reported since the start (events, each of one or more limbs).
+    #[serde(default)]
+    pub faults: u64,
+    /// Task plans made since the start (every re-plan, the first one included).
+    #[serde(default)]
+    pub replans: u64,
     /// The navigator's view while it has a goal (and after: arrived, or why not).
     #[serde(default)]
     pub navigation: Option<NavStatus>,
@@ -686,6 +692,23 @@ pub struct LoopStatus {
     pub max_late_us: f64,
     pub rate_hz: u32,
     pub io: IoStatus,
+    /// The wake-up latency of every tick since the start, from the loop's live histogram
+    /// (absent from a daemon that does not share it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency: Option<LatencyStatus>,
+}
+
+/// Quantiles of the loop's wake-up latency (microseconds; a bucket's upper edge, capped at the
+/// maximum), with the count and sum of every tick's latency.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct LatencyStatus {
+    pub count: u64,
+    pub sum_us: f64,
+    pub p50_us: f64,
+    pub p90_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
 }
 
 /// The bus and the pose subscriber.
@@ -836,6 +859,8 @@ mod tests {
                 optimal: true,
                 routes: 2,
             }),
+            faults: 2,
+            replans: 3,
         }
     }
 
@@ -892,6 +917,15 @@ mod tests {
                     publishers_dead: 0,
                 },
             },
+            latency: Some(LatencyStatus {
+                count: 1000,
+                sum_us: 15_000.0,
+                p50_us: 12.0,
+                p90_us: 20.0,
+                p99_us: 41.0,
+                p999_us: 70.0,
+                max_us: 80.0,
+            }),
         }
     }
 
@@ -967,6 +1001,31 @@ mod tests {
             serde_json::from_str(&ok_line(&CommandReply::task_applied(None))).unwrap();
         assert_eq!(v["applied"], true);
         assert!(v.get("superseded").is_none(), "{v}");
+    }
+
+    /// A status from a daemon before the fault and re-plan counts and the live latency (a
+    /// saved `status --json`, `softgait metrics --from-status`) still reads, with those absent.
+    #[test]
+    fn a_status_without_the_newer_fields_still_reads() {
+        let mut v: serde_json::Value = serde_json::from_str(&ok_line(&StatusReply {
+            status: status(),
+            rt: loop_status(),
+        }))
+        .unwrap();
+        for (obj, key) in [
+            ("status", "faults"),
+            ("status", "replans"),
+            ("loop", "latency"),
+        ] {
+            assert!(
+                v[obj].as_object_mut().unwrap().remove(key).is_some(),
+                "{key}"
+            );
+        }
+        let r: StatusReply = parse_reply(v.to_string().as_bytes()).unwrap();
+        assert_eq!((r.status.faults, r.status.replans), (0, 0));
+        assert_eq!(r.rt.latency, None);
+        assert_eq!(r.status.drifts, 1);
     }
 
     #[test]

@@ -626,3 +626,99 @@ fn a_camera_gap_at_the_end_of_the_first_lap_costs_only_the_missing_arcs() {
     assert!(transitions <= lap as u64 + 6, "{transitions} transitions");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// One event as a subscriber sees it: its thread, level and fields as text.
+type Logged = (
+    std::thread::ThreadId,
+    tracing::Level,
+    std::collections::BTreeMap<String, String>,
+);
+
+/// Collects every event (the journald layer gets the same level and fields). Installed as the
+/// global subscriber, not a thread's (`with_default`): with the other tests of this binary
+/// running beside it, a thread-scoped one missed events (tracing caches each call site's
+/// interest process-wide); each test reads its own thread's events.
+struct Capture(std::sync::Arc<std::sync::Mutex<Vec<Logged>>>);
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for Capture {
+    fn on_event(&self, e: &tracing::Event<'_>, _: tracing_subscriber::layer::Context<'_, S>) {
+        struct Fields(std::collections::BTreeMap<String, String>);
+        impl tracing::field::Visit for Fields {
+            fn record_str(&mut self, f: &tracing::field::Field, v: &str) {
+                self.0.insert(f.name().into(), v.into());
+            }
+            fn record_debug(&mut self, f: &tracing::field::Field, v: &dyn std::fmt::Debug) {
+                self.0.insert(f.name().into(), format!("{v:?}"));
+            }
+        }
+        let mut fields = Fields(Default::default());
+        e.record(&mut fields);
+        if let Ok(mut all) = self.0.lock() {
+            all.push((std::thread::current().id(), *e.metadata().level(), fields.0));
+        }
+    }
+}
+
+/// What `journalctl -p warning LIMB=3` and `journalctl MODE=walking` find: the supervisor's
+/// fault line is a warning with the limb and the cause as fields, its re-plan an info line with
+/// the mode and the gait, and exploring and stopping say their mode too. (The journald layer
+/// turns each field into an upper-cased journal field and each level into its priority:
+/// softgait::service::log.)
+#[test]
+fn a_fault_is_logged_as_a_warning_with_limb_and_cause_and_the_replan_with_mode_and_gait() {
+    use tracing_subscriber::layer::SubscriberExt;
+    let all = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    tracing::subscriber::set_global_default(
+        tracing_subscriber::registry().with(Capture(all.clone())),
+    )
+    .expect("the only test here that installs a subscriber");
+    let dir = temp_dir("logfields");
+    let mut w = World::new(config(&dir, false));
+    // Explores from scratch, plans, then limb 3's board reports an open coil.
+    assert!(w.run_until(600.0, |s| s.mode() == Mode::Walking));
+    w.robot.faulted = 0b001;
+    assert!(w.run_until(2.0, |s| s.status().faulty_limbs == vec![3]));
+    let gait = w.sup.status().plan.clone().unwrap();
+    let me = std::thread::current().id();
+    let logged: Vec<(tracing::Level, std::collections::BTreeMap<String, String>)> = all
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(t, ..)| *t == me)
+        .map(|(_, level, fields)| (*level, fields.clone()))
+        .collect();
+    let message = |i: usize| logged[i].1.get("message").cloned().unwrap_or_default();
+    let find = |text: &str, from: usize| {
+        (from..logged.len())
+            .find(|&i| message(i) == text)
+            .unwrap_or_else(|| panic!("no {text:?} after line {from}: {logged:?}"))
+    };
+    let explore = find("exploring", 0);
+    assert_eq!(logged[explore].0, tracing::Level::INFO);
+    assert_eq!(logged[explore].1["mode"], "exploring");
+    assert!(
+        logged[explore].1["gait"].starts_with("#1 "),
+        "{:?}",
+        logged[explore]
+    );
+    let first = find("re-planned", explore);
+    assert_eq!(logged[first].1["mode"], "walking");
+    let fault = find("limb fault: re-planning without those limbs", first);
+    let (level, f) = &logged[fault];
+    assert_eq!(*level, tracing::Level::WARN);
+    assert_eq!(f["limb"], "3");
+    assert_eq!(f["cause"], "hardware: open circuit");
+    assert!(f["fault"].contains("limb 3 (right): open circuit"), "{f:?}");
+    let replan = find("re-planned", fault);
+    let (level, f) = &logged[replan];
+    assert_eq!(*level, tracing::Level::INFO);
+    assert_eq!(f["mode"], "walking");
+    assert_eq!(f["why"], "limb fault");
+    // The gait of the line is the one planned without limb 3.
+    assert_eq!(
+        f["gait"],
+        format!("#{} {}", gait.generation, gait.walk.join(" "))
+    );
+    assert_eq!(gait.stuck_limbs, vec![3]);
+    std::fs::remove_dir_all(&dir).ok();
+}
