@@ -46,7 +46,7 @@ radius = 6
 """
 TOLERANCE = 4.0
 # A route here is 20-60 transitions of about a second each in the emulated guest.
-ROUTE_S = 400 * SLOW
+ROUTE_S = 150 * SLOW
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,15 @@ def robot(
     map_file = r.dir / "table.toml"
     map_file.write_text(MAP)
     r.start(*NOISE, map=map_file)
-    r.wait_status(lambda s: s["mode"] == "walking", 60 * SLOW, "it walks at once")
+    try:
+        r.wait_status(lambda s: s["mode"] == "walking", 60 * SLOW, "it walks at once")
+        r.wait_status(lambda s: s["vision_fresh"], 30 * SLOW, "poses arrive")
+    except AssertionError as e:
+        out_dir = request.config.getoption("--artifacts", default=None)
+        if out_dir:
+            r.stop()
+            copy_artifacts(r, Path(out_dir) / "navigate")
+        raise AssertionError(f"{e}\ncamera log:\n{r.log('camera')[-3000:]}") from None
     out = r.cli("map", str(map_file))
     assert "map set" in out.stdout, out.stdout
     yield r
@@ -80,10 +88,33 @@ def true_pose(robot: Robot) -> tuple[float, float, float]:
     return pose_of(frames[-1])
 
 
+def settled(robot: Robot, what: str, timeout: float = 0.0) -> Json:
+    """Waits until the navigator arrives, fails or is cancelled, printing its progress (pytest -s
+    shows it) every 10 s."""
+    deadline = time.monotonic() + (timeout or ROUTE_S)
+    shown = 0.0
+    while True:
+        s = robot.status_now()
+        n = nav(s)
+        if n.get("phase") in ("arrived", "failed", "cancelled"):
+            return s
+        if time.monotonic() - shown > 10:
+            shown = time.monotonic()
+            print(f"  {what}: {n.get('phase')} pose {n.get('pose')} left {n.get('distance_left')}"
+                  f" transitions {n.get('transitions_left')} re-plans {n.get('replans')}"
+                  f" routes {n.get('routes')} plan_ms {n.get('plan_ms')} ({n.get('why')});"
+                  f" vision {s['loop'].get('io', {}).get('vision')}",
+                  flush=True)  # fmt: skip
+        assert time.monotonic() < deadline, (
+            f"{what}: not within {timeout or ROUTE_S:.0f} s: {n}\n{robot.log('softgaitd')[-4000:]}"
+        )
+        robot.alive("softgaitd")
+        robot.alive("camera")
+        time.sleep(1.0)
+
+
 def arrive(robot: Robot, what: str) -> Json:
-    s = robot.wait_status(
-        lambda s: nav(s).get("phase") in ("arrived", "failed", "cancelled"), ROUTE_S, what
-    )
+    s = settled(robot, what)
     assert nav(s)["phase"] == "arrived", f"{what}: {nav(s)}"
     assert s["mode"] == "stopped", "arrived: standing"
     return s

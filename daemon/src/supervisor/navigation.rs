@@ -458,11 +458,29 @@ impl Supervisor {
             .sensed
             .filter(|p| p.capture_ns >= rested && now_ns.saturating_sub(p.capture_ns) <= stale_ns);
         let Some(p) = pose else {
-            let why = "standing: waiting for a fresh pose (the robot never walks a route blind)";
-            if self.nav.why.as_deref() != Some(why) {
+            let last = match self.nav.sensed {
+                None => "none yet".to_string(),
+                Some(p) if p.capture_ns < rested => format!(
+                    "the last one is from before the limbs relaxed, {:.1} s ago",
+                    now_ns.saturating_sub(p.capture_ns) as f64 / 1e9
+                ),
+                Some(p) => format!(
+                    "the last one is {:.1} s old",
+                    now_ns.saturating_sub(p.capture_ns) as f64 / 1e9
+                ),
+            };
+            let why = format!(
+                "standing: waiting for a fresh pose ({last}; the robot never walks a route blind)"
+            );
+            if self
+                .nav
+                .why
+                .as_deref()
+                .is_none_or(|w| !w.starts_with("standing: waiting for a fresh"))
+            {
                 info!("{why}");
             }
-            self.nav.why = Some(why.into());
+            self.nav.why = Some(why);
             self.update_nav_status();
             return;
         };
