@@ -2,9 +2,7 @@
 
 softgaitd drives simulated SMA boards (sma-sim) over CAN and learns from a synthetic camera
 (softgait-vision sim) over iceoryx2: it explores every transition, plans the +x gait from what it
-learned, loses limb 2 and re-plans, then goes to a goal behind a post on two good limbs (closed
-loop on the camera, which reports any collision), and stops. At the end it writes into --out:
-route.svg (the table, the post, the route planned last and the path walked),
+learned, loses limb 2 and re-plans, gets it back, and stops. At the end it writes into --out:
 trajectory.svg (ground truth against the poses the daemon was sent and the ones it learned
 from), gait-graph.svg and
 gait-graph-limb-2-failed.svg (the daemon's live state graph with its gait, before and after the
@@ -40,18 +38,6 @@ from harness import (
 )
 
 TRUE = read_rewards(PAPER.read_text())
-
-# The demo's table: the robot starts at the origin facing +x; the last act's goal is behind a post
-# well past where the +x walking leaves it.
-GOAL = (150.0, 0.0)
-MAP = """\
-[table]
-bounds = [-100, -100, 250, 100]
-robot_radius = 3
-[[circle]]
-center = [120, 0]
-radius = 10
-"""
 
 
 def say(msg: str) -> None:
@@ -165,44 +151,6 @@ def trajectory_svg(
     )
 
 
-def navigate(robot: Robot, map_file: Path, out: Path, events: list[tuple[int, str]]) -> None:
-    """The last act: with limb 2 still failed, to a goal behind a post, closed loop."""
-    robot.cli("map", str(map_file))
-    rows = robot.transitions()
-    here = (float(rows[-1]["x"]), float(rows[-1]["y"])) if rows else (0.0, 0.0)
-    where = f"({here[0]:.1f}, {here[1]:.1f})"
-    say(f"GOTO ({GOAL[0]:.0f}, {GOAL[1]:.0f}): a post of radius 10 stands at (120, 0) between "
-        f"the robot at {where} and the goal; limb 2 is still failed")  # fmt: skip
-    robot.cli("goto", str(GOAL[0]), str(GOAL[1]), "--tolerance", "4")
-    events.append((time.monotonic_ns(), "goto"))
-    deadline = time.monotonic() + 900 * SLOW
-    shown = ""
-    while True:
-        robot.alive("softgaitd")
-        s = robot.status_now()
-        n = s.get("navigation") or {}
-        line = (f"  {n.get('phase', '?'):<8} {n.get('distance_left') or 0:5.1f} to go, "
-                f"{n.get('transitions_left', 0):3} transitions left, gait "
-                f"{n.get('gait') or '-'}, {n.get('replans', 0)} re-plans")  # fmt: skip
-        if line != shown:
-            say(line)
-            shown = line
-        if n.get("phase") in ("arrived", "failed", "cancelled"):
-            break
-        if time.monotonic() > deadline:
-            sys.exit(f"demo: the robot did not reach the goal; see {robot.dir}/softgaitd.log")
-        time.sleep(2.0)
-    if n["phase"] != "arrived":
-        sys.exit(f"demo: navigation {n['phase']}: {n.get('why')}")
-    hits = robot.collisions()
-    say(f"arrived {n['distance_left']:.1f} from the goal after {n['routes']} route(s) and "
-        f"{n['replans']} re-plan(s); collisions seen by the camera: {len(hits)}")  # fmt: skip
-    events.append((time.monotonic_ns(), "arrived"))
-    svg = robot.request({"cmd": "route"})
-    if svg.get("ok"):
-        (out / "route.svg").write_text(svg["svg"])
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True, help="folder for the plots and logs")
@@ -216,9 +164,7 @@ def main() -> int:
     say("starting sma-sim (one board, three SMA limbs), the synthetic camera and softgaitd on "
         f"{robot.config.read_text().split('interface = ')[1].split()[0]}")  # fmt: skip
     try:
-        map_file = robot.dir / "table.toml"
-        map_file.write_text(MAP)
-        robot.start("--noise-xy", "0.02", "--noise-theta", "0.2", "--seed", "1", map=map_file)
+        robot.start("--noise-xy", "0.02", "--noise-theta", "0.2", "--seed", "1")
         say("exploring: walking every one of the 56 transitions of 3 limbs to learn its reward")
         s = progress(robot, lambda s: s["mode"] == "walking" and s["plan"] is not None,
                      "exploration ends", 900 * SLOW)  # fmt: skip
@@ -257,7 +203,6 @@ def main() -> int:
         graph = robot.request({"cmd": "graph"})
         if graph.get("ok"):
             (args.out / "gait-graph-limb-2-failed.svg").write_text(graph["svg"])
-        navigate(robot, map_file, args.out, events)
         (args.out / "learned-rewards.csv").write_text(robot.rewards())
         say("SIGTERM: softgaitd puts every channel at zero, saves the rewards, stops the boards")
         robot.signal("softgaitd", signal.SIGTERM)
@@ -272,7 +217,7 @@ def main() -> int:
     rows = robot.transitions()
     say(f"done in {time.monotonic() - t_start:.0f} s: {len(rows)} transitions, the robot ended at "
         f"x {float(rows[-1]['x']):.1f}, y {float(rows[-1]['y']):.1f}")  # fmt: skip
-    for name in ("trajectory.svg", "route.svg", "gait-graph.svg", "gait-graph-limb-2-failed.svg",
+    for name in ("trajectory.svg", "gait-graph.svg", "gait-graph-limb-2-failed.svg",
                  "learned-rewards.csv", "observations.csv", "logs/"):  # fmt: skip
         say(f"  {args.out / name}")
     return 0
