@@ -74,3 +74,39 @@ def test_sim_process_on_vcan_publishes_the_composed_rewards(service: str, tmp_pa
     assert (last.x, last.y, math.degrees(last.theta)) == pytest.approx((x, y, th))
     rows = [line.split(",") for line in truth_csv.read_text().splitlines()[1:]]
     assert [r[4] for r in rows if r[0] == "transition"] == script[1:]
+
+
+def test_socketcan_reader_gets_the_standard_status_ids_with_kernel_times() -> None:
+    from softgait_vision.socketcan import SocketcanReader
+
+    reader = SocketcanReader(VCAN, 0x180, 0x780)
+    board = can.Bus(interface="socketcan", channel=VCAN)
+    try:
+        assert reader.recv(0) is None, "nothing sent yet"
+        t0 = time.monotonic()
+        assert reader.recv(0.2) is None
+        assert time.monotonic() - t0 >= 0.19, "recv(0.2) waits for a frame"
+        can_id, data = encode_status(Status(1, 2, 7, 30, 250, 41.5, True, ()))
+        before = time.time()
+        board.send(can.Message(arbitration_id=0x201, data=b"\x01\x02", is_extended_id=False))
+        board.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True))
+        board.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        board.send(can.Message(arbitration_id=can_id, is_remote_frame=True, is_extended_id=False))
+        got = [reader.recv(5.0) for _ in range(2)]
+        assert reader.recv(0.2) is None, "the command and the 29-bit frame are filtered out"
+        status, remote = got
+        assert status is not None and remote is not None
+        assert (status.arbitration_id, status.data, status.is_extended_id) == (can_id, data, False)
+        assert not status.is_remote_frame and not status.is_error_frame
+        assert before - 1 <= status.timestamp <= time.time(), "the kernel's receive time"
+        assert remote.is_remote_frame and remote.arbitration_id == can_id
+    finally:
+        board.shutdown()
+        reader.shutdown()
+
+
+def test_socketcan_reader_refuses_a_missing_interface() -> None:
+    from softgait_vision.socketcan import SocketcanReader
+
+    with pytest.raises(OSError):
+        SocketcanReader("nosuchcan0", 0x180, 0x780)

@@ -9,6 +9,7 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from .pose import DEFAULT_SERVICE
 
@@ -346,6 +347,7 @@ def _run_sim(args: argparse.Namespace) -> int:
         pose_service_from_robot_config,
         publisher_sink,
     )
+    from .socketcan import SocketcanReader
     from .transport import PosePublisher, Shutdown
 
     table = RewardTable.from_csv(args.rewards)
@@ -390,11 +392,17 @@ def _run_sim(args: argparse.Namespace) -> int:
         latency_ms=args.latency_ms, dropout=args.dropout, outlier_rate=args.outliers,
         outlier_distance=args.outlier_distance, seed=args.seed,
     )  # fmt: skip
+    bus: Any
     try:
-        bus = can.Bus(
-            interface=args.can_interface, channel=args.can_channel,
-            can_filters=[{"can_id": 0x180, "can_mask": 0x780, "extended": False}],
-        )  # fmt: skip
+        # The status frames 0x180 + node; on SocketCAN straight from a CAN_RAW socket (the
+        # camera's hot path: see softgait_vision.socketcan), else through python-can.
+        if args.can_interface == "socketcan":
+            bus = SocketcanReader(args.can_channel, 0x180, 0x780)
+        else:
+            bus = can.Bus(
+                interface=args.can_interface, channel=args.can_channel,
+                can_filters=[{"can_id": 0x180, "can_mask": 0x780, "extended": False}],
+            )  # fmt: skip
     except (can.CanError, OSError, ValueError, ImportError) as e:
         raise UsageError(
             f"cannot open CAN {args.can_interface} channel {args.can_channel!r}: {e}"

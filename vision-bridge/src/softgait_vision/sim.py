@@ -206,11 +206,15 @@ class GroundTruth:
 
     def on_status(self, status: Status, t_ns: int) -> list[Transition]:
         """Takes one status report at t_ns; returns the transitions it completed."""
-        done = self.advance(t_ns)
+        bit = "1" if status.activated else "0"
         i = self.limb_index.get((status.node, status.channel))
+        unchanged = i is None or (self.actual[i] == bit and not self.unheard)
+        if unchanged and self.pending_since is None:
+            return []  # most reports: no window to close, none to open
+        done = self.advance(t_ns)
         if i is None:
             return done
-        self.actual[i] = "1" if status.activated else "0"
+        self.actual[i] = bit
         if self.unheard:
             self.unheard.discard(i)
             self.state = "".join(self.actual)
