@@ -1,10 +1,10 @@
 """The simulated robot as real processes on a real vcan interface: softgaitd, sma-sim, the
 synthetic camera (`softgait-vision sim`), candump and the service manager's end of sd_notify.
 
-Everything a test asserts is seen from outside the daemon: CAN frames (a python-can listener or
-candump), the camera's ground-truth CSV, the control socket and `softgait status --json`, the
-sd_notify messages and the state directory. Timing is scaled: the thermal model runs fast and
-timeouts grow with SOFTGAIT_VCAN_HOST (a TCG guest is 15-50x slower than the host).
+Everything a test asserts is seen from outside the daemon: CAN frames (candump), the camera's
+ground-truth CSV, the control socket and `softgait status --json`, the sd_notify messages and
+the state directory. Timing is scaled: the thermal model runs fast and timeouts grow with
+SOFTGAIT_VCAN_HOST (a TCG guest is 15-50x slower than the host).
 """
 
 from __future__ import annotations
@@ -17,16 +17,15 @@ import os
 import shutil
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
-
-import can
 
 from softgait_vision.rewards import RewardTable
 
@@ -66,32 +65,41 @@ def exe(name: str) -> str:
 
 @dataclass
 class Frame:
-    t: float  # kernel receive time, seconds (CLOCK_REALTIME, as python-can reports it)
+    t: float  # kernel receive time, seconds (CLOCK_REALTIME, as candump -ta reports it)
     id: int
     data: bytes
 
 
 class BusRecorder:
-    """Records every frame on the interface from a socket of its own (a candump in Python)."""
+    """The board's status and command frames as a bystander on the bus sees them: candump's log
+    (`Robot.start` runs it, filtered to those two ids), read as it grows.
 
-    def __init__(self, channel: str = VCAN) -> None:
-        self.bus = can.Bus(interface="socketcan", channel=channel, receive_own_messages=False)
+    candump, not a Python listener: in the emulated guest a Python thread receiving every frame
+    took a fifth of the one vCPU from the processes under test (measured: camera 20 %, recorder
+    21 %), and the camera then fell behind its CAN socket."""
+
+    def __init__(self, log: Path) -> None:
+        self.log = log
         self.frames: list[Frame] = []
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+        self._offset = 0
+        self._partial = b""
+        self._sender: socket.socket | None = None
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            msg = self.bus.recv(0.1)
-            if msg is not None and not msg.is_error_frame:
-                with self._lock:
-                    self.frames.append(Frame(msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+    def _read(self) -> None:
+        if not self.log.exists():
+            return
+        with self.log.open("rb") as f:
+            f.seek(self._offset)
+            chunk = f.read()
+        self._offset += len(chunk)
+        lines = (self._partial + chunk).split(b"\n")
+        self._partial = lines.pop()  # a line candump has not finished writing
+        for t, ident, data in parse_candump(line.decode(errors="replace") for line in lines):
+            self.frames.append(Frame(t, ident, data))
 
     def since(self, t: float) -> list[Frame]:
-        with self._lock:
-            return [f for f in self.frames if f.t >= t]
+        self._read()
+        return [f for f in self.frames if f.t >= t]
 
     def commands(self, since: float = 0.0) -> list[Frame]:
         return [f for f in self.since(since) if f.id == 0x200 + NODE]
@@ -100,12 +108,18 @@ class BusRecorder:
         return [f for f in self.since(since) if f.id == 0x180 + NODE]
 
     def send(self, can_id: int, data: bytes) -> None:
-        self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        """One classic frame from a socket of our own that receives nothing."""
+        if self._sender is None:
+            s = socket.socket(socket.PF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+            s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, b"")
+            s.bind((VCAN,))
+            self._sender = s
+        self._sender.send(struct.pack("=IB3x8s", can_id, len(data), data))
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        self.bus.shutdown()
+        if self._sender is not None:
+            self._sender.close()
+            self._sender = None
 
 
 def command_duties(frame: Frame) -> list[int]:
@@ -113,16 +127,19 @@ def command_duties(frame: Frame) -> list[int]:
     return list(frame.data[1:5])
 
 
-def candump_frames(path: Path) -> list[tuple[float, int, bytes]]:
-    """The frames of a `candump -ta -L` log: (time, id, data)."""
-    out = []
-    for line in path.read_text().splitlines():
+def parse_candump(lines: Iterable[str]) -> Iterator[tuple[float, int, bytes]]:
+    """The frames of `candump -ta -L` lines: (time, id, data); other lines are skipped."""
+    for line in lines:
         parts = line.split()
         if len(parts) != 3 or "#" not in parts[2]:
             continue
         ident, data = parts[2].split("#", 1)
-        out.append((float(parts[0].strip("()")), int(ident, 16), bytes.fromhex(data)))
-    return out
+        yield float(parts[0].strip("()")), int(ident, 16), bytes.fromhex(data)
+
+
+def candump_frames(path: Path) -> list[tuple[float, int, bytes]]:
+    """The frames of a `candump -ta -L` log: (time, id, data)."""
+    return list(parse_candump(path.read_text().splitlines()))
 
 
 class NotifyListener:
@@ -252,6 +269,10 @@ class Timing:
     coincidence_ms: int = 200
     rate_hz: int = 200
     camera_hz: int = 30
+    # The board's status period (sma-sim's default 20 ms natively). The camera decodes every
+    # status frame in Python; in the emulated guest (one vCPU shared by every process) 150 frames
+    # a second took more CPU than it got there, so it fell behind its socket and published nothing.
+    status_ms: int = 20 if HOST == "native" else 50
     board_heartbeat_timeout_ms: int = int(300 * SLOW)
     board_timeout_ms: int = int(600 * SLOW)
     transition_s: float = 0.6
@@ -476,9 +497,11 @@ class Robot:
             argv += ["--map", str(map)]
         self._start("camera", [*self.wrap, *argv])
 
-    def start_candump(self) -> None:
-        """candump (can-utils) on the bus, absolute times, log format: see frames()."""
-        self._start("candump", ["candump", "-ta", "-L", VCAN])
+    def start_candump(self, *ids: int, name: str = "candump") -> None:
+        """candump (can-utils) on the bus, absolute times, log format: see frames(); only the
+        standard ids given, if any. Line-buffered, so a reader sees each frame as it comes."""
+        bus = ",".join([VCAN, *(f"{i:03x}:7ff" for i in ids)])
+        self._start(name, ["stdbuf", "-oL", "candump", "-ta", "-L", bus])
 
     def start_daemon(self, watchdog_s: float | None = None) -> subprocess.Popen[bytes]:
         """softgaitd on the config; with watchdog_s, under a NotifyListener (self.notify) as
@@ -493,8 +516,12 @@ class Robot:
         return self._start("softgaitd", [*self.wrap, *argv], env)
 
     def start(self, *camera_args: str, rewards: Path = PAPER, map: Path | None = None) -> None:
-        self.bus = BusRecorder()
-        self.start_boards("--daemon-node", str(DAEMON_NODE), "--on-time-limit-ms", "2000")
+        self.start_candump(0x180 + NODE, 0x200 + NODE, name="recorder")
+        self.bus = BusRecorder(self.dir / "recorder.log")
+        self.start_boards(
+            "--daemon-node", str(DAEMON_NODE), "--on-time-limit-ms", "2000",
+            "--status-ms", str(self.timing.status_ms),
+        )  # fmt: skip
         self.start_camera(*camera_args, rewards=rewards, map=map)
         self.start_daemon()
         self.wait_for(lambda: self.status() is not None, 60 * SLOW, "the control socket answers")
@@ -520,7 +547,7 @@ class Robot:
 
     def stop(self) -> None:
         """Every process SIGTERMed (killed if it does not exit), the listeners closed."""
-        for name in ("softgaitd", "camera", "sma-sim", "candump"):
+        for name in ("softgaitd", "camera", "sma-sim", "candump", "recorder"):
             p = self.procs.get(name)
             if p and p.poll() is None:
                 p.send_signal(signal.SIGTERM)
