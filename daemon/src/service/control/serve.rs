@@ -10,6 +10,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use tracing::info;
 
+/// How often a command's reply is looked for while a client awaits one.
+const REPLY_POLL: Duration = Duration::from_millis(5);
+/// How long the thread sleeps with no reply awaited, unless a client wakes it: also how soon it
+/// sees `stop`.
+const IDLE_POLL: Duration = Duration::from_millis(50);
+
 /// The socket thread's body: serves `server` until `stop`, answering reads from the shared
 /// snapshot and passing commands through the mailbox.
 pub fn serve(
@@ -65,9 +71,15 @@ pub fn serve(
             },
             &mut |out: &mut Vec<(u64, String)>| shared.mailbox.take_replies(out),
         );
-        // Woken by a client; the supervisor's replies are looked for at least every 5 ms.
+        // Woken by a client. The supervisor's replies are looked for every 5 ms while one is
+        // awaited, else the thread sleeps longer: every wake-up costs the machine the loop runs
+        // on (in the emulated test guest, this thread's 200 a second were a share of the vCPU).
         if !more {
-            server.wait(Duration::from_millis(5));
+            server.wait(if server.awaits_reply() {
+                REPLY_POLL
+            } else {
+                IDLE_POLL
+            });
         }
     }
 }

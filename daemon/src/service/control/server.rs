@@ -250,6 +250,12 @@ impl ControlServer {
     }
 
     /// Waits up to `timeout` until a client or the listener is ready (poll(2)).
+    /// Whether a client waits for a command's reply, which the supervisor gives through the
+    /// mailbox (no descriptor to wake this thread, so it is looked for on a timer).
+    pub fn awaits_reply(&self) -> bool {
+        self.clients.iter().any(Client::waiting)
+    }
+
     pub fn wait(&self, timeout: Duration) {
         let mut fds = Vec::with_capacity(self.clients.len() + 1);
         fds.push(libc::pollfd {
