@@ -30,6 +30,7 @@ from harness import (
     plan_on,
     pose_of,
     read_rewards,
+    sample_counts,
     walk_reward,
 )
 
@@ -423,7 +424,12 @@ def test_sigkill_boards_time_out_and_rewards_survive(robot: Robot) -> None:
     robot.start_daemon()
     s = robot.wait_status(lambda s: s["plan"] is not None, 60 * SLOW, "the restart plans")
     assert s["mode"] == "walking", "plans from the rewards as last flushed"
-    back = read_rewards(robot.rewards())
-    on_disk = read_rewards(kept)
-    worst = max(abs(back[a][0] - on_disk[a][0]) for a in on_disk)
+    back_text = robot.rewards()
+    back, on_disk = read_rewards(back_text), read_rewards(kept)
+    # The restarted daemon walks and learns at once: an arc it has observed again since may have
+    # moved. Every other arc is exactly as flushed.
+    seen, flushed_seen = sample_counts(back_text), sample_counts(kept)
+    unchanged = [a for a in on_disk if seen[a] == flushed_seen[a]]
+    assert len(unchanged) >= 40, f"only {len(unchanged)} arcs not observed since the restart"
+    worst = max(abs(back[a][i] - on_disk[a][i]) for a in unchanged for i in range(3))
     assert worst < 1e-6, f"the restart's rewards differ from the file by {worst}"

@@ -10,6 +10,7 @@ SOFTGAIT_VCAN_HOST (a TCG guest is 15-50x slower than the host).
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 import json
 import math
@@ -189,6 +190,11 @@ def read_rewards(text: str, source: str = "reward table") -> Table:
     {(from, to): (dx, dy, dtheta)}, read by the vision bridge's reader."""
     table = RewardTable.from_text(text, source)
     return {arc: (r.dx, r.dy, r.dtheta_deg) for arc, r in table.arcs.items()}
+
+
+def sample_counts(text: str) -> dict[tuple[str, str], int]:
+    """How many samples each arc of the daemon's learned table holds (its `count` column)."""
+    return {(r["from"], r["to"]): int(r["count"]) for r in csv.DictReader(io.StringIO(text))}
 
 
 def walk_reward(table: Table, walk: Sequence[str]) -> tuple[float, float, float]:
