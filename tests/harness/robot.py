@@ -275,9 +275,10 @@ class Timing:
     coincidence_ms: int = 200
     rate_hz: int = 200
     camera_hz: int = 30
-    # The board's status period (sma-sim's default 20 ms natively). The camera decodes every
-    # status frame in Python; in the emulated guest (one vCPU shared by every process) 150 frames
-    # a second took more CPU than it got there, so it fell behind its socket and published nothing.
+    # The board's status period (sma-sim's default 20 ms natively), for every start_boards (the
+    # e2e scenarios' and the daemon vcan tests'). The camera decodes every status frame in Python;
+    # in the emulated guest (one vCPU shared by every process) 150 frames a second took more CPU
+    # than it got there, so it fell behind its socket and published no pose, or poses too late.
     status_ms: int = 20 if HOST == "native" else 50
     board_heartbeat_timeout_ms: int = int(300 * SLOW)
     board_timeout_ms: int = int(600 * SLOW)
@@ -463,7 +464,8 @@ class Robot:
         heartbeat_timeout_ms: int | None = None,
     ) -> None:
         """sma-sim playing board NODE (3 channels) with the thermal timing given (else
-        self.timing's); returns once it says it is ready (again, if it ran before)."""
+        self.timing's) and its status period; returns once it says it is ready (again, if it ran
+        before)."""
         t = self.timing
         seen = len(self.log("sma-sim"))
         self._start("sma-sim", [
@@ -473,6 +475,7 @@ class Robot:
             "--heartbeat-timeout-ms",
             str(heartbeat_timeout_ms if heartbeat_timeout_ms is not None
                 else t.board_heartbeat_timeout_ms),
+            "--status-ms", str(t.status_ms),
             "--control", str(self.control), *extra,
         ])  # fmt: skip
         self.wait_log("sma-sim", "sma-sim: ready", 30 * SLOW, after=seen)
@@ -524,10 +527,7 @@ class Robot:
     def start(self, *camera_args: str, rewards: Path = PAPER, map: Path | None = None) -> None:
         self.start_candump(0x180 + NODE, 0x200 + NODE, name="recorder")
         self.bus = BusRecorder(self.dir / "recorder.log")
-        self.start_boards(
-            "--daemon-node", str(DAEMON_NODE), "--on-time-limit-ms", "2000",
-            "--status-ms", str(self.timing.status_ms),
-        )  # fmt: skip
+        self.start_boards("--daemon-node", str(DAEMON_NODE), "--on-time-limit-ms", "2000")
         self.start_camera(*camera_args, rewards=rewards, map=map)
         self.start_daemon()
         self.wait_for(lambda: self.status() is not None, 60 * SLOW, "the control socket answers")
