@@ -35,6 +35,12 @@ pub struct PoseValidation {
     /// |x| or |y| beyond this (table units) is no place on any table: rejected as malformed
     /// before any other check, so such a pose can neither anchor nor be learned from.
     pub max_abs_position: f64,
+    /// How long the source whose poses are being taken keeps its claim after its last accepted
+    /// pose: until then every other source is refused ([`PoseRejection::OtherSource`]). Longer
+    /// than `max_age` on purpose: a camera that stalls past the stale time (a loaded machine)
+    /// must not hand the robot to a second publisher, whose poses would then lock the camera
+    /// out. A replacement camera with another source id is taken once this has passed.
+    pub source_claim: Duration,
 }
 
 impl Default for PoseValidation {
@@ -45,6 +51,7 @@ impl Default for PoseValidation {
             max_speed: None,
             reanchor_after: 3,
             max_abs_position: MAX_ABS_POSITION,
+            source_claim: Duration::from_secs(5),
         }
     }
 }
@@ -104,8 +111,8 @@ pub enum PoseRejection {
         /// The implied speed.
         speed: f64,
     },
-    /// From another source than the camera whose poses are being taken, while that camera is
-    /// live (its last pose accepted within [`PoseValidation::max_age`]): a second publisher on
+    /// From another source than the camera whose poses are being taken, while that camera holds
+    /// its claim (its last pose accepted within [`PoseValidation::source_claim`]): a second publisher on
     /// the service. Its poses may be plausible (near the robot, slow enough), so content checks
     /// alone cannot keep them out of the arcs' start and end poses.
     #[error("pose from source {source_id} while source {tracked} is live")]
@@ -291,12 +298,12 @@ impl PoseSubscriber {
         // Every sample of the tracked source is a frame, whatever its content: count lost frames
         // first. A sequence that goes back while capture time goes on is a restarted publisher;
         // one that goes back with the capture time is an out-of-order duplicate, rejected below.
-        // The camera whose poses are being taken, while it is live (judged on the drain's clock:
-        // a second publisher sets its own capture times).
+        // The camera whose poses are being taken, while it holds its claim (judged on the drain's
+        // clock: a second publisher sets its own capture times).
         let tracked = self
             .last_accepted
             .filter(|last| {
-                now_ns.saturating_sub(last.capture_ns) <= duration_ns(self.validation.max_age)
+                now_ns.saturating_sub(last.capture_ns) <= duration_ns(self.validation.source_claim)
             })
             .map(|last| last.source_id);
         let other_source = tracked.filter(|&t| t != pose.source_id);

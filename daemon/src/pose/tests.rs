@@ -268,7 +268,7 @@ fn a_second_publisher_cannot_reanchor_or_crowd_out_the_camera_while_it_is_live()
 }
 
 #[test]
-fn a_second_publishers_plausible_poses_are_refused_while_the_camera_is_live() {
+fn a_second_publishers_plausible_poses_are_refused_while_the_camera_holds_its_claim() {
     // What content checks cannot catch: a second publisher whose poses sit where the robot
     // is (a robot that walked back near the origin, and an attacker publishing 0). Taken,
     // they became the start or end of arcs, and the drift test re-explored the robot.
@@ -301,9 +301,23 @@ fn a_second_publishers_plausible_poses_are_refused_while_the_camera_is_live() {
         (0, 0),
         "{stats:?}"
     );
-    // The camera stops. Once its last pose is older than the stale time (500 ms), another
-    // camera is taken: a replacement, as after a crash.
+    // The camera stalls past the stale time (500 ms), as a loaded machine's can: the second
+    // publisher is still refused, so it cannot take the robot and lock the camera out.
     let t = base + 2_600 * 1_000_000;
+    let during_stall = Pose {
+        source_id: 7,
+        ..pose(t, other_seq + 1, 0.0)
+    };
+    assert!(matches!(
+        subscriber.validate(&during_stall, t + 1_000_000),
+        Err(PoseRejection::OtherSource {
+            source_id: 7,
+            tracked: 1
+        })
+    ));
+    // Once its last pose is older than the source claim (5 s), another camera is taken: a
+    // replacement, as after a crash.
+    let t = base + 7_100 * 1_000_000;
     let replacement = Pose {
         source_id: 2,
         ..pose(t, 1, 0.001)

@@ -201,9 +201,13 @@ fn spawn_rt(
         iceoryx2_config: cfg.pose.iceoryx2_config.clone(),
         node_name: "softgaitd".into(),
     };
+    let max_age = Duration::from_millis(u64::from(cfg.pose.stale_ms));
     let validation = PoseValidation {
-        max_age: Duration::from_millis(u64::from(cfg.pose.stale_ms)),
+        max_age,
         max_speed: Some(cfg.pose.max_speed),
+        // Ten stale times: a camera stalled by a loaded machine keeps the robot (an attacker's
+        // plausible poses took it in the guest when the claim was one stale time).
+        source_claim: max_age * 10,
         ..PoseValidation::default()
     };
     let period_ns = cfg.period_ns();
