@@ -752,12 +752,14 @@ pub fn render_status(r: &StatusReply) -> String {
         ));
     }
     line(format!(
-        "learning:    {}/{} arcs covered; {} observations ({} accepted, {} rejected, {} without pose); {} drifts",
+        "learning:    {}/{} arcs covered; {} observations ({} accepted, {} rejected, {} through \
+         another state, {} without pose); {} drifts",
         s.coverage.0,
         s.coverage.1,
         s.observations,
         s.accepted,
         s.rejected,
+        s.passed_through,
         s.without_pose,
         s.drifts
     ));

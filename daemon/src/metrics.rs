@@ -280,6 +280,7 @@ pub fn render(r: &StatusReply, format: Format) -> String {
         ("accepted", s.accepted),
         ("rejected", s.rejected),
         ("implausible", s.implausible),
+        ("passed_through", s.passed_through),
         ("without_pose", s.without_pose),
     ] {
         o.sample_u64("softgait_samples_total", &[("outcome", outcome)], n);
@@ -450,6 +451,7 @@ mod tests {
                 accepted: 280,
                 rejected: 7,
                 implausible: 3,
+                passed_through: 2,
                 without_pose: 10,
                 last_period: None,
                 drifts: 1,

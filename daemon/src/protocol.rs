@@ -583,6 +583,10 @@ pub struct Status {
     pub rejected: u64,
     /// Samples beyond what one transition can do (learning.max_step): never learned.
     pub implausible: u64,
+    /// Samples of transitions whose limbs switched too far apart (through a third state,
+    /// learning.max_switch_spread_ms): not learned as the commanded arc.
+    #[serde(default)]
+    pub passed_through: u64,
     pub without_pose: u64,
     pub last_period: Option<PeriodSummary>,
     pub drifts: u64,
@@ -821,6 +825,7 @@ mod tests {
             accepted: 118,
             rejected: 1,
             implausible: 0,
+            passed_through: 0,
             without_pose: 1,
             last_period: Some(PeriodSummary {
                 period: 4,

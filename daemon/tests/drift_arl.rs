@@ -120,6 +120,7 @@ impl Sim {
             ended_ns: self.t,
             start: self.seen,
             end: Some(end_pose),
+            passage: Default::default(),
         };
         self.seen = Some(end_pose);
         o
@@ -135,6 +136,7 @@ fn learning(reps: u32) -> LearningConfig {
         explore_repetitions: reps,
         prior: None,
         max_step: None,
+        max_switch_spread_ms: 200,
     }
 }
 

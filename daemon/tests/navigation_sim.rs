@@ -35,6 +35,9 @@ eps_y = 1
 eps_theta = 5
 l_max = 15
 [learning]
+# SimRobot moves the body by the commanded arc once all limbs arrive, whatever order they switch
+# in (its 1 s heating and 2 s cooling put them a second apart): no sample is two arcs' sum here.
+max_switch_spread_ms = 60000
 prior = "{}/../examples/paper-rewards.csv"
 [pose]
 stale_ms = 100

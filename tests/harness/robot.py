@@ -298,6 +298,7 @@ def e2e_config(robot: Robot) -> Doc:
         "min_samples": 5,
         "min_sigma": [0.1, 0.1, 1.0],
         "explore_repetitions": robot.reps,
+        "max_switch_spread_ms": max_switch_spread_ms(t),
     }
     if robot.prior is not None:
         learning["prior"] = str(robot.prior)
@@ -339,7 +340,24 @@ VCAN_RATE_HZ = 200
 # The daemon vcan tests' [bus], [loop] and [learning] keys besides the interface and rate.
 VCAN_BUS: Doc = {"heartbeat_ms": 20, "command_ms": 20}
 VCAN_LOOP: Doc = {"lock_memory": False, "no_deep_idle": False}
-VCAN_LEARNING: Doc = {"explore_repetitions": 1}
+# The daemon vcan tests' sma-sim and camera timing.
+VCAN_TIMING = Timing(
+    activate_ms=300, relax_ms=300, board_heartbeat_timeout_ms=600, coincidence_ms=600, camera_hz=30
+)
+
+
+def max_switch_spread_ms(t: Timing) -> int:
+    """The daemon's learning.max_switch_spread_ms for a camera with t's coincidence window: a
+    little below it, so that every transition the camera splits into two arcs (its limbs further
+    apart than the window) is one the daemon does not learn as the commanded arc, though the two
+    see the same status frames at slightly different times."""
+    return int(0.9 * t.coincidence_ms)
+
+
+VCAN_LEARNING: Doc = {
+    "explore_repetitions": 1,
+    "max_switch_spread_ms": max_switch_spread_ms(VCAN_TIMING),
+}
 
 
 def vcan_config(
@@ -371,10 +389,6 @@ def vcan_config(
     )
 
 
-# The daemon vcan tests' sma-sim and camera timing.
-VCAN_TIMING = Timing(
-    activate_ms=300, relax_ms=300, board_heartbeat_timeout_ms=600, coincidence_ms=600, camera_hz=30
-)
 # systemd's watchdog interval given to the daemon in the vcan tests; it pings every third of it.
 WATCHDOG_S = 3.0
 

@@ -23,6 +23,33 @@ pub struct Observation {
     /// None where vision had nothing fresh (learning skips the observation).
     pub start: Option<Pose>,
     pub end: Option<Pose>,
+    /// The states the limbs' feedback actually went through on the way.
+    pub passage: Passage,
+}
+
+/// How the limbs' feedback got from `from` to `to` within one commanded transition. Limbs that
+/// switch far apart (one activates while another is still relaxing) take the robot through a third
+/// state: what it moved is then the sum of two arcs, not the commanded one's reward.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Passage {
+    /// When the feedback first left `from` (the first limb switched); 0 if it never did before
+    /// matching (a transition from a state to itself, or feedback that jumped in one tick).
+    pub switched_ns: u64,
+    /// The other state the feedback held longest, and for how long (0: none).
+    pub via: u16,
+    pub via_ns: u64,
+}
+
+impl Observation {
+    /// From the first limb's switch to the last one's (0 when they switched in one tick): limbs
+    /// further apart than a camera's coincidence window are two arcs to it.
+    pub fn switch_spread_ns(&self) -> u64 {
+        if self.passage.switched_ns == 0 {
+            0
+        } else {
+            self.matched_ns.saturating_sub(self.passage.switched_ns)
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

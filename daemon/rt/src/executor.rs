@@ -15,7 +15,7 @@
 //! starts the next one's).
 
 use crate::MAX_LIMBS;
-use crate::events::{EventSink, FaultEvent, FaultKind, LoopEvent, Observation};
+use crate::events::{EventSink, FaultEvent, FaultKind, LoopEvent, Observation, Passage};
 use crate::hardware::{Commands, Drive, Feedback, Hardware, LimbCommand, Pose, limb_bit};
 use crate::program::GaitProgram;
 use crate::slot::Take;
@@ -86,6 +86,10 @@ pub struct Executor {
     /// The last state reached (or the physical state at adoption).
     state: u16,
     start_pose: Option<Pose>,
+    /// The feedback's path in the transition under way (see [`Passage`]).
+    passage: Passage,
+    /// The feedback state seen last in it, and since when.
+    seen: (u16, u64),
     on_since: [u64; MAX_LIMBS],
     /// Hardware fault bits of the previous tick, to see them clear.
     last_hw_faults: u32,
@@ -107,6 +111,8 @@ impl Executor {
             cursor: Cursor::Walk { pos: 0 },
             state: 0,
             start_pose: None,
+            passage: Passage::default(),
+            seen: (0, 0),
             on_since: [0; MAX_LIMBS],
             last_hw_faults: 0,
             commands: Commands::all_cool(limbs),
@@ -194,6 +200,9 @@ impl Executor {
                 self.drive_towards(to, fb);
                 let matched = fb.known & self.all_limbs == self.all_limbs
                     && fb.activated & self.all_limbs == u32::from(to);
+                if fb.known & self.all_limbs == self.all_limbs {
+                    self.track_passage(now_ns, from, to, (fb.activated & self.all_limbs) as u16);
+                }
                 if matched {
                     self.phase = Phase::Settling {
                         from,
@@ -333,7 +342,29 @@ impl Executor {
         }
     }
 
+    /// Follows the feedback's state through a transition: when it first leaves `from`, and the
+    /// other state it dwells in longest (closed when the feedback moves on or reaches `to`).
+    fn track_passage(&mut self, now_ns: u64, from: u16, to: u16, state: u16) {
+        let (last, since) = self.seen;
+        if state == last {
+            return;
+        }
+        if last != from && last != to {
+            let dwell = now_ns.saturating_sub(since);
+            if dwell > self.passage.via_ns {
+                self.passage.via = last;
+                self.passage.via_ns = dwell;
+            }
+        }
+        if self.passage.switched_ns == 0 && state != from {
+            self.passage.switched_ns = now_ns.max(1);
+        }
+        self.seen = (state, now_ns);
+    }
+
     fn begin_next(&mut self, now_ns: u64) {
+        self.passage = Passage::default();
+        self.seen = (self.state, now_ns);
         match self.target() {
             Some(to) => {
                 self.phase = Phase::Moving {
@@ -393,6 +424,7 @@ impl Executor {
             ended_ns: now_ns,
             start: self.start_pose,
             end,
+            passage: self.passage,
         };
         self.cursor = cursor;
         self.state = to;
@@ -601,6 +633,32 @@ mod tests {
                 _ => None,
             })
             .collect()
+    }
+
+    #[test]
+    fn a_transition_whose_limbs_switch_apart_records_the_state_it_passed_through() {
+        // The simulated limbs activate in 1 s and relax in 2 s: on 011 -> 101 limb 1 is activated
+        // a second before limb 2 has relaxed, so the robot stands in 111 for that second. On
+        // 000 -> 011 and 101 -> 000 the limbs switch together.
+        let mut b = Bench::new();
+        let g = graph();
+        b.offer
+            .offer(program(1, &["000", "011", "101", "000"], &g, 0));
+        let obs = transitions(&b.run(2 * 5_500));
+        assert!(obs.len() >= 5, "{} transitions", obs.len());
+        for o in &obs {
+            let spread_ms = o.switch_spread_ns() / MS;
+            if (o.from, o.to) == (st("011"), st("101")) {
+                assert_eq!(o.passage.via, st("111"), "{o:?}");
+                assert!(o.passage.via_ns.abs_diff(1_000 * MS) <= 2 * MS, "{o:?}");
+                assert!(spread_ms.abs_diff(1_000) <= 2, "{spread_ms} ms");
+                assert!(
+                    o.passage.switched_ns > o.started_ns && o.passage.switched_ns < o.matched_ns
+                );
+            } else {
+                assert_eq!((o.passage.via_ns, spread_ms), (0, 0), "{o:?}");
+            }
+        }
     }
 
     #[test]

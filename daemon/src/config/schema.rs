@@ -158,6 +158,12 @@ pub struct Learning {
     /// Absent: pose.max_speed x (transition.timeout_s + transition.settle_s) for dx and dy, and
     /// 180 degrees (see [`Config::max_step`]).
     pub max_step: Option<[f64; 3]>,
+    /// Limbs of one transition whose feedback switched further apart than this (first switch to
+    /// last, ms) took the robot through a third state: its sample is the sum of two arcs, so it is
+    /// not learned as the commanded one (counted as passed_through). If an arc does that
+    /// min_samples times in a row, that is what commanding it does on this robot, and it is learned.
+    /// With a synthetic camera, keep it below the camera's coincidence window.
+    pub max_switch_spread_ms: u32,
 }
 
 /// Drift detection: has the surface changed?
@@ -265,6 +271,7 @@ impl Default for Learning {
             explore_repetitions: 3,
             prior: None,
             max_step: None,
+            max_switch_spread_ms: 200,
         }
     }
 }

@@ -305,6 +305,12 @@ impl Validator<'_> {
         if l.explore_repetitions == 0 {
             return Err(self.err("learning.explore_repetitions", "must be at least 1"));
         }
+        if !(1..=60_000).contains(&l.max_switch_spread_ms) {
+            return Err(self.err(
+                "learning.max_switch_spread_ms",
+                "must be 1 to 60000 ms (a transition's limbs switch within that)",
+            ));
+        }
         if let Some(m) = l.max_step {
             let limit = MAX_STEP_LIMIT;
             for (c, (v, max)) in m.iter().zip(limit).enumerate() {

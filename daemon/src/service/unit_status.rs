@@ -162,6 +162,7 @@ mod tests {
             accepted: 0,
             rejected: 0,
             implausible: 0,
+            passed_through: 0,
             without_pose: 0,
             last_period: None,
             drifts: 0,

@@ -271,7 +271,8 @@ impl GaitDriftTest {
             }
             Update::Rejected { sample, .. } => Some(sample),
             // No step of this robot: the period has no reward to test, as with a missing pose.
-            Update::Implausible { .. } | Update::Skipped => None,
+            // Two arcs' sum, not the gait's: as uninformative for the period as a missing pose.
+            Update::Implausible { .. } | Update::PassedThrough { .. } | Update::Skipped => None,
         };
         let observed = self.periods.push(self.generation, o, sample)?;
         let p = self.prediction.take()?;
@@ -474,6 +475,7 @@ mod tests {
             explore_repetitions: 1,
             prior: None,
             max_step: None,
+            max_switch_spread_ms: 200,
         };
         let mut learner = Learner::new(model, &lcfg);
         // One sample per arc, 0.1 off for 000 -> 100 (as after one exploration pass).
@@ -528,6 +530,7 @@ mod tests {
             ended_ns: 0,
             start: None,
             end: None,
+            passage: Default::default(),
         }
     }
 

@@ -9,6 +9,7 @@
 
 use std::fmt::Write as _;
 use std::fs::{File, OpenOptions};
+use std::io::Read as _;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -24,7 +25,7 @@ pub const ROTATED_FILE: &str = "observations.1.csv";
 /// start of the transition (what the arc's reward estimate learns from).
 pub const HEADER: &str = "ended_ns,generation,from,to,walk_pos,seconds,\
 start_capture_ns,start_x,start_y,start_theta_deg,end_capture_ns,end_x,end_y,end_theta_deg,\
-dx,dy,dtheta_deg,outcome,sigmas\n";
+dx,dy,dtheta_deg,outcome,sigmas,switch_spread_ms,via,via_ms\n";
 
 #[derive(Debug, thiserror::Error)]
 pub enum JournalError {
@@ -42,6 +43,7 @@ pub fn outcome(update: &Update) -> &'static str {
         Update::Rejected { .. } => "rejected",
         Update::Restarted { .. } => "restarted",
         Update::Implausible { .. } => "implausible",
+        Update::PassedThrough { .. } => "passed_through",
         Update::Skipped => "no_pose",
     }
 }
@@ -140,7 +142,9 @@ impl ObservationLog {
         let (sample, sigmas) = match *update {
             Update::Accepted { sample } | Update::Restarted { sample } => (Some(sample), None),
             Update::Rejected { sample, sigmas } => (Some(sample), Some(sigmas)),
-            Update::Implausible { sample, .. } => (Some(sample), None),
+            Update::Implausible { sample, .. } | Update::PassedThrough { sample, .. } => {
+                (Some(sample), None)
+            }
             Update::Skipped => (None, None),
         };
         match sample {
@@ -155,12 +159,34 @@ impl ObservationLog {
         if let Some(s) = sigmas {
             let _ = write!(l, "{s:.2}");
         }
+        // The path the limbs' feedback took: the robot's real arcs, where it was not the commanded.
+        let p = &o.passage;
+        let _ = write!(l, ",{:.1},", o.switch_spread_ns() as f64 / 1e6);
+        if p.via_ns > 0 {
+            let _ = write!(
+                l,
+                "{},{:.1}",
+                state_string(u32::from(p.via), m),
+                p.via_ns as f64 / 1e6
+            );
+        } else {
+            l.push(',');
+        }
         l.push('\n');
     }
 }
 
-/// Opens for appending; a new or empty file gets the header. Returns the file and its size.
+/// Opens for appending; a new or empty file gets the header. A log with another header (an older
+/// version's columns) is moved to [`ROTATED_FILE`] first, so no file mixes two layouts. Returns the
+/// file and its size.
 fn open_append(path: &Path) -> std::io::Result<(File, u64)> {
+    if let Ok(f) = File::open(path) {
+        let mut first = Vec::with_capacity(HEADER.len());
+        std::io::Read::take(f, HEADER.len() as u64).read_to_end(&mut first)?;
+        if !first.is_empty() && first != HEADER.as_bytes() {
+            std::fs::rename(path, path.with_file_name(ROTATED_FILE))?;
+        }
+    }
     let mut file = OpenOptions::new().create(true).append(true).open(path)?;
     let mut len = file.metadata()?.len();
     if len == 0 {
@@ -174,6 +200,7 @@ fn open_append(path: &Path) -> std::io::Result<(File, u64)> {
 mod tests {
     use super::*;
     use crate::pose::Pose;
+    use softgait_rt::events::Passage;
 
     fn pose(capture_ns: u64, x: f64, theta_deg: f64) -> Pose {
         Pose {
@@ -202,6 +229,7 @@ mod tests {
             ended_ns: 1_600_000_000,
             start,
             end,
+            passage: Default::default(),
         }
     }
 
@@ -278,6 +306,49 @@ mod tests {
         assert_eq!(col(&r[3], "start_x"), "");
         assert_eq!(col(&r[3], "dx"), "");
         assert!(r.iter().all(|row| row.len() == header.len()));
+    }
+
+    #[test]
+    fn a_transition_through_another_state_logs_its_spread_and_the_state() {
+        let dir = TempDir::new("passage");
+        let mut log = ObservationLog::open(dir.path(), 1 << 20, 3).unwrap();
+        let mut o = observation(Some(pose(900, 1.0, 0.0)), Some(pose(1_500, 3.0, 0.0)));
+        o.passage = Passage {
+            switched_ns: 1_020_000_000,
+            via: 0b111,
+            via_ns: 180_000_000,
+        };
+        let u = Update::PassedThrough {
+            sample: [2.0, 0.0, 0.0],
+            via: 0b111,
+            spread_s: 0.23,
+        };
+        log.record(&o, &u).unwrap();
+        let r = rows(dir.path(), OBSERVATIONS_FILE);
+        let header: Vec<&str> = HEADER.trim_end().split(',').collect();
+        let col = |name: &str| r[1][header.iter().position(|h| *h == name).unwrap()].clone();
+        assert_eq!(col("outcome"), "passed_through");
+        assert_eq!(col("dx"), "2.000000");
+        // Matched at 1.25 s, the first limb switched at 1.02 s.
+        assert_eq!(col("switch_spread_ms"), "230.0");
+        assert_eq!((col("via"), col("via_ms")), ("111".into(), "180.0".into()));
+        assert_eq!(r[1].len(), header.len());
+    }
+
+    #[test]
+    fn a_log_with_an_older_header_is_moved_aside_not_mixed() {
+        let dir = TempDir::new("oldheader");
+        let old = "ended_ns,generation,from,to,outcome\n1,2,000,001,learned\n";
+        std::fs::write(dir.path().join(OBSERVATIONS_FILE), old).unwrap();
+        let o = observation(Some(pose(900, 1.0, 0.0)), Some(pose(1_500, 3.0, 0.0)));
+        ObservationLog::open(dir.path(), 1 << 20, 3)
+            .unwrap()
+            .record(&o, &Update::Skipped)
+            .unwrap();
+        let now = std::fs::read_to_string(dir.path().join(OBSERVATIONS_FILE)).unwrap();
+        assert!(now.starts_with(HEADER) && now.lines().count() == 2, "{now}");
+        let kept = std::fs::read_to_string(dir.path().join(ROTATED_FILE)).unwrap();
+        assert_eq!(kept, old, "the old log is kept whole");
     }
 
     #[test]

@@ -144,6 +144,14 @@ pub enum Update {
     /// from somewhere else (a second publisher, a re-anchored outlier). Never learned, and it
     /// does not count towards restarting the arc.
     Implausible { sample: [f64; 3], component: usize },
+    /// The limbs switched further apart than `learning.max_switch_spread_ms`: the robot passed
+    /// through `via` (the other state held longest), so the sample is the sum of two arcs. Not
+    /// learned, and not counted towards restarting the arc.
+    PassedThrough {
+        sample: [f64; 3],
+        via: u16,
+        spread_s: f64,
+    },
     /// No sample: a pose was missing (vision stale) or the arc is not a transition.
     Skipped,
 }
@@ -211,6 +219,10 @@ pub struct Learner {
     /// Largest |dx|, |dy|, |dtheta| one transition can produce: a sample beyond is implausible,
     /// and a table holding such a value is refused.
     max_step: [f64; 3],
+    /// Limbs further apart than this passed through a third state (`learning.max_switch_spread_ms`).
+    max_spread_ns: u64,
+    /// Per arc: samples in a row that passed through a third state.
+    passed_in_a_row: Vec<u32>,
 }
 
 const COMPONENTS: [&str; 3] = ["dx", "dy", "dtheta"];
@@ -227,6 +239,8 @@ impl Learner {
             min_samples: cfg.min_samples,
             min_sigma: cfg.min_sigma,
             max_step: MAX_STEP_LIMIT,
+            max_spread_ns: u64::from(cfg.max_switch_spread_ms) * 1_000_000,
+            passed_in_a_row: vec![0; n * n],
         }
     }
 
@@ -310,6 +324,22 @@ impl Learner {
                 sample: x,
                 component,
             };
+        }
+        let spread = o.switch_spread_ns();
+        if spread > self.max_spread_ns {
+            // The robot went from -> via -> to: the sample is two arcs' sum. Learned only once the
+            // arc does it every time (then it is what commanding this arc does here).
+            let run = &mut self.passed_in_a_row[i];
+            *run = run.saturating_add(1);
+            if *run < self.min_samples {
+                return Update::PassedThrough {
+                    sample: x,
+                    via: o.passage.via,
+                    spread_s: spread as f64 / 1e9,
+                };
+            }
+        } else {
+            self.passed_in_a_row[i] = 0;
         }
         let lambda = self.lambda;
         let Some(e) = self.arcs[i].as_mut() else {
@@ -745,6 +775,7 @@ mod tests {
     use super::*;
     use crate::pose::flags;
     use planner::model::State;
+    use softgait_rt::events::Passage;
 
     fn pose(x: f64, y: f64, theta_deg: f64) -> Pose {
         Pose {
@@ -773,6 +804,7 @@ mod tests {
             ended_ns: 2_100_000_000,
             start: Some(a),
             end: Some(b),
+            passage: Default::default(),
         }
     }
 
@@ -785,6 +817,7 @@ mod tests {
             explore_repetitions: 2,
             prior: None,
             max_step: None,
+            max_switch_spread_ms: 200,
         }
     }
 
@@ -804,6 +837,46 @@ mod tests {
         assert_eq!(wrap_degrees(180.0), 180.0);
         assert_eq!(wrap_degrees(-180.0), 180.0);
         assert_eq!(wrap_degrees(540.5), -179.5);
+    }
+
+    #[test]
+    fn a_sample_through_another_state_is_not_learned_unless_the_arc_always_does_that() {
+        let model = Model::sma(3).unwrap();
+        let mut l = Learner::new(model, &cfg());
+        let (a, b) = (pose(0.0, 0.0, 0.0), pose(1.0, 0.0, 0.0));
+        // Matched at 2 s; the first limb switched 0.3 s before (limit 0.2 s): 3 -> 1 -> 5.
+        let apart = |first_switch_s: f64| Observation {
+            passage: Passage {
+                switched_ns: (first_switch_s * 1e9) as u64,
+                via: 1,
+                via_ns: 300_000_000,
+            },
+            ..obs(3, 5, a, b)
+        };
+        for _ in 0..2 {
+            assert!(matches!(
+                l.observe(&obs(3, 5, a, b)),
+                Update::Accepted { .. }
+            ));
+        }
+        let u = l.observe(&apart(1.7));
+        assert!(
+            matches!(u, Update::PassedThrough { via: 1, spread_s, .. } if (spread_s - 0.3).abs() < 1e-9),
+            "{u:?}"
+        );
+        assert_eq!(l.get(3, 5).unwrap().count, 2, "not learned");
+        // 0.15 s apart is within the limit: learned, and the run of pass-throughs starts again.
+        assert!(matches!(l.observe(&apart(1.85)), Update::Accepted { .. }));
+        // An arc that passes through every time is what commanding it does: after min_samples
+        // (5) in a row, learned.
+        for i in 1..5 {
+            assert!(
+                matches!(l.observe(&apart(1.7)), Update::PassedThrough { .. }),
+                "{i}"
+            );
+        }
+        assert!(matches!(l.observe(&apart(1.7)), Update::Accepted { .. }));
+        assert_eq!(l.get(3, 5).unwrap().count, 4);
     }
 
     #[test]

@@ -94,6 +94,7 @@ pub struct Supervisor {
     /// Implausible samples are warned about at most every few seconds (an attacker's poses
     /// must not flood the journal).
     implausible_warned: crate::rt::RateLimiter,
+    passed_warned: crate::rt::RateLimiter,
     /// Why the supervisor last stopped (the status's `last_error` while it still says so).
     stopped_why: Option<String>,
     /// Going to a goal (see [`navigation`]).
@@ -179,6 +180,7 @@ impl Supervisor {
                 accepted: 0,
                 rejected: 0,
                 implausible: 0,
+                passed_through: 0,
                 without_pose: 0,
                 last_period: None,
                 drifts: 0,
@@ -194,6 +196,7 @@ impl Supervisor {
                 replans: 0,
             },
             implausible_warned: crate::rt::RateLimiter::new(5_000_000_000),
+            passed_warned: crate::rt::RateLimiter::new(5_000_000_000),
             stopped_why: None,
             nav: Navigator::default(),
             held: false,
@@ -419,6 +422,21 @@ impl Supervisor {
                                 limit = self.learner.max_step()[component],
                                 "a transition's sample is more than one transition can do: not \
                                  learned (a second pose publisher, or a pose from elsewhere)"
+                            );
+                        }
+                    }
+                    Update::PassedThrough { via, spread_s, .. } => {
+                        self.status.passed_through += 1;
+                        let m = self.model.limbs();
+                        if self.passed_warned.allow(o.ended_ns).is_some() {
+                            warn!(
+                                from = %crate::config::state_string(u32::from(o.from), m),
+                                to = %crate::config::state_string(u32::from(o.to), m),
+                                via = %crate::config::state_string(u32::from(via), m),
+                                spread_ms = spread_s * 1e3,
+                                "a transition's limbs switched further apart than \
+                                 learning.max_switch_spread_ms: the robot passed through another \
+                                 state, its sample is two arcs' sum and is not learned"
                             );
                         }
                     }
