@@ -4,8 +4,9 @@
 //! [`crate::protocol`]'s types: one request line, one reply line, both with the version.
 
 use crate::protocol::{
-    CommandReply, FaultAction, GaitReply, GoalSpec, GraphReply, NavPhase, NavReply, NavStatus,
-    PathSpec, PlanSummary, ReplyError, Request, RewardsReply, RouteReply, StatusReply, parse_reply,
+    CommandReply, FaultAction, GaitReply, GoalSpec, GraphReply, Mode, NavPhase, NavReply,
+    NavStatus, PathSpec, PlanSummary, ReplyError, Request, RewardsReply, RouteReply, StatusReply,
+    parse_reply,
 };
 use planner::{Objective, Task, TaskError, TaskField};
 use std::io::{ErrorKind, Read, Write};
@@ -735,7 +736,15 @@ pub fn render_status(r: &StatusReply) -> String {
         out.push_str(&t);
         out.push('\n');
     };
-    line(format!("mode:        {}", s.mode.name()));
+    line(format!(
+        "mode:        {}{}",
+        s.mode.name(),
+        if s.waiting_for_poses {
+            " (waiting for the camera's first fresh pose; the robot stands)"
+        } else {
+            ""
+        }
+    ));
     line(format!("plan:        {}", plan_line(s.plan.as_ref())));
     line(format!(
         "running:     gait {}",
@@ -774,10 +783,12 @@ pub fn render_status(r: &StatusReply) -> String {
     let vis = &l.io.vision;
     line(format!(
         "vision:      {}; last pose {} ms ago; publishers alive {} dead {}",
-        if s.vision_fresh {
-            "fresh"
-        } else {
-            "NOT fresh (walking open-loop, learning paused)"
+        match (s.vision_fresh, s.mode) {
+            (true, _) => "fresh",
+            (false, Mode::Walking | Mode::Exploring) if !s.waiting_for_poses => {
+                "NOT fresh (walking open-loop, learning paused)"
+            }
+            (false, _) => "NOT fresh",
         },
         vis.last_pose_age_ms
             .map(|a| format!("{a:.0}"))

@@ -458,6 +458,7 @@ mod tests {
                 faulty_limbs: vec![2],
                 last_fault: Some("limb 2".into()),
                 vision_fresh: true,
+                waiting_for_poses: false,
                 last_fault_ns: Some(1_000_000_000),
                 adopted_ns: Some(1_004_500_000),
                 last_error: None,

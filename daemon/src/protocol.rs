@@ -592,9 +592,13 @@ pub struct Status {
     pub drifts: u64,
     pub faulty_limbs: Vec<usize>,
     pub last_fault: Option<String>,
-    /// Whether the last transition had poses at both ends (false: walking open-loop, learning
-    /// paused).
+    /// Whether the loop holds a fresh pose now (the camera's latest accepted pose is younger
+    /// than `pose.stale_ms`); false: a moving robot walks open-loop and learning pauses.
     pub vision_fresh: bool,
+    /// Exploring is due but no pose has been fresh yet: the robot stands relaxed until the
+    /// camera is live (a transition walked blind teaches nothing).
+    #[serde(default)]
+    pub waiting_for_poses: bool,
     /// When the loop saw the last fault, and when it adopted the running gait (CLOCK_MONOTONIC
     /// ns, stamped by the loop): their difference is the fault-to-new-gait latency.
     pub last_fault_ns: Option<u64>,
@@ -840,6 +844,7 @@ mod tests {
             faulty_limbs: vec![2],
             last_fault: Some("hardware fault: limb 2 (left): open circuit".into()),
             vision_fresh: true,
+            waiting_for_poses: false,
             last_fault_ns: Some(1),
             adopted_ns: None,
             last_error: None,

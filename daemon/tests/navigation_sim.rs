@@ -135,8 +135,11 @@ impl World {
                     y: p.y,
                     theta: p.theta,
                 });
+                // Fresh: younger than the loop's stale_ns (100 ms here).
+                let fresh =
+                    sample.is_some_and(|p| self.now.saturating_sub(p.capture_ns) <= 100 * MS);
                 self.sup
-                    .sense(self.now, sample, self.robot.activated(), 0b111);
+                    .sense(self.now, sample, fresh, self.robot.activated(), 0b111);
                 self.sup.poll(self.now, &mut self.rx, &mut self.offer);
                 if until(&self.sup) {
                     return true;

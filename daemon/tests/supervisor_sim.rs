@@ -9,6 +9,7 @@ use softgait::supervisor::learning::LEARNED_FILE;
 use softgait::supervisor::{BEFORE_DRIFT_FILE, Mode, Supervisor};
 use softgait_rt::events::LoopEvent;
 use softgait_rt::executor::{ExecParams, Executor, tick};
+use softgait_rt::latest::PoseSample;
 use softgait_rt::program::GaitProgram;
 use softgait_rt::ring::{Consumer, Producer, ring};
 use softgait_rt::sim::SimRobot;
@@ -102,6 +103,21 @@ impl World {
         w
     }
 
+    /// One supervisor poll as its thread does it: first what the loop's cells hold (the pose
+    /// the loop was given, and whether it is fresh: younger than its stale_ns, 100 ms here).
+    fn poll(&mut self, pose: Option<softgait_rt::hardware::Pose>) {
+        let sample = pose.map(|p| PoseSample {
+            capture_ns: p.capture_ns,
+            x: p.x,
+            y: p.y,
+            theta: p.theta,
+        });
+        let fresh = sample.is_some_and(|p| self.now.saturating_sub(p.capture_ns) <= 100 * MS);
+        self.sup
+            .sense(self.now, sample, fresh, self.robot.activated(), 0b111);
+        self.sup.poll(self.now, &mut self.rx, &mut self.offer);
+    }
+
     /// Runs the loop at 1 kHz and the supervisor every 10 ms for `seconds` of robot time, or
     /// until `until` holds.
     fn run_until(&mut self, seconds: f64, mut until: impl FnMut(&Supervisor) -> bool) -> bool {
@@ -118,7 +134,7 @@ impl World {
                 &mut self.tx,
             );
             if i % 10 == 0 {
-                self.sup.poll(self.now, &mut self.rx, &mut self.offer);
+                self.poll(pose);
                 if until(&self.sup) {
                     return true;
                 }
@@ -197,6 +213,48 @@ fn learns_the_paper_table_from_scratch_then_walks_plus_x() {
         moved > 0.5 * periods * plan.planned[0],
         "moved {moved} in {periods} periods"
     );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn exploring_waits_standing_for_the_camera_then_walks_no_arc_blind() {
+    let dir = temp_dir("waitcam");
+    let mut w = World::new(config(&dir, false));
+    // The camera is not up yet (in the guest its first pose came 27-59 s after the daemon's).
+    w.robot.frame_ns = u64::MAX / 4;
+    w.run_until(20.0, |_| false);
+    let st = w.sup.status().clone();
+    assert_eq!(st.mode, Mode::Exploring, "{st:?}");
+    assert!(st.waiting_for_poses, "{st:?}");
+    assert!(!st.vision_fresh, "{st:?}");
+    assert_eq!(w.ex.stats.transitions, 0, "it walked blind: {st:?}");
+    assert_eq!(w.robot.activated(), 0, "the limbs stand relaxed");
+    assert_eq!(st.observations, 0);
+    // The operator marks limb 3 faulty and clears it while it waits: still nothing walks, and
+    // no task gait is planned on the empty table.
+    w.sup.set_fault(3, &mut w.offer);
+    w.run_until(2.0, |_| false);
+    w.sup.clear_fault(3, &mut w.offer);
+    w.run_until(2.0, |_| false);
+    let st = w.sup.status().clone();
+    assert!(st.waiting_for_poses && st.plan.is_none(), "{st:?}");
+    assert_eq!(w.ex.stats.transitions, 0, "it walked blind: {st:?}");
+    // The camera comes up: exploring begins and no transition lacks its poses.
+    w.robot.frame_ns = 10 * MS;
+    assert!(
+        w.run_until(2.0, |s| !s.status().waiting_for_poses),
+        "{:?}",
+        w.sup.status()
+    );
+    assert!(
+        w.run_until(120.0, |s| s.mode() == Mode::Walking),
+        "exploration did not finish: {:?}",
+        w.sup.status()
+    );
+    let st = w.sup.status();
+    assert_eq!(st.coverage, (56, 56), "{st:?}");
+    assert_eq!(st.without_pose, 0, "{st:?}");
+    assert!(st.vision_fresh);
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -589,6 +647,8 @@ fn a_camera_gap_at_the_end_of_the_first_lap_costs_only_the_missing_arcs() {
     let dir = temp_dir("gap");
     let mut w = World::new(config(&dir, false));
     assert_eq!(w.sup.mode(), Mode::Exploring);
+    // Exploring begins with the camera's first frame.
+    assert!(w.run_until(1.0, |s| s.status().plan.is_some()));
     let lap = w.sup.status().plan.as_ref().unwrap().walk.len() - 1;
     assert_eq!(lap, 56);
     let gap = (lap as u64 - 2)..(lap as u64);
@@ -609,7 +669,7 @@ fn a_camera_gap_at_the_end_of_the_first_lap_costs_only_the_missing_arcs() {
             &mut w.tx,
         );
         if i % 10 == 0 {
-            w.sup.poll(w.now, &mut w.rx, &mut w.offer);
+            w.poll(pose);
             if w.sup.mode() == Mode::Walking {
                 done_at = Some(w.ex.stats.transitions);
                 break;
@@ -623,9 +683,9 @@ fn a_camera_gap_at_the_end_of_the_first_lap_costs_only_the_missing_arcs() {
     );
     assert!(st.without_pose >= 2, "{st:?}");
     assert_eq!(st.coverage, (56, 56));
-    // The lap (whose first arc is lost too here: the simulated camera has no frame at t = 0),
-    // the transition already under way when the lap ended (its start pose lost in the gap), and
-    // a covering walk of the three missing arcs plus one connecting arc: 56 + 1 + 4 = 61.
+    // The lap (its first arc has its poses: exploring waited for the first frame), the
+    // transition already under way when the lap ended (its start pose lost in the gap), and a
+    // covering walk of the two missing arcs plus a connecting arc: 56 + 1 + 3 = 60 here.
     assert!(transitions <= lap as u64 + 6, "{transitions} transitions");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -80,6 +80,9 @@ fn two_threads_walk_take_a_fault_over_the_socket_and_stop_safe() {
         events: tx,
     };
     let stats = Arc::new(LoopStats::default());
+    // What the vision io (io::vision) writes each tick in the daemon: SimRobot's camera is on
+    // throughout, and SimRobot is not that io, so the cell is set here.
+    stats.io.pose_fresh.store(true, Ordering::Relaxed);
     let stop_loop = Arc::new(AtomicBool::new(false));
     let stop_sup = Arc::new(AtomicBool::new(false));
     let sock = dir.join("control.sock");

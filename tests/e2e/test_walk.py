@@ -81,6 +81,9 @@ def follows_walk(states: list[str], walk: list[str]) -> int:
 def test_learns_from_scratch_then_walks_plus_x(robot: Robot) -> None:
     s = robot.wait_status(lambda s: s["mode"] == "exploring", 60 * SLOW, "it explores")
     assert s["plan"] is None or s["plan"]["kind"] == "explore", s["plan"]
+    # Until the camera's first fresh pose the robot stands: nothing is walked blind.
+    if s["waiting_for_poses"]:
+        assert s["observations"] == 0 and s["plan"] is None, s
     s = robot.wait_status(walking, 600 * SLOW, "exploration ends and a gait is walked")
     covered, arcs = s["coverage"]
     assert arcs == 56 and covered == 56, f"coverage {s['coverage']}: every arc of 3 limbs"
@@ -108,6 +111,11 @@ def test_learns_from_scratch_then_walks_plus_x(robot: Robot) -> None:
     with (robot.state / "observations.csv").open() as f:
         observed = list(csv.DictReader(f))
     used = [r for r in observed if r["outcome"] in ("learned", "restarted")]
+    # Exploring began with the camera live: the first transitions have their poses (before
+    # the daemon waited for them, the guest's first 7-17 were walked blind). One is allowed
+    # to a camera stall longer than stale_ms right at the start.
+    leading = next(i for i, r in enumerate(observed) if r["outcome"] != "no_pose")
+    assert leading <= 1, f"the first {leading} transitions were walked without a pose"
     assert len(used) >= s["accepted"], f"{len(used)} samples logged, {s['accepted']} accepted"
     assert {(r["from"], r["to"]) for r in used} == set(TRUE), "a sample for every arc"
     sample_errs = sorted(abs(float(r["dx"]) - TRUE[r["from"], r["to"]][0]) for r in used)

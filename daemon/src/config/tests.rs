@@ -352,3 +352,33 @@ fn states_round_trip() {
     assert_eq!(state_string(9, 3), "state 9");
     assert!(parse_state("012", 3).is_err());
 }
+
+#[test]
+fn a_switch_spread_limit_outside_1_to_60000_ms_is_refused_naming_the_key() {
+    let with = |v: &str| {
+        GOOD.replace(
+            "prior = \"rewards.csv\"",
+            &format!("prior = \"rewards.csv\"\nmax_switch_spread_ms = {v}"),
+        )
+    };
+    for bad in ["0", "60001", "18446744073709551615"] {
+        let text = with(bad);
+        match parse(&text) {
+            Err(ConfigError::Invalid {
+                line, key, message, ..
+            }) => {
+                assert_eq!(key, "learning.max_switch_spread_ms", "{bad}: {message}");
+                assert_eq!(line, line_of(&text, "max_switch_spread_ms"), "{bad}");
+            }
+            // Beyond the field's integer type: still an error naming the key, from the schema.
+            Err(e) => assert!(e.to_string().contains("max_switch_spread_ms"), "{bad}: {e}"),
+            Ok(_) => panic!("{bad} ms accepted"),
+        }
+    }
+    // The bounds themselves, and the default (200) without the key.
+    for good in ["1", "60000"] {
+        let c = parse(&with(good)).unwrap();
+        assert_eq!(c.learning.max_switch_spread_ms.to_string(), good);
+    }
+    assert_eq!(parse(GOOD).unwrap().learning.max_switch_spread_ms, 200);
+}

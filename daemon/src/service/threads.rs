@@ -100,6 +100,7 @@ fn sense(sup: &mut Supervisor, now_ns: u64, stats: &crate::rt::LoopStats) {
     sup.sense(
         now_ns,
         io.pose_latest.load(),
+        io.pose_fresh.load(std::sync::atomic::Ordering::Relaxed),
         r(&io.hw_activated),
         r(&io.hw_known),
     );

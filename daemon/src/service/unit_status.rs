@@ -24,6 +24,10 @@ pub fn status_text(status: &Status, objective: &str) -> String {
             ),
             None => format!("walking {objective}"),
         },
+        Mode::Exploring if status.waiting_for_poses => format!(
+            "exploring: waiting for the first fresh pose, {}/{} arcs learned",
+            status.coverage.0, status.coverage.1
+        ),
         Mode::Exploring => format!(
             "exploring: {}/{} arcs learned",
             status.coverage.0, status.coverage.1
@@ -169,6 +173,7 @@ mod tests {
             faulty_limbs: Vec::new(),
             last_fault: None,
             vision_fresh: false,
+            waiting_for_poses: false,
             last_fault_ns: None,
             adopted_ns: None,
             last_error: None,

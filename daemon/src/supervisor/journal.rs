@@ -320,8 +320,6 @@ mod tests {
         };
         let u = Update::PassedThrough {
             sample: [2.0, 0.0, 0.0],
-            via: 0b111,
-            spread_s: 0.23,
         };
         log.record(&o, &u).unwrap();
         let r = rows(dir.path(), OBSERVATIONS_FILE);

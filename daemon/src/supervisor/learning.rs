@@ -145,13 +145,9 @@ pub enum Update {
     /// does not count towards restarting the arc.
     Implausible { sample: [f64; 3], component: usize },
     /// The limbs switched further apart than `learning.max_switch_spread_ms`: the robot passed
-    /// through `via` (the other state held longest), so the sample is the sum of two arcs. Not
-    /// learned, and not counted towards restarting the arc.
-    PassedThrough {
-        sample: [f64; 3],
-        via: u16,
-        spread_s: f64,
-    },
+    /// through another state (the observation's `passage.via`, the one held longest), so the
+    /// sample is the sum of two arcs. Not learned, and not counted towards restarting the arc.
+    PassedThrough { sample: [f64; 3] },
     /// No sample: a pose was missing (vision stale) or the arc is not a transition.
     Skipped,
 }
@@ -332,11 +328,7 @@ impl Learner {
             let run = &mut self.passed_in_a_row[i];
             *run = run.saturating_add(1);
             if *run < self.min_samples {
-                return Update::PassedThrough {
-                    sample: x,
-                    via: o.passage.via,
-                    spread_s: spread as f64 / 1e9,
-                };
+                return Update::PassedThrough { sample: x };
             }
         } else {
             self.passed_in_a_row[i] = 0;
@@ -859,11 +851,14 @@ mod tests {
                 Update::Accepted { .. }
             ));
         }
-        let u = l.observe(&apart(1.7));
+        let o = apart(1.7);
+        assert_eq!(o.passage.via, 1);
         assert!(
-            matches!(u, Update::PassedThrough { via: 1, spread_s, .. } if (spread_s - 0.3).abs() < 1e-9),
-            "{u:?}"
+            o.switch_spread_ns().abs_diff(300_000_000) < 1_000,
+            "0.3 s apart"
         );
+        let u = l.observe(&o);
+        assert!(matches!(u, Update::PassedThrough { .. }), "{u:?}");
         assert_eq!(l.get(3, 5).unwrap().count, 2, "not learned");
         // 0.15 s apart is within the limit: learned, and the run of pass-throughs starts again.
         assert!(matches!(l.observe(&apart(1.85)), Update::Accepted { .. }));

@@ -23,6 +23,7 @@ use planner::optimize::plan;
 use planner::rewards::{Rewards, TransitionTimes};
 use softgait_rt::events::{FaultEvent, FaultKind, LoopEvent};
 use softgait_rt::hardware::limb_bit;
+use softgait_rt::latest::PoseSample;
 use softgait_rt::program::{GaitKind, GaitProgram};
 use softgait_rt::ring::Consumer;
 use softgait_rt::slot::Offer;
@@ -102,6 +103,11 @@ pub struct Supervisor {
     /// Standing by request, or after a goal: only a new task or goal moves the robot (a fault
     /// or a recovered limb re-plans nothing).
     held: bool,
+    /// Whether the loop held a fresh pose at the last [`Supervisor::sense`].
+    poses_live: bool,
+    /// Whether the last transition had poses at both ends (what the log's "open-loop" and
+    /// "poses are back" lines follow).
+    transition_fresh: bool,
 }
 
 impl Supervisor {
@@ -187,6 +193,7 @@ impl Supervisor {
                 faulty_limbs: Vec::new(),
                 last_fault: None,
                 vision_fresh: false,
+                waiting_for_poses: false,
                 last_fault_ns: None,
                 adopted_ns: None,
                 last_error: start_warning,
@@ -200,6 +207,8 @@ impl Supervisor {
             stopped_why: None,
             nav: Navigator::default(),
             held: false,
+            poses_live: false,
+            transition_fresh: false,
             state_dir,
             cfg,
         };
@@ -236,13 +245,31 @@ impl Supervisor {
         g
     }
 
-    /// Chooses the first gait: the task's if every arc has an estimate, else exploration.
+    /// Chooses the first gait: the task's if every arc has an estimate, else exploration, which
+    /// begins once the camera is live (the robot stands relaxed until then, and the status
+    /// says `waiting_for_poses`).
     pub fn start(&mut self, offer: &mut Offer<GaitProgram>) {
         if self.learner.complete_on(&self.graph()) {
             self.replan(offer, "start: rewards known");
         } else {
             self.explore(offer, "start: no rewards yet");
         }
+    }
+
+    /// The loop's latest accepted pose, whether it is fresh now, and the limbs' feedback, read
+    /// by the supervisor's thread from the loop's shared cells before each poll (a standing
+    /// robot sends no observations, so this is how it learns the camera is live).
+    pub fn sense(
+        &mut self,
+        now_ns: u64,
+        pose: Option<PoseSample>,
+        fresh: bool,
+        activated: u32,
+        known: u32,
+    ) {
+        self.poses_live = fresh;
+        self.status.vision_fresh = fresh;
+        self.nav_sense(now_ns, pose, activated, known);
     }
 
     /// Handles every pending loop event; frees retired gaits; saves rewards when due.
@@ -257,6 +284,9 @@ impl Supervisor {
             self.handle(e, offer);
         }
         self.status.dropped_events = events.dropped();
+        if self.status.waiting_for_poses && self.poses_live {
+            self.explore(offer, "poses are live");
+        }
         // Flapping limbs whose hold-off is over return.
         let due = self.health.due(now_ns);
         if due != 0 {
@@ -288,7 +318,7 @@ impl Supervisor {
         if (1..=m).contains(&k) {
             self.health.clear(k); // the operator's word ends a flapping limb's hold-off
             self.update_faulty();
-            self.replan(offer, "fault cleared");
+            self.replan_or_explore(offer, "fault cleared");
         }
     }
 
@@ -298,7 +328,7 @@ impl Supervisor {
         if (1..=m).contains(&k) {
             self.health.set(k);
             self.update_faulty();
-            self.replan(offer, "fault set by the operator");
+            self.replan_or_explore(offer, "fault set by the operator");
         }
     }
 
@@ -397,13 +427,13 @@ impl Supervisor {
                     self.journal = None;
                 }
                 let fresh = o.start.is_some() && o.end.is_some();
-                if fresh != self.status.vision_fresh {
+                if fresh != self.transition_fresh {
                     if fresh {
                         info!("poses are back: learning resumes");
                     } else {
                         warn!("no fresh pose: walking open-loop, learning paused");
                     }
-                    self.status.vision_fresh = fresh;
+                    self.transition_fresh = fresh;
                 }
                 match update {
                     Update::Accepted { .. } | Update::Restarted { .. } => {
@@ -425,15 +455,15 @@ impl Supervisor {
                             );
                         }
                     }
-                    Update::PassedThrough { via, spread_s, .. } => {
+                    Update::PassedThrough { .. } => {
                         self.status.passed_through += 1;
                         let m = self.model.limbs();
                         if self.passed_warned.allow(o.ended_ns).is_some() {
                             warn!(
                                 from = %crate::config::state_string(u32::from(o.from), m),
                                 to = %crate::config::state_string(u32::from(o.to), m),
-                                via = %crate::config::state_string(u32::from(via), m),
-                                spread_ms = spread_s * 1e3,
+                                via = %crate::config::state_string(u32::from(o.passage.via), m),
+                                spread_ms = o.switch_spread_ns() as f64 / 1e6,
                                 "a transition's limbs switched further apart than \
                                  learning.max_switch_spread_ms: the robot passed through another \
                                  state, its sample is two arcs' sum and is not learned"
@@ -584,11 +614,7 @@ impl Supervisor {
             self.status.last_error = None;
         }
         self.update_faulty();
-        if self.mode == Mode::Exploring {
-            self.explore(offer, why);
-        } else {
-            self.replan(offer, why);
-        }
+        self.replan_or_explore(offer, why);
     }
 
     fn on_fault(&mut self, f: FaultEvent, offer: &mut Offer<GaitProgram>) {
@@ -655,6 +681,16 @@ impl Supervisor {
         }
     }
 
+    /// After the graph changed (a limb lost or back): while exploring, the arcs still short
+    /// of samples are explored (no task plan on a half-learned table); else the task re-planned.
+    fn replan_or_explore(&mut self, offer: &mut Offer<GaitProgram>, why: &str) {
+        if self.mode == Mode::Exploring {
+            self.explore(offer, why);
+        } else {
+            self.replan(offer, why);
+        }
+    }
+
     fn explore(&mut self, offer: &mut Offer<GaitProgram>, why: &str) {
         self.explore_from(offer, why, self.last_state);
     }
@@ -662,6 +698,21 @@ impl Supervisor {
     /// Explores the arcs still short of their k samples (all of them from scratch) by the
     /// shortest closed walk through `from`.
     fn explore_from(&mut self, offer: &mut Offer<GaitProgram>, why: &str, from: u16) {
+        if !self.poses_live && self.gait.is_none() {
+            // Not begun yet and the camera is not live: every transition would wait out
+            // stale_ms and teach nothing. Stand (nothing was offered) until a pose is fresh.
+            self.mode = Mode::Exploring;
+            self.status.mode = Mode::Exploring;
+            if !self.status.waiting_for_poses {
+                self.status.waiting_for_poses = true;
+                info!(
+                    why,
+                    "exploring waits for the first fresh pose: the robot stands"
+                );
+            }
+            return;
+        }
+        self.status.waiting_for_poses = false;
         let graph = self.graph();
         let missing = self
             .learner

@@ -218,9 +218,15 @@ impl Navigator {
 }
 
 impl Supervisor {
-    /// The loop's latest accepted pose and the limbs' feedback, read by the supervisor's thread
-    /// from the loop's shared cells before each poll (a standing robot sends no observations).
-    pub fn sense(&mut self, now_ns: u64, pose: Option<PoseSample>, activated: u32, known: u32) {
+    /// What the navigator keeps of [`Supervisor::sense`]: the last pose, and since when the
+    /// limbs are all relaxed.
+    pub(super) fn nav_sense(
+        &mut self,
+        now_ns: u64,
+        pose: Option<PoseSample>,
+        activated: u32,
+        known: u32,
+    ) {
         let m = self.model.limbs();
         let all = ((1u64 << m) - 1) as u32;
         if let Some(p) = pose {
