@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import html
+import itertools
 import shutil
 import signal
 import sys
@@ -36,8 +37,6 @@ from harness import (
     read_rewards,
     read_truth,
 )
-
-TRUE = read_rewards(PAPER.read_text())
 
 
 def say(msg: str) -> None:
@@ -62,7 +61,8 @@ def progress(
             rows = robot.transitions()
             pos = f"x {float(rows[-1]['x']):6.1f} y {float(rows[-1]['y']):6.1f}" if rows else ""
             cov = s["coverage"]
-            say(f"  {s['mode']:<9} arcs learned {cov[0]:2}/{cov[1]}  transitions {len(rows):3}  "
+            mode = "waiting" if s.get("waiting_for_poses") else s["mode"]
+            say(f"  {mode:<9} arcs learned {cov[0]:2}/{cov[1]}  transitions {len(rows):3}  "
                 f"poses accepted {s['accepted']:3}  {pos}")  # fmt: skip
         time.sleep(0.5)
 
@@ -155,7 +155,18 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True, help="folder for the plots and logs")
     ap.add_argument("--work", type=Path, default=Path("/tmp/softgait-demo"))
+    ap.add_argument("--rewards", type=Path, default=PAPER,
+                    help="the surface: a 3-limb reward table (CSV) the camera simulates and the "
+                    "demo compares against (default: the paper's)")  # fmt: skip
     args = ap.parse_args()
+    try:
+        truth = read_rewards(args.rewards.read_text(), str(args.rewards))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        sys.exit(f"demo: --rewards {args.rewards}: {e}")
+    if len(truth) != 56:
+        sys.exit(f"demo: --rewards {args.rewards}: {len(truth)} arcs; the demo's robot has 3 "
+                 "limbs, so its table needs all 56 (8 states, every ordered pair)")  # fmt: skip
+    table = "the paper's table" if args.rewards == PAPER else args.rewards.name
     args.out.mkdir(parents=True, exist_ok=True)
     shutil.rmtree(args.work, ignore_errors=True)
     robot = Robot(args.work)
@@ -164,22 +175,31 @@ def main() -> int:
     say("starting sma-sim (one board, three SMA limbs), the synthetic camera and softgaitd on "
         f"{robot.config.read_text().split('interface = ')[1].split()[0]}")  # fmt: skip
     try:
-        robot.start("--noise-xy", "0.02", "--noise-theta", "0.2", "--seed", "1")
-        say("exploring: walking every one of the 56 transitions of 3 limbs to learn its reward")
+        robot.start("--noise-xy", "0.02", "--noise-theta", "0.2", "--seed", "1",
+                    rewards=args.rewards.resolve())  # fmt: skip
+        say("waiting for the camera: exploring begins with the first fresh pose (a transition "
+            "walked blind would teach nothing)")  # fmt: skip
+        t_wait = time.monotonic()
+        progress(robot, lambda s: not s.get("waiting_for_poses"), "the camera is live", 300 * SLOW)
+        say(f"the camera is live after {time.monotonic() - t_wait:.0f} s; exploring: walking "
+            "every one of the 56 transitions of 3 limbs to learn its reward")  # fmt: skip
         s = progress(robot, lambda s: s["mode"] == "walking" and s["plan"] is not None,
                      "exploration ends", 900 * SLOW)  # fmt: skip
         learned = read_rewards(robot.rewards())
-        errs = sorted((max(abs(learned[a][i] - TRUE[a][i]) for i in (0, 1)), a) for a in TRUE)
+        errs = sorted((max(abs(learned[a][i] - truth[a][i]) for i in (0, 1)), a) for a in truth)
         median, (worst, arc) = errs[len(errs) // 2][0], errs[-1]
-        say(f"learned all 56 rewards; dx/dy error against the paper's table: median "
+        say(f"learned all 56 rewards; dx/dy error against {table}: median "
             f"{median:.3f}, worst {worst:.3f} ({arc[0]} -> {arc[1]})")  # fmt: skip
-        for arc in (("000", "001"), ("101", "110"), ("110", "111"), ("111", "100")):
-            r, t = learned[arc], TRUE[arc]
-            say(f"  {arc[0]} -> {arc[1]}: learned ({r[0]:5.2f}, {r[1]:5.2f}, {r[2]:5.1f})"
-                f"   paper ({t[0]:5.2f}, {t[1]:5.2f}, {t[2]:5.1f})")  # fmt: skip
+        walk = s["plan"]["walk"]
+        say("the arcs of the gait it plans:")
+        for a, b in itertools.pairwise(walk):
+            r, t = learned[a, b], truth[a, b]
+            say(f"  {a} -> {b}: learned ({r[0]:5.2f}, {r[1]:5.2f}, {r[2]:5.1f})"
+                f"   true ({t[0]:5.2f}, {t[1]:5.2f}, {t[2]:5.1f})")  # fmt: skip
         show_plan(s, "planned +x gait")
-        best = plan_on(PAPER)
-        say(f"  (the planner on the paper's exact table: J_x = {best['objective']['x']})")
+        best = plan_on(args.rewards)
+        say(f"  (the planner on {table}, exact: J_x = {best['objective']['x']} by "
+            f"{' '.join(best['walk'])})")  # fmt: skip
         events.append((time.monotonic_ns(), "walking +x"))
         graph = robot.request({"cmd": "graph"})
         if graph.get("ok"):

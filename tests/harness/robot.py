@@ -41,6 +41,9 @@ VISION = str(Path(sys.executable).parent / "softgait-vision")
 
 NODE = 1  # the paper's robot (the fixture): one board, limbs 1..3 on channels 0..2
 DAEMON_NODE = 127
+# sma-sim's arguments in Robot.start beyond the timing: it heeds the daemon's heartbeat only, and
+# cuts a channel heated 2 s on end (the board's own limit).
+BOARD_ARGS = ("--daemon-node", str(DAEMON_NODE), "--on-time-limit-ms", "2000")
 
 # A JSON object as the daemon sends it.
 Json = dict[str, Any]
@@ -480,9 +483,23 @@ class Robot:
         """sma-sim playing board NODE (3 channels) with the thermal timing given (else
         self.timing's) and its status period; returns once it says it is ready (again, if it ran
         before)."""
-        t = self.timing
         seen = len(self.log("sma-sim"))
-        self._start("sma-sim", [
+        self._start("sma-sim", self.boards_argv(
+            *extra, activate_ms=activate_ms, relax_ms=relax_ms,
+            heartbeat_timeout_ms=heartbeat_timeout_ms,
+        ))  # fmt: skip
+        self.wait_log("sma-sim", "sma-sim: ready", 30 * SLOW, after=seen)
+
+    def boards_argv(
+        self,
+        *extra: str,
+        activate_ms: int | None = None,
+        relax_ms: int | None = None,
+        heartbeat_timeout_ms: int | None = None,
+    ) -> list[str]:
+        """start_boards' command line (also what `python -m harness.by_hand` prints)."""
+        t = self.timing
+        return [
             exe("sma-sim"), "--iface", VCAN, "--board", f"{NODE}:3",
             "--activate-ms", str(activate_ms if activate_ms is not None else t.activate_ms),
             "--relax-ms", str(relax_ms if relax_ms is not None else t.relax_ms),
@@ -491,8 +508,7 @@ class Robot:
                 else t.board_heartbeat_timeout_ms),
             "--status-ms", str(t.status_ms),
             "--control", str(self.control), *extra,
-        ])  # fmt: skip
-        self.wait_log("sma-sim", "sma-sim: ready", 30 * SLOW, after=seen)
+        ]  # fmt: skip
 
     def start_camera(
         self,
@@ -506,6 +522,21 @@ class Robot:
         """The synthetic camera on the paper's table (or `rewards`), writing its ground truth to
         self.truth (or `truth`) unless truth_csv is False; with `map` (a map TOML, `--map`) it
         reports the robot's collisions (`collisions(self.truth)`, `self.collisions()`)."""
+        argv = self.camera_argv(
+            *extra, rewards=rewards, truth=truth, truth_csv=truth_csv, start=start, map=map
+        )
+        self._start("camera", [*self.wrap, *argv])
+
+    def camera_argv(
+        self,
+        *extra: str,
+        rewards: Path = PAPER,
+        truth: Path | None = None,
+        truth_csv: bool = True,
+        start: tuple[float, float, float] | None = None,
+        map: Path | None = None,
+    ) -> list[str]:
+        """start_camera's command line (also what `python -m harness.by_hand` prints)."""
         t = self.timing
         argv = [
             VISION, "sim", "--rewards", str(rewards), "--can-channel", VCAN,
@@ -518,7 +549,7 @@ class Robot:
             argv += ["--start", *(str(v) for v in start)]
         if map is not None:
             argv += ["--map", str(map)]
-        self._start("camera", [*self.wrap, *argv])
+        return argv
 
     def start_candump(self, *ids: int, name: str = "candump") -> None:
         """candump (can-utils) on the bus, absolute times, log format: see frames(); only the
@@ -541,7 +572,7 @@ class Robot:
     def start(self, *camera_args: str, rewards: Path = PAPER, map: Path | None = None) -> None:
         self.start_candump(0x180 + NODE, 0x200 + NODE, name="recorder")
         self.bus = BusRecorder(self.dir / "recorder.log")
-        self.start_boards("--daemon-node", str(DAEMON_NODE), "--on-time-limit-ms", "2000")
+        self.start_boards(*BOARD_ARGS)
         self.start_camera(*camera_args, rewards=rewards, map=map)
         self.start_daemon()
         self.wait_for(lambda: self.status() is not None, 60 * SLOW, "the control socket answers")
