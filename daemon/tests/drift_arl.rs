@@ -137,6 +137,8 @@ fn learning(reps: u32) -> LearningConfig {
         prior: None,
         max_step: None,
         max_switch_spread_ms: 200,
+        risk_z: 0.0,
+        risk_kappa: 0.0,
     }
 }
 

@@ -259,6 +259,64 @@ fn exploring_waits_standing_for_the_camera_then_walks_no_arc_blind() {
 }
 
 #[test]
+fn with_risk_z_the_gait_keeps_its_bounds_by_the_learned_uncertainty() {
+    let dir = temp_dir("risk");
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-rewards.csv"),
+    )
+    .unwrap();
+    let mut cfg = config(&dir, false);
+    cfg.learning.risk_z = 1.645;
+    let mut w = World::new(cfg);
+    assert!(
+        w.run_until(120.0, |s| s.mode() == Mode::Walking),
+        "exploration did not finish: {:?}",
+        w.sup.status()
+    );
+    // One sample an arc: each mean is uncertain by min_sigma (0.1 in y, 1 degree).
+    let plan = w.sup.status().plan.clone().unwrap();
+    let model = planner::model::Model::sma(3).unwrap();
+    let walk: Vec<_> = plan
+        .walk
+        .iter()
+        .map(|s| model.parse_state(s).unwrap())
+        .collect();
+    let gait =
+        planner::gait::Gait::from_walk(walk, &planner::graph::Graph::complete(model)).unwrap();
+    let var = |t: planner::graph::Transition| {
+        let v = w
+            .sup
+            .learner()
+            .mean_variance(t.from.index(), t.to.index())
+            .unwrap();
+        planner::rewards::Reward::new(v[0], v[1], v[2])
+    };
+    let sigma = planner::optimize::risk::circulation_sigma(&gait.circulation(), &var);
+    assert!(sigma.dy > 0.0);
+    assert!(
+        plan.planned[1].abs() + 1.645 * sigma.dy <= 1.0 + 1e-6,
+        "J_y {} sigma {}",
+        plan.planned[1],
+        sigma.dy
+    );
+    assert!(
+        plan.planned[2].abs() + 1.645 * sigma.dtheta <= 5.0 + 1e-6,
+        "{plan:?}"
+    );
+    // It still walks +x, and the plan on the means alone would have used the margins.
+    assert!(plan.planned[0] > 5.0, "{plan:?}");
+    let rewards = planner::rewards::Rewards::from_csv(&text, model).unwrap();
+    let means = planner::optimize::plan(
+        &planner::graph::Graph::complete(model),
+        &rewards,
+        &planner::optimize::PlanRequest::paper(planner::Objective::PlusX),
+    )
+    .unwrap();
+    assert!(plan.planned[0] <= means.objective.dx + 1e-6);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_changed_surface_is_detected_and_relearned() {
     let dir = temp_dir("drift");
     // Start from the paper's prior: walking at once, then the surface turns out different.

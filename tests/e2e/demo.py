@@ -192,7 +192,7 @@ def main() -> int:
             f"{median:.3f}, worst {worst:.3f} ({arc[0]} -> {arc[1]})")  # fmt: skip
         walk = s["plan"]["walk"]
         say("the arcs of the gait it plans:")
-        for a, b in itertools.pairwise(walk):
+        for a, b in dict.fromkeys(itertools.pairwise(walk)):  # each arc once, in walk order
             r, t = learned[a, b], truth[a, b]
             say(f"  {a} -> {b}: learned ({r[0]:5.2f}, {r[1]:5.2f}, {r[2]:5.1f})"
                 f"   true ({t[0]:5.2f}, {t[1]:5.2f}, {t[2]:5.1f})")  # fmt: skip

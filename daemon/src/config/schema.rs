@@ -164,6 +164,13 @@ pub struct Learning {
     /// min_samples times in a row, that is what commanding it does on this robot, and it is learned.
     /// With a synthetic camera, keep it below the camera's coincidence window.
     pub max_switch_spread_ms: u32,
+    /// Risk-aware planning (planner::optimize::risk): each task bound holds in truth with
+    /// probability Phi(risk_z) given the uncertainty of the learned means (0: plan on the means;
+    /// 1.645: 95 %).
+    pub risk_z: f64,
+    /// ...and the objective is the mean less this many standard deviations of the arcs' means
+    /// (0: the mean alone), preferring arcs the robot knows well.
+    pub risk_kappa: f64,
 }
 
 /// Drift detection: has the surface changed?
@@ -272,6 +279,8 @@ impl Default for Learning {
             prior: None,
             max_step: None,
             max_switch_spread_ms: 200,
+            risk_z: 0.0,
+            risk_kappa: 0.0,
         }
     }
 }

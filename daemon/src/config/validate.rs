@@ -305,6 +305,15 @@ impl Validator<'_> {
         if l.explore_repetitions == 0 {
             return Err(self.err("learning.explore_repetitions", "must be at least 1"));
         }
+        if !(l.risk_z.is_finite() && (0.0..=6.0).contains(&l.risk_z)) {
+            return Err(self.err(
+                "learning.risk_z",
+                "must be 0 to 6 (standard deviations; 1.645 is 95 %)",
+            ));
+        }
+        if !(l.risk_kappa.is_finite() && (0.0..=10.0).contains(&l.risk_kappa)) {
+            return Err(self.err("learning.risk_kappa", "must be 0 to 10"));
+        }
         if !(1..=60_000).contains(&l.max_switch_spread_ms) {
             return Err(self.err(
                 "learning.max_switch_spread_ms",

@@ -476,6 +476,8 @@ mod tests {
             prior: None,
             max_step: None,
             max_switch_spread_ms: 200,
+            risk_z: 0.0,
+            risk_kappa: 0.0,
         };
         let mut learner = Learner::new(model, &lcfg);
         // One sample per arc, 0.1 off for 000 -> 100 (as after one exploration pass).

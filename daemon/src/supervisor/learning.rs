@@ -424,6 +424,17 @@ impl Learner {
         r
     }
 
+    /// The variance of arc from -> to's learned mean about its truth: the sample variance
+    /// (floored by min_sigma) times sum w^2 / (sum w)^2 of its forgetting weights; None unknown.
+    pub fn mean_variance(&self, from: usize, to: usize) -> Option<[f64; 3]> {
+        let e = self.get(from, to)?;
+        let v = e.variance();
+        let f = e.mean_variance_factor();
+        Some(std::array::from_fn(|c| {
+            v[c].max(self.min_sigma[c] * self.min_sigma[c]) * f
+        }))
+    }
+
     /// What the estimates predict for one period of `gait` (see [`super::drift`] for why this
     /// variance): J(L) = the sum over the walk of the arcs' means, and per component
     ///   sigma^2 = sum over the walk of s_i^2  +  sum over the arcs of (u_i s_i)^2 / n_i,
@@ -810,6 +821,8 @@ mod tests {
             prior: None,
             max_step: None,
             max_switch_spread_ms: 200,
+            risk_z: 0.0,
+            risk_kappa: 0.0,
         }
     }
 

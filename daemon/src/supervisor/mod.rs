@@ -20,7 +20,8 @@ use planner::gait::Gait;
 use planner::graph::{Graph, Transition};
 use planner::model::Model;
 use planner::optimize::plan;
-use planner::rewards::{Rewards, TransitionTimes};
+use planner::optimize::risk::{Risk, plan_with_risk};
+use planner::rewards::{Reward, Rewards, TransitionTimes};
 use softgait_rt::events::{FaultEvent, FaultKind, LoopEvent};
 use softgait_rt::hardware::limb_bit;
 use softgait_rt::latest::PoseSample;
@@ -762,8 +763,28 @@ impl Supervisor {
         let t0 = std::time::Instant::now();
         // The solver is a dependency: should it ever panic, this becomes a failed plan (the
         // robot stops cool, the status says why) instead of a dead supervisor thread.
+        let risk = Risk {
+            z: self.cfg.learning.risk_z,
+            kappa: self.cfg.learning.risk_kappa,
+        };
+        let learner = &self.learner;
+        let variance = |t: Transition| {
+            let v = learner
+                .mean_variance(t.from.index(), t.to.index())
+                .unwrap_or([0.0; 3]);
+            Reward::new(v[0], v[1], v[2])
+        };
         let planned = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            plan(&graph, &rewards, &req)
+            if risk == Risk::NONE {
+                plan(&graph, &rewards, &req)
+                    .map(|p| (p, None))
+                    .map_err(|e| e.to_string())
+            } else {
+                // Bounds that hold in truth with probability Phi(z), not only on the means.
+                plan_with_risk(&graph, &rewards, &variance, &req, risk)
+                    .map(|r| (r.plan, Some(r.sigma)))
+                    .map_err(|e| e.to_string())
+            }
         }));
         let planned = match planned {
             Ok(r) => r,
@@ -775,10 +796,10 @@ impl Supervisor {
             }
         };
         match planned {
-            Ok(p) if p.gait.is_empty() => {
+            Ok((p, _)) if p.gait.is_empty() => {
                 self.stop("the best gait for the task is standing still".into());
             }
-            Ok(p) => {
+            Ok((p, risk_sigma)) => {
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
                 let planned = [p.objective.dx, p.objective.dy, p.objective.dtheta];
                 self.mode = Mode::Walking;
@@ -797,6 +818,7 @@ impl Supervisor {
                         why,
                         solve_ms = ms,
                         objective = ?planned,
+                        risk_sigma = ?risk_sigma.map(|s| [s.dx, s.dy, s.dtheta]),
                         mode = self.mode.name(),
                         gait = %self.gait_text(),
                         "re-planned"

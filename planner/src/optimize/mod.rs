@@ -23,6 +23,7 @@ mod arcs;
 mod backends;
 mod ilp;
 mod request;
+pub mod risk;
 mod walks;
 
 pub use request::*;
