@@ -382,3 +382,28 @@ fn a_switch_spread_limit_outside_1_to_60000_ms_is_refused_naming_the_key() {
     }
     assert_eq!(parse(GOOD).unwrap().learning.max_switch_spread_ms, 200);
 }
+
+#[test]
+fn risk_settings_out_of_range_are_refused_naming_the_key() {
+    let with = |k: &str, v: &str| {
+        GOOD.replace(
+            "prior = \"rewards.csv\"",
+            &format!("prior = \"rewards.csv\"\n{k} = {v}"),
+        )
+    };
+    for (k, bad) in [
+        ("risk_z", "-0.5"),
+        ("risk_z", "7.0"),
+        ("risk_z", "nan"),
+        ("risk_kappa", "-1.0"),
+        ("risk_kappa", "inf"),
+    ] {
+        let text = with(k, bad);
+        let (line, key, msg) = invalid(&text);
+        assert_eq!(key, format!("learning.{k}"), "{bad}: {msg}");
+        assert_eq!(line, line_of(&text, &format!("{k} =")), "{bad}");
+    }
+    let c = parse(&with("risk_z", "1.645")).unwrap();
+    assert_eq!(c.learning.risk_z, 1.645);
+    assert_eq!(parse(GOOD).unwrap().learning.risk_kappa, 0.0);
+}
