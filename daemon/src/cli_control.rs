@@ -739,7 +739,7 @@ pub fn render_status(r: &StatusReply) -> String {
     line(format!(
         "mode:        {}{}",
         s.mode.name(),
-        if s.waiting_for_poses {
+        if s.waiting_for_poses && s.mode == Mode::Exploring {
             " (waiting for the camera's first fresh pose; the robot stands)"
         } else {
             ""

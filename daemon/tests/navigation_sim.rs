@@ -19,6 +19,8 @@ use std::path::{Path, PathBuf};
 use support::{PAPER_ROBOT_WIRING, paper_truth};
 
 const MS: u64 = 1_000_000;
+/// The loop's stale_ns here: a pose older is not fresh.
+const STALE_NS: u64 = 100 * MS;
 
 fn config(state_dir: &Path) -> Config {
     let text = format!(
@@ -81,7 +83,7 @@ impl World {
     fn new(dir: &Path, map: Map) -> World {
         let cfg = config(dir);
         let mut params = ExecParams::from(&cfg);
-        params.stale_ns = 100 * MS;
+        params.stale_ns = STALE_NS;
         let mut robot = SimRobot::new(3, paper_truth());
         robot.heat_ns = 200 * MS;
         robot.cool_ns = 400 * MS;
@@ -137,7 +139,7 @@ impl World {
                 });
                 // Fresh: younger than the loop's stale_ns (100 ms here).
                 let fresh =
-                    sample.is_some_and(|p| self.now.saturating_sub(p.capture_ns) <= 100 * MS);
+                    sample.is_some_and(|p| self.now.saturating_sub(p.capture_ns) <= STALE_NS);
                 self.sup
                     .sense(self.now, sample, fresh, self.robot.activated(), 0b111);
                 self.sup.poll(self.now, &mut self.rx, &mut self.offer);

@@ -18,6 +18,8 @@ use std::path::{Path, PathBuf};
 use support::{PAPER_ROBOT_WIRING, paper_csv, paper_truth};
 
 const MS: u64 = 1_000_000;
+/// The loop's stale_ns here: a pose older is not fresh.
+const STALE_NS: u64 = 100 * MS;
 
 fn config(state_dir: &Path, prior: bool) -> Config {
     let prior_line = if prior {
@@ -81,7 +83,7 @@ struct World {
 impl World {
     fn new(cfg: Config) -> World {
         let mut params = ExecParams::from(&cfg);
-        params.stale_ns = 100 * MS;
+        params.stale_ns = STALE_NS;
         let mut robot = SimRobot::new(3, paper_truth());
         // Fast coils so that a test walks for minutes of robot time in a second.
         robot.heat_ns = 200 * MS;
@@ -112,7 +114,7 @@ impl World {
             y: p.y,
             theta: p.theta,
         });
-        let fresh = sample.is_some_and(|p| self.now.saturating_sub(p.capture_ns) <= 100 * MS);
+        let fresh = sample.is_some_and(|p| self.now.saturating_sub(p.capture_ns) <= STALE_NS);
         self.sup
             .sense(self.now, sample, fresh, self.robot.activated(), 0b111);
         self.sup.poll(self.now, &mut self.rx, &mut self.offer);
@@ -255,6 +257,60 @@ fn exploring_waits_standing_for_the_camera_then_walks_no_arc_blind() {
     assert_eq!(st.coverage, (56, 56), "{st:?}");
     assert_eq!(st.without_pose, 0, "{st:?}");
     assert!(st.vision_fresh);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_stop_while_waiting_for_the_camera_holds_when_the_camera_comes() {
+    let dir = temp_dir("waitstop");
+    let mut w = World::new(config(&dir, false));
+    w.robot.frame_ns = u64::MAX / 4;
+    w.run_until(2.0, |_| false);
+    assert!(w.sup.status().waiting_for_poses);
+    w.sup.stop_walking(&mut w.offer);
+    w.robot.frame_ns = 10 * MS;
+    w.run_until(10.0, |_| false);
+    let st = w.sup.status();
+    assert_eq!(st.mode, Mode::Stopped, "{st:?}");
+    assert!(!st.waiting_for_poses, "{st:?}");
+    assert_eq!(w.ex.stats.transitions, 0, "it moved after the stop: {st:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn every_limb_faulted_while_waiting_explores_once_they_recover() {
+    let dir = temp_dir("waitfault");
+    let mut w = World::new(config(&dir, false));
+    w.robot.frame_ns = u64::MAX / 4;
+    w.run_until(2.0, |_| false);
+    for k in 1..=3 {
+        w.sup.set_fault(k, &mut w.offer);
+    }
+    // The camera comes up while nothing can move: no plan on the unlearned table.
+    w.robot.frame_ns = 10 * MS;
+    w.run_until(3.0, |_| false);
+    let st = w.sup.status().clone();
+    assert_eq!(st.mode, Mode::Stopped, "{st:?}");
+    assert!(
+        st.last_error
+            .as_deref()
+            .unwrap_or("")
+            .contains("every limb is faulted"),
+        "{st:?}"
+    );
+    assert!(st.plan.is_none(), "{st:?}");
+    assert_eq!(w.ex.stats.transitions, 0);
+    for k in 1..=3 {
+        w.sup.clear_fault(k, &mut w.offer);
+    }
+    assert!(
+        w.run_until(120.0, |s| s.mode() == Mode::Walking),
+        "exploring did not resume: {:?}",
+        w.sup.status()
+    );
+    let st = w.sup.status();
+    assert_eq!(st.coverage, (56, 56), "{st:?}");
+    assert_eq!(st.last_error, None, "{st:?}");
     std::fs::remove_dir_all(&dir).ok();
 }
 

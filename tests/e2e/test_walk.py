@@ -112,10 +112,10 @@ def test_learns_from_scratch_then_walks_plus_x(robot: Robot) -> None:
         observed = list(csv.DictReader(f))
     used = [r for r in observed if r["outcome"] in ("learned", "restarted")]
     # Exploring began with the camera live: the first transitions have their poses (before
-    # the daemon waited for them, the guest's first 7-17 were walked blind). One is allowed
-    # to a camera stall longer than stale_ms right at the start.
+    # the daemon waited for them, the guest's first 7-17 were walked blind). Two are allowed
+    # to a camera stall longer than stale_ms right after its first pose.
     leading = next(i for i, r in enumerate(observed) if r["outcome"] != "no_pose")
-    assert leading <= 1, f"the first {leading} transitions were walked without a pose"
+    assert leading <= 2, f"the first {leading} transitions were walked without a pose"
     assert len(used) >= s["accepted"], f"{len(used)} samples logged, {s['accepted']} accepted"
     assert {(r["from"], r["to"]) for r in used} == set(TRUE), "a sample for every arc"
     sample_errs = sorted(abs(float(r["dx"]) - TRUE[r["from"], r["to"]][0]) for r in used)

@@ -39,6 +39,10 @@ def main() -> int:
             sys.exit(f"by_hand: {table}: {e}")
     robot = Robot(args.dir.resolve(), service="softgait/by-hand")
     extra = ["--surface-change", f"signal={args.surface.resolve()}"] if args.surface else []
+    try:
+        boards = robot.boards_argv(*BOARD_ARGS)
+    except FileNotFoundError as e:
+        sys.exit(f"by_hand: {e}")
 
     def show(argv: list[str]) -> str:
         return " ".join(shlex.quote(a) for a in argv)
@@ -47,13 +51,12 @@ def main() -> int:
     print(f"# the CAN interface, once (root): ip link add dev {args.interface} type vcan && "
           f"ip link set up {args.interface}")  # fmt: skip
     print("# 1. the simulated SMA board (limbs 1-3 on node 1, channels 0-2):")
-    print(show(robot.boards_argv(*BOARD_ARGS)))
+    print(show(boards))
     print(f"# 2. the synthetic camera on {rewards.name} (ground truth: {robot.truth}):")
     print(show(robot.camera_argv(*extra, rewards=rewards)))
     print("# 3. the daemon (it explores once the camera's first pose is fresh, then walks +x):")
-    print(show([str(Path(robot.boards_argv()[0]).with_name("softgaitd")), "--config",
-                str(robot.config)]))  # fmt: skip
-    cli = show([str(Path(robot.boards_argv()[0]).with_name("softgait"))])
+    print(show([str(Path(boards[0]).with_name("softgaitd")), "--config", str(robot.config)]))
+    cli = show([str(Path(boards[0]).with_name("softgait"))])
     on = show(["--config", str(robot.config)])
     print(f"# watch:          {cli} watch {on}")
     print(f"# the rewards:    {cli} rewards {on}")

@@ -497,7 +497,7 @@ class Robot:
         relax_ms: int | None = None,
         heartbeat_timeout_ms: int | None = None,
     ) -> list[str]:
-        """start_boards' command line (also what `python -m harness.by_hand` prints)."""
+        """start_boards' command line (also what tests/harness/by_hand.py prints)."""
         t = self.timing
         return [
             exe("sma-sim"), "--iface", VCAN, "--board", f"{NODE}:3",
@@ -536,7 +536,7 @@ class Robot:
         start: tuple[float, float, float] | None = None,
         map: Path | None = None,
     ) -> list[str]:
-        """start_camera's command line (also what `python -m harness.by_hand` prints)."""
+        """start_camera's command line (also what tests/harness/by_hand.py prints)."""
         t = self.timing
         argv = [
             VISION, "sim", "--rewards", str(rewards), "--can-channel", VCAN,

@@ -285,7 +285,14 @@ impl Supervisor {
             self.handle(e, offer);
         }
         self.status.dropped_events = events.dropped();
-        if self.status.waiting_for_poses && self.poses_live {
+        // Only while exploring is due and may run: not after the operator's stop, not while
+        // every limb is faulted (the status says Stopped; a recovered limb explores then).
+        if self.status.waiting_for_poses
+            && self.poses_live
+            && self.mode == Mode::Exploring
+            && self.status.mode == Mode::Exploring
+            && !self.held
+        {
             self.explore(offer, "poses are live");
         }
         // Flapping limbs whose hold-off is over return.
@@ -699,6 +706,20 @@ impl Supervisor {
     /// Explores the arcs still short of their k samples (all of them from scratch) by the
     /// shortest closed walk through `from`.
     fn explore_from(&mut self, offer: &mut Offer<GaitProgram>, why: &str, from: u16) {
+        let graph = self.graph();
+        if graph.transition_count() == 0 {
+            // Every limb faulted (by the operator, or the boards): nothing to walk or learn.
+            // Exploring stays the mode to return to when a limb recovers; no task plan on a
+            // table that was never learned.
+            self.mode = Mode::Exploring;
+            self.status.mode = Mode::Stopped;
+            self.status.last_error = Some(ALL_FAULTED.into());
+            warn!(mode = Mode::Stopped.name(), why, "{ALL_FAULTED}");
+            return;
+        }
+        if self.status.last_error.as_deref() == Some(ALL_FAULTED) {
+            self.status.last_error = None;
+        }
         if !self.poses_live && self.gait.is_none() {
             // Not begun yet and the camera is not live: every transition would wait out
             // stale_ms and teach nothing. Stand (nothing was offered) until a pose is fresh.
@@ -714,7 +735,6 @@ impl Supervisor {
             return;
         }
         self.status.waiting_for_poses = false;
-        let graph = self.graph();
         let missing = self
             .learner
             .missing(&graph, self.cfg.learning.explore_repetitions);
@@ -796,8 +816,16 @@ impl Supervisor {
             }
         };
         match planned {
-            Ok((p, _)) if p.gait.is_empty() => {
-                self.stop("the best gait for the task is standing still".into());
+            Ok((p, risk_sigma)) if p.gait.is_empty() => {
+                self.stop(match risk_sigma {
+                    None => "the best gait for the task is standing still".into(),
+                    Some(_) => format!(
+                        "no moving gait keeps the task's bounds with probability Phi({}) given \
+                         the learned rewards' uncertainty (learning.risk_z): learn more samples \
+                         per arc (learning.explore_repetitions) or lower risk_z",
+                        risk.z
+                    ),
+                });
             }
             Ok((p, risk_sigma)) => {
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -912,6 +940,7 @@ impl Supervisor {
 
     fn stop(&mut self, why: String) {
         warn!(reason = %why, mode = Mode::Stopped.name(), "no gait to run");
+        self.status.waiting_for_poses = false;
         self.mode = Mode::Stopped;
         self.status.mode = Mode::Stopped;
         self.stopped_why = Some(why.clone());

@@ -330,6 +330,8 @@ impl Supervisor {
         self.offer_stop_program(offer);
         self.mode = Mode::Stopped;
         self.status.mode = Mode::Stopped;
+        // A stop while exploring waits for the camera: the camera coming up moves nothing.
+        self.status.waiting_for_poses = false;
         self.drift = None;
         info!("stopped by the operator: standing relaxed at the next boundary");
         self.update_nav_status();

@@ -146,7 +146,7 @@ pub fn plan_with_risk(
         Some(l) => {
             let mut v: Vec<Option<u32>> = [l, l * 2 / 3, l / 2, l / 3, l / 4]
                 .into_iter()
-                .filter(|&k| k >= 2)
+                .filter(|&k| k == l || k >= 2)
                 .map(Some)
                 .collect();
             v.dedup();
@@ -158,20 +158,33 @@ pub fn plan_with_risk(
     let mut best: Option<(f64, RiskPlan)> = None;
     let mut rounds = 0;
     let mut widest = (0.0, Component::Y);
+    // One time limit for the whole call, as for [`plan`]: each plan gets what is left.
+    let t0 = std::time::Instant::now();
     let mut first = true;
+    let mut proven = false;
+    let mut timed_out = false;
     'lengths: for l_max in lengths {
         let mut margins = Reward::ZERO;
         for _ in 0..MAX_ROUNDS {
             let Some(bounds) = tightened(req, margins) else {
                 break;
             };
+            let left = req.time_limit_s - t0.elapsed().as_secs_f64();
+            if left <= 0.0 {
+                timed_out = true;
+                break 'lengths;
+            }
             let mut r = req.clone();
             r.l_max = l_max;
             r.bounds = bounds;
+            r.time_limit_s = left;
             rounds += 1;
             let mut p = match plan(graph, &penalised, &r) {
                 Ok(p) => p,
                 Err(PlanError::Infeasible) => break,
+                // Out of time or a solver error: the best gait found so far still keeps its
+                // promise.
+                Err(_) if best.is_some() => break 'lengths,
                 Err(e) => return Err(e.into()),
             };
             // J on the learned means, not the penalised table.
@@ -221,6 +234,7 @@ pub fn plan_with_risk(
                 if first {
                     // The penalised optimum itself keeps its margins: nothing shorter or
                     // tighter can beat it.
+                    proven = true;
                     break 'lengths;
                 }
                 break;
@@ -243,8 +257,15 @@ pub fn plan_with_risk(
             theta: Bound { lo: 0.0, hi: 0.0 },
         };
         r.shortest_among_ties = true;
+        r.time_limit_s = (req.time_limit_s - t0.elapsed().as_secs_f64()).max(0.0);
         rounds += 1;
-        let p = plan(graph, rewards, &r)?;
+        let p = match plan(graph, rewards, &r) {
+            Ok(p) => p,
+            Err(PlanError::BadRequest(_)) if timed_out || r.time_limit_s == 0.0 => {
+                return Err(PlanError::NoSolutionInTime(req.time_limit_s).into());
+            }
+            Err(e) => return Err(e.into()),
+        };
         if p.gait.is_empty() {
             let sigma = Reward::ZERO;
             best = Some((
@@ -261,6 +282,8 @@ pub fn plan_with_risk(
     match best {
         Some((_, mut p)) => {
             p.rounds = rounds;
+            // Optimal only when the first plan kept its margins; else the best found.
+            p.plan.optimal &= proven || p.plan.gait.is_empty();
             Ok(p)
         }
         None => {
