@@ -804,7 +804,7 @@ mod tests {
         assert_eq!(b.ex.generation(), Some(1));
         assert_eq!(b.ex.current_transition(), Some((st("011"), st("111"))));
         // A stop: adopted wherever the loop is at its next boundary (111), where it stands.
-        b.offer.offer(Box::new(GaitProgram::stop(3, 3).unwrap()));
+        b.offer.offer(Box::new(GaitProgram::stop(3, 3, 0).unwrap()));
         let ev = b.run(5_000);
         assert!(ev.iter().any(|e| matches!(
             e,
@@ -908,6 +908,21 @@ mod tests {
             b.ex.stats.faults, 1,
             "the stuck limb's fault is not raised again"
         );
+        // A stop that knows the limb is stuck (as the navigator's, before it plans again at
+        // rest): adopted without raising the fault again.
+        b.offer
+            .offer(Box::new(GaitProgram::stop(3, 3, limb_bit(3, 1)).unwrap()));
+        let ev = b.run(2_000);
+        assert!(
+            ev.iter()
+                .any(|e| matches!(e, LoopEvent::Adopted { generation: 3, .. })),
+            "{ev:?}"
+        );
+        assert!(
+            !ev.iter().any(|e| matches!(e, LoopEvent::Fault(_))),
+            "a stop re-raised the stuck limb's fault: {ev:?}"
+        );
+        assert_eq!(b.ex.stats.faults, 1);
         // The board recovers: the loop says so (once).
         b.robot.faulted = 0;
         let ev = b.run(10);

@@ -193,8 +193,14 @@ impl GaitProgram {
 
     /// A stop: adopted in whatever state the loop is at its next transition boundary, where it
     /// then stands, everything cool (so the limbs relax: the robot comes to rest in the relaxed
-    /// state).
-    pub fn stop(generation: u64, limbs: usize) -> Result<GaitProgram, ProgramError> {
+    /// state). `stuck_mask`: the limbs already known faulty, whose fault the loop must not report
+    /// again on adopting it (with 0, every stop re-reported a faulty limb, and the navigator,
+    /// which stops on every fault, stopped again: a fault storm at the supervisor's poll rate).
+    pub fn stop(
+        generation: u64,
+        limbs: usize,
+        stuck_mask: u32,
+    ) -> Result<GaitProgram, ProgramError> {
         if limbs > MAX_LIMBS {
             return Err(ProgramError::TooManyLimbs(limbs));
         }
@@ -208,7 +214,7 @@ impl GaitProgram {
             transit_off: Vec::new(),
             transit_len: Vec::new(),
             transit: Vec::new(),
-            stuck_mask: 0,
+            stuck_mask,
             planned: [0.0; 3],
         })
     }

@@ -627,6 +627,13 @@ impl Supervisor {
 
     fn on_fault(&mut self, f: FaultEvent, offer: &mut Offer<GaitProgram>) {
         let m = self.model.limbs();
+        if f.kind == FaultKind::Hardware && f.limbs & !self.stuck() == 0 {
+            // Limbs already out of the gait, reported again (a program that did not list them
+            // as stuck): nothing new to plan around. Re-planning here would offer another
+            // program, which could report them again: a storm at the poll rate.
+            tracing::debug!(limbs = f.limbs, "hardware fault of limbs already faulty");
+            return;
+        }
         let limbs: Vec<usize> = (1..=m).filter(|&k| f.limbs & limb_bit(m, k) != 0).collect();
         let what = match f.kind {
             FaultKind::TransitionTimeout { from, to } => format!(

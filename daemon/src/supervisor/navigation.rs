@@ -375,7 +375,7 @@ impl Supervisor {
     fn offer_stop_program(&mut self, offer: &mut Offer<GaitProgram>) {
         let generation = self.next_generation;
         self.next_generation += 1;
-        match GaitProgram::stop(generation, self.model.limbs()) {
+        match GaitProgram::stop(generation, self.model.limbs(), self.stuck()) {
             Ok(p) => {
                 offer.offer(Box::new(p));
                 self.nav.stop_generation = Some(generation);
