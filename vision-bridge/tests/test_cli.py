@@ -152,6 +152,8 @@ def start_sim(service: str, *extra: str) -> subprocess.Popen[str]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # A camera that does not stop can be asked where it is (SIGABRT dumps every thread).
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"},
     )
 
 
@@ -201,7 +203,15 @@ def test_signals_exit_cleanly_without_a_dead_node(
     try:
         wait_for_poses(service)
         proc.send_signal(sig)
-        _out, err = proc.communicate(timeout=10)
+        try:
+            # 30 s: a loaded CI machine, not a slow exit (it takes well under a second).
+            _out, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            # Once, in a loaded clean-clone run, SIGINT did not stop it within 10 s: say where
+            # it was.
+            proc.send_signal(signal.SIGABRT)
+            _out, err = proc.communicate(timeout=30)
+            pytest.fail(f"{sig.name} did not stop the camera within 30 s; its threads:\n{err}")
     finally:
         if proc.poll() is None:
             proc.kill()
