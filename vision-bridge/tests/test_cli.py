@@ -154,7 +154,15 @@ def start_sim(service: str, *extra: str) -> subprocess.Popen[str]:
         text=True,
         # A camera that does not stop can be asked where it is (SIGABRT dumps every thread).
         env={**os.environ, "PYTHONFAULTHANDLER": "1"},
+        # SIGINT as a terminal sends it: a runner started in the background by a
+        # non-interactive shell has SIGINT ignored, the camera inherited that and (rightly, as
+        # Python does) kept it ignored: that, not the camera, made this test hang twice.
+        preexec_fn=_default_sigint,
     )
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def wait_for_poses(service: str, n: int = 3) -> list[Received]:
@@ -207,8 +215,7 @@ def test_signals_exit_cleanly_without_a_dead_node(
             # 30 s: a loaded CI machine, not a slow exit (it takes well under a second).
             _out, err = proc.communicate(timeout=30)
         except subprocess.TimeoutExpired:
-            # Once, in a loaded clean-clone run, SIGINT did not stop it within 10 s: say where
-            # it was.
+            # Say where it was.
             proc.send_signal(signal.SIGABRT)
             _out, err = proc.communicate(timeout=30)
             pytest.fail(f"{sig.name} did not stop the camera within 30 s; its threads:\n{err}")
