@@ -203,6 +203,44 @@ def test_sigusr1_switches_to_the_next_surface_change_table(service: str, tmp_pat
     ], err
 
 
+def test_sighup_reads_the_map_again_and_a_bad_one_keeps_the_old(
+    service: str, tmp_path: Path
+) -> None:
+    table = "[table]\nbounds = [-50, -50, 50, 50]\nrobot_radius = 3\n"
+    map_file = tmp_path / "table.toml"
+    map_file.write_text(table)
+    proc = start_sim(service, "--map", str(map_file))
+
+    def hup_until(line: str) -> None:
+        proc.send_signal(signal.SIGHUP)
+        time.sleep(0.5)  # handled at the loop's next pass (at most 50 ms)
+        assert proc.poll() is None, f"SIGHUP killed the camera before {line!r}"
+
+    try:
+        wait_for_poses(service)  # running, so the handler is installed
+        # A post put where the robot stands (the origin): contact with a new obstacle.
+        map_file.write_text(table + "[[circle]]\ncenter = [1, 0]\nradius = 2\n")
+        hup_until("reloaded")
+        map_file.write_text(table + "[[circle]]\ncenter = [1, 0]\nradius = -2\n")
+        hup_until("the map in use stays")
+        map_file.unlink()
+        hup_until("cannot read")
+        proc.send_signal(signal.SIGTERM)
+        _out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    lines = [x for x in err.splitlines() if "map" in x and "publishing" not in x]
+    assert len(lines) == 4, err
+    assert "collision 1: the robot hit circle 0 where the new map put it" in lines[0], err
+    assert lines[1].endswith("map reloaded (on SIGHUP): 1 circles, 0 polygons, robot radius 3")
+    assert "warning: map reload on SIGHUP: map " in lines[2] and "radius" in lines[2], err
+    assert lines[2].endswith("; the map in use stays"), err
+    assert "cannot read map" in lines[3] and lines[3].endswith("the map in use stays"), err
+    assert "1 collisions" in err.splitlines()[-1], err
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signals_exit_cleanly_without_a_dead_node(
     service: str, pose_probe: Path, sig: signal.Signals

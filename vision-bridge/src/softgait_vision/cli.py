@@ -179,7 +179,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         metavar="TOML",
         help="the table and its obstacles (the daemon's map): report every collision of the "
-        "robot's disc with an obstacle or the table's edge (logged, counted, in --truth-csv)",
+        "robot's disc with an obstacle or the table's edge (logged, counted, in --truth-csv); "
+        "SIGHUP reads the file again (a bad file is logged and the map in use kept)",
     )
     sim.add_argument(
         "--truth-csv",
@@ -420,6 +421,7 @@ def _run_sim(args: argparse.Namespace) -> int:
                 bus, truth, camera, publisher_sink(publisher), surface_changes=changes,
                 truth_writer=TruthWriter(truth_file) if truth_file else None,
                 log=lambda m: print(f"softgait-vision sim: {m}", file=sys.stderr),
+                read_map=(lambda: read_map(args.map)) if args.map else None,
             )  # fmt: skip
             print(
                 f"softgait-vision sim: {len(limbs)} limbs on {args.can_interface}:"
@@ -437,6 +439,7 @@ def _run_sim(args: argparse.Namespace) -> int:
             signal.signal(
                 signal.SIGUSR1, lambda _sig, _frame: cam.request_surface_change("on SIGUSR1")
             )
+            signal.signal(signal.SIGHUP, lambda _sig, _frame: cam.request_map_reload("on SIGHUP"))
             if changes:
                 print(
                     f"softgait-vision sim: SIGUSR1 (kill -USR1 {os.getpid()}) switches to the "

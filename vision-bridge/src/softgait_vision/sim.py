@@ -42,6 +42,9 @@ collision is an episode per obstacle: it counts once when contact begins (someth
 touches that the disc did not touch before the step), not again while the disc stays in contact;
 leaving and touching again is a second one. A start pose already in contact counts as a collision
 at start. Each is in `GroundTruth.collisions`, logged, counted on exit and written to the truth CSV.
+The map can be replaced while the camera runs (`GroundTruth.set_map`; the CLI re-reads its `--map`
+on SIGHUP, as the daemon takes `softgait map FILE`): an obstacle put where the disc stands counts as
+a collision then.
 """
 
 from __future__ import annotations
@@ -58,7 +61,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from .map import Map
+from .map import Map, MapError
 from .pose import FLAG_SIMULATED
 from .protocol import FrameError, Status, decode_status, is_status_id
 from .rewards import Pose2, Reward, RewardTable, wrap_angle
@@ -203,6 +206,16 @@ class GroundTruth:
             self.contacts = tuple(map.contacts_at((self.pose.x, self.pose.y)))
             t0 = now_ns()
             self.collisions += [Collision(t0, o, self.pose, "", "") for o in self.contacts]
+
+    def set_map(self, map: Map, t_ns: int) -> list[Collision]:
+        """Replaces the map from t_ns on; returns the collisions it began (an obstacle, or the
+        table's edge, now where the disc stands), which are also in `collisions`."""
+        # Obstacles are named by their place in the file, so every contact is with a new one.
+        self.map = map
+        self.contacts = tuple(map.contacts_at((self.pose.x, self.pose.y)))
+        began = [Collision(t_ns, o, self.pose, "", "") for o in self.contacts]
+        self.collisions += began
+        return began
 
     def on_status(self, status: Status, t_ns: int) -> list[Transition]:
         """Takes one status report at t_ns; returns the transitions it completed."""
@@ -406,6 +419,7 @@ class SyntheticCamera:
         surface_changes: list[SurfaceChange] | None = None,
         truth_writer: TruthWriter | None = None,
         log: Callable[[str], None] | None = None,
+        read_map: Callable[[], Map] | None = None,
     ) -> None:
         self.bus = bus
         self.truth = truth
@@ -417,6 +431,9 @@ class SyntheticCamera:
             surface_changes or [], key=lambda s: (s.at_s is None, s.at_s or 0.0)
         )
         self._change_requested: str | None = None
+        self.read_map = read_map
+        """Reads the map again (`request_map_reload`); None: the camera has no map file."""
+        self._map_requested: str | None = None
         self.truth_writer = truth_writer
         self.log = log or (lambda _msg: None)
         self.sequence = 0
@@ -428,10 +445,10 @@ class SyntheticCamera:
         for c in truth.collisions:  # a start pose in contact
             self._on_collision(c, truth.state)
 
-    def _on_collision(self, c: Collision, state: str) -> None:
+    def _on_collision(self, c: Collision, state: str, how: str = "at the start pose") -> None:
         self.collisions_reported += 1
         n = self.collisions_reported
-        how = f"after arc {c.from_state} -> {c.to_state}" if c.from_state else "at the start pose"
+        how = f"after arc {c.from_state} -> {c.to_state}" if c.from_state else how
         self.log(
             f"warning: collision {n}: the robot hit {c.obstacle} {how}, at "
             f"({c.pose.x:.3f}, {c.pose.y:.3f}, {math.degrees(c.pose.theta):.2f} deg)"
@@ -447,6 +464,28 @@ class SyntheticCamera:
 
         Only sets a flag, so a signal handler may call it; `why` goes into the log line."""
         self._change_requested = why
+
+    def request_map_reload(self, why: str = "requested") -> None:
+        """Reads the map again at the loop's next pass (only sets a flag: a signal handler may
+        call it)."""
+        self._map_requested = why
+
+    def _reload_map(self, why: str, t_ns: int) -> None:
+        if self.read_map is None:
+            self.log(f"map reload {why}, but the camera was started without --map: nothing to read")
+            return
+        try:
+            new = self.read_map()
+        except MapError as e:
+            # A map being edited must not stop the camera nor lose the one in use.
+            self.log(f"warning: map reload {why}: {e}; the map in use stays")
+            return
+        for c in self.truth.set_map(new, t_ns):
+            self._on_collision(c, self.truth.state, "where the new map put it")
+        self.log(
+            f"map reloaded ({why}): {len(new.circles)} circles, {len(new.polygons)} polygons, "
+            f"robot radius {new.robot_radius:g}"
+        )
 
     def _change_surface(self, change: SurfaceChange, when: str) -> None:
         check_limbs(list(self.truth.limb_index), change.table)
@@ -527,6 +566,9 @@ class SyntheticCamera:
                     self._change_surface(changes.pop(0), why)
                 else:
                     self.log(f"surface change {why}, but no table is left: the surface stays")
+            if (why := self._map_requested) is not None:
+                self._map_requested = None
+                self._reload_map(why, now)
             if now >= next_frame:
                 self._capture()
                 next_frame += period_ns
