@@ -188,16 +188,53 @@ impl Map {
 
     /// The first thing the disc touches while its center moves straight from `a` to `b`.
     pub fn contact_along(&self, a: [f64; 2], b: [f64; 2]) -> Option<Contact> {
+        self.contact_among(None, a, b)
+    }
+
+    /// What the disc could touch while its center stays within `reach` of `p`, into `near`:
+    /// everything farther cannot be touched by any segment in that disc (the route search asks
+    /// once per expansion, then tests each move's segments against these alone).
+    fn near(&self, p: [f64; 2], reach: f64, near: &mut Near) {
+        let r = self.robot_radius;
+        let [x0, y0, x1, y1] = self.bounds;
+        let edge_gap = (p[0] - x0).min(x1 - p[0]).min(p[1] - y0).min(y1 - p[1]) - r;
+        // With a margin for rounding: an obstacle left out is one no point within `reach` can
+        // come within the robot's radius of (the map and the poses are finite: checked before).
+        let reach = reach * (1.0 + 1e-9) + 1e-9;
+        near.edge = edge_gap <= reach;
+        near.corridor = self
+            .corridor
+            .as_ref()
+            .is_some_and(|c| c.half_width - c.distance(p) <= reach);
+        near.circles.clear();
+        near.polygons.clear();
+        for (i, c) in self.circles.iter().enumerate() {
+            let gap = (p[0] - c.center[0]).hypot(p[1] - c.center[1]) - c.radius - r;
+            if gap <= reach {
+                near.circles.push(i);
+            }
+        }
+        for (i, poly) in self.polygons.iter().enumerate() {
+            if polygon_segment_distance(&poly.points, p, p) - r <= reach {
+                near.polygons.push(i);
+            }
+        }
+    }
+
+    /// [`Map::contact_along`] among the obstacles in `near` only (all without).
+    fn contact_among(&self, near: Option<&Near>, a: [f64; 2], b: [f64; 2]) -> Option<Contact> {
         let r = self.robot_radius;
         let [x0, y0, x1, y1] = self.bounds;
         // The free region for the center is the table shrunk by r: convex, so a segment is in it
         // when both ends are.
         let inside =
             |p: [f64; 2]| p[0] - r >= x0 && p[0] + r <= x1 && p[1] - r >= y0 && p[1] + r <= y1;
-        if !(inside(a) && inside(b)) {
+        if near.is_none_or(|n| n.edge) && !(inside(a) && inside(b)) {
             return Some(Contact::Edge);
         }
-        if let Some(c) = &self.corridor {
+        if let Some(c) = &self.corridor
+            && near.is_none_or(|n| n.corridor)
+        {
             // Sampled at a quarter of the half-width: the polyline's corners are the only places
             // a segment with both ends inside can leave it, by less than that.
             let len = (b[0] - a[0]).hypot(b[1] - a[1]);
@@ -210,19 +247,47 @@ impl Map {
                 }
             }
         }
-        for (i, c) in self.circles.iter().enumerate() {
-            if point_segment_distance(c.center, a, b) < c.radius + r {
-                return Some(Contact::Circle(i));
-            }
+        let circle_hit = |i: usize| {
+            let c = &self.circles[i];
+            point_segment_distance(c.center, a, b) < c.radius + r
+        };
+        let polygon_hit = |i: usize| {
+            let poly = &self.polygons[i];
+            polygon_segment_distance(&poly.points, a, b) < r || (r == 0.0 && touches(poly, a, b))
+        };
+        match near {
+            None => (0..self.circles.len())
+                .find(|&i| circle_hit(i))
+                .map(Contact::Circle)
+                .or_else(|| {
+                    (0..self.polygons.len())
+                        .find(|&i| polygon_hit(i))
+                        .map(Contact::Polygon)
+                }),
+            Some(n) => n
+                .circles
+                .iter()
+                .copied()
+                .find(|&i| circle_hit(i))
+                .map(Contact::Circle)
+                .or_else(|| {
+                    n.polygons
+                        .iter()
+                        .copied()
+                        .find(|&i| polygon_hit(i))
+                        .map(Contact::Polygon)
+                }),
         }
-        for (i, poly) in self.polygons.iter().enumerate() {
-            if polygon_segment_distance(&poly.points, a, b) < r || (r == 0.0 && touches(poly, a, b))
-            {
-                return Some(Contact::Polygon(i));
-            }
-        }
-        None
     }
+}
+
+/// The obstacles near one point of the search ([`Map::near`]), by index into the map's lists.
+#[derive(Debug, Default)]
+struct Near {
+    edge: bool,
+    corridor: bool,
+    circles: Vec<usize>,
+    polygons: Vec<usize>,
 }
 
 fn touches(poly: &Polygon, a: [f64; 2], b: [f64; 2]) -> bool {
@@ -589,6 +654,9 @@ struct Move {
     rel: Vec<Pose2>,
     /// Time after each transition.
     cum_t: Vec<f64>,
+    /// How far from its start the move's center ever gets: the farthest of `rel` (each segment
+    /// lies between two of them, so within this disc too).
+    reach: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -668,12 +736,17 @@ fn moves_from(req: &RouteRequest<'_>, s: State) -> Vec<Move> {
             }
         }
         if ok && !rel.is_empty() {
+            let reach = rel
+                .iter()
+                .map(|p| p.distance(Pose2::ORIGIN))
+                .fold(0.0, f64::max);
             out.push(Move {
                 gait: gi,
                 transit: transit.len() - 1,
                 states,
                 rel,
                 cum_t,
+                reach,
             });
         }
     }
@@ -803,6 +876,7 @@ pub fn plan_route(req: &RouteRequest<'_>) -> Result<Route, RouteError> {
     });
     let mut expansions = 0usize;
     let mut budget_hit = false;
+    let mut near = Near::default();
     while let Some(q) = heap.pop() {
         if q.arrival {
             return Ok(build(req, &nodes, &moves, q.node, !budget_hit, expansions));
@@ -826,13 +900,20 @@ pub fn plan_route(req: &RouteRequest<'_>) -> Result<Route, RouteError> {
         let Some(ms) = moves.get(&n.state) else {
             continue;
         };
+        // What these moves could touch, once: each segment is then tested against it alone.
+        let reach = ms.iter().map(|m| m.reach).fold(0.0, f64::max);
+        req.map.near([n.pose.x, n.pose.y], reach, &mut near);
         for (mi, m) in ms.iter().enumerate() {
             let mut prev = [n.pose.x, n.pose.y];
             // A prefix that arrives ends the move: whatever follows from its end arrives later.
             let (mut blocked, mut arrived) = (false, false);
             for (k, rel) in m.rel.iter().enumerate() {
                 let p = n.pose.compose(*rel);
-                if req.map.contact_along(prev, [p.x, p.y]).is_some() {
+                if req
+                    .map
+                    .contact_among(Some(&near), prev, [p.x, p.y])
+                    .is_some()
+                {
                     blocked = true;
                     break;
                 }
@@ -1394,6 +1475,47 @@ mod tests {
                 Err(RouteError::Unreachable { .. } | RouteError::Budget { .. }
                     | RouteError::GoalBlocked { .. }) => {}
                 Err(e) => prop_assert!(false, "unexpected error {e}"),
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(1024))]
+        /// The search's culling loses nothing: a segment within `reach` of a point touches the
+        /// same as against the whole map when tested against only what `near` kept.
+        #[test]
+        fn the_obstacles_near_a_point_are_all_a_segment_within_reach_can_touch(
+            circles in prop::collection::vec((0.0f64..10.0, 0.0f64..6.0, 0.1f64..1.5), 0..8),
+            squares in prop::collection::vec((0.0f64..10.0, 0.0f64..6.0, 0.1f64..1.0), 0..4),
+            corridor in any::<bool>(),
+            p in (0.0f64..10.0, 0.0f64..6.0),
+            reach in 0.0f64..4.0,
+            ends in prop::collection::vec((0.6f64..=1.0, 0.0f64..std::f64::consts::TAU), 2..24),
+            radius in 0.0f64..0.6,
+        ) {
+            let mut map = Map::table([0.0, 0.0, 10.0, 6.0], radius);
+            map.circles = circles.iter()
+                .map(|&(x, y, r)| Circle { center: [x, y], radius: r })
+                .collect();
+            map.polygons = squares.iter()
+                .map(|&(x, y, h)| Polygon { points: vec![[x - h, y - h], [x + h, y - h], [x + h, y + h], [x - h, y + h]] })
+                .collect();
+            if corridor {
+                map.corridor = Some(Corridor { points: vec![[1.0, 1.0], [9.0, 5.0]], half_width: 1.5 });
+            }
+            let p = [p.0, p.1];
+            let mut near = Near::default();
+            map.near(p, reach, &mut near);
+            // Points within reach of p (the edge of the disc included), joined in order.
+            let pts: Vec<[f64; 2]> = ends.iter()
+                .map(|&(f, a)| [p[0] + f * reach * a.cos(), p[1] + f * reach * a.sin()])
+                .collect();
+            for w in pts.windows(2) {
+                prop_assert_eq!(
+                    map.contact_among(Some(&near), w[0], w[1]).is_some(),
+                    map.contact_along(w[0], w[1]).is_some(),
+                    "segment {:?} -> {:?}", w[0], w[1]
+                );
             }
         }
     }
