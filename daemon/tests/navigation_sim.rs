@@ -228,6 +228,46 @@ fn goes_around_an_obstacle_to_the_goal_without_touching_it() {
 }
 
 #[test]
+fn a_robot_turned_toward_the_post_mid_route_stops_before_it_plans_again() {
+    // The loop walks on along the old route while a new one is planned (seconds in the guest):
+    // from a pose turned toward the post that walks into it. So it stops first.
+    let dir = temp_dir("knock");
+    let mut map = table();
+    map.circles.push(Circle {
+        center: [45.0, 0.0],
+        radius: 10.0,
+    });
+    let mut w = World::new(&dir, map);
+    w.sup.navigate(goto(90.0, 0.0), &mut w.offer).unwrap();
+    for _ in 0..3000 {
+        if w.robot.world[0] >= 22.0 && w.phase() == Some(NavPhase::Walking) {
+            break;
+        }
+        w.run_until(0.1, |_| false);
+    }
+    let [x, y, _] = w.robot.world;
+    assert!(x >= 22.0, "never came near the post: {:?}", w.robot.world);
+    // Knocked (or an arc split in two by limbs switching apart): turned 35 degrees toward the
+    // post's side of its path.
+    w.robot.world[2] -= y.signum() * 35f64.to_radians();
+    let mut why = String::new();
+    w.run_until(30.0, |s| {
+        let n = s.status().navigation.clone().unwrap();
+        why = n.why.unwrap_or_default();
+        why.contains("would touch")
+    });
+    assert!(
+        why.contains("off the route, whose rest from here would touch Circle(0)"),
+        "{why:?} at {:?}",
+        w.robot.world
+    );
+    assert!(w.arrived(600.0), "{:?}", w.sup.status().navigation);
+    assert!(w.distance_to(90.0, 0.0) <= 4.0, "{:?}", w.robot.world);
+    assert!(w.contacts.is_empty(), "touched: {:?}", w.contacts);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_surface_unlike_the_learned_one_is_corrected_closed_loop() {
     let dir = temp_dir("slip");
     let mut map = table();

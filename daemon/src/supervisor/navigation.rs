@@ -10,7 +10,9 @@
 //!   prediction. When they part by more than the tolerance, the rest of the route is planned
 //!   again from where the robot will be at the end of the transition under way (the measured
 //!   pose and the learned arc); if the loop passed that boundary before the new route reached it
-//!   (planning took longer than a transition), it stops and plans at rest.
+//!   (planning took longer than a transition), it stops and plans at rest. It stops first, and
+//!   plans at rest, when the rest of the old route, walked from the measured pose, would touch
+//!   something: the loop walks on along it while the new one is planned.
 //! - **Never blind.** A transition that ends without a fresh pose stops the robot at the next
 //!   boundary; it plans again when poses are back.
 //! - **Faults.** A limb fault, a recovered limb or an operator's fault action stops the robot
@@ -27,8 +29,8 @@ use crate::protocol::{GoalSpec, NavPhase, NavStatus, PathSpec};
 use planner::graph::Transition;
 use planner::motion::Pose2;
 use planner::route::{
-    Goal, Lattice, LibrarySpec, Map, Route, RouteError, RouteRequest, follow_path, gait_library,
-    plan_route,
+    Contact, Goal, Lattice, LibrarySpec, Map, Route, RouteError, RouteRequest, follow_path,
+    gait_library, plan_route,
 };
 use softgait_rt::events::Observation;
 use softgait_rt::latest::PoseSample;
@@ -705,12 +707,48 @@ impl Supervisor {
         let Some(r) = self.learner.rewards().mean(Transition::new(here, next)) else {
             return self.nav_stop_and_replan(offer, "off the route");
         };
+        // The loop walks on along the old route while the new one is planned (in the guest,
+        // seconds): only while that stays clear, walked from where the robot really is. A demo
+        // robot whose arc split in two (limbs switching apart under load) turned 33 degrees off
+        // and walked the old route into the post during a 4.4 s re-plan.
+        if let Some(hit) = self.nav_rest_touches(end, done) {
+            info!(
+                deviation,
+                heading_off,
+                contact = ?hit,
+                "navigation: off the route's prediction, and its rest from here would touch"
+            );
+            return self.nav_stop_and_replan(
+                offer,
+                &format!("off the route, whose rest from here would touch {hit:?}"),
+            );
+        }
         self.nav.replans += 1;
         info!(
             deviation,
             heading_off, "navigation: off the route's prediction; re-planning"
         );
         self.nav_plan_from(end.then(r), next.index() as u16, offer);
+    }
+
+    /// What the rest of the route being walked (after transition `done`) touches, walked from
+    /// `from` on the learned rewards (the planner's own re-simulation), if anything.
+    fn nav_rest_touches(&self, from: Pose2, done: usize) -> Option<Contact> {
+        let (active, map) = (self.nav.active.as_ref()?, self.nav.map.as_ref()?);
+        let rewards = self.learner.rewards();
+        let mut p = from;
+        for w in active.route.walk.get(done..)?.windows(2) {
+            // An arc without a reward cannot be predicted: taken as touching, to stop first.
+            let Some(r) = rewards.mean(Transition::new(w[0], w[1])) else {
+                return Some(Contact::Edge);
+            };
+            let q = p.then(r);
+            if let Some(c) = map.contact_along([p.x, p.y], [q.x, q.y]) {
+                return Some(c);
+            }
+            p = q;
+        }
+        None
     }
 }
 
