@@ -2,12 +2,13 @@
 
 softgaitd drives simulated SMA boards (sma-sim) over CAN and learns from a synthetic camera
 (softgait-vision sim) over iceoryx2: it explores every transition, plans the +x gait from what it
-learned, loses limb 2 and re-plans, gets it back, and stops. At the end it writes into --out:
-trajectory.svg (ground truth against the poses the daemon was sent and the ones it learned
-from), gait-graph.svg and
-gait-graph-limb-2-failed.svg (the daemon's live state graph with its gait, before and after the
-fault), learned-rewards.csv, observations.csv (the daemon's log of every transition's poses,
-sample and outcome), and the processes' logs.
+learned, loses limb 2 and re-plans, gets it back, then goes to a goal behind a post, closed loop
+on the camera, which reports any collision, and stops. At the end it writes into
+--out: route.svg (the table, the post, the route planned last and the path walked),
+trajectory.svg (ground truth against the poses the daemon was sent and the ones it learned from),
+gait-graph.svg and gait-graph-limb-2-failed.svg (the daemon's live state graph with its gait,
+before and after the fault), learned-rewards.csv, observations.csv (the daemon's log of every
+transition's poses, sample and outcome), and the processes' logs.
 
 Run it with ./demo (which sets up, builds and starts this through tests/vm/vcan-run).
 """
@@ -18,6 +19,7 @@ import argparse
 import csv
 import html
 import itertools
+import math
 import shutil
 import signal
 import sys
@@ -34,9 +36,15 @@ from harness import (
     Robot,
     copy_artifacts,
     plan_on,
+    pose_of,
     read_rewards,
     read_truth,
 )
+
+# The last act's table, around where the robot stands when it begins (the camera and the daemon
+# take it then, so a user's surface, which leaves the robot anywhere, gets the same act): a post of
+# radius POST_R at POST ahead on the table's x axis, the goal GOAL beyond it.
+POST, POST_R, GOAL, TOLERANCE = 30.0, 8.0, 60.0, 4.0
 
 
 def say(msg: str) -> None:
@@ -151,6 +159,68 @@ def trajectory_svg(
     )
 
 
+def act_map(x: float, y: float) -> str:
+    return (
+        f"# softgait demo: the table around the robot at ({x:.1f}, {y:.1f}), a post ahead\n"
+        f"[table]\nbounds = [{x - 30:.1f}, {y - 45:.1f}, {x + GOAL + 30:.1f}, {y + 45:.1f}]\n"
+        f"robot_radius = 3\n[[circle]]\ncenter = [{x + POST:.1f}, {y:.1f}]\nradius = {POST_R}\n"
+    )
+
+
+def navigate(robot: Robot, map_file: Path, out: Path, events: list[tuple[int, str]]) -> bool:
+    """The last act, on three limbs again: to a goal behind a post, closed loop. Whether the robot
+    arrived without touching anything. (On two limbs the paper's robot turns slowly: the same
+    route takes 187 transitions instead of 33; tests/e2e/test_navigate.py fails limb 2
+    mid-route.)"""
+    robot.cli("stop")
+    progress(robot, lambda s: s["mode"] == "stopped", "the robot stands", 120 * SLOW)
+    time.sleep(1.0)  # the camera's frame after the last arc
+    x, y, _ = pose_of(read_truth(robot.truth)[1][-1])
+    map_file.write_text(act_map(x, y))
+    robot.signal("camera", signal.SIGHUP)  # the camera reads its --map again: it judges the act
+    robot.cli("map", str(map_file))
+    gx, gy = x + GOAL, y
+    say(f"GOTO ({gx:.1f}, {gy:.1f}) within {TOLERANCE:g}: a post of radius {POST_R:g} stands at "
+        f"({x + POST:.1f}, {y:.1f}), between it and the robot at ({x:.1f}, {y:.1f})")  # fmt: skip
+    hits_before = len(robot.collisions())
+    robot.cli("goto", f"{gx:.3f}", f"{gy:.3f}", "--tolerance", str(TOLERANCE))
+    events.append((time.monotonic_ns(), "goto"))
+    deadline = time.monotonic() + 600 * SLOW
+    shown = ""
+    while True:
+        robot.alive("softgaitd")
+        n = robot.status_now().get("navigation") or {}
+        left = n.get("distance_left")
+        line = (f"  {n.get('phase', '?'):<8} {left if left is not None else float('nan'):5.1f} "
+                f"to go, {n.get('transitions_left') or 0:3} transitions left, gait "
+                f"{n.get('gait') or '-'}, {n.get('replans') or 0} re-plans")  # fmt: skip
+        if line != shown:
+            say(line)
+            shown = line
+        if n.get("phase") in ("arrived", "failed", "cancelled"):
+            break
+        if time.monotonic() > deadline:
+            say(f"the robot did not reach the goal in {600 * SLOW:.0f} s")
+            break
+        time.sleep(2.0)
+    svg = robot.request({"cmd": "route"})
+    if svg.get("ok"):
+        (out / "route.svg").write_text(svg["svg"])
+    hits = robot.collisions()[hits_before:]
+    if n.get("phase") != "arrived":
+        say(f"navigation {n.get('phase')}: {n.get('why')}")
+        return False
+    time.sleep(2 * SLOW)  # the camera's frame after the last arc
+    tx, ty, _ = pose_of(read_truth(robot.truth)[1][-1])
+    miss = math.hypot(tx - gx, ty - gy)
+    events.append((time.monotonic_ns(), "arrived"))
+    say(f"arrived after {n.get('routes')} route(s) and {n.get('replans')} re-plan(s): the "
+        f"camera's ground truth puts the robot {miss:.1f} from the goal; collisions it saw: "
+        f"{len(hits)}")  # fmt: skip
+    # The navigator's tolerance is on its own (noisy) pose; half a unit more on the truth.
+    return not hits and miss <= TOLERANCE + 0.5
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True, help="folder for the plots and logs")
@@ -174,9 +244,13 @@ def main() -> int:
     t_start = time.monotonic()
     say("starting sma-sim (one board, three SMA limbs), the synthetic camera and softgaitd on "
         f"{robot.config.read_text().split('interface = ')[1].split()[0]}")  # fmt: skip
+    map_file = robot.dir / "table.toml"
+    map_file.write_text("# until the last act: the table only\n[table]\n"
+                        "bounds = [-10000, -10000, 10000, 10000]\nrobot_radius = 3\n")  # fmt: skip
+    arrived = False
     try:
         robot.start("--noise-xy", "0.02", "--noise-theta", "0.2", "--seed", "1",
-                    rewards=args.rewards.resolve())  # fmt: skip
+                    rewards=args.rewards.resolve(), map=map_file)  # fmt: skip
         say("waiting for the camera: exploring begins with the first fresh pose (a transition "
             "walked blind would teach nothing)")  # fmt: skip
         t_wait = time.monotonic()
@@ -223,6 +297,15 @@ def main() -> int:
         graph = robot.request({"cmd": "graph"})
         if graph.get("ok"):
             (args.out / "gait-graph-limb-2-failed.svg").write_text(graph["svg"])
+        say("REPAIR: limb 2's coil is fixed (sma-sim clears the fault)")
+        robot.inject("1.1:clear")
+        s = progress(robot, lambda s: not s["faulty_limbs"] and s["plan"]
+                     and not s["plan"]["stuck_limbs"]
+                     and s["running_generation"] == s["plan"]["generation"],
+                     "the three-limb gait runs again", 120 * SLOW)  # fmt: skip
+        events.append((time.monotonic_ns(), "limb 2 back"))
+        show_plan(s, "planned again on three limbs")
+        arrived = navigate(robot, map_file, args.out, events)
         (args.out / "learned-rewards.csv").write_text(robot.rewards())
         say("SIGTERM: softgaitd puts every channel at zero, saves the rewards, stops the boards")
         robot.signal("softgaitd", signal.SIGTERM)
@@ -237,9 +320,12 @@ def main() -> int:
     rows = robot.transitions()
     say(f"done in {time.monotonic() - t_start:.0f} s: {len(rows)} transitions, the robot ended at "
         f"x {float(rows[-1]['x']):.1f}, y {float(rows[-1]['y']):.1f}")  # fmt: skip
-    for name in ("trajectory.svg", "gait-graph.svg", "gait-graph-limb-2-failed.svg",
+    for name in ("trajectory.svg", "route.svg", "gait-graph.svg", "gait-graph-limb-2-failed.svg",
                  "learned-rewards.csv", "observations.csv", "logs/"):  # fmt: skip
         say(f"  {args.out / name}")
+    if not arrived:
+        say("demo: the last act failed: the robot did not reach the goal clear of the post")
+        return 1
     return 0
 
 
