@@ -476,6 +476,18 @@ fn main() {
         "planning, baseline (ms)        {}",
         summary(&rows.iter().map(|r| r.4).collect::<Vec<_>>())
     );
+    // The goal is 200 ms: which maps miss it, and by how much.
+    let slow: Vec<String> = rows
+        .iter()
+        .filter(|r| r.3 > 200.0)
+        .map(|r| format!("map {} {:.0} ms", r.0, r.3))
+        .collect();
+    println!(
+        "softgait planning over 200 ms: {}/{} ({})",
+        slow.len(),
+        rows.len(),
+        slow.join(", ")
+    );
     for r in rows.iter().filter(|r| r.6.is_some()) {
         println!("map {}: softgait: {}", r.0, r.6.as_deref().unwrap_or(""));
     }
