@@ -209,7 +209,8 @@ impl Map {
         near.circles.clear();
         near.polygons.clear();
         for (i, c) in self.circles.iter().enumerate() {
-            let gap = (p[0] - c.center[0]).hypot(p[1] - c.center[1]) - c.radius - r;
+            let d = sub(p, c.center);
+            let gap = dot(d, d).sqrt() - c.radius - r;
             if gap <= reach {
                 near.circles.push(i);
             }
@@ -308,6 +309,12 @@ fn cross(a: [f64; 2], b: [f64; 2]) -> f64 {
 
 /// Distance from `p` to the segment a-b.
 pub fn point_segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    point_segment_distance2(p, a, b).sqrt()
+}
+
+/// Its square: the search's collision tests take most of its time, and libm's `hypot` (careful
+/// about overflow, which table coordinates never near) was half of it.
+fn point_segment_distance2(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     let ab = sub(b, a);
     let len2 = dot(ab, ab);
     let t = if len2 > 0.0 {
@@ -315,8 +322,8 @@ pub fn point_segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     } else {
         0.0
     };
-    let q = [a[0] + t * ab[0], a[1] + t * ab[1]];
-    (p[0] - q[0]).hypot(p[1] - q[1])
+    let d = sub(p, [a[0] + t * ab[0], a[1] + t * ab[1]]);
+    dot(d, d)
 }
 
 fn segments_cross(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> bool {
@@ -349,19 +356,19 @@ pub fn polygon_segment_distance(pts: &[[f64; 2]], a: [f64; 2], b: [f64; 2]) -> f
         return 0.0;
     }
     let n = pts.len();
-    let mut best = f64::INFINITY;
+    let mut best2 = f64::INFINITY;
     for i in 0..n {
         let (c, d) = (pts[i], pts[(i + 1) % n]);
         if segments_cross(a, b, c, d) {
             return 0.0;
         }
-        best = best
-            .min(point_segment_distance(c, a, b))
-            .min(point_segment_distance(d, a, b))
-            .min(point_segment_distance(a, c, d))
-            .min(point_segment_distance(b, c, d));
+        best2 = best2
+            .min(point_segment_distance2(c, a, b))
+            .min(point_segment_distance2(d, a, b))
+            .min(point_segment_distance2(a, c, d))
+            .min(point_segment_distance2(b, c, d));
     }
-    best
+    best2.sqrt()
 }
 
 /// A gait a route may use: a name for people, and its closed walk.
@@ -547,7 +554,8 @@ pub struct Goal {
 
 impl Goal {
     fn reached(&self, p: Pose2) -> bool {
-        let close = (p.x - self.x).hypot(p.y - self.y) <= self.tolerance;
+        let (dx, dy) = (p.x - self.x, p.y - self.y);
+        let close = (dx * dx + dy * dy).sqrt() <= self.tolerance;
         close
             && self.heading.is_none_or(|(h, tol)| {
                 crate::motion::wrap_deg((p.theta - h).to_degrees()).abs() <= tol.to_degrees()
@@ -817,8 +825,10 @@ pub fn plan_route(req: &RouteRequest<'_>) -> Result<Route, RouteError> {
         }
     }
     let reach = reach + settle_reach;
-    let h =
-        |p: Pose2| ((p.x - goal.x).hypot(p.y - goal.y) - goal.tolerance - reach).max(0.0) / v_move;
+    let h = |p: Pose2| {
+        let (dx, dy) = (p.x - goal.x, p.y - goal.y);
+        ((dx * dx + dy * dy).sqrt() - goal.tolerance - reach).max(0.0) / v_move
+    };
     // Where a route that stops at pose p in state s ends: there, or (with an end state) one
     // transition further; None when that transition is not allowed, unknown, or hits something.
     let settle_of = |p: Pose2, s: State| -> Option<(Pose2, f64, State, bool)> {
