@@ -209,8 +209,7 @@ impl Map {
         near.circles.clear();
         near.polygons.clear();
         for (i, c) in self.circles.iter().enumerate() {
-            let d = sub(p, c.center);
-            let gap = dot(d, d).sqrt() - c.radius - r;
+            let gap = norm(sub(p, c.center)) - c.radius - r;
             if gap <= reach {
                 near.circles.push(i);
             }
@@ -309,21 +308,42 @@ fn cross(a: [f64; 2], b: [f64; 2]) -> f64 {
 
 /// Distance from `p` to the segment a-b.
 pub fn point_segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
-    point_segment_distance2(p, a, b).sqrt()
+    norm(sub(p, closest_on_segment(p, a, b)))
 }
 
-/// Its square: the search's collision tests take most of its time, and libm's `hypot` (careful
-/// about overflow, which table coordinates never near) was half of it.
+/// Its square, for comparisons among distances (infinite beyond f64's squares).
 fn point_segment_distance2(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let d = sub(p, closest_on_segment(p, a, b));
+    dot(d, d)
+}
+
+fn closest_on_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
     let ab = sub(b, a);
     let len2 = dot(ab, ab);
-    let t = if len2 > 0.0 {
+    let t = if !len2.is_finite() {
+        // The squares overflow: the same projection on the segment scaled to length ~1.
+        let k = ab[0].abs().max(ab[1].abs());
+        let (u, w) = (sub(b, a), sub(p, a));
+        let (u, w) = ([u[0] / k, u[1] / k], [w[0] / k, w[1] / k]);
+        (dot(w, u) / dot(u, u)).clamp(0.0, 1.0)
+    } else if len2 > 0.0 {
         (dot(sub(p, a), ab) / len2).clamp(0.0, 1.0)
     } else {
         0.0
     };
-    let d = sub(p, [a[0] + t * ab[0], a[1] + t * ab[1]]);
-    dot(d, d)
+    [a[0] + t * ab[0], a[1] + t * ab[1]]
+}
+
+/// A vector's length. The square root of the squares: the search's collision tests take most of
+/// its time, and libm's `hypot` was half of it; `hypot` only where the squares overflow
+/// (coordinates beyond 1e154, which a map may hold).
+fn norm(d: [f64; 2]) -> f64 {
+    let n2 = dot(d, d);
+    if n2.is_finite() {
+        n2.sqrt()
+    } else {
+        d[0].hypot(d[1])
+    }
 }
 
 fn segments_cross(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> bool {
@@ -368,7 +388,19 @@ pub fn polygon_segment_distance(pts: &[[f64; 2]], a: [f64; 2], b: [f64; 2]) -> f
             .min(point_segment_distance2(a, c, d))
             .min(point_segment_distance2(b, c, d));
     }
-    best2.sqrt()
+    if best2.is_finite() {
+        return best2.sqrt();
+    }
+    // Squares beyond f64's: the lengths themselves.
+    (0..n)
+        .map(|i| {
+            let (c, d) = (pts[i], pts[(i + 1) % n]);
+            point_segment_distance(c, a, b)
+                .min(point_segment_distance(d, a, b))
+                .min(point_segment_distance(a, c, d))
+                .min(point_segment_distance(b, c, d))
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// A gait a route may use: a name for people, and its closed walk.
@@ -554,8 +586,7 @@ pub struct Goal {
 
 impl Goal {
     fn reached(&self, p: Pose2) -> bool {
-        let (dx, dy) = (p.x - self.x, p.y - self.y);
-        let close = (dx * dx + dy * dy).sqrt() <= self.tolerance;
+        let close = norm([p.x - self.x, p.y - self.y]) <= self.tolerance;
         close
             && self.heading.is_none_or(|(h, tol)| {
                 crate::motion::wrap_deg((p.theta - h).to_degrees()).abs() <= tol.to_degrees()
@@ -1328,6 +1359,27 @@ mod tests {
         assert!(matches!(off, RouteError::GoalOffTable { .. }), "{off}");
         let inside = plan_route(&request(&map, &g, &rw, &times, &lib, (7.0, 2.0))).unwrap_err();
         assert!(matches!(inside, RouteError::GoalBlocked { .. }), "{inside}");
+    }
+
+    #[test]
+    fn contacts_hold_for_coordinates_whose_squares_overflow() {
+        // 1e199 squared is beyond f64: the tests fall back to the lengths themselves.
+        let mut map = Map::table([-1e201, -1e201, 1e201, 1e201], 1.0);
+        map.circles.push(Circle {
+            center: [1e199, 0.0],
+            radius: 1e200,
+        });
+        assert_eq!(map.contact_at([0.0, 0.0]), Some(Contact::Circle(0)));
+        assert_eq!(map.contact_at([0.0, 5e200]), None);
+        map.circles.clear();
+        map.polygons.push(Polygon {
+            points: vec![[-1e200, 1e199], [1e200, 1e199], [0.0, 1e200]],
+        });
+        assert_eq!(map.contact_at([0.0, 0.0]), None, "1e199 below the polygon");
+        assert_eq!(map.contact_at([0.0, 3e199]), Some(Contact::Polygon(0)));
+        let mut near = Near::default();
+        map.near([0.0, 0.0], 1e199, &mut near);
+        assert_eq!(near.polygons, [0], "within reach of the polygon");
     }
 
     #[test]
