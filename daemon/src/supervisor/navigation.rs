@@ -12,7 +12,8 @@
 //!   pose and the learned arc); if the loop passed that boundary before the new route reached it
 //!   (planning took longer than a transition), it stops and plans at rest. It stops first, and
 //!   plans at rest, when the rest of the old route, walked from the measured pose, would touch
-//!   something: the loop walks on along it while the new one is planned.
+//!   something with the disc it was planned with: the loop walks on along it while the new one
+//!   is planned.
 //! - **Never blind.** A transition that ends without a fresh pose stops the robot at the next
 //!   boundary; it plans again when poses are back.
 //! - **Faults.** A limb fault, a recovered limb or an operator's fault action stops the robot
@@ -29,8 +30,8 @@ use crate::protocol::{GoalSpec, NavPhase, NavStatus, PathSpec};
 use planner::graph::Transition;
 use planner::motion::Pose2;
 use planner::route::{
-    Contact, Goal, Lattice, LibrarySpec, Map, Route, RouteError, RouteRequest, follow_path,
-    gait_library, plan_route,
+    Goal, Lattice, LibrarySpec, Map, Route, RouteError, RouteRequest, follow_path, gait_library,
+    plan_route,
 };
 use softgait_rt::events::Observation;
 use softgait_rt::latest::PoseSample;
@@ -81,6 +82,9 @@ struct Active {
     route: Route,
     /// Transitions of the route walked so far.
     done: usize,
+    /// The robot's radius the route was planned with (grown by the tolerance, or bare where
+    /// that left no room): the rest of it is held to the same when the robot strays.
+    robot_radius: f64,
 }
 
 /// The navigator's state (owned by the supervisor).
@@ -535,7 +539,9 @@ impl Supervisor {
         let mut grown = map.clone();
         grown.robot_radius += self.nav.tolerance;
         let mut planned = Err(RouteError::NoGait);
+        let mut robot_radius = grown.robot_radius;
         for m in [&grown, &map] {
+            robot_radius = m.robot_radius;
             let req = RouteRequest {
                 map: m,
                 graph: &graph,
@@ -598,6 +604,7 @@ impl Supervisor {
                     generation,
                     route,
                     done: 0,
+                    robot_radius,
                 });
                 self.nav.phase = Some(NavPhase::Walking);
                 self.nav.why = None;
@@ -715,13 +722,10 @@ impl Supervisor {
             info!(
                 deviation,
                 heading_off,
-                contact = ?hit,
-                "navigation: off the route's prediction, and its rest from here would touch"
+                why = %hit,
+                "navigation: off the route's prediction, and its rest from here is not clear"
             );
-            return self.nav_stop_and_replan(
-                offer,
-                &format!("off the route, whose rest from here would touch {hit:?}"),
-            );
+            return self.nav_stop_and_replan(offer, &format!("off the route, whose rest {hit}"));
         }
         self.nav.replans += 1;
         info!(
@@ -731,20 +735,25 @@ impl Supervisor {
         self.nav_plan_from(end.then(r), next.index() as u16, offer);
     }
 
-    /// What the rest of the route being walked (after transition `done`) touches, walked from
-    /// `from` on the learned rewards (the planner's own re-simulation), if anything.
-    fn nav_rest_touches(&self, from: Pose2, done: usize) -> Option<Contact> {
-        let (active, map) = (self.nav.active.as_ref()?, self.nav.map.as_ref()?);
+    /// Why the rest of the route being walked (from the state transition `done` reached), walked
+    /// from `from` on the learned rewards (the planner's own re-simulation), is not clear with
+    /// the disc it was planned with; None when it is.
+    fn nav_rest_touches(&self, from: Pose2, done: usize) -> Option<String> {
+        let active = self.nav.active.as_ref()?;
+        let mut map = self.nav.map.clone()?;
+        map.robot_radius = active.robot_radius;
         let rewards = self.learner.rewards();
         let mut p = from;
         for w in active.route.walk.get(done..)?.windows(2) {
-            // An arc without a reward cannot be predicted: taken as touching, to stop first.
-            let Some(r) = rewards.mean(Transition::new(w[0], w[1])) else {
-                return Some(Contact::Edge);
+            let tr = Transition::new(w[0], w[1]);
+            // An arc without a reward cannot be predicted: stop first.
+            let Some(r) = rewards.mean(tr) else {
+                let (a, b) = (self.model.format_state(w[0]), self.model.format_state(w[1]));
+                return Some(format!("has an arc without a learned reward ({a} -> {b})"));
             };
             let q = p.then(r);
             if let Some(c) = map.contact_along([p.x, p.y], [q.x, q.y]) {
-                return Some(c);
+                return Some(format!("from here would touch {c:?}"));
             }
             p = q;
         }
