@@ -228,8 +228,8 @@ def read_truth(path: Path) -> tuple[list[dict[str, str]], list[dict[str, str]]]:
 def collisions(path: Path) -> list[dict[str, str]]:
     """The camera's collisions (`softgait-vision sim --map`) from its truth CSV, in order: rows
     with `contact` the obstacle hit ("circle 0", "polygon 1", "edge"), `t_ns`, `from` and `to`
-    (the step's arc; both empty for a start pose in contact), `state` and `x`, `y`, `theta_deg`
-    (the pose after the step)."""
+    (the step's arc; both empty for a start pose in contact, or for an obstacle a reloaded map
+    put where the robot stands), `state` and `x`, `y`, `theta_deg` (the pose after the step)."""
     return [r for r in _truth_rows(path) if r["kind"] == "collision"]
 
 

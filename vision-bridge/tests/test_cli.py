@@ -210,35 +210,58 @@ def test_sighup_reads_the_map_again_and_a_bad_one_keeps_the_old(
     map_file = tmp_path / "table.toml"
     map_file.write_text(table)
     proc = start_sim(service, "--map", str(map_file))
+    assert proc.stderr is not None
+    lines: queue.Queue[str] = queue.Queue()
 
-    def hup_until(line: str) -> None:
+    def read() -> None:
+        for x in proc.stderr or []:
+            lines.put(x)
+
+    threading.Thread(target=read, daemon=True).start()
+    seen: list[str] = []
+
+    def hup_until(text: str) -> None:
+        """SIGHUP, then the camera's stderr until a line with `text` (the next file is written
+        only once this one was read, however slow the machine)."""
         proc.send_signal(signal.SIGHUP)
-        time.sleep(0.5)  # handled at the loop's next pass (at most 50 ms)
-        assert proc.poll() is None, f"SIGHUP killed the camera before {line!r}"
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            try:
+                line = lines.get(timeout=0.2)
+            except queue.Empty:
+                assert proc.poll() is None, f"SIGHUP killed the camera before {text!r}: {seen}"
+                continue
+            seen.append(line.rstrip("\n"))
+            if text in line:
+                return
+        raise AssertionError(f"no {text!r} within 20 s: {seen}")
 
     try:
         wait_for_poses(service)  # running, so the handler is installed
         # A post put where the robot stands (the origin): contact with a new obstacle.
         map_file.write_text(table + "[[circle]]\ncenter = [1, 0]\nradius = 2\n")
-        hup_until("reloaded")
+        hup_until("map reloaded")
         map_file.write_text(table + "[[circle]]\ncenter = [1, 0]\nradius = -2\n")
         hup_until("the map in use stays")
         map_file.unlink()
-        hup_until("cannot read")
+        hup_until("cannot read map")
         proc.send_signal(signal.SIGTERM)
-        _out, err = proc.communicate(timeout=10)
+        proc.wait(timeout=10)
+        time.sleep(0.2)  # the reader thread takes the last lines
+        while not lines.empty():
+            seen.append(lines.get().rstrip("\n"))
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, err
-    lines = [x for x in err.splitlines() if "map" in x and "publishing" not in x]
-    assert len(lines) == 4, err
-    assert "collision 1: the robot hit circle 0 where the new map put it" in lines[0], err
-    assert lines[1].endswith("map reloaded (on SIGHUP): 1 circles, 0 polygons, robot radius 3")
-    assert "warning: map reload on SIGHUP: map " in lines[2] and "radius" in lines[2], err
-    assert lines[2].endswith("; the map in use stays"), err
-    assert "cannot read map" in lines[3] and lines[3].endswith("the map in use stays"), err
-    assert "1 collisions" in err.splitlines()[-1], err
+    assert proc.returncode == 0, seen
+    got = [x for x in seen if "map" in x and "publishing" not in x]
+    assert len(got) == 4, seen
+    assert "collision 1: the robot hit circle 0 where the new map put it" in got[0], seen
+    assert got[1].endswith("map reloaded (on SIGHUP): 1 circles, 0 polygons, robot radius 3")
+    assert "warning: map reload on SIGHUP: map " in got[2] and "radius" in got[2], seen
+    assert got[2].endswith("; the map in use stays"), seen
+    assert "cannot read map" in got[3] and got[3].endswith("the map in use stays"), seen
+    assert "1 collisions" in seen[-1], seen
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

@@ -430,10 +430,16 @@ class SyntheticCamera:
         self.surface_changes = sorted(
             surface_changes or [], key=lambda s: (s.at_s is None, s.at_s or 0.0)
         )
-        self._change_requested: str | None = None
+        # Requests from signal handlers, as counts: a handler can run between any two bytecodes,
+        # so a flag read and then cleared could lose one that came in between.
+        self._change_requests = 0
+        self._changes_taken = 0
+        self._change_why = "requested"
         self.read_map = read_map
         """Reads the map again (`request_map_reload`); None: the camera has no map file."""
-        self._map_requested: str | None = None
+        self._map_requests = 0
+        self._map_reloads = 0
+        self._map_why = "requested"
         self.truth_writer = truth_writer
         self.log = log or (lambda _msg: None)
         self.sequence = 0
@@ -463,12 +469,14 @@ class SyntheticCamera:
         """Switches to the next pending surface change's table at the loop's next pass.
 
         Only sets a flag, so a signal handler may call it; `why` goes into the log line."""
-        self._change_requested = why
+        self._change_why = why
+        self._change_requests += 1
 
     def request_map_reload(self, why: str = "requested") -> None:
         """Reads the map again at the loop's next pass (only sets a flag: a signal handler may
         call it)."""
-        self._map_requested = why
+        self._map_why = why
+        self._map_requests += 1
 
     def _reload_map(self, why: str, t_ns: int) -> None:
         if self.read_map is None:
@@ -560,15 +568,17 @@ class SyntheticCamera:
                 break
             while changes and (at := changes[0].at_s) is not None and now >= start + at * 1e9:
                 self._change_surface(changes.pop(0), f"{at:g} s after start")
-            if (why := self._change_requested) is not None:
-                self._change_requested = None
-                if changes:
+            if (pending := self._change_requests - self._changes_taken) > 0:
+                self._changes_taken += pending
+                why, avail = self._change_why, len(changes)
+                for _ in range(min(pending, avail)):
                     self._change_surface(changes.pop(0), why)
-                else:
+                if pending > avail:
+                    # One line however many came (a flood of signals is not a flood of lines).
                     self.log(f"surface change {why}, but no table is left: the surface stays")
-            if (why := self._map_requested) is not None:
-                self._map_requested = None
-                self._reload_map(why, now)
+            if self._map_reloads != (n := self._map_requests):
+                self._map_reloads = n  # several requests since the last pass: one read serves
+                self._reload_map(self._map_why, now)
             if now >= next_frame:
                 self._capture()
                 next_frame += period_ns
