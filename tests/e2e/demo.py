@@ -43,8 +43,10 @@ from harness import (
 
 # The last act's table, around where the robot stands when it begins (the camera and the daemon
 # take it then, so a user's surface, which leaves the robot anywhere, gets the same act): a post of
-# radius POST_R at POST ahead on the table's x axis, the goal GOAL beyond it.
-POST, POST_R, GOAL, TOLERANCE = 30.0, 8.0, 60.0, 4.0
+# radius POST_R at POST ahead along the table's x axis, the goal GOAL beyond it, the robot a disc
+# of ROBOT_R; in the paper's units, scaled by the +x gait's stride against the paper's (34.5), so
+# that a surface with strides ten times longer or shorter gets the same act.
+POST, POST_R, GOAL, TOLERANCE, ROBOT_R, PAPER_STRIDE = 30.0, 8.0, 60.0, 4.0, 3.0, 34.5
 
 
 def say(msg: str) -> None:
@@ -159,35 +161,63 @@ def trajectory_svg(
     )
 
 
-def act_map(x: float, y: float) -> str:
+def act_map(x: float, y: float, k: float) -> str:
     return (
-        f"# softgait demo: the table around the robot at ({x:.1f}, {y:.1f}), a post ahead\n"
-        f"[table]\nbounds = [{x - 30:.1f}, {y - 45:.1f}, {x + GOAL + 30:.1f}, {y + 45:.1f}]\n"
-        f"robot_radius = 3\n[[circle]]\ncenter = [{x + POST:.1f}, {y:.1f}]\nradius = {POST_R}\n"
+        f"# softgait demo: the table around the robot at ({x:.3f}, {y:.3f}), a post ahead\n"
+        f"[table]\nbounds = [{x - 30 * k:.3f}, {y - 45 * k:.3f}, {x + (GOAL + 30) * k:.3f}, "
+        f"{y + 45 * k:.3f}]\nrobot_radius = {ROBOT_R * k:.4g}\n"
+        f"[[circle]]\ncenter = [{x + POST * k:.3f}, {y:.3f}]\nradius = {POST_R * k:.4g}\n"
     )
 
 
-def navigate(robot: Robot, map_file: Path, out: Path, events: list[tuple[int, str]]) -> bool:
-    """The last act, on three limbs again: to a goal behind a post, closed loop. Whether the robot
-    arrived without touching anything. (On two limbs the paper's robot turns slowly: the same
-    route takes 187 transitions instead of 33; tests/e2e/test_navigate.py fails limb 2
-    mid-route.)"""
-    robot.cli("stop")
-    progress(robot, lambda s: s["mode"] == "stopped", "the robot stands", 120 * SLOW)
-    time.sleep(1.0)  # the camera's frame after the last arc
+def standing(robot: Robot, what: str) -> tuple[float, float]:
+    """Waits until the robot really stands (no transition in the camera's truth for 3 s, 6 in the
+    guest, so the arc under way and the relaxing one are done); returns its true position."""
+    deadline = time.monotonic() + 120 * SLOW
+    n, since = -1, time.monotonic()
+    while time.monotonic() - since < max(3.0, SLOW):
+        robot.alive("softgaitd")
+        if (m := len(robot.transitions())) != n:
+            n, since = m, time.monotonic()
+        if time.monotonic() > deadline:
+            sys.exit(f"demo: the robot did not stand still {what}; see {robot.dir}")
+        time.sleep(0.5)
     x, y, _ = pose_of(read_truth(robot.truth)[1][-1])
-    map_file.write_text(act_map(x, y))
+    return x, y
+
+
+def navigate(
+    robot: Robot, map_file: Path, stride: float, out: Path, events: list[tuple[int, str]]
+) -> str | None:
+    """The last act, on three limbs again: to a goal behind a post, closed loop. None when the
+    robot arrived without touching anything, else what went wrong. (On two limbs the paper's
+    robot turns slowly: the same route takes 187 transitions instead of 33;
+    tests/e2e/test_navigate.py fails limb 2 mid-route.)"""
+    k = min(max(stride / PAPER_STRIDE, 0.01), 100.0)
+    robot.cli("stop")
+    x, y = standing(robot, "after the stop")
+    map_file.write_text(act_map(x, y, k))
+    reloads = robot.log("camera").count("map reloaded")
     robot.signal("camera", signal.SIGHUP)  # the camera reads its --map again: it judges the act
+    deadline = time.monotonic() + 30 * SLOW
+    while robot.log("camera").count("map reloaded") == reloads:
+        if time.monotonic() > deadline:
+            return f"the camera did not take the act's map (its log: {robot.dir}/camera.log)"
+        time.sleep(0.2)
     robot.cli("map", str(map_file))
-    gx, gy = x + GOAL, y
-    say(f"GOTO ({gx:.1f}, {gy:.1f}) within {TOLERANCE:g}: a post of radius {POST_R:g} stands at "
-        f"({x + POST:.1f}, {y:.1f}), between it and the robot at ({x:.1f}, {y:.1f})")  # fmt: skip
+    gx, gy, tol = x + GOAL * k, y, TOLERANCE * k
+    say(f"GOTO ({gx:.1f}, {gy:.1f}) within {tol:.3g}: a post of radius {POST_R * k:.3g} "
+        f"stands at ({x + POST * k:.1f}, {y:.1f}), between it and the robot at "
+        f"({x:.1f}, {y:.1f})")  # fmt: skip
     hits_before = len(robot.collisions())
-    robot.cli("goto", f"{gx:.3f}", f"{gy:.3f}", "--tolerance", str(TOLERANCE))
+    robot.cli("goto", f"{gx:.4f}", f"{gy:.4f}", "--tolerance", f"{tol:.4g}")
     events.append((time.monotonic_ns(), "goto"))
-    deadline = time.monotonic() + 600 * SLOW
+    # Bounded well inside ./demo's guest limit (1800 s), so a stuck robot is reported, and its
+    # logs kept, rather than the guest cut off.
+    deadline = time.monotonic() + 150 * SLOW
     shown = ""
-    while True:
+    n: Json = {}
+    while time.monotonic() < deadline:
         robot.alive("softgaitd")
         n = robot.status_now().get("navigation") or {}
         left = n.get("distance_left")
@@ -199,26 +229,25 @@ def navigate(robot: Robot, map_file: Path, out: Path, events: list[tuple[int, st
             shown = line
         if n.get("phase") in ("arrived", "failed", "cancelled"):
             break
-        if time.monotonic() > deadline:
-            say(f"the robot did not reach the goal in {600 * SLOW:.0f} s")
-            break
         time.sleep(2.0)
     svg = robot.request({"cmd": "route"})
     if svg.get("ok"):
         (out / "route.svg").write_text(svg["svg"])
     hits = robot.collisions()[hits_before:]
+    if hits:
+        return f"the camera saw {len(hits)} collision(s): {hits[0]}"
     if n.get("phase") != "arrived":
-        say(f"navigation {n.get('phase')}: {n.get('why')}")
-        return False
-    time.sleep(2 * SLOW)  # the camera's frame after the last arc
-    tx, ty, _ = pose_of(read_truth(robot.truth)[1][-1])
+        return f"navigation {n.get('phase')}: {n.get('why')}"
+    tx, ty = standing(robot, "at the goal")
     miss = math.hypot(tx - gx, ty - gy)
     events.append((time.monotonic_ns(), "arrived"))
     say(f"arrived after {n.get('routes')} route(s) and {n.get('replans')} re-plan(s): the "
-        f"camera's ground truth puts the robot {miss:.1f} from the goal; collisions it saw: "
-        f"{len(hits)}")  # fmt: skip
-    # The navigator's tolerance is on its own (noisy) pose; half a unit more on the truth.
-    return not hits and miss <= TOLERANCE + 0.5
+        f"camera's ground truth puts the robot {miss:.2f} from the goal; "
+        "collisions it saw: 0")  # fmt: skip
+    # The navigator's tolerance is on its own (noisy) pose; an eighth more on the truth.
+    if miss > tol * 1.125:
+        return f"the robot stands {miss:.2f} from the goal, beyond the tolerance {tol:.3g}"
+    return None
 
 
 def main() -> int:
@@ -246,8 +275,9 @@ def main() -> int:
         f"{robot.config.read_text().split('interface = ')[1].split()[0]}")  # fmt: skip
     map_file = robot.dir / "table.toml"
     map_file.write_text("# until the last act: the table only\n[table]\n"
-                        "bounds = [-10000, -10000, 10000, 10000]\nrobot_radius = 3\n")  # fmt: skip
-    arrived = False
+                        "bounds = [-1e9, -1e9, 1e9, 1e9]\nrobot_radius = 0\n")  # fmt: skip
+    act_failed: str | None = "not reached"
+
     try:
         robot.start("--noise-xy", "0.02", "--noise-theta", "0.2", "--seed", "1",
                     rewards=args.rewards.resolve(), map=map_file)  # fmt: skip
@@ -305,7 +335,8 @@ def main() -> int:
                      "the three-limb gait runs again", 120 * SLOW)  # fmt: skip
         events.append((time.monotonic_ns(), "limb 2 back"))
         show_plan(s, "planned again on three limbs")
-        arrived = navigate(robot, map_file, args.out, events)
+        stride = math.hypot(*s["plan"]["planned"][:2])
+        act_failed = navigate(robot, map_file, stride, args.out, events)
         (args.out / "learned-rewards.csv").write_text(robot.rewards())
         say("SIGTERM: softgaitd puts every channel at zero, saves the rewards, stops the boards")
         robot.signal("softgaitd", signal.SIGTERM)
@@ -323,9 +354,12 @@ def main() -> int:
     for name in ("trajectory.svg", "route.svg", "gait-graph.svg", "gait-graph-limb-2-failed.svg",
                  "learned-rewards.csv", "observations.csv", "logs/"):  # fmt: skip
         say(f"  {args.out / name}")
-    if not arrived:
-        say("demo: the last act failed: the robot did not reach the goal clear of the post")
-        return 1
+    if act_failed:
+        say(f"demo: the last act failed: {act_failed}")
+        # On a user's surface a goal no gait can reach is the surface's, said, not a failure of
+        # the demo; touching the post or missing the goal is one on any surface.
+        theirs = args.rewards != PAPER and act_failed.startswith("navigation failed")
+        return 0 if theirs else 1
     return 0
 
 
