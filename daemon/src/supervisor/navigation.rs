@@ -28,7 +28,7 @@
 use super::{Mode, Supervisor};
 use crate::protocol::{GoalSpec, NavPhase, NavStatus, PathSpec};
 use planner::graph::Transition;
-use planner::motion::Pose2;
+use planner::motion::{Pose2, WalkMotion};
 use planner::route::{
     Goal, Lattice, LibrarySpec, Map, Route, RouteError, RouteRequest, follow_path, gait_library,
     plan_route,
@@ -742,16 +742,14 @@ impl Supervisor {
         let active = self.nav.active.as_ref()?;
         let mut map = self.nav.map.clone()?;
         map.robot_radius = active.robot_radius;
-        let rewards = self.learner.rewards();
-        let mut p = from;
-        for w in active.route.walk.get(done..)?.windows(2) {
-            let tr = Transition::new(w[0], w[1]);
-            // An arc without a reward cannot be predicted: stop first.
-            let Some(r) = rewards.mean(tr) else {
-                let (a, b) = (self.model.format_state(w[0]), self.model.format_state(w[1]));
-                return Some(format!("has an arc without a learned reward ({a} -> {b})"));
+        // An arc without a reward cannot be predicted: stop first.
+        let rest =
+            match WalkMotion::of_walk(active.route.walk.get(done..)?, &self.learner.rewards()) {
+                Ok(m) => m,
+                Err(e) => return Some(format!("cannot be predicted: {e}")),
             };
-            let q = p.then(r);
+        let mut p = from;
+        for q in rest.poses.iter().map(|&rel| from.compose(rel)) {
             if let Some(c) = map.contact_along([p.x, p.y], [q.x, q.y]) {
                 return Some(format!("from here would touch {c:?}"));
             }
