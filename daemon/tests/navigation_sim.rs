@@ -63,6 +63,16 @@ fn table() -> Map {
     Map::table([-20.0, -40.0, 120.0, 40.0], 3.0)
 }
 
+/// The table with a post of radius 10 at (45, 0), straight in the way of the +x gait.
+fn table_with_post() -> Map {
+    let mut map = table();
+    map.circles.push(Circle {
+        center: [45.0, 0.0],
+        radius: 10.0,
+    });
+    map
+}
+
 struct World {
     sup: Supervisor,
     ex: Executor,
@@ -182,13 +192,7 @@ fn goto(x: f64, y: f64) -> Target {
 #[test]
 fn goes_around_an_obstacle_to_the_goal_without_touching_it() {
     let dir = temp_dir("around");
-    let mut map = table();
-    // A post straight in the way of the +x gait.
-    map.circles.push(Circle {
-        center: [45.0, 0.0],
-        radius: 10.0,
-    });
-    let mut w = World::new(&dir, map);
+    let mut w = World::new(&dir, table_with_post());
     assert_eq!(
         w.sup.mode(),
         Mode::Walking,
@@ -232,12 +236,7 @@ fn a_robot_turned_toward_the_post_mid_route_stops_before_it_plans_again() {
     // The loop walks on along the old route while a new one is planned (seconds in the guest):
     // from a pose turned toward the post that walks into it. So it stops first.
     let dir = temp_dir("knock");
-    let mut map = table();
-    map.circles.push(Circle {
-        center: [45.0, 0.0],
-        radius: 10.0,
-    });
-    let mut w = World::new(&dir, map);
+    let mut w = World::new(&dir, table_with_post());
     w.sup.navigate(goto(90.0, 0.0), &mut w.offer).unwrap();
     for _ in 0..3000 {
         if w.robot.world[0] >= 22.0 && w.phase() == Some(NavPhase::Walking) {
@@ -270,12 +269,7 @@ fn a_robot_turned_toward_the_post_mid_route_stops_before_it_plans_again() {
 #[test]
 fn a_surface_unlike_the_learned_one_is_corrected_closed_loop() {
     let dir = temp_dir("slip");
-    let mut map = table();
-    map.circles.push(Circle {
-        center: [45.0, 0.0],
-        radius: 10.0,
-    });
-    let mut w = World::new(&dir, map);
+    let mut w = World::new(&dir, table_with_post());
     // The table is slipperier than the prior says, and turns the robot a little: the route's
     // predictions are off from the first transitions on.
     for r in w.robot.rewards.iter_mut() {

@@ -151,6 +151,15 @@ def close_to(robot: Robot, x: float, y: float) -> float:
     return d
 
 
+def walking_a_route(robot: Robot) -> None:
+    """Waits until the robot walks a route with more than 8 transitions left (room for a fault
+    or a camera stop mid-route)."""
+    robot.wait_status(
+        lambda s: nav(s).get("phase") == "walking" and nav(s)["transitions_left"] > 8,
+        120 * SLOW, "walking a route",
+    )  # fmt: skip
+
+
 def test_goes_around_the_post_to_a_goal_behind_it(robot: Robot) -> None:
     out = robot.cli("goto", "60", "0", "--tolerance", str(TOLERANCE))
     assert "goto" in out.stdout, out.stdout
@@ -181,10 +190,7 @@ def test_follows_an_s_shaped_path(robot: Robot) -> None:
 
 def test_limb_2_fails_mid_route_and_the_route_is_planned_again(robot: Robot) -> None:
     robot.cli("goto", "60", "-15", "--tolerance", str(TOLERANCE))
-    robot.wait_status(
-        lambda s: nav(s).get("phase") == "walking" and nav(s)["transitions_left"] > 8,
-        120 * SLOW, "walking a route",
-    )  # fmt: skip
+    walking_a_route(robot)
     replans = nav(robot.status_now())["replans"]
     robot.inject("1.1:open-circuit")  # limb 2 = board 1, channel 1
     robot.wait_status(lambda s: 2 in s["faulty_limbs"], 60 * SLOW, "limb 2 is faulty")
@@ -206,10 +212,7 @@ def test_limb_2_fails_mid_route_and_the_route_is_planned_again(robot: Robot) -> 
 
 def test_the_camera_stops_mid_route_and_the_robot_waits_for_it(robot: Robot) -> None:
     robot.cli("goto", "5", "20", "--tolerance", str(TOLERANCE))
-    robot.wait_status(
-        lambda s: nav(s).get("phase") == "walking" and nav(s)["transitions_left"] > 8,
-        120 * SLOW, "walking a route",
-    )  # fmt: skip
+    walking_a_route(robot)
     robot.signal("camera", signal.SIGSTOP)
     try:
         s = robot.wait_status(
