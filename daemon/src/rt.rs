@@ -22,6 +22,52 @@ impl From<&Config> for RtSettings {
     }
 }
 
+/// Where the daemon's other threads run, after [`keep_off_the_loop_cpu`].
+#[derive(Debug)]
+pub enum Housekeeping {
+    /// Moved off the loop's CPU onto these.
+    Moved(Vec<usize>),
+    /// The loop's CPU is the only one the process may use: they share it.
+    OnlyCpu,
+    /// The loop's CPU is not one the process may use (the loop's pinning said so): unchanged.
+    NotAllowed,
+    /// The kernel refused: unchanged.
+    Failed(std::io::Error),
+}
+
+/// Moves the calling thread, and so every thread it starts after, off `loop_cpu` when another
+/// CPU is left. A SCHED_OTHER thread that shares the loop's CPU runs only when the loop (or
+/// anything real-time beside it) lets it: the control socket, the supervisor and the watchdog's
+/// pinger would stall with the loop they watch. Called on the main thread once the loop's thread
+/// has pinned itself, before the supervisor's thread starts.
+pub fn keep_off_the_loop_cpu(loop_cpu: usize) -> Housekeeping {
+    if loop_cpu >= libc::CPU_SETSIZE as usize {
+        return Housekeeping::NotAllowed;
+    }
+    let size = std::mem::size_of::<libc::cpu_set_t>();
+    // SAFETY: set is a valid cpu_set_t of `size` bytes; pid 0 is the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, size, &mut set) != 0 {
+            return Housekeeping::Failed(std::io::Error::last_os_error());
+        }
+        if !libc::CPU_ISSET(loop_cpu, &set) {
+            return Housekeeping::NotAllowed;
+        }
+        libc::CPU_CLR(loop_cpu, &mut set);
+        let rest: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect();
+        if rest.is_empty() {
+            return Housekeeping::OnlyCpu;
+        }
+        if libc::sched_setaffinity(0, size, &set) != 0 {
+            return Housekeeping::Failed(std::io::Error::last_os_error());
+        }
+        Housekeeping::Moved(rest)
+    }
+}
+
 /// What the executor needs from the config, in nanoseconds.
 impl From<&Config> for ExecParams {
     fn from(c: &Config) -> ExecParams {
@@ -73,4 +119,67 @@ pub fn bench_report_json(r: &BenchReport) -> serde_json::Value {
         "max_rss_kib": r.max_rss_kib,
         "warnings": r.warnings,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn allowed() -> Vec<usize> {
+        // SAFETY: set is a valid cpu_set_t; pid 0 is the calling thread.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            assert_eq!(
+                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set),
+                0
+            );
+            (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &set))
+                .collect()
+        }
+    }
+
+    // Each case on a thread of its own: affinity is per thread, and the test harness's stays.
+    #[test]
+    fn the_other_threads_leave_the_loop_cpu_when_another_is_left() {
+        std::thread::spawn(|| {
+            let before = allowed();
+            let cpu = before[0];
+            match keep_off_the_loop_cpu(cpu) {
+                Housekeeping::Moved(rest) => {
+                    assert!(before.len() > 1);
+                    assert_eq!(rest, before[1..]);
+                    assert_eq!(allowed(), before[1..], "the thread itself moved");
+                    // A thread started after inherits it.
+                    let child = std::thread::spawn(allowed).join().unwrap();
+                    assert_eq!(child, before[1..]);
+                }
+                Housekeeping::OnlyCpu => assert_eq!(before.len(), 1),
+                other => panic!("{other:?}"),
+            }
+        })
+        .join()
+        .unwrap();
+    }
+
+    #[test]
+    fn a_cpu_not_allowed_changes_nothing() {
+        std::thread::spawn(|| {
+            let before = allowed();
+            let absent = (0..libc::CPU_SETSIZE as usize)
+                .find(|c| !before.contains(c))
+                .unwrap();
+            assert!(matches!(
+                keep_off_the_loop_cpu(absent),
+                Housekeeping::NotAllowed
+            ));
+            assert!(matches!(
+                keep_off_the_loop_cpu(usize::MAX),
+                Housekeeping::NotAllowed
+            ));
+            assert_eq!(allowed(), before);
+        })
+        .join()
+        .unwrap();
+    }
 }

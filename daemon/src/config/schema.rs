@@ -71,7 +71,8 @@ pub struct Rt {
     pub rate_hz: u32,
     /// SCHED_FIFO priority 1..=99; absent: normal scheduling.
     pub priority: Option<u8>,
-    /// CPU to pin the loop to; absent: no pinning.
+    /// CPU to pin the loop to (the daemon's other threads then run on the others); absent: no
+    /// pinning.
     pub cpu: Option<usize>,
     /// mlockall(MCL_CURRENT | MCL_FUTURE) before the loop starts.
     pub lock_memory: bool,

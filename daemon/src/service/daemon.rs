@@ -9,7 +9,7 @@ use super::watch::{BusWatch, PoseWatch};
 use crate::config::Config;
 use crate::io::{CanError, CanHardware, RobotIo, VisionSource};
 use crate::pose::{PoseError, PoseServiceConfig, PoseSubscriber, PoseValidation};
-use crate::rt::LoopStats;
+use crate::rt::{Housekeeping, LoopStats};
 use crate::supervisor::{Supervisor, SupervisorError, panic_message};
 use softgait_rt::events::LoopEvent;
 use softgait_rt::executor::Executor;
@@ -101,6 +101,25 @@ impl Daemon {
         let (offer, take) = slot();
         let (tx, rx) = ring::<_, EVENTS>();
         let rt = spawn_rt(&cfg, &stats, &stop_loop, take, tx)?;
+        // The loop's CPU is the loop's: this thread, and the supervisor's and the socket's that
+        // start from here on, run on the others.
+        if let Some(cpu) = cfg.rt.cpu {
+            match crate::rt::keep_off_the_loop_cpu(cpu) {
+                Housekeeping::Moved(cpus) => {
+                    info!(
+                        ?cpus,
+                        "the daemon's other threads run off the loop's CPU {cpu}"
+                    )
+                }
+                Housekeeping::OnlyCpu => {
+                    info!("CPU {cpu} is the only one allowed: the loop shares it")
+                }
+                Housekeeping::NotAllowed => {}
+                Housekeeping::Failed(e) => {
+                    warn!("the daemon's other threads share the loop's CPU {cpu}: {e}")
+                }
+            }
+        }
         let stop_sup = Arc::new(AtomicBool::new(false));
         let sv = {
             let (stats, stop) = (Arc::clone(&stats), Arc::clone(&stop_sup));

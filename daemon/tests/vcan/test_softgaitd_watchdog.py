@@ -1,11 +1,12 @@
 """softgaitd's systemd watchdog follows the real-time loop, not the process: a real stall.
 
-The daemon's loop thread runs SCHED_FIFO 50 pinned to CPU 1 (from its config). A SCHED_FIFO 99
-busy loop on CPU 1 starves that thread and nothing else: RT throttling and CPU 0 leave the
-daemon's other threads (SCHED_OTHER) running, so a pinger that did not look at the loop would go
-on pinging. The test listens on $NOTIFY_SOCKET as systemd would and asserts: the tick counter
-stops while the control socket still answers; no WATCHDOG=1 after one interval of grace until
-the stall ends; the stall's warning in the log; pings again within an interval after it.
+The daemon's loop thread runs SCHED_FIFO 50 pinned to CPU 1 (from its config), and the daemon
+keeps its other threads (SCHED_OTHER) off CPU 1. A SCHED_FIFO 99 busy loop on CPU 1 starves the
+loop and nothing else, so a pinger that did not look at the loop would go on pinging. The test
+listens on $NOTIFY_SOCKET as systemd would and asserts: the other threads are off the loop's CPU;
+the tick counter stops while the control socket still answers; no WATCHDOG=1 after one interval
+of grace until the stall ends; the stall's warning in the log; pings again within an interval
+after it.
 
 Needs two CPUs, and root for SCHED_FIFO: tests/run runs it with SOFTGAIT_VM_SMP=2 in the guest:
     SOFTGAIT_VM_SMP=2 tests/vm/vcan-run .venv/bin/python -m pytest -q -s -p no:cacheprovider \\
@@ -18,6 +19,7 @@ import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
 
@@ -30,15 +32,72 @@ LOOP_PRIORITY = 50
 STALL_S = 4 * WATCHDOG_S
 
 
-def rt_thread(pid: int) -> tuple[int, int, int, set[int]]:
-    """The loop thread: (tid, scheduling policy, RT priority, CPUs it may run on)."""
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        if (task / "comm").read_text().strip() == "softgait-rt":
-            # Fields after the command's closing parenthesis; policy is field 41, rt_priority 40.
-            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
-            tid = int(task.name)
-            return tid, int(fields[38]), int(fields[37]), os.sched_getaffinity(tid)
+class Thread(NamedTuple):
+    tid: int
+    name: str
+    state: str
+    policy: int
+    priority: int
+    last_cpu: int
+    cpus: set[int]
+
+
+def threads(pid: int) -> list[Thread]:
+    """The daemon's threads, from /proc (a thread that ends while read is left out)."""
+    out = []
+    for task in sorted(Path(f"/proc/{pid}/task").iterdir(), key=lambda t: int(t.name)):
+        try:
+            # Fields after the command's closing parenthesis, from field 3: state; processor is
+            # field 39, rt_priority 40, policy 41.
+            f = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            name = (task / "comm").read_text().strip()
+            cpus = os.sched_getaffinity(int(task.name))
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+        out.append(Thread(int(task.name), name, f[0], int(f[38]), int(f[37]), int(f[36]), cpus))
+    return out
+
+
+def rt_thread(pid: int) -> Thread:
+    """The loop's thread."""
+    for t in threads(pid):
+        if t.name == "softgait-rt":
+            return t
     raise AssertionError(f"no softgait-rt thread in {pid}")
+
+
+def where_threads_wait(pid: int) -> str:
+    """What each of the daemon's threads is doing: for a failure's message."""
+    lines = []
+    for t in threads(pid):
+        base = Path(f"/proc/{pid}/task/{t.tid}")
+        try:
+            wchan = (base / "wchan").read_text().strip()
+            stack = " < ".join(
+                line.split()[-1] for line in (base / "stack").read_text().splitlines()
+            )
+        except OSError as e:
+            wchan, stack = "?", str(e)
+        lines.append(
+            f"{t.tid} {t.name} {t.state} on CPU {t.last_cpu} of {sorted(t.cpus)}: {wchan}: {stack}"
+        )
+    return "\n".join(lines)
+
+
+def hog_running(pid: int) -> float:
+    """When the hog runs: its shell exec'd, SCHED_FIFO on the loop's CPU alone."""
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            running = Path(f"/proc/{pid}/comm").read_text().strip() == "sh"
+            placed = os.sched_getscheduler(pid) == os.SCHED_FIFO
+            placed = placed and os.sched_getaffinity(pid) == {LOOP_CPU}
+        except (FileNotFoundError, ProcessLookupError):
+            raise AssertionError("the hog died") from None
+        if running and placed:
+            return time.monotonic()
+        time.sleep(0.02)
+    raise AssertionError("the hog did not start within 60 s")
 
 
 def wait_pings(robot: Robot, n: int, timeout_s: float) -> None:
@@ -68,25 +127,37 @@ def test_watchdog_pings_stop_while_the_loop_is_starved_and_resume_after(robot: R
     assert (os.cpu_count() or 1) >= 2, "needs 2 CPUs (SOFTGAIT_VM_SMP=2 in the guest)"
     wait_pings(robot, 3, timeout_s=120)
     assert len(robot.sd_notify.got("READY=1")) == 1
-    tid, policy, prio, cpus = rt_thread(robot.daemon.pid)
-    assert (policy, prio, cpus) == (os.SCHED_FIFO, LOOP_PRIORITY, {LOOP_CPU}), (
-        f"the loop thread {tid} is not SCHED_FIFO {LOOP_PRIORITY} on CPU {LOOP_CPU}: "
-        f"{policy, prio, cpus}\n{robot.log('softgaitd')[-2000:]}"
+    rt = rt_thread(robot.daemon.pid)
+    assert (rt.policy, rt.priority, rt.cpus) == (os.SCHED_FIFO, LOOP_PRIORITY, {LOOP_CPU}), (
+        f"the loop thread is not SCHED_FIFO {LOOP_PRIORITY} on CPU {LOOP_CPU}: {rt}\n"
+        f"{robot.log('softgaitd')[-2000:]}"
     )
+    # Nothing else of the daemon's may run on the loop's CPU, so nothing else stalls with it.
+    others = [t for t in threads(robot.daemon.pid) if t.tid != rt.tid]
+    assert others and all(LOOP_CPU not in t.cpus for t in others), others
+    assert f"the daemon's other threads run off the loop's CPU {LOOP_CPU}" in robot.log("softgaitd")
 
-    # The hog: a shell busy loop, SCHED_FIFO 99 on the loop's CPU.
-    t_start = time.monotonic()
+    # This test's own processes (softgait status among them) off the loop's CPU, as an
+    # operator's shell is on a robot whose loop has its CPU: a client queued behind the hog
+    # would time out for its own sake, not the daemon's (in the guest, softgait status took
+    # 8.5-9.9 s on the hog's CPU against 0.4-1.1 s off it).
+    mine = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, mine - {LOOP_CPU})
+    # The hog: a shell busy loop, SCHED_FIFO 99 on the loop's CPU. The stall starts when the
+    # shell runs (taskset and chrt exec'd, so on the loop's CPU at FIFO 99), not when it was
+    # asked for: on a loaded host the execs take seconds of the grace.
     hog = subprocess.Popen(
-        ["chrt", "-f", "99", "taskset", "-c", str(LOOP_CPU), "sh", "-c", "while :; do :; done"]
+        ["taskset", "-c", str(LOOP_CPU), "chrt", "-f", "99", "sh", "-c", "while :; do :; done"]
     )
     try:
+        t_start = hog_running(hog.pid)
         time.sleep(WATCHDOG_S)
         # The rest of the daemon runs: its control socket answers, and the loop's tick counter
         # stands still.
         a = robot.cli_status()
         time.sleep(STALL_S - WATCHDOG_S - 2)
         b = robot.cli_status()
-        assert "loop" in a and "loop" in b, (a, b)
+        assert "loop" in a and "loop" in b, (a, b, where_threads_wait(robot.daemon.pid))
         assert b["loop"]["ticks"] == a["loop"]["ticks"], "the loop kept ticking under the hog"
         remaining = t_start + STALL_S - time.monotonic()
         if remaining > 0:
@@ -94,6 +165,7 @@ def test_watchdog_pings_stop_while_the_loop_is_starved_and_resume_after(robot: R
     finally:
         hog.kill()
         hog.wait()
+        os.sched_setaffinity(0, mine)
     t_end = time.monotonic()
     assert robot.daemon.poll() is None, robot.log("softgaitd")
 
