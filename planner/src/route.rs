@@ -1549,11 +1549,13 @@ mod tests {
         fn the_obstacles_near_a_point_are_all_a_segment_within_reach_can_touch(
             circles in prop::collection::vec((0.0f64..10.0, 0.0f64..6.0, 0.1f64..1.5), 0..8),
             squares in prop::collection::vec((0.0f64..10.0, 0.0f64..6.0, 0.1f64..1.0), 0..4),
+            ells in prop::collection::vec((0.0f64..10.0, 0.0f64..6.0, 0.1f64..1.0), 0..3),
             corridor in any::<bool>(),
             p in (0.0f64..10.0, 0.0f64..6.0),
             reach in 0.0f64..4.0,
             ends in prop::collection::vec((0.6f64..=1.0, 0.0f64..std::f64::consts::TAU), 2..24),
-            radius in 0.0f64..0.6,
+            // A point robot (radius 0) as often as a disc.
+            radius in prop_oneof![Just(0.0), 0.0f64..0.6],
         ) {
             let mut map = Map::table([0.0, 0.0, 10.0, 6.0], radius);
             map.circles = circles.iter()
@@ -1561,6 +1563,10 @@ mod tests {
                 .collect();
             map.polygons = squares.iter()
                 .map(|&(x, y, h)| Polygon { points: vec![[x - h, y - h], [x + h, y - h], [x + h, y + h], [x - h, y + h]] })
+                // And L-shapes: not convex, a reflex corner at (x, y).
+                .chain(ells.iter().map(|&(x, y, h)| Polygon {
+                    points: vec![[x - h, y - h], [x + h, y - h], [x + h, y], [x, y], [x, y + h], [x - h, y + h]],
+                }))
                 .collect();
             if corridor {
                 map.corridor = Some(Corridor { points: vec![[1.0, 1.0], [9.0, 5.0]], half_width: 1.5 });
