@@ -185,6 +185,9 @@ fn main() {
         let (stats, stop) = (Arc::clone(&stats), Arc::clone(&stop_loop));
         std::thread::spawn(move || run_loop(settings, MS, parts, &stats, &stop))
     };
+    // As the daemon does: the supervisor and the socket off the loop's CPU (the loop's thread
+    // pins itself to it whatever this thread's set).
+    let _ = softgait::rt::keep_off_the_loop_cpu(1);
     let sv = {
         let (stats, stop) = (Arc::clone(&stats), Arc::clone(&stop_sup));
         std::thread::spawn(move || run_thread(sup, rx, offer, Some(control), stats, stop, 1))

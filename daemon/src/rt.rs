@@ -27,10 +27,11 @@ impl From<&Config> for RtSettings {
 pub enum Housekeeping {
     /// Moved off the loop's CPU onto these.
     Moved(Vec<usize>),
-    /// The loop's CPU is the only one the process may use: they share it.
+    /// The loop's CPU is the only one the calling thread may use: they share it.
     OnlyCpu,
-    /// The loop's CPU is not one the process may use (the loop's pinning said so): unchanged.
-    NotAllowed,
+    /// The calling thread may not run on the loop's CPU already (systemd's `CPUAffinity=`,
+    /// taskset): nothing to do.
+    AlreadyOff,
     /// The kernel refused: unchanged.
     Failed(std::io::Error),
 }
@@ -42,7 +43,7 @@ pub enum Housekeeping {
 /// has pinned itself, before the supervisor's thread starts.
 pub fn keep_off_the_loop_cpu(loop_cpu: usize) -> Housekeeping {
     if loop_cpu >= libc::CPU_SETSIZE as usize {
-        return Housekeeping::NotAllowed;
+        return Housekeeping::AlreadyOff;
     }
     let size = std::mem::size_of::<libc::cpu_set_t>();
     // SAFETY: set is a valid cpu_set_t of `size` bytes; pid 0 is the calling thread.
@@ -52,7 +53,7 @@ pub fn keep_off_the_loop_cpu(loop_cpu: usize) -> Housekeeping {
             return Housekeeping::Failed(std::io::Error::last_os_error());
         }
         if !libc::CPU_ISSET(loop_cpu, &set) {
-            return Housekeeping::NotAllowed;
+            return Housekeeping::AlreadyOff;
         }
         libc::CPU_CLR(loop_cpu, &mut set);
         let rest: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
@@ -163,7 +164,7 @@ mod tests {
     }
 
     #[test]
-    fn a_cpu_not_allowed_changes_nothing() {
+    fn a_thread_already_off_the_cpu_is_left_as_it_is() {
         std::thread::spawn(|| {
             let before = allowed();
             let absent = (0..libc::CPU_SETSIZE as usize)
@@ -171,11 +172,11 @@ mod tests {
                 .unwrap();
             assert!(matches!(
                 keep_off_the_loop_cpu(absent),
-                Housekeeping::NotAllowed
+                Housekeeping::AlreadyOff
             ));
             assert!(matches!(
                 keep_off_the_loop_cpu(usize::MAX),
-                Housekeeping::NotAllowed
+                Housekeeping::AlreadyOff
             ));
             assert_eq!(allowed(), before);
         })

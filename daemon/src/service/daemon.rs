@@ -14,13 +14,16 @@ use crate::supervisor::{Supervisor, SupervisorError, panic_message};
 use softgait_rt::events::LoopEvent;
 use softgait_rt::executor::Executor;
 use softgait_rt::ring::{Producer, ring};
-use softgait_rt::run::{LatencyHistogram, LoopParts, RtSettings, run_loop};
+use softgait_rt::run::{LatencyHistogram, LoopParts, RtOutcome, RtSettings, run_loop};
 use softgait_rt::slot::{Take, slot};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 use tracing::{info, warn};
+
+/// The real-time thread: it returns the loop's latency histogram, or None when it did not start.
+type RtHandle = JoinHandle<Option<Box<LatencyHistogram>>>;
 
 /// The ring of loop events to the supervisor.
 const EVENTS: usize = 4096;
@@ -86,7 +89,7 @@ pub struct Daemon {
     stats: Arc<LoopStats>,
     stop_loop: Arc<AtomicBool>,
     stop_sup: Arc<AtomicBool>,
-    rt: JoinHandle<Option<Box<LatencyHistogram>>>,
+    rt: RtHandle,
     sv: JoinHandle<Supervisor>,
 }
 
@@ -100,10 +103,10 @@ impl Daemon {
         let stats = Arc::new(LoopStats::default());
         let (offer, take) = slot();
         let (tx, rx) = ring::<_, EVENTS>();
-        let rt = spawn_rt(&cfg, &stats, &stop_loop, take, tx)?;
-        // The loop's CPU is the loop's: this thread, and the supervisor's and the socket's that
-        // start from here on, run on the others.
-        if let Some(cpu) = cfg.rt.cpu {
+        let (rt, outcome) = spawn_rt(&cfg, &stats, &stop_loop, take, tx)?;
+        // The loop's CPU is the loop's: once the loop is pinned there, this thread, and the
+        // supervisor's and the socket's that start from here on, run on the others.
+        if let Some(cpu) = cfg.rt.cpu.filter(|_| outcome.pinned) {
             match crate::rt::keep_off_the_loop_cpu(cpu) {
                 Housekeeping::Moved(cpus) => {
                     info!(
@@ -114,7 +117,7 @@ impl Daemon {
                 Housekeeping::OnlyCpu => {
                     info!("CPU {cpu} is the only one allowed: the loop shares it")
                 }
-                Housekeeping::NotAllowed => {}
+                Housekeeping::AlreadyOff => {}
                 Housekeeping::Failed(e) => {
                     warn!("the daemon's other threads share the loop's CPU {cpu}: {e}")
                 }
@@ -207,14 +210,15 @@ impl Daemon {
 
 /// Starts the real-time thread and waits until its loop runs (its scheduling refusals logged)
 /// or it could not open the hardware. The thread builds its IO itself: iceoryx2 ports are not
-/// Send. It returns the loop's latency histogram, or None when it did not start.
+/// Send. It returns the loop's latency histogram, or None when it did not start; beside its
+/// handle, what of its scheduling the thread got.
 fn spawn_rt(
     cfg: &Config,
     stats: &Arc<LoopStats>,
     stop_loop: &Arc<AtomicBool>,
     take: Take<softgait_rt::program::GaitProgram>,
     tx: Producer<LoopEvent, EVENTS>,
-) -> Result<JoinHandle<Option<Box<LatencyHistogram>>>, StartError> {
+) -> Result<(RtHandle, RtOutcome), StartError> {
     let pose_cfg = PoseServiceConfig {
         service: cfg.pose.service.clone(),
         iceoryx2_config: cfg.pose.iceoryx2_config.clone(),
@@ -230,7 +234,7 @@ fn spawn_rt(
         ..PoseValidation::default()
     };
     let period_ns = cfg.period_ns();
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<Vec<String>, StartError>>();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<RtOutcome, StartError>>();
     let rt = {
         let (cfg, stats, stop) = (cfg.clone(), Arc::clone(stats), Arc::clone(stop_loop));
         std::thread::Builder::new()
@@ -268,8 +272,7 @@ fn spawn_rt(
                     events: tx,
                 };
                 // Priority, affinity and locked memory now, so that refusals are logged at once.
-                let outcome = RtSettings::from(&cfg).apply();
-                let _ = ready_tx.send(Ok(outcome.warnings));
+                let _ = ready_tx.send(Ok(RtSettings::from(&cfg).apply()));
                 let (mut parts, _, hist) =
                     run_loop(RtSettings::default(), period_ns, parts, &stats, &stop);
                 // The loop wrote the safe state; say it once more and stop the boards.
@@ -282,11 +285,11 @@ fn spawn_rt(
             })?
     };
     match ready_rx.recv() {
-        Ok(Ok(warnings)) => {
-            for w in warnings {
+        Ok(Ok(outcome)) => {
+            for w in &outcome.warnings {
                 warn!("{w}");
             }
-            Ok(rt)
+            Ok((rt, outcome))
         }
         Ok(Err(e)) => {
             let _ = rt.join();

@@ -13,6 +13,7 @@ Needs two CPUs, and root for SCHED_FIFO: tests/run runs it with SOFTGAIT_VM_SMP=
         daemon/tests/vcan/test_softgaitd_watchdog.py
 """
 
+import contextlib
 import itertools
 import os
 import subprocess
@@ -44,8 +45,12 @@ class Thread(NamedTuple):
 
 def threads(pid: int) -> list[Thread]:
     """The daemon's threads, from /proc (a thread that ends while read is left out)."""
-    out = []
-    for task in sorted(Path(f"/proc/{pid}/task").iterdir(), key=lambda t: int(t.name)):
+    out: list[Thread] = []
+    try:
+        tasks = sorted(Path(f"/proc/{pid}/task").iterdir(), key=lambda t: int(t.name))
+    except FileNotFoundError:
+        return out
+    for task in tasks:
         try:
             # Fields after the command's closing parenthesis, from field 3: state; processor is
             # field 39, rt_priority 40, policy 41.
@@ -73,31 +78,52 @@ def where_threads_wait(pid: int) -> str:
         base = Path(f"/proc/{pid}/task/{t.tid}")
         try:
             wchan = (base / "wchan").read_text().strip()
+        except OSError as e:
+            wchan = f"wchan: {e}"
+        try:
             stack = " < ".join(
                 line.split()[-1] for line in (base / "stack").read_text().splitlines()
             )
         except OSError as e:
-            wchan, stack = "?", str(e)
+            stack = f"stack: {e}"
         lines.append(
             f"{t.tid} {t.name} {t.state} on CPU {t.last_cpu} of {sorted(t.cpus)}: {wchan}: {stack}"
         )
     return "\n".join(lines)
 
 
-def hog_running(pid: int) -> float:
+def hog_running(hog: "subprocess.Popen[bytes]") -> float:
     """When the hog runs: its shell exec'd, SCHED_FIFO on the loop's CPU alone."""
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
+        if hog.poll() is not None:
+            raise AssertionError(f"the hog exited with {hog.returncode}")
         try:
-            running = Path(f"/proc/{pid}/comm").read_text().strip() == "sh"
-            placed = os.sched_getscheduler(pid) == os.SCHED_FIFO
-            placed = placed and os.sched_getaffinity(pid) == {LOOP_CPU}
+            running = Path(f"/proc/{hog.pid}/comm").read_text().strip() == "sh"
+            placed = os.sched_getscheduler(hog.pid) == os.SCHED_FIFO
+            placed = placed and os.sched_getaffinity(hog.pid) == {LOOP_CPU}
         except (FileNotFoundError, ProcessLookupError):
-            raise AssertionError("the hog died") from None
+            continue  # reaped between poll() and here: poll() says so next round
         if running and placed:
             return time.monotonic()
         time.sleep(0.02)
     raise AssertionError("the hog did not start within 60 s")
+
+
+@contextlib.contextmanager
+def off_the_loop_cpu() -> Iterator[None]:
+    """Every thread of this process (the sd_notify listener's too, which stamps each ping) and
+    each process it starts, off the loop's CPU while the block runs."""
+    tids = [int(t) for t in os.listdir("/proc/self/task")]
+    before = {tid: os.sched_getaffinity(tid) for tid in tids}
+    try:
+        for tid, cpus in before.items():
+            os.sched_setaffinity(tid, cpus - {LOOP_CPU})
+        yield
+    finally:
+        for tid, cpus in before.items():
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setaffinity(tid, cpus)
 
 
 def wait_pings(robot: Robot, n: int, timeout_s: float) -> None:
@@ -137,35 +163,33 @@ def test_watchdog_pings_stop_while_the_loop_is_starved_and_resume_after(robot: R
     assert others and all(LOOP_CPU not in t.cpus for t in others), others
     assert f"the daemon's other threads run off the loop's CPU {LOOP_CPU}" in robot.log("softgaitd")
 
-    # This test's own processes (softgait status among them) off the loop's CPU, as an
-    # operator's shell is on a robot whose loop has its CPU: a client queued behind the hog
+    # This test's own threads and processes (softgait status among them) off the loop's CPU, as
+    # an operator's shell is on a robot whose loop has its CPU: a client queued behind the hog
     # would time out for its own sake, not the daemon's (in the guest, softgait status took
     # 8.5-9.9 s on the hog's CPU against 0.4-1.1 s off it).
-    mine = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, mine - {LOOP_CPU})
-    # The hog: a shell busy loop, SCHED_FIFO 99 on the loop's CPU. The stall starts when the
-    # shell runs (taskset and chrt exec'd, so on the loop's CPU at FIFO 99), not when it was
-    # asked for: on a loaded host the execs take seconds of the grace.
-    hog = subprocess.Popen(
-        ["taskset", "-c", str(LOOP_CPU), "chrt", "-f", "99", "sh", "-c", "while :; do :; done"]
-    )
-    try:
-        t_start = hog_running(hog.pid)
-        time.sleep(WATCHDOG_S)
-        # The rest of the daemon runs: its control socket answers, and the loop's tick counter
-        # stands still.
-        a = robot.cli_status()
-        time.sleep(STALL_S - WATCHDOG_S - 2)
-        b = robot.cli_status()
-        assert "loop" in a and "loop" in b, (a, b, where_threads_wait(robot.daemon.pid))
-        assert b["loop"]["ticks"] == a["loop"]["ticks"], "the loop kept ticking under the hog"
-        remaining = t_start + STALL_S - time.monotonic()
-        if remaining > 0:
-            time.sleep(remaining)
-    finally:
-        hog.kill()
-        hog.wait()
-        os.sched_setaffinity(0, mine)
+    with off_the_loop_cpu():
+        # The hog: a shell busy loop, SCHED_FIFO 99 on the loop's CPU. The stall starts when the
+        # shell runs (taskset and chrt exec'd, so on the loop's CPU at FIFO 99), not when it was
+        # asked for: on a loaded host the execs take seconds of the grace.
+        hog = subprocess.Popen(
+            ["taskset", "-c", str(LOOP_CPU), "chrt", "-f", "99", "sh", "-c", "while :; do :; done"]
+        )
+        try:
+            t_start = hog_running(hog)
+            time.sleep(WATCHDOG_S)
+            # The rest of the daemon runs: its control socket answers, and the loop's tick
+            # counter stands still.
+            a = robot.cli_status()
+            time.sleep(STALL_S - WATCHDOG_S - 2)
+            b = robot.cli_status()
+            assert "loop" in a and "loop" in b, (a, b, where_threads_wait(robot.daemon.pid))
+            assert b["loop"]["ticks"] == a["loop"]["ticks"], "the loop kept ticking under the hog"
+            remaining = t_start + STALL_S - time.monotonic()
+            if remaining > 0:
+                time.sleep(remaining)
+        finally:
+            hog.kill()
+            hog.wait()
     t_end = time.monotonic()
     assert robot.daemon.poll() is None, robot.log("softgaitd")
 
