@@ -15,7 +15,8 @@
 //!   `"superseded": true` (so 200 pipelined tasks make one or two re-plans, not 200); likewise a
 //!   limb's newer fault action. The supervisor drains the loop's events (faults) before each
 //!   command.
-//! - Each client has a bounded input buffer ([`MAX_REQUEST`]) and its replies wait in its own
+//! - Each client has a bounded input buffer ([`MAX_REQUEST`]; a longer line gets an error
+//!   reply and its rest is dropped up to its newline) and its replies wait in its own
 //!   output buffer, written without blocking. A client's further requests wait while it has
 //!   [`SOFT_UNSENT`] bytes unsent; one whose unsent output passes [`MAX_UNSENT`] or makes no
 //!   progress for [`STALL`] is dropped with a log line. At [`MAX_CLIENTS`] the longest idle

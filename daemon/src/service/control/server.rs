@@ -40,6 +40,10 @@ struct Client {
     progress: Instant,
     active: Instant,
     eof: bool,
+    /// The line being read was longer than [`MAX_REQUEST`] and is answered: its rest is
+    /// read and dropped up to its newline, and the connection goes on with the next line.
+    /// (Closing instead would fail the client's own write with EPIPE, losing the reply.)
+    skipping: bool,
     /// Complete lines left for the next pass (the per-pass limit).
     more: bool,
     stall: Duration,
@@ -237,6 +241,7 @@ impl ControlServer {
                         progress: now,
                         active: now,
                         eof: false,
+                        skipping: false,
                         more: false,
                         stall: STALL,
                         gone: None,
@@ -328,7 +333,17 @@ fn serve_client(
             match c.stream.read(&mut chunk) {
                 Ok(0) => c.eof = true,
                 Ok(n) => {
-                    c.inbuf.extend_from_slice(&chunk[..n]);
+                    let mut data = &chunk[..n];
+                    if c.skipping {
+                        match data.iter().position(|&b| b == b'\n') {
+                            Some(i) => {
+                                c.skipping = false;
+                                data = &data[i + 1..];
+                            }
+                            None => data = &[],
+                        }
+                    }
+                    c.inbuf.extend_from_slice(data);
                     c.active = Instant::now();
                     budget -= 1;
                     got = true;
@@ -353,7 +368,7 @@ fn serve_client(
         let reply = ErrorReply::new(format!("request longer than {MAX_REQUEST} bytes")).line();
         c.pending.push_back(Pending::Ready(line_of(reply)));
         c.inbuf.clear();
-        c.eof = true; // answered, then closed
+        c.skipping = true;
     }
     flush(c);
     let done = c.eof && c.pending.is_empty() && c.unsent() == 0;

@@ -201,6 +201,45 @@ fn a_read_behind_a_command_waits_for_it_and_replies_keep_their_order() {
 }
 
 #[test]
+fn an_oversized_line_is_answered_skipped_and_the_connection_goes_on() {
+    let path = sock("oversized");
+    let mut server = ControlServer::bind(&path).unwrap();
+    let client = UnixStream::connect(server.path()).unwrap();
+    let mut writer = client.try_clone().unwrap();
+    // 1 MB: more than the socket's buffer, so the write blocks until the server has read past
+    // MAX_REQUEST (the old server closed there, and this write failed with EPIPE).
+    let sent = std::thread::spawn(move || {
+        let mut bytes = vec![b'['; 1 << 20];
+        bytes.extend_from_slice(b"\n{\"cmd\":\"echo\",\"x\":2}\n");
+        writer.write_all(&bytes)
+    });
+    client
+        .set_read_timeout(Some(Duration::from_millis(20)))
+        .unwrap();
+    let mut reader = BufReader::new(client);
+    let mut replies: Vec<Value> = Vec::new();
+    let t0 = std::time::Instant::now();
+    while replies.len() < 2 && t0.elapsed() < Duration::from_secs(30) {
+        server.poll(|line| {
+            let v: Value = serde_json::from_str(line).unwrap_or(json!(null));
+            json!({"ok": true, "echo": v["x"]}).to_string()
+        });
+        let mut s = String::new();
+        if reader.read_line(&mut s).is_ok() && !s.is_empty() {
+            replies.push(serde_json::from_str(&s).unwrap());
+        }
+    }
+    let written = sent.join().unwrap();
+    assert!(written.is_ok(), "the client's write failed: {written:?}");
+    assert_eq!(replies.len(), 2, "replies: {replies:?}");
+    assert_eq!(replies[0]["ok"], json!(false));
+    let error = replies[0]["error"].as_str().unwrap_or_default();
+    assert!(error.contains("longer than 65536 bytes"), "{error}");
+    assert_eq!(replies[1]["echo"], json!(2), "the next line is answered");
+    assert_eq!(server.client_count(), 1, "the connection goes on");
+}
+
+#[test]
 fn a_client_that_stops_reading_is_dropped_and_others_are_served() {
     let path = sock("stall");
     let mut server = ControlServer::bind(&path).unwrap();
