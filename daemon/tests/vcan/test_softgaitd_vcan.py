@@ -18,6 +18,7 @@ import itertools
 import json
 import signal
 import socket
+import struct
 import subprocess
 import threading
 import time
@@ -186,8 +187,12 @@ def test_learns_the_paper_table_from_scratch_walks_x_survives_a_fault_and_stops_
     generation = robot.cli_status()["status"]["plan"]["generation"]
     robot.procs["sma-sim"].send_signal(signal.SIGSTOP)
     time.sleep(0.5)
-    t_off = time.time()
-    subprocess.run(["cansend", VCAN, "20000040#0000000000000000"], check=True)
+    # The error frame from a socket of the test's own, sent right after t_off: starting
+    # cansend in the emulated guest took about half of the 1 s bound below (CI log, 0.50 s).
+    with socket.socket(socket.PF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as can:
+        can.bind((VCAN,))
+        t_off = time.time()
+        can.send(struct.pack("=IB3x8s", 0x20000040, 8, bytes(8)))  # CAN_ERR_BUSOFF
     st = robot.wait_cli(
         "bus-off: every limb faulted",
         lambda s, lp: (
@@ -305,28 +310,26 @@ def test_the_control_socket_answers_whatever_other_clients_do(robot: Robot) -> N
 
     quiet = raw_status()
 
+    conns: list[socket.socket] = []
+
     def never_read() -> None:
-        line = b'{"cmd":"graph"}\n'
-        conn: socket.socket | None = None
+        """Asks for the graph over and over and never reads. Its writes block in the kernel
+        once the daemon stops taking them, at no CPU: non-blocking sends retried every 50 ms by
+        30 threads took most of the guest's one emulated CPU, and the bounds below then measured
+        the test, not the daemon. The daemon drops it after STALL; it connects again."""
+        lines = b'{"cmd":"graph"}\n' * 64
         while not stop.is_set():
-            if conn is None:
-                try:
-                    conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-                    conn.connect(sock_path)
-                    conn.setblocking(False)
-                except OSError:
-                    conn = None
-                    time.sleep(0.05)
-                    continue
+            conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            conns.append(conn)
             try:
-                conn.send(line)
-            except BlockingIOError:
-                time.sleep(0.05)
+                conn.connect(sock_path)
+                while not stop.is_set():
+                    conn.sendall(lines)
             except OSError:
+                time.sleep(0.05)
+            finally:
+                conns.remove(conn)
                 conn.close()
-                conn = None
-        if conn is not None:
-            conn.close()
 
     attackers = [threading.Thread(target=never_read, daemon=True) for _ in range(30)]
     for a in attackers:
@@ -361,6 +364,11 @@ def test_the_control_socket_answers_whatever_other_clients_do(robot: Robot) -> N
                 replies += [json.loads(x) for x in lines]
     finally:
         stop.set()
+        for c in list(conns):
+            try:
+                c.shutdown(socket.SHUT_RDWR)  # wakes a sendall blocked on it
+            except OSError:
+                pass
         for a in attackers:
             a.join(timeout=10)
     applied = [i for i, r in enumerate(replies) if r.get("applied")]
