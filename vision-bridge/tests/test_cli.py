@@ -35,6 +35,17 @@ def test_console_script_is_installed() -> None:
     assert (VENV_BIN / "softgait-vision").is_file()
 
 
+def test_version_is_the_packages_and_the_package_is_typed() -> None:
+    from importlib.metadata import version
+    from importlib.resources import files
+
+    done = cli("--version")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == f"softgait-vision {version('softgait-vision')}", done.stdout
+    # PEP 561: a project that imports softgait_vision gets its types checked by mypy.
+    assert files("softgait_vision").joinpath("py.typed").is_file()
+
+
 @pytest.mark.parametrize(
     "args,message",
     [

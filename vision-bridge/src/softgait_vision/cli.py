@@ -65,11 +65,22 @@ def _add_service_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _version() -> str:
+    """The installed distribution's version (pyproject.toml's), as `--version` prints it."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("softgait-vision")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="softgait-vision",
         description="Robot poses for the softgait daemon over iceoryx2 shared memory.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     sim = sub.add_parser(
