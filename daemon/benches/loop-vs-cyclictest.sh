@@ -37,7 +37,7 @@ trap 'kill "${LOAD_PID:-}" 2>/dev/null || true; rm -rf "$WORK"' EXIT
 
 # The re-plan load: the paper's robot, +x, l_max 15, as `softgait plan` is called by tools.
 PLAN=("${SOFTGAIT_PLAN_BIN:-$BIN/softgait}" plan --rewards "$PWD/examples/paper-rewards.csv"
-      --task +x --l-max 15 --eps-y 1 --eps-theta 5 --json)
+      --objective +x --l-max 15 --eps-y 1 --eps-theta 5 --json)
 if ! "${PLAN[@]}" >/dev/null 2>&1; then
   echo "note: \`softgait plan\` is not available in this build; the loaded run is skipped" >&2
   PLAN=()

@@ -3,6 +3,7 @@
 //! `map`, `goto`, `follow`, `stop`). The protocol is
 //! [`crate::protocol`]'s types: one request line, one reply line, both with the version.
 
+use crate::cli_exit::Exit;
 use crate::protocol::{
     CommandReply, FaultAction, GaitReply, GoalSpec, GraphReply, Mode, NavPhase, NavReply,
     NavStatus, PathSpec, PlanSummary, ReplyError, Request, RewardsReply, RouteReply, StatusReply,
@@ -54,6 +55,12 @@ pub enum CliError {
     Map(#[from] crate::map::MapFileError),
     #[error("{path}: {what}")]
     PathFile { path: String, what: String },
+    #[error(
+        "the request is {bytes} bytes, more than the {max} the daemon takes in one request \
+         (a map: fewer obstacles or polygon points)",
+        max = crate::protocol::MAX_REQUEST
+    )]
+    TooLarge { bytes: usize },
     /// `goto --wait` / `follow --wait`: the navigator gave up or was stopped.
     #[error("navigation {phase}: {why}")]
     NotArrived { phase: &'static str, why: String },
@@ -65,6 +72,26 @@ pub enum CliError {
 }
 
 /// Where to find the daemon.
+impl CliError {
+    /// The exit code of this failure (the README's table, [`Exit`]).
+    pub fn exit(&self) -> Exit {
+        match self {
+            CliError::Connect { .. } | CliError::Io { .. } => Exit::Unreachable,
+            CliError::Reply(ReplyError::Refused(_)) => Exit::Refused,
+            // Not a softgaitd of this protocol on the socket.
+            CliError::Reply(_) => Exit::Unreachable,
+            CliError::Usage(_) | CliError::Task(_) => Exit::Usage,
+            CliError::NotArrived { .. } => Exit::NotArrived,
+            CliError::Config(_)
+            | CliError::File { .. }
+            | CliError::Map(_)
+            | CliError::PathFile { .. }
+            | CliError::TooLarge { .. }
+            | CliError::Read { .. } => Exit::Failed,
+        }
+    }
+}
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct SocketArgs {
     /// The daemon's control socket (default: the config's control.socket, else
@@ -94,8 +121,8 @@ pub enum ControlCommand {
     Task {
         #[command(flatten)]
         at: SocketArgs,
-        /// +x, -x, +y, -y, +theta, -theta.
-        #[arg(long, allow_hyphen_values = true, value_parser = parse_objective)]
+        /// The component of J to maximise (+) or minimise (-).
+        #[arg(long, allow_hyphen_values = true, value_parser = objective_values())]
         objective: Objective,
         /// |J_x| <= E, or LO..HI.
         #[arg(long, value_name = "E|LO..HI", allow_hyphen_values = true)]
@@ -117,8 +144,8 @@ pub enum ControlCommand {
     Fault {
         #[command(flatten)]
         at: SocketArgs,
-        /// set or clear.
-        #[arg(value_parser = parse_action)]
+        /// set (stuck relaxed) or clear.
+        #[arg(value_enum)]
         action: FaultAction,
         /// The limb, 1-based.
         limb: usize,
@@ -135,6 +162,7 @@ pub enum ControlCommand {
     Gait {
         #[command(flatten)]
         at: SocketArgs,
+        /// Print the reply (the walk and the strip) as one JSON object.
         #[arg(long)]
         json: bool,
     },
@@ -174,7 +202,7 @@ pub enum ControlCommand {
         /// How close to --theta counts, degrees (default 15).
         #[arg(long, value_name = "DEG")]
         heading_tolerance: Option<f64>,
-        /// Wait until the robot arrives (exit 0) or the navigator gives up (exit 1), printing
+        /// Wait until the robot arrives (exit 0) or the navigator gives up (exit 6), printing
         /// its progress.
         #[arg(long)]
         wait: bool,
@@ -195,9 +223,10 @@ pub enum ControlCommand {
         /// How close to the last waypoint counts as arrived.
         #[arg(long, value_name = "D")]
         tolerance: Option<f64>,
-        /// Wait until the robot arrives or the navigator gives up.
+        /// Wait until the robot arrives (exit 0) or the navigator gives up (exit 6).
         #[arg(long)]
         wait: bool,
+        /// Print the navigator's status as JSON.
         #[arg(long)]
         json: bool,
     },
@@ -206,6 +235,7 @@ pub enum ControlCommand {
     Stop {
         #[command(flatten)]
         at: SocketArgs,
+        /// Print the reply as one JSON object.
         #[arg(long)]
         json: bool,
     },
@@ -258,17 +288,12 @@ impl SocketArgs {
     }
 }
 
-fn parse_objective(s: &str) -> Result<Objective, String> {
-    s.parse()
-        .map_err(|e: planner::ObjectiveError| e.to_string())
-}
-
-fn parse_action(s: &str) -> Result<FaultAction, String> {
-    match s {
-        "set" => Ok(FaultAction::Set),
-        "clear" => Ok(FaultAction::Clear),
-        _ => Err(format!("`{s}` is not an action: set or clear")),
-    }
+/// `--objective`'s values, the planner's names (`+x` ... `-theta`): help lists them, and a bad
+/// one exits 2 naming them, with the closest as a tip. The planner's parser makes the value.
+pub fn objective_values() -> impl clap::builder::TypedValueParser<Value = Objective> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(Objective::ALL.map(Objective::name))
+        .try_map(|s| s.parse::<Objective>())
 }
 
 /// A task error named by the option it came from (`--l-max: ...`).
@@ -323,12 +348,44 @@ pub fn request<T: serde::de::DeserializeOwned>(
     Ok(parse_reply(&line)?)
 }
 
+/// Writes all of `bytes` with send(MSG_NOSIGNAL): a daemon that closed the connection is an
+/// EPIPE error here, never SIGPIPE, which `softgait` leaves at its default so that a closed
+/// stdout (`softgait status | head -1`) ends it quietly. The socket's write timeout applies.
+fn send_all(s: &UnixStream, mut bytes: &[u8]) -> std::io::Result<()> {
+    use std::os::fd::AsRawFd;
+    while !bytes.is_empty() {
+        // SAFETY: the pointer and length are those of a live slice; the fd is s's, open.
+        let n = unsafe {
+            libc::send(
+                s.as_raw_fd(),
+                bytes.as_ptr().cast(),
+                bytes.len(),
+                libc::MSG_NOSIGNAL,
+            )
+        };
+        match n {
+            n if n > 0 => bytes = &bytes[n as usize..],
+            0 => return Err(ErrorKind::WriteZero.into()),
+            _ => {
+                let e = std::io::Error::last_os_error();
+                if e.kind() != ErrorKind::Interrupted {
+                    return Err(e);
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Sends `line` (a newline is added) and returns the reply line without its newline.
 pub fn request_line(
     path: &std::path::Path,
     line: &str,
     timeout: Duration,
 ) -> Result<Vec<u8>, CliError> {
+    if line.len() > crate::protocol::MAX_REQUEST {
+        return Err(CliError::TooLarge { bytes: line.len() });
+    }
     let shown = path.display().to_string();
     let io = |what: String| CliError::Io {
         path: shown.clone(),
@@ -343,8 +400,12 @@ pub fn request_line(
         .map_err(|e| io(e.to_string()))?;
     let mut line = line.to_string();
     line.push('\n');
-    s.write_all(line.as_bytes())
-        .map_err(|e| io(format!("sending: {e}")))?;
+    send_all(&s, line.as_bytes()).map_err(|e| match e.kind() {
+        ErrorKind::BrokenPipe | ErrorKind::ConnectionReset => {
+            io("the daemon closed the connection before taking the request".into())
+        }
+        _ => io(format!("sending: {e}")),
+    })?;
     let late = || {
         io(format!(
             "no complete reply within {} s",
@@ -382,6 +443,10 @@ pub fn request_line(
             Err(e) if e.kind() == ErrorKind::Interrupted => {}
             Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
                 return Err(late());
+            }
+            // A peer that closed with our request unread resets the connection.
+            Err(e) if e.kind() == ErrorKind::ConnectionReset && reply.is_empty() => {
+                return Err(io("the daemon closed the connection without a reply".into()));
             }
             Err(e) => return Err(io(format!("no reply: {e}"))),
         }
@@ -826,4 +891,41 @@ pub fn live_route_svg(at: &SocketArgs, svg: &std::path::Path) -> Result<(), CliE
     })?;
     println!("wrote {}", svg.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::send_all;
+    use std::io::ErrorKind;
+    use std::os::unix::net::UnixStream;
+
+    /// With SIGPIPE blocked on this thread a SIGPIPE stays pending (even while ignored, as the
+    /// test harness has it), so one raised by the send would show here.
+    #[test]
+    fn sending_to_a_closed_peer_is_an_error_and_raises_no_sigpipe() {
+        // SAFETY: signal-set and mask calls on this thread's own sets; the mask is restored.
+        unsafe {
+            let mut pipe: libc::sigset_t = std::mem::zeroed();
+            libc::sigemptyset(&mut pipe);
+            libc::sigaddset(&mut pipe, libc::SIGPIPE);
+            let mut old: libc::sigset_t = std::mem::zeroed();
+            libc::pthread_sigmask(libc::SIG_BLOCK, &pipe, &mut old);
+            let (a, b) = UnixStream::pair().unwrap();
+            drop(b);
+            let sent = send_all(&a, b"{\"cmd\":\"status\"}\n");
+            let mut pending: libc::sigset_t = std::mem::zeroed();
+            libc::sigpending(&mut pending);
+            let raised = libc::sigismember(&pending, libc::SIGPIPE) == 1;
+            if raised {
+                let zero = libc::timespec {
+                    tv_sec: 0,
+                    tv_nsec: 0,
+                };
+                libc::sigtimedwait(&pipe, std::ptr::null_mut(), &zero);
+            }
+            libc::pthread_sigmask(libc::SIG_SETMASK, &old, std::ptr::null_mut());
+            assert_eq!(sent.unwrap_err().kind(), ErrorKind::BrokenPipe);
+            assert!(!raised, "the send raised SIGPIPE");
+        }
+    }
 }

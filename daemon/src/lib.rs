@@ -2,9 +2,10 @@
 //! is the `softgait-rt` crate (`daemon/rt/`); this crate holds the io beside the loop (`io`,
 //! `pose`), the supervisor side (`supervisor`, with its `learning`, `drift` and `journal`), the
 //! service side (`service`: control socket, sd_notify, watchers, threads), and what the command
-//! line shares with the daemon (`config`, `protocol`, `map`, `cli_control`, `metrics`).
+//! line shares with the daemon (`config`, `protocol`, `map`, `cli_control`, `cli_exit`, `metrics`).
 
 pub mod cli_control;
+pub mod cli_exit;
 pub mod config;
 pub mod io;
 pub mod map;

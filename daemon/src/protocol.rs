@@ -94,6 +94,10 @@ pub struct PathSpec {
 /// Most waypoints of a path (the planner's limit).
 pub const MAX_WAYPOINTS: usize = 1024;
 
+/// Longest request line the daemon takes, newline excluded: a longer one gets an error reply
+/// and is dropped. `softgait` refuses to send one (a map with too many obstacles).
+pub const MAX_REQUEST: usize = 64 * 1024;
+
 impl GoalSpec {
     /// Finite numbers, tolerances > 0 (a heading tolerance may be 0).
     pub fn check(&self) -> Result<(), &'static str> {
@@ -134,7 +138,7 @@ impl PathSpec {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum FaultAction {
     Set,

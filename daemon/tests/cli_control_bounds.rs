@@ -1,6 +1,7 @@
 //! `softgait status` against sockets that are not a healthy softgaitd: the real binary, a real
 //! Unix socket. Its memory and its wait are bounded, and it says what went wrong.
 
+use softgait::cli_exit::Exit;
 use std::io::{Read, Write};
 use std::os::unix::net::UnixListener;
 use std::os::unix::process::CommandExt;
@@ -101,7 +102,11 @@ fn a_reply_streaming_without_a_newline_is_refused_in_bounded_memory() {
     });
     let (o, rss_kib, took) = run(&["status", "--socket", path.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err} after {took:?}");
+    assert_eq!(
+        o.status.code(),
+        Some(Exit::Unreachable.code().into()),
+        "{err} after {took:?}"
+    );
     assert!(
         err.contains("longer than 32 MiB without a newline"),
         "{err}"
@@ -109,6 +114,62 @@ fn a_reply_streaming_without_a_newline_is_refused_in_bounded_memory() {
     // 32 MiB of reply at most, and the program around it.
     assert!(rss_kib < 128 * 1024, "peak RSS {rss_kib} KiB");
     std::fs::remove_file(&path).ok();
+}
+
+#[test]
+fn a_daemon_that_hangs_up_is_an_error_not_a_signal() {
+    // Accepts and closes at once, without reading: each run's request either meets a closed
+    // peer (EPIPE: SIGPIPE would kill a CLI that wrote without MSG_NOSIGNAL, since SIGPIPE is
+    // at its default there) or is dropped unread (the read sees the hang-up). Which one is the
+    // scheduler's; both must be exit 4 with the reason.
+    let path = socket("hangup");
+    let l = UnixListener::bind(&path).unwrap();
+    std::thread::spawn(move || {
+        while let Ok((s, _)) = l.accept() {
+            drop(s);
+        }
+    });
+    for _ in 0..20 {
+        let (o, _, _) = run(&["status", "--socket", path.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(
+            o.status.code(),
+            Some(Exit::Unreachable.code().into()),
+            "{:?}: {err}",
+            o.status
+        );
+        assert!(err.contains("the daemon closed the connection"), "{err}");
+    }
+    std::fs::remove_file(&path).ok();
+}
+
+#[test]
+fn a_request_longer_than_the_daemon_takes_is_refused_before_connecting() {
+    let dir = std::env::temp_dir().join(format!("softgait-cli-map-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let map = dir.join("crowded.toml");
+    let mut text = String::from("[table]\nbounds = [-10, -50, 120, 50]\nrobot_radius = 3\n");
+    for i in 0..3000 {
+        let (x, y) = (f64::from(i % 100) * 1.1, f64::from(i / 100) * 3.0 - 45.0);
+        text.push_str(&format!(
+            "[[circle]]\ncenter = [{x:.1}, {y:.1}]\nradius = 0.5\n"
+        ));
+    }
+    std::fs::write(&map, text).unwrap();
+    let nowhere = socket("never-bound");
+    let (o, _, _) = run(&[
+        "map",
+        map.to_str().unwrap(),
+        "--socket",
+        nowhere.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(Exit::Failed.code().into()), "{err}");
+    assert!(
+        err.contains("more than the 65536 the daemon takes in one request"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -126,7 +187,11 @@ fn a_silent_socket_times_out_with_a_clear_error() {
         "1",
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(
+        o.status.code(),
+        Some(Exit::Unreachable.code().into()),
+        "{err}"
+    );
     assert!(err.contains("no complete reply within 1 s"), "{err}");
     assert!(took < Duration::from_secs(15), "{took:?}");
     // A reply that trickles in a byte at a time is held to the same whole-reply limit.
@@ -147,7 +212,11 @@ fn a_silent_socket_times_out_with_a_clear_error() {
         "1",
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(
+        o.status.code(),
+        Some(Exit::Unreachable.code().into()),
+        "{err}"
+    );
     assert!(err.contains("no complete reply within 1 s"), "{err}");
     assert!(took < Duration::from_secs(8), "{took:?}");
     std::fs::remove_file(&path).ok();
@@ -184,7 +253,11 @@ fn a_daemon_of_another_protocol_version_is_named_with_both_versions() {
     );
     let (o, _, _) = run(&["status", "--socket", path.to_str().unwrap()]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(
+        o.status.code(),
+        Some(Exit::Unreachable.code().into()),
+        "{err}"
+    );
     assert!(
         err.contains(&format!(
             "softgait {} speaks control protocol 1, softgaitd speaks 2",
@@ -232,7 +305,11 @@ fn softgait_task_refuses_a_bad_task_before_asking_the_daemon_and_names_the_optio
         all.extend(args.iter().copied());
         let (o, _, _) = run(&all);
         let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+        assert_eq!(
+            o.status.code(),
+            Some(Exit::Usage.code().into()),
+            "{args:?}: {err}"
+        );
         assert!(err.contains(want), "{args:?}: want `{want}` in {err}");
         assert!(!err.contains("cannot connect"), "{err}");
     }
@@ -244,8 +321,12 @@ fn softgait_task_refuses_a_bad_task_before_asking_the_daemon_and_names_the_optio
         "x",
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("unknown task `x`"), "{err}");
+    assert_eq!(o.status.code(), Some(Exit::Usage.code().into()), "{err}");
+    assert!(
+        err.contains("invalid value 'x' for '--objective")
+            && err.contains("[possible values: +x, -x, +y, -y, +theta, -theta]"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -1,5 +1,6 @@
 //! `softgait plan` as users and tools call it: the real binary, real files.
 
+use softgait::cli_exit::Exit;
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
@@ -54,7 +55,7 @@ fn tmp(name: &str, contents: &str) -> PathBuf {
 
 #[test]
 fn the_documented_form_works_with_json() {
-    let v = json(&plan(&["--task", "+x", "--json"]));
+    let v = json(&plan(&["--objective", "+x", "--json"]));
     assert_eq!(v["objective"]["x"], 34.5);
     assert!(v["objective"]["y"].as_f64().unwrap().abs() <= 1.0);
     assert!(v["objective"]["theta"].as_f64().unwrap().abs() <= 5.0);
@@ -83,7 +84,7 @@ fn the_documented_form_works_with_json() {
 
 #[test]
 fn human_output_names_everything() {
-    let o = plan(&["--task", "-x"]);
+    let o = plan(&["--objective", "-x"]);
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     assert!(
@@ -100,7 +101,7 @@ fn human_output_names_everything() {
 fn failed_limb_start_state_and_svg() {
     let svg = std::env::temp_dir().join(format!("softgait-test-{}.svg", std::process::id()));
     let v = json(&plan(&[
-        "--task",
+        "--objective",
         "+x",
         "--fail-limb",
         "2",
@@ -132,7 +133,13 @@ fn failed_limb_start_state_and_svg() {
 
 #[test]
 fn cycle_lengths_imply_the_cycle_formulation() {
-    let v = json(&plan(&["--task", "+x", "--cycle-len", "3..4", "--json"]));
+    let v = json(&plan(&[
+        "--objective",
+        "+x",
+        "--cycle-len",
+        "3..4",
+        "--json",
+    ]));
     assert_eq!(v["formulation"], "cycles");
     assert_eq!(v["objective"]["x"], 31.5);
     for c in v["cycles"].as_array().unwrap() {
@@ -140,7 +147,7 @@ fn cycle_lengths_imply_the_cycle_formulation() {
         assert!((3..=4).contains(&n), "cycle of {n}");
     }
     let o = plan(&[
-        "--task",
+        "--objective",
         "+x",
         "--cycle-len",
         "3..4",
@@ -148,7 +155,7 @@ fn cycle_lengths_imply_the_cycle_formulation() {
         "flow",
     ]);
     assert!(!o.status.success());
-    let o = plan(&["--task", "+x", "--cycle-len", "4..3"]);
+    let o = plan(&["--objective", "+x", "--cycle-len", "4..3"]);
     assert!(text(&o).1.contains("--cycle-len"));
 }
 
@@ -173,7 +180,7 @@ fn time_budget_with_times_file() {
         "plan",
         "--rewards",
         rewards.to_str().unwrap(),
-        "--task",
+        "--objective",
         "+x",
         "--eps-y",
         "1",
@@ -189,7 +196,7 @@ fn time_budget_with_times_file() {
     assert!(v["time_s"].as_f64().unwrap() <= 12.0 + 1e-9);
     assert!(v["objective"]["x"].as_f64().unwrap() > 0.0);
     // --t-max without --times is a usage error.
-    let o = plan(&["--task", "+x", "--t-max", "3"]);
+    let o = plan(&["--objective", "+x", "--t-max", "3"]);
     assert!(!o.status.success());
 }
 
@@ -232,7 +239,7 @@ fn bad_csv_names_line_and_field() {
             "plan",
             "--rewards",
             f.to_str().unwrap(),
-            "--task",
+            "--objective",
             "+x",
             "--l-max",
             "15",
@@ -246,9 +253,9 @@ fn bad_csv_names_line_and_field() {
 
 #[test]
 fn infeasible_and_empty_are_reported() {
-    let o = plan(&["--task", "+x", "--eps-x=100..200"]);
+    let o = plan(&["--objective", "+x", "--eps-x=100..200"]);
     let (_, err) = text(&o);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(Exit::Infeasible.code().into()));
     assert!(err.contains("infeasible"), "{err}");
     // Every transition moves +1 in x: nothing moves the robot in -x.
     let mut t = String::from("from,to,dx,dy,dtheta\n");
@@ -264,7 +271,7 @@ fn infeasible_and_empty_are_reported() {
         "plan",
         "--rewards",
         f.to_str().unwrap(),
-        "--task",
+        "--objective",
         "-x",
         "--l-max",
         "6",
@@ -284,28 +291,35 @@ fn infeasible_and_empty_are_reported() {
 #[test]
 fn usage_errors_are_clear() {
     for (args, want) in [
-        (vec!["--task", "forward"], "unknown task `forward`"),
         (
-            vec!["--task", "+x", "--fail-limb", "4"],
+            vec!["--objective", "forward"],
+            "invalid value 'forward' for '--objective",
+        ),
+        (
+            vec!["--objective", "+x", "--fail-limb", "4"],
             "--fail-limb: limb 4 does not exist",
         ),
         (
-            vec!["--task", "+x", "--from", "0101"],
+            vec!["--objective", "+x", "--from", "0101"],
             "--from: state `0101` has 4 digits",
         ),
         (
-            vec!["--task", "+x", "--fail-limb", "2", "--from", "010"],
+            vec!["--objective", "+x", "--fail-limb", "2", "--from", "010"],
             "impossible",
         ),
-        (vec!["--task", "+x", "--eps-y=-1"], "--eps-y"),
+        (vec!["--objective", "+x", "--eps-y=-1"], "--eps-y"),
         (
-            vec!["--task", "+x", "--formulation", "magic"],
-            "unknown formulation",
+            vec!["--objective", "+x", "--formulation", "magic"],
+            "[possible values: search, flow, cycles]",
         ),
     ] {
         let o = plan(&args);
         let (_, err) = text(&o);
-        assert!(!o.status.success(), "{args:?}");
+        assert_eq!(
+            o.status.code(),
+            Some(Exit::Usage.code().into()),
+            "{args:?}: {err}"
+        );
         assert!(err.contains(want), "want `{want}` in `{err}`");
         assert!(!err.contains("panicked"), "{err}");
     }
@@ -313,11 +327,12 @@ fn usage_errors_are_clear() {
         "plan",
         "--rewards",
         "/nonexistent/r.csv",
-        "--task",
+        "--objective",
         "+x",
         "--l-max",
         "3",
     ]);
+    assert_eq!(o.status.code(), Some(Exit::Failed.code().into()));
     assert!(
         text(&o)
             .1
@@ -327,7 +342,7 @@ fn usage_errors_are_clear() {
         "plan",
         "--rewards",
         paper().to_str().unwrap(),
-        "--task",
+        "--objective",
         "+x",
     ]);
     assert!(text(&o).1.contains("--l-max"));
@@ -336,7 +351,7 @@ fn usage_errors_are_clear() {
 #[test]
 fn solver_choice_good_lp_microlp() {
     let v = json(&plan(&[
-        "--task",
+        "--objective",
         "+x",
         "--solver",
         "good-lp-microlp",
@@ -345,11 +360,12 @@ fn solver_choice_good_lp_microlp() {
     assert_eq!(v["objective"]["x"], 34.5);
     assert_eq!(v["length"], 15);
     assert_eq!(v["optimal"], true);
-    let o = plan(&["--task", "+x", "--solver", "glpk"]);
+    let o = plan(&["--objective", "+x", "--solver", "glpk"]);
     let (_, err) = text(&o);
     assert!(!o.status.success());
     assert!(
-        err.contains("unknown solver `glpk`: expected microlp, good-lp-microlp or highs"),
+        err.contains("invalid value 'glpk' for '--solver")
+            && err.contains("[possible values: microlp, good-lp-microlp, highs]"),
         "{err}"
     );
 }
@@ -380,7 +396,7 @@ fn a_physically_impossible_reward_is_rejected_by_arc_and_component() {
             "plan",
             "--rewards",
             f.to_str().unwrap(),
-            "--task",
+            "--objective",
             "+x",
             "--l-max",
             "15",
@@ -446,7 +462,7 @@ fn a_ten_megabyte_table_is_rejected_at_its_bad_line_in_little_memory() {
         "plan",
         "--rewards",
         path.to_str().unwrap(),
-        "--task",
+        "--objective",
         "+x",
         "--l-max",
         "15",
@@ -468,7 +484,7 @@ fn a_ten_megabyte_table_is_rejected_at_its_bad_line_in_little_memory() {
         "plan",
         "--rewards",
         path.to_str().unwrap(),
-        "--task",
+        "--objective",
         "+x",
         "--l-max",
         "15",
@@ -492,23 +508,23 @@ fn budgets_beyond_the_bounds_are_refused_and_the_bounds_plan_in_time() {
         "plan",
         "--rewards",
         rewards.to_str().unwrap(),
-        "--task",
+        "--objective",
         "+x",
         "--l-max",
         "4294967295",
     ]);
     let (_, err) = text(&o);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(o.status.code(), Some(Exit::Usage.code().into()), "{err}");
     assert!(
         err.contains("--l-max: 4294967295 transitions per period is more than the 1000"),
         "{err}"
     );
-    let empty_times = tmp("times.csv", "from,to,seconds\n");
+    let empty_times = tmp("empty-times.csv", "from,to,seconds\n");
     let o = softgait(&[
         "plan",
         "--rewards",
         rewards.to_str().unwrap(),
-        "--task",
+        "--objective",
         "+x",
         "--t-max",
         "1e300",
@@ -516,7 +532,7 @@ fn budgets_beyond_the_bounds_are_refused_and_the_bounds_plan_in_time() {
         empty_times.to_str().unwrap(),
     ]);
     let (_, err) = text(&o);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(o.status.code(), Some(Exit::Usage.code().into()), "{err}");
     assert!(
         err.contains("--t-max: ") && err.contains("more than the 3600 s"),
         "{err}"
@@ -526,7 +542,7 @@ fn budgets_beyond_the_bounds_are_refused_and_the_bounds_plan_in_time() {
         "plan",
         "--rewards",
         "/dev/zero",
-        "--task",
+        "--objective",
         "+x",
         "--l-max",
         "15",
@@ -548,7 +564,7 @@ fn budgets_beyond_the_bounds_are_refused_and_the_bounds_plan_in_time() {
             "plan",
             "--rewards",
             rewards.to_str().unwrap(),
-            "--task",
+            "--objective",
             "+x",
             "--eps-y",
             "1",
@@ -574,4 +590,39 @@ fn budgets_beyond_the_bounds_are_refused_and_the_bounds_plan_in_time() {
         assert!(v["objective"]["x"].as_f64().unwrap() > 0.0);
         assert!(v["length"].as_u64().unwrap() <= 1000);
     }
+}
+
+#[test]
+fn task_is_the_old_name_of_objective() {
+    let old = plan(&["--task", "-x", "--json"]);
+    let new = plan(&["--objective", "-x", "--json"]);
+    assert!(old.status.success(), "{}", text(&old).1);
+    let (a, b) = (json(&old), json(&new));
+    assert_eq!(a["walk"], b["walk"]);
+    assert_eq!(a["objective"], b["objective"]);
+}
+
+/// `softgait plan ... | head -1`: a closed stdout ends it by SIGPIPE, as other tools end; it
+/// used to panic ("failed printing to stdout") with a backtrace.
+#[test]
+fn a_closed_stdout_ends_it_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let rewards = paper();
+    let o = Command::new(env!("CARGO_BIN_EXE_softgait"))
+        .args(["plan", "--rewards", rewards.to_str().unwrap()])
+        .args(["--objective", "+x", "--l-max", "15"])
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(
+        o.status.signal(),
+        Some(libc::SIGPIPE),
+        "{:?}: {err}",
+        o.status
+    );
+    assert!(!err.contains("panicked"), "{err}");
 }

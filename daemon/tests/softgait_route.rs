@@ -2,6 +2,7 @@
 //! Every route is re-simulated here from the rewards, transition by transition in SE(2), and
 //! checked against the map itself (not the planner's own collision test).
 
+use softgait::cli_exit::Exit;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -135,7 +136,7 @@ fn an_enclosed_goal_and_a_goal_off_the_table_are_refused_with_the_reason() {
             "3600",
         ],
     );
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(Exit::Infeasible.code().into()));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("no route") && err.contains("enclosed"),
@@ -145,7 +146,7 @@ fn an_enclosed_goal_and_a_goal_off_the_table_are_refused_with_the_reason() {
         &map,
         &["--start", "40,100,0", "--state", "000", "--goal", "400,100"],
     );
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(Exit::Infeasible.code().into()));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("outside the table"), "{err}");
     let _ = std::fs::remove_dir_all(&d);
@@ -172,7 +173,8 @@ fn a_bad_map_or_argument_is_named() {
         &["--start", "40,100", "--state", "000", "--goal", "260,100"],
     );
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("--start"), "{err}");
+    assert_eq!(out.status.code(), Some(Exit::Usage.code().into()), "{err}");
+    assert!(err.contains("--start"), "{err}");
     let out = route(
         &map,
         &[
@@ -180,6 +182,7 @@ fn a_bad_map_or_argument_is_named() {
         ],
     );
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("--state"), "{err}");
+    assert_eq!(out.status.code(), Some(Exit::Usage.code().into()), "{err}");
+    assert!(err.contains("--state"), "{err}");
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -235,10 +235,11 @@ def test_the_camera_stops_mid_route_and_the_robot_waits_for_it(robot: Robot) -> 
 
 
 def test_goals_it_cannot_reach_are_refused_with_the_reason(robot: Robot) -> None:
+    refused = 5  # softgait's exit code for a request the daemon refused (daemon/README.md)
     inside = robot.cli("goto", "30", "0", check=False)
-    assert inside.returncode == 1 and "inside obstacle" in inside.stderr, inside.stderr
+    assert inside.returncode == refused and "inside obstacle" in inside.stderr, inside.stderr
     off = robot.cli("goto", "500", "0", check=False)
-    assert off.returncode == 1 and "outside the table" in off.stderr, off.stderr
+    assert off.returncode == refused and "outside the table" in off.stderr, off.stderr
     # An enclosed goal: the daemon's map gets a ring of walls around (70, 25).
     ring = robot.dir / "ring.toml"
     walls = [

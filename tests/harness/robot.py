@@ -255,7 +255,7 @@ def json_object(text: str) -> Json:
 def plan_on(table_csv: Path, *extra: str) -> Json:
     """What the planner chooses on a table, by `softgait plan --json` (the paper's task)."""
     out = subprocess.run(
-        [exe("softgait"), "plan", "--rewards", str(table_csv), "--task", "+x",
+        [exe("softgait"), "plan", "--rewards", str(table_csv), "--objective", "+x",
          "--l-max", "15", "--eps-y", "1", "--eps-theta", "5", "--json", *extra],
         capture_output=True, text=True, timeout=120 * SLOW, check=False,
     )  # fmt: skip
@@ -646,7 +646,7 @@ class Robot:
         its stderr} when it fails."""
         r = subprocess.run(
             [exe("softgait"), "status", "--json", "--config", str(self.config)],
-            capture_output=True, text=True, timeout=60,
+            capture_output=True, text=True, timeout=60 * SLOW,
         )  # fmt: skip
         if r.returncode != 0:
             return {"error": r.stderr}

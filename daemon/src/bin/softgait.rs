@@ -1,7 +1,7 @@
 //! `softgait`, the command line. `softgait plan` plans a gait offline from a reward table;
 //! later subcommands talk to the running daemon.
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use planner::render;
 use planner::{
@@ -9,6 +9,8 @@ use planner::{
     Rewards, Task, TransitionTimes,
 };
 use serde_json::json;
+use softgait::cli_control::CliError;
+use softgait::cli_exit::{Coded, Exit};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -40,9 +42,14 @@ struct PlanArgs {
     /// Reward table, CSV with the header from,to,dx,dy,dtheta.
     #[arg(long, value_name = "FILE")]
     rewards: PathBuf,
-    /// +x, -x, +y, -y, +theta or -theta.
-    #[arg(long, allow_hyphen_values = true)]
-    task: String,
+    /// The component of J to maximise (+) or minimise (-); `--task` is the old name.
+    #[arg(
+        long,
+        alias = "task",
+        allow_hyphen_values = true,
+        value_parser = softgait::cli_control::objective_values()
+    )]
+    objective: Objective,
     /// Most transitions in one period of the gait, len(L) <= l_max.
     #[arg(long, value_name = "N")]
     l_max: Option<u32>,
@@ -63,8 +70,8 @@ struct PlanArgs {
     cycle_len: Option<String>,
     /// search (exact search over closed walks, the default), flow (the ILP with an integer
     /// flow per arc) or cycles (the paper's ILP, per simple cycle).
-    #[arg(long)]
-    formulation: Option<String>,
+    #[arg(long, value_parser = formulation_values())]
+    formulation: Option<Formulation>,
     /// Most seconds in one period, t(L) <= t_max, with per-transition times from --times.
     #[arg(long, value_name = "T", requires = "times")]
     t_max: Option<f64>,
@@ -94,8 +101,8 @@ struct PlanArgs {
     time_limit: f64,
     /// microlp (pure Rust, driven directly; the default), good-lp-microlp (the same solver
     /// through good_lp; slower) or highs (needs the planner's `highs` feature).
-    #[arg(long, default_value = "microlp")]
-    solver: String,
+    #[arg(long, default_value = "microlp", value_parser = solver_values())]
+    solver: Backend,
 }
 
 #[derive(Args)]
@@ -162,33 +169,82 @@ struct RouteArgs {
     svg: Option<PathBuf>,
 }
 
+/// A usage error (exit 2, [`Exit::Usage`]): the command line is wrong.
+macro_rules! usage {
+    ($($t:tt)*) => { anyhow::Error::new(Coded::usage(format!($($t)*))) };
+}
+
 fn main() -> ExitCode {
+    // SIGPIPE at its default, as for other Unix tools: with stdout closed (`softgait plan ... |
+    // head -3`) the process ends quietly, where Rust's SIG_IGN made println! panic on EPIPE.
+    // The control socket sends with MSG_NOSIGNAL (cli_control), so a daemon that closes is an
+    // error there, not this signal.
+    // SAFETY: signal(2) with SIG_DFL, before any other thread exists.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Plan(args) => plan_command(*args),
         Command::Route(args) => route_command(*args),
         Command::Control(c) => softgait::cli_control::run(c)
-            .map(|()| ExitCode::SUCCESS)
+            .map(|()| Exit::Ok)
             .map_err(Into::into),
     };
     match result {
-        Ok(code) => code,
+        Ok(exit) => exit.into(),
         Err(e) => {
             eprintln!("softgait: {e:#}");
-            ExitCode::from(1)
+            exit_of(&e).into()
         }
     }
 }
 
+/// The exit code an error carries ([`Coded`], or a [`CliError`]'s), else [`Exit::Failed`].
+fn exit_of(e: &anyhow::Error) -> Exit {
+    e.chain()
+        .find_map(|c| {
+            c.downcast_ref::<Coded>()
+                .map(|c| c.exit)
+                .or_else(|| c.downcast_ref::<CliError>().map(CliError::exit))
+        })
+        .unwrap_or(Exit::Failed)
+}
+
+/// A planner's refusal with its exit code: no gait (infeasible), a request the options made
+/// wrong (usage), or a table the planner cannot use (failed).
+fn plan_failure(e: PlanError) -> anyhow::Error {
+    let exit = match &e {
+        PlanError::Infeasible
+        | PlanError::NoSolutionInTime(_)
+        | PlanError::StartCannotReachGait(_)
+        | PlanError::Cycles(_) => Exit::Infeasible,
+        PlanError::BadRequest(_)
+        | PlanError::StartNotInGraph(_)
+        | PlanError::LMaxTooLarge(_)
+        | PlanError::TMaxOutOfRange(_) => Exit::Usage,
+        PlanError::MissingReward(_)
+        | PlanError::TimeOutOfRange { .. }
+        | PlanError::RewardOutOfRange { .. }
+        | PlanError::CutRounds(_)
+        | PlanError::Solver(_) => Exit::Failed,
+    };
+    match exit {
+        Exit::Failed => e.into(),
+        _ => anyhow::Error::new(Coded {
+            exit,
+            message: e.to_string(),
+        }),
+    }
+}
+
 fn parse_cycle_len(text: &str) -> Result<CycleBounds> {
-    let bad = || anyhow!("--cycle-len: expected MIN..MAX such as 3..4, not `{text}`");
+    let bad = || usage!("--cycle-len: expected MIN..MAX such as 3..4, not `{text}`");
     let (lo, hi) = text.split_once("..").ok_or_else(bad)?;
     let lo: usize = lo.trim().parse().map_err(|_| bad())?;
     let hi: usize = hi.trim().parse().map_err(|_| bad())?;
     if lo < 2 || lo > hi {
-        bail!(
+        return Err(usage!(
             "--cycle-len: need 2 <= MIN <= MAX, not {lo}..{hi} (a cycle has at least 2 transitions)"
-        );
+        ));
     }
     Ok(CycleBounds::between(lo, hi))
 }
@@ -260,7 +316,7 @@ fn parse_bounded<T, E: std::fmt::Display>(
 /// `softgait task` and the daemon's `[task]`). Unlike the daemon's task, a plan may have both
 /// --l-max and --t-max (both bounds apply): each is then checked as a task of its own.
 fn task_from_args(a: &PlanArgs) -> Result<(Task, Option<u32>)> {
-    let objective: Objective = a.task.parse().map_err(|e| anyhow!("--task: {e}"))?;
+    let objective = a.objective;
     let bounds = [
         a.eps_x.as_deref(),
         a.eps_y.as_deref(),
@@ -268,7 +324,7 @@ fn task_from_args(a: &PlanArgs) -> Result<(Task, Option<u32>)> {
     ];
     let task = |l_max, t_max| {
         softgait::cli_control::task_from_options(objective, bounds, l_max, t_max)
-            .map_err(softgait::cli_control::CliError::Task)
+            .map_err(CliError::Task)
     };
     match (a.l_max, a.t_max) {
         (Some(l), Some(t)) => {
@@ -279,7 +335,7 @@ fn task_from_args(a: &PlanArgs) -> Result<(Task, Option<u32>)> {
     }
 }
 
-fn plan_command(a: PlanArgs) -> Result<ExitCode> {
+fn plan_command(a: PlanArgs) -> Result<Exit> {
     let (task, also_l_max) = task_from_args(&a)?;
     let text = read(&a.rewards, "the reward table")?;
     let rewards = parse_bounded(&a.rewards, &text, max_rows(&text, a.behaviours), |t| {
@@ -291,13 +347,15 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
     if let Some(k) = a.fail_limb {
         let s = model
             .stuck_limb(k, 0)
-            .map_err(|e| anyhow!("--fail-limb: {e}"))?;
+            .map_err(|e| usage!("--fail-limb: {e}"))?;
         graph.apply_stuck_limb(s);
         stuck = Some(s);
     }
     if let Some(th) = a.prune {
         if !(th.is_finite() && th >= 0.0) {
-            bail!("--prune: the threshold must be a non-negative number");
+            return Err(usage!(
+                "--prune: the threshold must be a non-negative number"
+            ));
         }
         rewards.prune_below(&mut graph, th);
     }
@@ -312,43 +370,38 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
         }
         _ => None,
     };
-    let mut req = PlanRequest::for_task(&task, times).map_err(|e| anyhow!("{e}"))?;
+    let mut req = PlanRequest::for_task(&task, times).map_err(CliError::Task)?;
     if also_l_max.is_some() {
         req.l_max = also_l_max;
     }
-    req.formulation = match &a.formulation {
-        Some(f) => f.parse().map_err(|e| anyhow!("--formulation: {e}"))?,
+    req.formulation = match a.formulation {
+        Some(f) => f,
         None if a.cycle_len.is_some() => Formulation::Cycles,
         None => Formulation::default(),
     };
     if let Some(cl) = &a.cycle_len {
         if req.formulation != Formulation::Cycles {
-            bail!("--cycle-len restricts the simple cycles: it needs --formulation cycles");
+            return Err(usage!(
+                "--cycle-len restricts the simple cycles: it needs --formulation cycles"
+            ));
         }
         req.cycle_bounds = parse_cycle_len(cl)?;
     }
     if let Some(s) = &a.from {
-        let state = model.parse_state(s).map_err(|e| anyhow!("--from: {e}"))?;
+        let state = model.parse_state(s).map_err(|e| usage!("--from: {e}"))?;
         if !graph.contains_state(state) {
-            bail!(
+            return Err(usage!(
                 "--from: state {s} is impossible with limb {} stuck",
                 a.fail_limb.unwrap_or(0)
-            );
+            ));
         }
         req.start = Some(state);
     }
     if !(a.time_limit.is_finite() && a.time_limit > 0.0) {
-        bail!("--time-limit: must be a positive number of seconds");
+        return Err(usage!("--time-limit: must be a positive number of seconds"));
     }
     req.time_limit_s = a.time_limit;
-    req.backend = match a.solver.as_str() {
-        "microlp" => Backend::MicroLp,
-        "good-lp-microlp" => Backend::GoodLpMicroLp,
-        "highs" => Backend::Highs,
-        other => {
-            bail!("--solver: unknown solver `{other}`: expected microlp, good-lp-microlp or highs")
-        }
-    };
+    req.backend = a.solver;
 
     let t0 = Instant::now();
     let result = planner::plan(&graph, &rewards, &req);
@@ -356,13 +409,13 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
     let p = match result {
         Ok(p) => p,
         Err(PlanError::Infeasible) => {
-            bail!(
+            return Err(anyhow::Error::new(Coded::infeasible(format!(
                 "infeasible: no gait satisfies the bounds within the budget (task {}, {})",
                 task.objective,
                 describe_budget(&req)
-            )
+            ))));
         }
-        Err(e) => return Err(e.into()),
+        Err(e) => return Err(plan_failure(e)),
     };
 
     let title = format!(
@@ -387,7 +440,7 @@ fn plan_command(a: PlanArgs) -> Result<ExitCode> {
     } else {
         print_human(&a, &model, &graph, &rewards, &req, &p, solve_ms);
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(Exit::Ok)
 }
 
 fn describe_budget(req: &PlanRequest) -> String {
@@ -413,6 +466,26 @@ fn names(model: &Model, states: &[planner::State]) -> Vec<String> {
 
 fn formulation_name(f: Formulation) -> &'static str {
     f.name()
+}
+
+/// `--formulation`'s values, the planner's names: listed in help, a bad one exits 2 naming them.
+fn formulation_values() -> impl clap::builder::TypedValueParser<Value = Formulation> {
+    use clap::builder::TypedValueParser;
+    let all = [Formulation::Search, Formulation::Flow, Formulation::Cycles];
+    clap::builder::PossibleValuesParser::new(all.map(Formulation::name))
+        .try_map(|s| s.parse::<Formulation>())
+}
+
+/// `--solver`'s values.
+fn solver_values() -> impl clap::builder::TypedValueParser<Value = Backend> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(["microlp", "good-lp-microlp", "highs"]).map(|s| {
+        match s.as_str() {
+            "good-lp-microlp" => Backend::GoodLpMicroLp,
+            "highs" => Backend::Highs,
+            _ => Backend::MicroLp,
+        }
+    })
 }
 
 fn to_json(
@@ -578,31 +651,39 @@ fn parse_numbers(flag: &str, text: &str, lens: &[usize]) -> Result<Vec<f64>> {
         .split(',')
         .map(|p| p.trim().parse::<f64>())
         .collect::<std::result::Result<_, _>>()
-        .map_err(|e| anyhow!("{flag} {text:?}: {e}"))?;
+        .map_err(|e| usage!("{flag} {text:?}: {e}"))?;
     if !lens.contains(&v.len()) || !v.iter().all(|x| x.is_finite()) {
-        bail!(
+        return Err(usage!(
             "{flag} {text:?}: expected {} finite numbers separated by commas",
             lens.iter()
                 .map(|n| n.to_string())
                 .collect::<Vec<_>>()
                 .join(" or ")
-        );
+        ));
     }
     Ok(v)
 }
 
-fn route_command(a: RouteArgs) -> Result<ExitCode> {
+fn route_command(a: RouteArgs) -> Result<Exit> {
     use planner::motion::Pose2;
-    use planner::route::{Goal, Lattice, LibrarySpec, RouteRequest, gait_library, plan_route};
+    use planner::route::{
+        Goal, Lattice, LibrarySpec, RouteError, RouteRequest, gait_library, plan_route,
+    };
     if a.live {
-        let svg = a.svg.as_deref().context("--live needs --svg FILE")?;
+        let svg = a
+            .svg
+            .as_deref()
+            .ok_or_else(|| usage!("--live needs --svg FILE"))?;
         softgait::cli_control::live_route_svg(&a.at, svg)?;
-        return Ok(ExitCode::SUCCESS);
+        return Ok(Exit::Ok);
     }
     // clap requires these unless --live.
-    let need = |v: Option<String>, name: &str| v.with_context(|| format!("{name} is required"));
-    let rewards_path = a.rewards.clone().context("--rewards is required")?;
-    let map_path = a.map.clone().context("--map is required")?;
+    let need = |v: Option<String>, name: &str| v.ok_or_else(|| usage!("{name} is required"));
+    let rewards_path = a
+        .rewards
+        .clone()
+        .ok_or_else(|| usage!("--rewards is required"))?;
+    let map_path = a.map.clone().ok_or_else(|| usage!("--map is required"))?;
     let (start_text, state_text, goal_text) = (
         need(a.start.clone(), "--start")?,
         need(a.state.clone(), "--state")?,
@@ -618,26 +699,26 @@ fn route_command(a: RouteArgs) -> Result<ExitCode> {
     if let Some(k) = a.fail_limb {
         let s = model
             .stuck_limb(k, 0)
-            .map_err(|e| anyhow!("--fail-limb: {e}"))?;
+            .map_err(|e| usage!("--fail-limb: {e}"))?;
         graph.apply_stuck_limb(s);
     }
     let state = model
         .parse_state(&state_text)
-        .map_err(|e| anyhow!("--state: {e}"))?;
+        .map_err(|e| usage!("--state: {e}"))?;
     if !graph.contains_state(state) {
-        bail!(
+        return Err(usage!(
             "--state {}: impossible with limb {} stuck",
             state_text,
             a.fail_limb.unwrap_or(0)
-        );
+        ));
     }
     let end_state = match &a.end_state {
         Some(t) => {
             let s = model
                 .parse_state(t)
-                .map_err(|e| anyhow!("--end-state: {e}"))?;
+                .map_err(|e| usage!("--end-state: {e}"))?;
             if !graph.contains_state(s) {
-                bail!("--end-state {t}: impossible with the stuck limb");
+                return Err(usage!("--end-state {t}: impossible with the stuck limb"));
             }
             Some(s)
         }
@@ -656,23 +737,25 @@ fn route_command(a: RouteArgs) -> Result<ExitCode> {
     let start = parse_numbers("--start", &start_text, &[3])?;
     let goal_v = parse_numbers("--goal", &goal_text, &[2, 3])?;
     if !(a.time_limit.is_finite() && a.time_limit > 0.0) {
-        bail!("--time-limit: must be a positive number of seconds");
+        return Err(usage!("--time-limit: must be a positive number of seconds"));
     }
     if !(a.heading_tolerance.is_finite() && a.heading_tolerance >= 0.0) {
-        bail!("--heading-tolerance: must be a number of degrees >= 0");
+        return Err(usage!(
+            "--heading-tolerance: must be a number of degrees >= 0"
+        ));
     }
     let t0 = Instant::now();
     let (library, missing) = gait_library(&graph, &rewards, &times, &LibrarySpec::default());
     let Some(lattice) = Lattice::of(&library) else {
         let why: Vec<String> = missing.iter().map(|(n, e)| format!("{n}: {e}")).collect();
-        bail!(
+        return Err(anyhow::Error::new(Coded::infeasible(format!(
             "no gait moves the robot on these rewards ({})",
             why.join("; ")
-        );
+        ))));
     };
     let tolerance = a.tolerance.unwrap_or(lattice.default_tolerance());
     if !(tolerance.is_finite() && tolerance > 0.0) {
-        bail!("--tolerance: must be a positive number");
+        return Err(usage!("--tolerance: must be a positive number"));
     }
     let goal = Goal {
         x: goal_v[0],
@@ -710,7 +793,13 @@ fn route_command(a: RouteArgs) -> Result<ExitCode> {
                 );
             }
             eprintln!("softgait: no route: {e}");
-            return Ok(ExitCode::from(1));
+            return Ok(match e {
+                RouteError::Map(_) => Exit::Failed,
+                RouteError::NotFinite | RouteError::Cell => Exit::Usage,
+                // Blocked, off the table, enclosed, no gait, out of budget: no route exists
+                // (or none was found) for a well-formed request.
+                _ => Exit::Infeasible,
+            });
         }
     };
     if let Some(path) = &a.svg {
@@ -773,5 +862,32 @@ fn route_command(a: RouteArgs) -> Result<ExitCode> {
             println!("no gait for {name}: {why}");
         }
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(Exit::Ok)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// Every option and argument of every subcommand, by its path, that `--help` shows with no
+    /// text.
+    fn undocumented(cmd: &clap::Command, path: &str) -> Vec<String> {
+        let mut out: Vec<String> = cmd
+            .get_arguments()
+            .filter(|a| !a.is_hide_set() && a.get_help().is_none())
+            .map(|a| format!("{path} {}", a.get_id()))
+            .collect();
+        for sub in cmd.get_subcommands() {
+            out.extend(undocumented(sub, &format!("{path} {}", sub.get_name())));
+        }
+        out
+    }
+
+    #[test]
+    fn every_option_has_help() {
+        let cmd = Cli::command();
+        cmd.clone().debug_assert();
+        assert_eq!(undocumented(&cmd, "softgait"), Vec::<String>::new());
+    }
 }

@@ -213,3 +213,20 @@ fn run(path: &std::path::Path) -> anyhow::Result<()> {
     daemon.stop(&notifier)?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    #[test]
+    fn every_option_has_help() {
+        let cmd = super::Args::command();
+        cmd.clone().debug_assert();
+        let bare: Vec<_> = cmd
+            .get_arguments()
+            .filter(|a| !a.is_hide_set() && a.get_help().is_none())
+            .map(|a| a.get_id().to_string())
+            .collect();
+        assert_eq!(bare, Vec::<String>::new());
+    }
+}

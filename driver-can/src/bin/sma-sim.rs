@@ -31,9 +31,12 @@ struct Args {
     /// Node id of the daemon, whose heartbeat the boards watch.
     #[arg(long, default_value_t = 127)]
     daemon_node: u8,
-    #[arg(long, default_value_t = 20)]
+    /// Milliseconds between a board's status frames (one per channel: duty, current,
+    /// temperature, faults); 0 is taken as 1.
+    #[arg(long, value_name = "MS", default_value_t = 20)]
     status_ms: u64,
-    #[arg(long, default_value_t = 50)]
+    /// Milliseconds between a board's own heartbeats; 0 is taken as 1.
+    #[arg(long, value_name = "MS", default_value_t = 50)]
     heartbeat_ms: u64,
     /// Outputs go off when the daemon's heartbeat is missing this long.
     #[arg(long, default_value_t = 100)]
@@ -351,4 +354,21 @@ fn main() -> Result<()> {
     }
     eprintln!("sma-sim: stopping, every output off ({dropped} frames dropped on full queues)");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    #[test]
+    fn every_option_has_help() {
+        let cmd = super::Args::command();
+        cmd.clone().debug_assert();
+        let bare: Vec<_> = cmd
+            .get_arguments()
+            .filter(|a| !a.is_hide_set() && a.get_help().is_none())
+            .map(|a| a.get_id().to_string())
+            .collect();
+        assert_eq!(bare, Vec::<String>::new());
+    }
 }

@@ -45,8 +45,7 @@ pub use serve::serve;
 pub use server::{ControlError, ControlServer, Reply};
 pub use snapshot::{Publisher, Shared, Snapshot};
 
-/// Longest request line accepted.
-pub const MAX_REQUEST: usize = 64 * 1024;
+pub use crate::protocol::MAX_REQUEST;
 /// A client's further requests wait while this much of its output is unsent.
 pub const SOFT_UNSENT: usize = 64 * 1024;
 /// A client with more unsent output than this is dropped (only a single huge reply gets there).
