@@ -71,7 +71,6 @@ pub enum CliError {
     },
 }
 
-/// Where to find the daemon.
 impl CliError {
     /// The exit code of this failure (the README's table, [`Exit`]).
     pub fn exit(&self) -> Exit {
@@ -92,6 +91,7 @@ impl CliError {
     }
 }
 
+/// Where to find the daemon.
 #[derive(Debug, Clone, clap::Args)]
 pub struct SocketArgs {
     /// The daemon's control socket (default: the config's control.socket, else
@@ -470,7 +470,11 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
                             source,
                         },
                     )?;
-                    parse_reply(text.trim_end().as_bytes())?
+                    // A file, not a daemon: what is wrong with it is the file's (exit 1).
+                    parse_reply(text.trim_end().as_bytes()).map_err(|e| CliError::PathFile {
+                        path: file.display().to_string(),
+                        what: e.to_string(),
+                    })?
                 }
                 None => request(&at.path()?, &Request::Status, at.timeout()?)?,
             };

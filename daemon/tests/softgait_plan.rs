@@ -499,7 +499,7 @@ fn a_ten_megabyte_table_is_rejected_at_its_bad_line_in_little_memory() {
 }
 
 /// Budgets past the agreed bounds (l_max <= 1000, t_max <= 3600 s) are refused with a clear
-/// message, exit 1; they used to abort with an allocation failure. At the bounds a plan keeps
+/// message, exit 2 (usage); they used to abort with an allocation failure. At the bounds a plan keeps
 /// to its time limit.
 #[test]
 fn budgets_beyond_the_bounds_are_refused_and_the_bounds_plan_in_time() {

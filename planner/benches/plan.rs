@@ -263,7 +263,15 @@ fn process_time(
     let mut cmd = Command::new(bin);
     cmd.arg("plan").arg("--rewards").arg(table);
     cmd.args(["--time-limit", &limit.to_string()]);
-    cmd.args(["--objective", "+x", "--eps-y", "1", "--eps-theta", "5", "--json"]);
+    cmd.args([
+        "--objective",
+        "+x",
+        "--eps-y",
+        "1",
+        "--eps-theta",
+        "5",
+        "--json",
+    ]);
     match budget {
         Budget::L(l) => {
             cmd.args(["--l-max", &l.to_string()]);

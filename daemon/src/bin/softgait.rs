@@ -35,6 +35,25 @@ enum Command {
     /// Subcommands that talk to the running daemon (softgait::cli_control).
     #[command(flatten)]
     Control(softgait::cli_control::ControlCommand),
+    /// Print softgait's man page or a shell's completions (the README's install steps).
+    Generate {
+        /// man (roff, softgait(1)), complete-bash, complete-zsh or complete-fish.
+        #[arg(value_enum)]
+        what: Generated,
+        /// With man: write softgait.1 and a page per subcommand (softgait-plan.1, ...) into
+        /// this directory instead of softgait.1 on stdout.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
+}
+
+/// What `softgait generate` prints.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Generated {
+    Man,
+    CompleteBash,
+    CompleteZsh,
+    CompleteFish,
 }
 
 #[derive(Args)]
@@ -185,6 +204,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Plan(args) => plan_command(*args),
         Command::Route(args) => route_command(*args),
+        Command::Generate { what, out } => generate(what, out.as_deref()),
         Command::Control(c) => softgait::cli_control::run(c)
             .map(|()| Exit::Ok)
             .map_err(Into::into),
@@ -196,6 +216,43 @@ fn main() -> ExitCode {
             exit_of(&e).into()
         }
     }
+}
+
+/// `softgait generate`: rendered into memory, then written, so that a failed write is an error
+/// (clap_complete panics on one).
+fn generate(what: Generated, out: Option<&std::path::Path>) -> Result<Exit> {
+    use clap::CommandFactory;
+    use clap_complete::Shell;
+    use std::io::Write;
+    let mut cmd = Cli::command();
+    let shell = match what {
+        Generated::Man => {
+            if let Some(dir) = out {
+                clap_mangen::generate_to(cmd, dir).with_context(|| {
+                    format!("cannot write the man pages into {}", dir.display())
+                })?;
+                return Ok(Exit::Ok);
+            }
+            let mut page = Vec::new();
+            clap_mangen::Man::new(cmd).render(&mut page)?;
+            std::io::stdout()
+                .write_all(&page)
+                .context("cannot write the man page")?;
+            return Ok(Exit::Ok);
+        }
+        Generated::CompleteBash => Shell::Bash,
+        Generated::CompleteZsh => Shell::Zsh,
+        Generated::CompleteFish => Shell::Fish,
+    };
+    if out.is_some() {
+        return Err(usage!("--out is for man pages; completions go to stdout"));
+    }
+    let mut script = Vec::new();
+    clap_complete::generate(shell, &mut cmd, "softgait", &mut script);
+    std::io::stdout()
+        .write_all(&script)
+        .context("cannot write the completions")?;
+    Ok(Exit::Ok)
 }
 
 /// The exit code an error carries ([`Coded`], or a [`CliError`]'s), else [`Exit::Failed`].

@@ -237,7 +237,7 @@ def test_a_file_that_is_not_a_status_reply_is_refused(tmp_path: Path) -> None:
         timeout=30,
         check=False,
     )
-    assert out.returncode != 0
+    assert out.returncode == 1, out.stderr  # a bad file, not an unreachable daemon
     assert out.stdout == ""
     assert "not the expected one" in out.stderr, out.stderr
 

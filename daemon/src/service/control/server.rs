@@ -365,8 +365,7 @@ fn serve_client(
         }
     }
     if c.inbuf.len() > MAX_REQUEST && !c.inbuf.contains(&b'\n') {
-        let reply = ErrorReply::new(format!("request longer than {MAX_REQUEST} bytes")).line();
-        c.pending.push_back(Pending::Ready(line_of(reply)));
+        c.pending.push_back(Pending::Ready(too_long()));
         c.inbuf.clear();
         c.skipping = true;
     }
@@ -375,6 +374,11 @@ fn serve_client(
     if done && c.gone.is_none() {
         c.gone = Some(None);
     }
+}
+
+/// The reply to a request line longer than [`MAX_REQUEST`].
+fn too_long() -> Arc<[u8]> {
+    line_of(ErrorReply::new(format!("request longer than {MAX_REQUEST} bytes")).line())
 }
 
 /// Most lines of one client answered per pass: the others get their turn between its batches.
@@ -407,6 +411,8 @@ fn process_lines(
             .position(|&b| b == b'\n')
             .and_then(|j| std::str::from_utf8(&rest[..j]).ok());
         let reply = match std::str::from_utf8(&c.inbuf[start..end]) {
+            // Its newline came in the read that crossed the bound: refused all the same.
+            _ if end - start > MAX_REQUEST => Some(Reply::Line(too_long())),
             Ok(text) if text.trim().is_empty() => None,
             Ok(text) => match handle(text.trim(), c.waiting(), next) {
                 Some(r) => Some(r),

@@ -211,6 +211,9 @@ fn an_oversized_line_is_answered_skipped_and_the_connection_goes_on() {
     let sent = std::thread::spawn(move || {
         let mut bytes = vec![b'['; 1 << 20];
         bytes.extend_from_slice(b"\n{\"cmd\":\"echo\",\"x\":2}\n");
+        // Just over the bound, its newline in the read that crosses it.
+        bytes.extend(std::iter::repeat_n(b'[', super::MAX_REQUEST + 64));
+        bytes.extend_from_slice(b"\n{\"cmd\":\"echo\",\"x\":3}\n");
         writer.write_all(&bytes)
     });
     client
@@ -219,7 +222,7 @@ fn an_oversized_line_is_answered_skipped_and_the_connection_goes_on() {
     let mut reader = BufReader::new(client);
     let mut replies: Vec<Value> = Vec::new();
     let t0 = std::time::Instant::now();
-    while replies.len() < 2 && t0.elapsed() < Duration::from_secs(30) {
+    while replies.len() < 4 && t0.elapsed() < Duration::from_secs(30) {
         server.poll(|line| {
             let v: Value = serde_json::from_str(line).unwrap_or(json!(null));
             json!({"ok": true, "echo": v["x"]}).to_string()
@@ -231,11 +234,14 @@ fn an_oversized_line_is_answered_skipped_and_the_connection_goes_on() {
     }
     let written = sent.join().unwrap();
     assert!(written.is_ok(), "the client's write failed: {written:?}");
-    assert_eq!(replies.len(), 2, "replies: {replies:?}");
-    assert_eq!(replies[0]["ok"], json!(false));
-    let error = replies[0]["error"].as_str().unwrap_or_default();
-    assert!(error.contains("longer than 65536 bytes"), "{error}");
+    assert_eq!(replies.len(), 4, "replies: {replies:?}");
+    for refused in [&replies[0], &replies[2]] {
+        assert_eq!(refused["ok"], json!(false));
+        let error = refused["error"].as_str().unwrap_or_default();
+        assert!(error.contains("longer than 65536 bytes"), "{error}");
+    }
     assert_eq!(replies[1]["echo"], json!(2), "the next line is answered");
+    assert_eq!(replies[3]["echo"], json!(3));
     assert_eq!(server.client_count(), 1, "the connection goes on");
 }
 
