@@ -71,6 +71,27 @@ pub enum CliError {
     },
 }
 
+impl ControlCommand {
+    /// Whether `--json` was given: then a failure is printed as JSON on stdout too.
+    pub fn json(&self) -> bool {
+        match self {
+            ControlCommand::Status { json, .. }
+            | ControlCommand::Task { json, .. }
+            | ControlCommand::Fault { json, .. }
+            | ControlCommand::Gait { json, .. }
+            | ControlCommand::Map { json, .. }
+            | ControlCommand::Goto { json, .. }
+            | ControlCommand::Follow { json, .. }
+            | ControlCommand::Stop { json, .. } => *json,
+            // Their output has its own format: CSV, SVG, a live view, OpenMetrics.
+            ControlCommand::Rewards { .. }
+            | ControlCommand::Graph { .. }
+            | ControlCommand::Watch { .. }
+            | ControlCommand::Metrics { .. } => false,
+        }
+    }
+}
+
 impl CliError {
     /// The exit code of this failure (the README's table, [`Exit`]).
     pub fn exit(&self) -> Exit {
@@ -139,6 +160,9 @@ pub enum ControlCommand {
         /// At most this many seconds per gait period.
         #[arg(long)]
         t_max: Option<f64>,
+        /// Print the daemon's reply (the new plan, or superseded) as one JSON object.
+        #[arg(long)]
+        json: bool,
     },
     /// Mark a limb faulty (stuck relaxed; re-plan without it) or clear it (full graph).
     Fault {
@@ -149,6 +173,9 @@ pub enum ControlCommand {
         action: FaultAction,
         /// The limb, 1-based.
         limb: usize,
+        /// Print the daemon's reply (faulty limbs, the new plan) as one JSON object.
+        #[arg(long)]
+        json: bool,
     },
     /// The learned reward table as CSV (from,to,dx,dy,dtheta).
     Rewards {
@@ -181,6 +208,9 @@ pub enum ControlCommand {
         at: SocketArgs,
         /// The map file.
         file: PathBuf,
+        /// Print the navigator's reply as one JSON object.
+        #[arg(long)]
+        json: bool,
     },
     /// Go to a goal on the map, closed loop on the camera (the robot stops at its next
     /// transition boundary, plans at rest, walks the route, re-plans when it strays).
@@ -496,6 +526,7 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
             eps_theta,
             l_max,
             t_max,
+            json,
         } => {
             let task = task_from_options(
                 objective,
@@ -505,15 +536,26 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
             )
             .map_err(CliError::Task)?;
             let r: CommandReply = request(&at.path()?, &Request::Task { task }, at.timeout()?)?;
-            if r.superseded {
+            if json {
+                println!("{}", crate::protocol::ok_line(&r).trim_end());
+            } else if r.superseded {
                 println!("task superseded: a later task request replaced it before it was planned");
             } else {
                 println!("task accepted; {}", plan_line(r.plan.as_ref()));
             }
         }
-        ControlCommand::Fault { at, action, limb } => {
+        ControlCommand::Fault {
+            at,
+            action,
+            limb,
+            json,
+        } => {
             let r: CommandReply =
                 request(&at.path()?, &Request::Fault { action, limb }, at.timeout()?)?;
+            if json {
+                println!("{}", crate::protocol::ok_line(&r).trim_end());
+                return Ok(());
+            }
             if r.superseded {
                 println!(
                     "fault {} superseded: a later action for limb {limb} replaced it",
@@ -554,10 +596,10 @@ pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
             })?;
             println!("wrote {}", svg.display());
         }
-        ControlCommand::Map { at, file } => {
+        ControlCommand::Map { at, file, json } => {
             let map = crate::map::read_map(&file)?;
             let r: NavReply = request(&at.path()?, &Request::Map { map }, at.timeout()?)?;
-            nav_reply_out(&r, false);
+            nav_reply_out(&r, json);
         }
         ControlCommand::Goto {
             at,

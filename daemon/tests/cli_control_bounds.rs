@@ -173,6 +173,20 @@ fn a_request_longer_than_the_daemon_takes_is_refused_before_connecting() {
 }
 
 #[test]
+fn under_json_an_unreachable_daemon_is_a_json_object_too() {
+    let nowhere = socket("json-nowhere");
+    let (o, _, _) = run(&["status", "--json", "--socket", nowhere.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(Exit::Unreachable.code().into()));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["ok"], false);
+    assert_eq!(v["exit"], Exit::Unreachable.code());
+    assert!(
+        v["error"].as_str().unwrap().contains("cannot connect"),
+        "{v}"
+    );
+}
+
+#[test]
 fn a_silent_socket_times_out_with_a_clear_error() {
     let path = socket("silent");
     server(&path, |s| {

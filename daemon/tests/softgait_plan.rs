@@ -626,3 +626,30 @@ fn a_closed_stdout_ends_it_quietly() {
     );
     assert!(!err.contains("panicked"), "{err}");
 }
+
+/// Under --json a failure is one JSON object on stdout too, with its exit code.
+#[test]
+fn json_failures_are_json_with_their_exit_code() {
+    for (extra, exit, want) in [
+        (
+            vec!["--objective", "forwrd"],
+            Exit::Usage,
+            "invalid value 'forwrd'",
+        ),
+        (
+            vec!["--objective", "+x", "--eps-x=100..200"],
+            Exit::Infeasible,
+            "infeasible",
+        ),
+    ] {
+        let mut args = extra.clone();
+        args.push("--json");
+        let o = plan(&args);
+        assert_eq!(o.status.code(), Some(exit.code().into()), "{extra:?}");
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(v["ok"], false, "{v}");
+        assert_eq!(v["exit"], exit.code(), "{v}");
+        let error = v["error"].as_str().unwrap_or_default();
+        assert!(error.contains(want), "{v}");
+    }
+}

@@ -200,7 +200,25 @@ fn main() -> ExitCode {
     // error there, not this signal.
     // SAFETY: signal(2) with SIG_DFL, before any other thread exists.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            // A usage error under --json is JSON on stdout too (help and --version are not
+            // errors). Which subcommand is unknown yet, so any --json counts.
+            if e.use_stderr() && std::env::args_os().any(|a| a == "--json") {
+                let text = e.render().to_string();
+                let first = text.lines().next().unwrap_or_default();
+                json_error(first.trim_start_matches("error: "), Exit::Usage);
+            }
+            e.exit()
+        }
+    };
+    let json_out = match &cli.command {
+        Command::Plan(a) => a.json,
+        Command::Route(a) => a.json,
+        Command::Control(c) => c.json(),
+        Command::Generate { .. } => false,
+    };
     let result = match cli.command {
         Command::Plan(args) => plan_command(*args),
         Command::Route(args) => route_command(*args),
@@ -213,9 +231,22 @@ fn main() -> ExitCode {
         Ok(exit) => exit.into(),
         Err(e) => {
             eprintln!("softgait: {e:#}");
-            exit_of(&e).into()
+            let exit = exit_of(&e);
+            if json_out {
+                json_error(&format!("{e:#}"), exit);
+            }
+            exit.into()
         }
     }
+}
+
+/// A failure under `--json`, on stdout: `{"ok": false, "error": "...", "exit": N}` (the text
+/// is stderr's too).
+fn json_error(error: &str, exit: Exit) {
+    println!(
+        "{}",
+        json!({"ok": false, "error": error, "exit": exit.code()})
+    );
 }
 
 /// `softgait generate`: rendered into memory, then written, so that a failed write is an error
