@@ -187,7 +187,11 @@ fn main() {
     };
     // As the daemon does: the supervisor and the socket off the loop's CPU (the loop's thread
     // pins itself to it whatever this thread's set).
-    let _ = softgait::rt::keep_off_the_loop_cpu(1);
+    // Said, so that figures taken with the supervisor still on CPU 1 are known for what they are.
+    eprintln!(
+        "supervisor and socket: {:?}",
+        softgait::rt::keep_off_the_loop_cpu(1)
+    );
     let sv = {
         let (stats, stop) = (Arc::clone(&stats), Arc::clone(&stop_sup));
         std::thread::spawn(move || run_thread(sup, rx, offer, Some(control), stats, stop, 1))

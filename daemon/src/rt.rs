@@ -56,9 +56,7 @@ pub fn keep_off_the_loop_cpu(loop_cpu: usize) -> Housekeeping {
             return Housekeeping::AlreadyOff;
         }
         libc::CPU_CLR(loop_cpu, &mut set);
-        let rest: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .collect();
+        let rest = cpus_in(&set);
         if rest.is_empty() {
             return Housekeeping::OnlyCpu;
         }
@@ -67,6 +65,26 @@ pub fn keep_off_the_loop_cpu(loop_cpu: usize) -> Housekeeping {
         }
         Housekeeping::Moved(rest)
     }
+}
+
+/// The CPUs the calling thread may run on.
+pub fn allowed_cpus() -> std::io::Result<Vec<usize>> {
+    // SAFETY: set is a valid cpu_set_t of the given size; pid 0 is the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok(cpus_in(&set))
+    }
+}
+
+/// The CPUs in `set`, in order.
+fn cpus_in(set: &libc::cpu_set_t) -> Vec<usize> {
+    // SAFETY: CPU_ISSET reads the set within CPU_SETSIZE.
+    (0..libc::CPU_SETSIZE as usize)
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, set) })
+        .collect()
 }
 
 /// What the executor needs from the config, in nanoseconds.
@@ -127,17 +145,7 @@ mod tests {
     use super::*;
 
     fn allowed() -> Vec<usize> {
-        // SAFETY: set is a valid cpu_set_t; pid 0 is the calling thread.
-        unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            assert_eq!(
-                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set),
-                0
-            );
-            (0..libc::CPU_SETSIZE as usize)
-                .filter(|&c| libc::CPU_ISSET(c, &set))
-                .collect()
-        }
+        allowed_cpus().unwrap()
     }
 
     // Each case on a thread of its own: affinity is per thread, and the test harness's stays.
