@@ -146,14 +146,36 @@ def candump_frames(path: Path) -> list[tuple[float, int, bytes]]:
     return list(parse_candump(path.read_text().splitlines()))
 
 
+# SO_TIMESTAMPNS (Linux; Python 3.11 has no name for it): the kernel stamps each datagram as it
+# is sent, in CLOCK_REALTIME.
+SO_TIMESTAMPNS = 35
+
+
+def _sent_at(ancillary: list[tuple[int, int, bytes]]) -> float | None:
+    """When the kernel stamped a datagram (SO_TIMESTAMPNS), on the monotonic clock, or None."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= 16:
+            sec, nsec = (int(v) for v in struct.unpack("qq", data[:16]))
+            for _ in range(5):  # both clocks read without a preemption between them
+                mono, wall, again = time.monotonic(), time.time(), time.monotonic()
+                if again - mono < 0.001:
+                    break
+            return min(mono, mono - (wall - (sec + nsec / 1e9)))
+    return None
+
+
 class NotifyListener:
-    """The service manager's end of sd_notify: a datagram socket, every message timestamped."""
+    """The service manager's end of sd_notify: a datagram socket, every message timestamped
+    with when the daemon sent it (the kernel's stamp), not when this thread got to it: under
+    emulation with a loaded host this thread ran up to 2 s late, which the watchdog's gaps
+    would otherwise count as the daemon's."""
 
     def __init__(self, path: Path, control: Path) -> None:
         self.path = path
         self.control = control
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.sock.bind(str(path))
+        self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         self.sock.settimeout(0.2)
         # (monotonic time, message, whether the control socket existed on arrival)
         self.messages: list[tuple[float, str, bool]] = []
@@ -165,13 +187,17 @@ class NotifyListener:
     def run(self) -> None:
         while not self.done.is_set():
             try:
-                data = self.sock.recv(4096)
+                data, ancillary, _flags, _addr = self.sock.recvmsg(4096, socket.CMSG_SPACE(16))
             except TimeoutError:
                 continue
             except OSError:
                 return
+            arrived = time.monotonic()
+            sent = _sent_at(ancillary)
             with self.lock:
-                self.messages.append((time.monotonic(), data.decode(), self.control.exists()))
+                self.messages.append(
+                    (arrived if sent is None else sent, data.decode(), self.control.exists())
+                )
 
     def got(self, msg: str) -> list[tuple[float, bool]]:
         with self.lock:
