@@ -32,6 +32,7 @@ enum Command {
     Plan(Box<PlanArgs>),
     /// Plan a route to a goal on a table with obstacles, over gait periods, offline.
     Route(Box<RouteArgs>),
+    Record(Box<softgait::record::RecordArgs>),
     /// Subcommands that talk to the running daemon (softgait::cli_control).
     #[command(flatten)]
     Control(softgait::cli_control::ControlCommand),
@@ -217,12 +218,15 @@ fn main() -> ExitCode {
         Command::Plan(a) => a.json,
         Command::Route(a) => a.json,
         Command::Control(c) => c.json(),
-        Command::Generate { .. } => false,
+        Command::Generate { .. } | Command::Record(_) => false,
     };
     let result = match cli.command {
         Command::Plan(args) => plan_command(*args),
         Command::Route(args) => route_command(*args),
         Command::Generate { what, out } => generate(what, out.as_deref()),
+        Command::Record(args) => softgait::record::run(&args)
+            .map(|()| Exit::Ok)
+            .map_err(Into::into),
         Command::Control(c) => softgait::cli_control::run(c)
             .map(|()| Exit::Ok)
             .map_err(Into::into),
@@ -293,6 +297,10 @@ fn exit_of(e: &anyhow::Error) -> Exit {
             c.downcast_ref::<Coded>()
                 .map(|c| c.exit)
                 .or_else(|| c.downcast_ref::<CliError>().map(CliError::exit))
+                .or_else(|| {
+                    c.downcast_ref::<softgait::record::RecordCliError>()
+                        .map(softgait::record::RecordCliError::exit)
+                })
         })
         .unwrap_or(Exit::Failed)
 }
