@@ -11,8 +11,10 @@ import csv
 import itertools
 import json
 import math
+import re
 import signal
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -21,6 +23,7 @@ import pytest
 from harness import (
     HOST,
     PAPER,
+    REPO,
     SLOW,
     VCAN,
     Json,
@@ -30,10 +33,12 @@ from harness import (
     copy_artifacts,
     plan_on,
     pose_of,
+    read_recording,
     read_rewards,
     sample_counts,
     walk_reward,
 )
+from harness.recording import Message
 
 pytestmark = pytest.mark.skipif(not VCAN, reason="needs vcan: run through tests/vm/vcan-run")
 
@@ -47,6 +52,8 @@ def robot(
 ) -> Iterator[Robot]:
     r = Robot(tmp_path_factory.mktemp("walk"))
     r.start(*NOISE)
+    # Recorded from the start to the limb's repair (test_the_recording_holds_the_run).
+    r.start_recording(r.dir / "run.mcap")
     yield r
     r.stop()
     out = request.config.getoption("--artifacts", default=None)
@@ -231,6 +238,101 @@ def test_limb_2_repaired_comes_back(robot: Robot) -> None:
         and s["running_generation"] == s["plan"]["generation"],
         40 * SLOW, "limb 2 is back in the gait",
     )  # fmt: skip
+
+
+def test_the_recording_holds_the_run(robot: Robot) -> None:
+    """`softgait record` ran beside the robot from the start: its MCAP file, read with Foxglove's
+    reader, holds the poses the daemon learned from, the bus as candump saw it, and the run's
+    events, each topic in time order."""
+    out = robot.dir / "run.mcap"
+    report = robot.stop_recording()
+    print(f"recording: {report}")
+    rec = read_recording(out)
+    for topic in ("/robot/pose", "/tf", "/can", "/status", "/events"):
+        times = [m.log_time_ns for m in rec.on(topic)]
+        assert times, f"nothing on {topic}"
+        assert times == sorted(times), f"{topic} is not in time order"
+        assert rec.counted[topic] == len(times), f"{topic}: the summary counts another number"
+    poses = rec.on("/robot/pose")
+    assert rec.on("/robot/pose")[0].schema == "foxglove.PoseInFrame"
+    assert len(rec.on("/tf")) == len(poses) > 200, len(poses)
+
+    # The poses the daemon took at the transitions' ends are the recording's (the same camera
+    # frames; the same monotonic clock, shifted to wall time by one offset).
+    offset = time.time_ns() - time.monotonic_ns()
+    recorded = [
+        (m.log_time_ns, m.body["pose"]["position"]["x"], m.body["pose"]["position"]["y"])
+        for m in poses
+    ]
+    with (robot.state / "observations.csv").open() as f:
+        ends = [
+            (int(r["end_capture_ns"]) + offset, float(r["end_x"]), float(r["end_y"]))
+            for r in csv.DictReader(f)
+            if r["outcome"] == "learned"
+        ]
+    first, last = recorded[0][0], recorded[-1][0]
+    ends = [e for e in ends if first + 1e9 < e[0] < last - 1e9]
+    found = sum(
+        any(abs(t - et) < 1e9 and abs(x - ex) < 2e-6 and abs(y - ey) < 2e-6 for t, x, y in recorded)
+        for et, ex, ey in ends
+    )
+    print(f"recording: {found}/{len(ends)} of the learned transitions' end poses")
+    # A few may be lost to the recorder's subscriber buffer in a guest stall (16 frames).
+    assert len(ends) > 50 and found >= 0.95 * len(ends), f"{found} of {len(ends)} end poses"
+
+    # The bus: every status and command frame candump saw while recording, the recording has.
+    can = rec.on("/can")
+    t0, t1 = can[0].log_time_ns / 1e9 + 1, can[-1].log_time_ns / 1e9 - 1
+    seen = Counter((f.id, f.data) for f in robot.recorder.since(t0) if f.t < t1)
+    got = Counter((m.body["id"], bytes.fromhex(m.body["data"])) for m in can)
+    missing = sum((seen - got).values())
+    print(f"recording: {sum(seen.values()) - missing}/{sum(seen.values())} of candump's frames")
+    assert sum(seen.values()) > 500 and missing <= 0.01 * sum(seen.values()), missing
+    kinds = Counter(m.body["kind"] for m in can)
+    assert kinds["status"] and kinds["command"] and kinds["heartbeat"], kinds
+    status = next(m.body for m in can if m.body["kind"] == "status")
+    assert {"node", "channel", "duty_pct", "temperature_c", "activated"} <= set(status["decoded"])
+
+    # The events: what an operator would look for, in order.
+    said = rec.events()
+    walked = next(i for i, e in enumerate(said) if e.startswith("gait ") and "(task)" in e)
+    faulty = said.index("limb 2 faulty")
+    assert walked < faulty < said.index("limb 2 repaired"), said
+    fault = next(m.body for m in rec.on("/events") if m.body["message"].startswith("fault: "))
+    assert "limb 2 (left): open circuit" in fault["message"] and fault["level"] == 3, fault
+    assert "mode exploring -> walking" in said or said[1].startswith("daemon exploring"), said
+    assert said[-1] == "recording stopped", said[-3:]
+    modes = {m.body["status"]["mode"] for m in rec.on("/status")}
+    assert "walking" in modes, modes
+
+    # Every message path of the Foxglove layout the README ships finds data in this recording.
+    layout = json.loads((REPO / "systemd" / "foxglove-layout.json").read_text())
+    paths = [p["value"] for c in layout["configById"].values() for p in c.get("paths", [])] + [
+        c["topicPath"] for c in layout["configById"].values() if "topicPath" in c
+    ]
+    paths += [t for c in layout["configById"].values() for t in c.get("topics", {})]
+    paths += [c["topicToRender"] for c in layout["configById"].values() if "topicToRender" in c]
+    for path in paths:
+        assert any(message_path_value(path, m) is not None for m in rec.messages), path
+
+
+def message_path_value(path: str, m: Message) -> object:
+    """What Foxglove's message path (`/topic{field==value}.field{k==v}.leaf`, the subset the
+    layout uses) takes from one message, or None."""
+    topic = re.match(r"[^.{]+", path)
+    assert topic, path
+    if m.topic != topic.group(0):
+        return None
+    value: object = m.body
+    for name, filters in re.findall(r"\.?([A-Za-z_]*)((?:\{[^}]*\})*)", path[topic.end() :]):
+        if name:
+            if not isinstance(value, dict) or name not in value:
+                return None
+            value = value[name]
+        for k, v in re.findall(r"\{(\w+)==([^}]+)\}", filters):
+            if not isinstance(value, dict) or json.dumps(value.get(k)) != v.replace("'", '"'):
+                return None
+    return value
 
 
 def test_camera_dies_and_comes_back(robot: Robot) -> None:

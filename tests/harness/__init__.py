@@ -13,6 +13,7 @@ from .fixture import (
     paper_robot,
     write_config,
 )
+from .recording import Recording, read_recording
 from .robot import (
     DAEMON_NODE,
     HOST,
@@ -77,6 +78,7 @@ __all__ = [
     "Frame",
     "Json",
     "NotifyListener",
+    "Recording",
     "Robot",
     "Table",
     "Timing",
@@ -95,6 +97,7 @@ __all__ = [
     "paper_robot",
     "plan_on",
     "pose_of",
+    "read_recording",
     "read_rewards",
     "read_truth",
     "sample_counts",

@@ -603,6 +603,28 @@ class Robot:
         self.start_daemon()
         self.wait_for(lambda: self.status() is not None, 60 * SLOW, "the control socket answers")
 
+    def start_recording(self, out: Path) -> None:
+        """`softgait record OUT` on this robot's config (poses, the bus, the daemon's status),
+        waited for until its sources are open: it creates OUT.part only then."""
+        self._start("record", [exe("softgait"), "record", str(out), "--config", str(self.config)])
+        part = out.with_name(out.name + ".part")
+        self.wait_for(
+            lambda: part.exists() or self.procs["record"].poll() is not None,
+            60 * SLOW, "softgait record opens its sources",
+        )  # fmt: skip
+        self.alive("record")
+
+    def stop_recording(self) -> str:
+        """SIGINT, as an operator's ^C: the recorder completes its file; returns its report."""
+        p = self.procs["record"]
+        # Its CPU time so far (utime + stime), for the test's report of what recording costs.
+        fields = Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        cpu_s = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        self.signal("record", signal.SIGINT)
+        code = self.wait_exit("record", 60 * SLOW)
+        assert code == 0, f"softgait record exited {code}: {self.log('record')[-2000:]}"
+        return f"{self.log('record').strip()} (CPU {cpu_s:.1f} s)"
+
     def signal(self, name: str, sig: int) -> None:
         p = self.procs[name]
         if p.poll() is None:
@@ -624,7 +646,7 @@ class Robot:
 
     def stop(self) -> None:
         """Every process SIGTERMed (killed if it does not exit), the listeners closed."""
-        for name in ("softgaitd", "camera", "sma-sim", "candump", "recorder"):
+        for name in ("record", "softgaitd", "camera", "sma-sim", "candump", "recorder"):
             p = self.procs.get(name)
             if p and p.poll() is None:
                 p.send_signal(signal.SIGTERM)
