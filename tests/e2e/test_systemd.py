@@ -60,6 +60,7 @@ def test_units_verify_clean(tmp_path: Path) -> None:
     assert not complaints, out.stderr
     programs = {
         "/usr/local/bin/softgaitd": exe("softgaitd"),
+        "/usr/local/bin/softgait": exe("softgait"),
         "/opt/softgait/venv/bin/softgait-vision": VISION,
     }
     for unit in UNITS.glob("*.service"):
@@ -76,7 +77,12 @@ def test_units_verify_clean(tmp_path: Path) -> None:
 
 @needs_analyze
 @pytest.mark.parametrize(
-    ("unit", "limit"), [("softgaitd.service", 2.0), ("softgait-vision.service", 2.0)]
+    ("unit", "limit"),
+    [
+        ("softgaitd.service", 2.0),
+        ("softgait-vision.service", 2.0),
+        ("softgait-record.service", 2.0),
+    ],
 )
 def test_security_exposure(unit: str, limit: float) -> None:
     out = subprocess.run(
