@@ -8,7 +8,8 @@ on the camera, which reports any collision, and stops. At the end it writes into
 trajectory.svg (ground truth against the poses the daemon was sent and the ones it learned from),
 gait-graph.svg and gait-graph-limb-2-failed.svg (the daemon's live state graph with its gait,
 before and after the fault), learned-rewards.csv, observations.csv (the daemon's log of every
-transition's poses, sample and outcome), and the processes' logs.
+transition's poses, sample and outcome), run.mcap (`softgait record`'s recording of the whole run:
+open it in Foxglove with systemd/foxglove-layout.json), and the processes' logs.
 
 Run it with ./demo (which sets up, builds and starts this through tests/vm/vcan-run).
 """
@@ -281,6 +282,9 @@ def main() -> int:
     try:
         robot.start("--noise-xy", "0.02", "--noise-theta", "0.2", "--seed", "1",
                     rewards=args.rewards.resolve(), map=map_file)  # fmt: skip
+        robot.start_recording(robot.dir / "run.mcap")
+        say("recording the run: softgait record (poses, the CAN bus, the daemon's events) into "
+            "run.mcap")  # fmt: skip
         say("waiting for the camera: exploring begins with the first fresh pose (a transition "
             "walked blind would teach nothing)")  # fmt: skip
         t_wait = time.monotonic()
@@ -341,9 +345,12 @@ def main() -> int:
         say("SIGTERM: softgaitd puts every channel at zero, saves the rewards, stops the boards")
         robot.signal("softgaitd", signal.SIGTERM)
         robot.wait_exit("softgaitd", 30 * SLOW)
+        say(f"recorded {robot.stop_recording()}")
     finally:
         robot.stop()
         copy_artifacts(robot, args.out / "logs")
+        if (robot.dir / "run.mcap").exists():
+            shutil.copy(robot.dir / "run.mcap", args.out / "run.mcap")
     observations = robot.state / "observations.csv"
     if observations.exists():
         shutil.copy(observations, args.out / "observations.csv")
@@ -352,7 +359,7 @@ def main() -> int:
     say(f"done in {time.monotonic() - t_start:.0f} s: {len(rows)} transitions, the robot ended at "
         f"x {float(rows[-1]['x']):.1f}, y {float(rows[-1]['y']):.1f}")  # fmt: skip
     for name in ("trajectory.svg", "route.svg", "gait-graph.svg", "gait-graph-limb-2-failed.svg",
-                 "learned-rewards.csv", "observations.csv", "logs/"):  # fmt: skip
+                 "learned-rewards.csv", "observations.csv", "run.mcap", "logs/"):  # fmt: skip
         say(f"  {args.out / name}")
     if act_failed:
         say(f"demo: the last act failed: {act_failed}")
