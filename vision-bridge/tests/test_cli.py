@@ -141,6 +141,40 @@ def test_bad_arguments_give_clear_errors(args: list[str], message: str) -> None:
     assert "Traceback" not in done.stderr
 
 
+def test_errors_and_warnings_carry_their_priority_to_the_journal(tmp_path: Path) -> None:
+    """Under systemd (JOURNAL_STREAM names stderr) each log line starts with its syslog
+    priority, which journald takes as the line's: `journalctl -p warning` shows the camera's."""
+    stderr = tmp_path / "stderr"
+    with stderr.open("w") as f:
+        st = os.fstat(f.fileno())
+        env = {**os.environ, "JOURNAL_STREAM": f"{st.st_dev}:{st.st_ino}"}
+        code = (
+            "from softgait_vision.log import logger, say\n"
+            "log = logger('sim')\n"
+            "say(log, 'warning: map reload: bad')\n"
+            "say(log, 'surface change')\n"
+            "log.error('error: CAN vcan0: down\\nsecond line')\n"
+        )
+        subprocess.run([sys.executable, "-c", code], stderr=f, env=env, check=True, timeout=30)
+    assert stderr.read_text().splitlines() == [
+        "<4>softgait-vision sim: warning: map reload: bad",
+        "<6>softgait-vision sim: surface change",
+        "<3>softgait-vision sim: error: CAN vcan0: down",
+        "<3>second line",
+    ]
+    # A real failure of the command, through the journal: priority 3 (err).
+    with stderr.open("w") as f:
+        st = os.fstat(f.fileno())
+        env = {**os.environ, "JOURNAL_STREAM": f"{st.st_dev}:{st.st_ino}"}
+        argv = [sys.executable, "-m", "softgait_vision.cli", "sim", "--rewards", "/nonexistent.csv"]
+        done = subprocess.run(argv, stderr=f, env=env, check=False, timeout=30)
+    assert done.returncode == 2
+    assert stderr.read_text().startswith("<3>softgait-vision sim: error: "), stderr.read_text()
+    # Not the journal (JOURNAL_STREAM names another stream): the lines as a terminal shows them.
+    plain = cli("sim", "--rewards", "/nonexistent.csv")
+    assert plain.stderr.startswith("softgait-vision sim: error: "), plain.stderr
+
+
 def start_sim(service: str, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [

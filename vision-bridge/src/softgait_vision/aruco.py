@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import enum
 import math
-import sys
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -29,6 +28,7 @@ import cv2
 import numpy as np
 
 from .calibration import CalibrationError, CameraCalibration
+from .log import logger, say
 from .rewards import wrap_angle
 
 CORNER_REFINEMENTS = {
@@ -636,8 +636,10 @@ def run_tracker(
 ) -> int:
     from .transport import PosePublisher, Shutdown
 
+    aruco_log = logger("aruco")
+
     def log(message: str) -> None:
-        print(f"softgait-vision aruco: {message}", file=sys.stderr, flush=True)
+        say(aruco_log, message)
 
     if max_frames is not None and max_frames <= 0:
         raise ArucoConfigError(f"--max-frames must be > 0, got {max_frames}")

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from .log import logger, say
 from .pose import DEFAULT_SERVICE
 
 EXIT_USAGE = 2
@@ -345,6 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _run_sim(args: argparse.Namespace) -> int:
     import can
 
+    log = logger("sim")
+
     from .map import read_map
     from .rewards import Pose2, RewardTable
     from .sim import (
@@ -431,11 +434,11 @@ def _run_sim(args: argparse.Namespace) -> int:
             cam = SyntheticCamera(
                 bus, truth, camera, publisher_sink(publisher), surface_changes=changes,
                 truth_writer=TruthWriter(truth_file) if truth_file else None,
-                log=lambda m: print(f"softgait-vision sim: {m}", file=sys.stderr),
+                log=lambda m: say(log, m),
                 read_map=(lambda: read_map(args.map)) if args.map else None,
             )  # fmt: skip
-            print(
-                f"softgait-vision sim: {len(limbs)} limbs on {args.can_interface}:"
+            log.info(
+                f"{len(limbs)} limbs on {args.can_interface}:"
                 f"{args.can_channel}, {args.rate:g} Hz, publishing on {args.service!r}"
                 + (
                     f"; map {args.map}: {len(table_map.circles)} circles, "
@@ -443,7 +446,6 @@ def _run_sim(args: argparse.Namespace) -> int:
                     if table_map
                     else ""
                 ),
-                file=sys.stderr,
             )
             # A surface change when the user wants it, not at a time guessed in advance (and a
             # SIGUSR1 with no table left is logged, not the default's death of the camera).
@@ -452,26 +454,24 @@ def _run_sim(args: argparse.Namespace) -> int:
             )
             signal.signal(signal.SIGHUP, lambda _sig, _frame: cam.request_map_reload("on SIGHUP"))
             if changes:
-                print(
-                    f"softgait-vision sim: SIGUSR1 (kill -USR1 {os.getpid()}) switches to the "
-                    "next --surface-change table",
-                    file=sys.stderr,
+                log.info(
+                    f"SIGUSR1 (kill -USR1 {os.getpid()}) switches to the next "
+                    "--surface-change table"
                 )
             try:
                 cam.run(args.duration)
             except (KeyboardInterrupt, Shutdown):
                 pass  # SIGINT / SIGTERM: report and leave the `with`, which removes the node
             except (can.CanError, OSError) as e:
-                print(f"softgait-vision sim: error: CAN {args.can_channel}: {e}", file=sys.stderr)
+                log.error(f"error: CAN {args.can_channel}: {e}")
                 status = 1
             collisions = f"{len(truth.collisions)} collisions, " if table_map else ""
-            print(
-                f"softgait-vision sim: {len(truth.transitions)} transitions, "
+            log.info(
+                f"{len(truth.transitions)} transitions, "
                 f"{cam.frames_published} poses published, {cam.bad_frames} bad status frames, "
                 f"{collisions}state {truth.state}, pose "
                 f"({truth.pose.x:.3f}, {truth.pose.y:.3f}, "
                 f"{math.degrees(truth.pose.theta):.2f} deg)",
-                file=sys.stderr,
             )
     finally:
         bus.shutdown()
@@ -515,8 +515,10 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     spec = BoardSpec(cols, rows, args.square, args.marker, args.dictionary)
     spec.board()  # a bad dictionary or size fails before any camera is opened
 
+    calibrate_log = logger("calibrate")
+
     def log(message: str) -> None:
-        print(f"softgait-vision calibrate: {message}", file=sys.stderr, flush=True)
+        say(calibrate_log, message)
 
     if args.board_image:
         write_board_image(spec, args.board_image, args.px_per_square)
@@ -616,10 +618,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
     except PublisherSlotsFull as e:
         # Not a usage error: the arguments are fine, the service is full (e.g. a second camera).
-        print(f"softgait-vision {args.command}: error: {e}", file=sys.stderr)
+        logger(args.command).error(f"error: {e}")
         return EXIT_FAILURE
     except (UsageError, RewardTableError, SimConfigError, PoseTransportError, ValueError) as e:
-        print(f"softgait-vision {args.command}: error: {e}", file=sys.stderr)
+        logger(args.command).error(f"error: {e}")
         return EXIT_USAGE
     except Shutdown:
         return 0
