@@ -621,6 +621,37 @@ pub struct Status {
     pub navigation: Option<NavStatus>,
 }
 
+impl Status {
+    /// A supervisor that has seen nothing yet, in `mode`: no plan, no samples, no faults.
+    pub fn new(mode: Mode) -> Status {
+        Status {
+            mode,
+            plan: None,
+            running_generation: None,
+            coverage: (0, 0),
+            observations: 0,
+            accepted: 0,
+            rejected: 0,
+            implausible: 0,
+            passed_through: 0,
+            without_pose: 0,
+            last_period: None,
+            drifts: 0,
+            faulty_limbs: Vec::new(),
+            last_fault: None,
+            vision_fresh: false,
+            waiting_for_poses: false,
+            last_fault_ns: None,
+            adopted_ns: None,
+            last_error: None,
+            dropped_events: 0,
+            faults: 0,
+            replans: 0,
+            navigation: None,
+        }
+    }
+}
+
 /// Where the navigator is in going to its goal.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -32,29 +32,9 @@ fn pose(capture_ns: u64, x: f64, theta: f64) -> Pose {
 fn status(mode: Mode) -> StatusReply {
     StatusReply {
         status: Status {
-            mode,
-            plan: None,
-            running_generation: None,
             coverage: (0, 56),
-            observations: 0,
-            accepted: 0,
-            rejected: 0,
-            implausible: 0,
-            passed_through: 0,
-            without_pose: 0,
-            last_period: None,
-            drifts: 0,
-            faulty_limbs: vec![],
-            last_fault: None,
             vision_fresh: true,
-            waiting_for_poses: false,
-            last_fault_ns: None,
-            adopted_ns: None,
-            last_error: None,
-            dropped_events: 0,
-            faults: 0,
-            replans: 0,
-            navigation: None,
+            ..Status::new(mode)
         },
         rt: LoopStatus::default(),
     }
@@ -143,7 +123,10 @@ fn a_frame_stamped_before_the_last_one_keeps_its_stamp_but_not_the_files_order()
     rec.can(2_000_000_100, &frame, Err("x".into())).unwrap();
     let all = read_back(&rec.finish().unwrap().into_inner());
     assert_eq!(all[1].1, 2_000_000_500, "log time held at the previous one");
-    assert_eq!(all[1].2["timestamp"]["nsec"], 100, "the stamp as the kernel gave it");
+    assert_eq!(
+        all[1].2["timestamp"]["nsec"], 100,
+        "the stamp as the kernel gave it"
+    );
 }
 
 #[test]

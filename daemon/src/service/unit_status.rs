@@ -158,29 +158,8 @@ mod tests {
 
     fn status(mode: Mode) -> Status {
         Status {
-            mode,
-            plan: None,
-            running_generation: None,
             coverage: (12, 56),
-            observations: 0,
-            accepted: 0,
-            rejected: 0,
-            implausible: 0,
-            passed_through: 0,
-            without_pose: 0,
-            last_period: None,
-            drifts: 0,
-            faulty_limbs: Vec::new(),
-            last_fault: None,
-            vision_fresh: false,
-            waiting_for_poses: false,
-            last_fault_ns: None,
-            adopted_ns: None,
-            last_error: None,
-            dropped_events: 0,
-            faults: 0,
-            replans: 0,
-            navigation: None,
+            ..Status::new(mode)
         }
     }
 
