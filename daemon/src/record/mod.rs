@@ -39,8 +39,9 @@ use crate::protocol::{Request, StatusReply, parse_reply};
 /// Items in flight between the readers and the writer: seconds of a busy bus.
 const QUEUE: usize = 8192;
 
-/// Every thread works in batches, this often: waking per pose or frame cost the emulated guest
-/// 45 % of a CPU (a syscall round per pose in iceoryx2's listener, a futex per item); the
+/// Every thread works in batches, this often: waking per pose or frame cost 190 µs a pose here
+/// and 189 s of CPU in a 12-minute e2e run in the emulated guest (a syscall round per pose in
+/// iceoryx2's listener, a futex per item), where batched it costs 30 µs and 15 s; the
 /// subscriber's 16-sample buffer holds 0.5 s of a 30 Hz camera, the CAN socket's buffer seconds
 /// of the bus, the queue 8192 items.
 const BATCH: Duration = Duration::from_millis(50);
