@@ -58,10 +58,36 @@ struct Args {
     /// Run the daemon with this config.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
+
+    /// Print this man page, softgaitd(8), as roff and exit (the README's install steps).
+    #[arg(long, conflicts_with_all = ["check_config", "bench_loop", "config"])]
+    man: bool,
+}
+
+/// softgaitd(8): section 8, a system daemon.
+fn man_page() -> std::io::Result<Vec<u8>> {
+    use clap::CommandFactory;
+    let mut page = Vec::new();
+    clap_mangen::Man::new(Args::command())
+        .section("8")
+        .render(&mut page)?;
+    Ok(page)
 }
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    if args.man {
+        use std::io::Write;
+        // Rendered first, then written: a failed write (a closed stdout) is an error, said.
+        let written = man_page().and_then(|page| std::io::stdout().write_all(&page));
+        return match written {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("softgaitd: --man: {e}");
+                ExitCode::from(1)
+            }
+        };
+    }
     if let Some(path) = &args.check_config {
         return check_config(path);
     }
@@ -78,7 +104,7 @@ fn main() -> ExitCode {
             }
         };
     }
-    eprintln!("softgaitd: give --config FILE, --check-config FILE or --bench-loop SECONDS");
+    eprintln!("softgaitd: give --config FILE, --check-config FILE, --bench-loop SECONDS or --man");
     ExitCode::from(2)
 }
 
@@ -228,5 +254,21 @@ mod tests {
             .map(|a| a.get_id().to_string())
             .collect();
         assert_eq!(bare, Vec::<String>::new());
+    }
+
+    #[test]
+    fn the_man_page_is_section_8_and_names_every_option() {
+        let page = String::from_utf8(super::man_page().unwrap()).unwrap();
+        assert!(
+            page.starts_with(".ie") || page.contains(".TH softgaitd 8"),
+            "{page}"
+        );
+        assert!(page.contains(".TH softgaitd 8"), "{}", &page[..200]);
+        for option in ["config", "check\\-config", "bench\\-loop", "man"] {
+            assert!(
+                page.contains(&format!("\\-\\-{option}")),
+                "--{option} missing"
+            );
+        }
     }
 }
