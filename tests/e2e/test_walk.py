@@ -245,9 +245,13 @@ def test_the_recording_holds_the_run(robot: Robot) -> None:
     reader, holds the poses the daemon learned from, the bus as candump saw it, and the run's
     events, each topic in time order."""
     out = robot.dir / "run.mcap"
+    began = time.monotonic()
     report = robot.stop_recording()
     print(f"recording: {report}")
+    stopped = time.monotonic()
     rec = read_recording(out)
+    read = time.monotonic()
+    print(f"recording: stopped in {stopped - began:.1f} s, read in {read - stopped:.1f} s")
     for topic in ("/robot/pose", "/tf", "/can", "/status", "/events"):
         times = [m.log_time_ns for m in rec.on(topic)]
         assert times, f"nothing on {topic}"
@@ -276,9 +280,15 @@ def test_the_recording_holds_the_run(robot: Robot) -> None:
         any(abs(t - et) < 1e9 and abs(x - ex) < 2e-6 and abs(y - ey) < 2e-6 for t, x, y in recorded)
         for et, ex, ey in ends
     )
-    print(f"recording: {found}/{len(ends)} of the learned transitions' end poses")
-    # A few may be lost to the recorder's subscriber buffer in a guest stall (16 frames).
-    assert len(ends) > 50 and found >= 0.95 * len(ends), f"{found} of {len(ends)} end poses"
+    # A pose reaches the recorder late when the guest stalls: kept. One overwritten in the
+    # subscriber's 16-frame buffer by a longer stall is lost, and the recording says how many
+    # (the camera's sequence has a gap): each missing end pose must be among those.
+    lost_note = r"camera frames lost \(gaps in the camera's sequence\), (\d+) in all"
+    said_lost = [int(g.group(1)) for e in rec.events() if (g := re.search(lost_note, e))]
+    lost = said_lost[-1] if said_lost else 0
+    print(f"recording: {found}/{len(ends)} learned transitions' end poses, {lost} frames lost")
+    assert len(ends) > 50 and found >= 0.8 * len(ends), f"{found} of {len(ends)} end poses"
+    assert len(ends) - found <= lost, f"{len(ends) - found} end poses missing, {lost} said lost"
 
     # The bus: every status and command frame candump saw while recording, the recording has.
     can = rec.on("/can")
@@ -313,7 +323,10 @@ def test_the_recording_holds_the_run(robot: Robot) -> None:
     paths += [t for c in layout["configById"].values() for t in c.get("topics", {})]
     paths += [c["topicToRender"] for c in layout["configById"].values() if "topicToRender" in c]
     for path in paths:
-        assert any(message_path_value(path, m) is not None for m in rec.messages), path
+        on = re.match(r"[^.{]+", path)
+        assert on, path
+        assert any(message_path_value(path, m) is not None for m in rec.on(on.group(0))), path
+    print(f"recording: checked in {time.monotonic() - began:.1f} s in all")
 
 
 def message_path_value(path: str, m: Message) -> object:

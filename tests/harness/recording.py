@@ -4,7 +4,7 @@ not softgait's own code): the messages in file order, and the summary's counts."
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,9 +24,18 @@ class Recording:
     messages: list[Message]
     # Per topic, from the file's summary (its statistics record).
     counted: dict[str, int]
+    # The messages per topic, in file order: built once, as a check of each topic would
+    # otherwise scan all of them (75,000 CAN frames in the e2e run).
+    by_topic: dict[str, list[Message]] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        by_topic: dict[str, list[Message]] = {}
+        for m in self.messages:
+            by_topic.setdefault(m.topic, []).append(m)
+        object.__setattr__(self, "by_topic", by_topic)
 
     def on(self, topic: str) -> list[Message]:
-        return [m for m in self.messages if m.topic == topic]
+        return self.by_topic.get(topic, [])
 
     def events(self) -> list[str]:
         return [m.body["message"] for m in self.on("/events")]

@@ -147,18 +147,20 @@ pub fn run(args: &RecordArgs) -> Result<(), RecordCliError> {
         })?;
     }
     let s = record(&opts, &stop)?;
+    let mut lost = String::new();
+    if s.camera_frames_lost > 0 {
+        lost += &format!(" ({} camera frames lost)", s.camera_frames_lost);
+    }
+    if s.dropped > 0 {
+        lost += &format!(" ({} messages dropped: the disk fell behind)", s.dropped);
+    }
     println!(
-        "{}: {} poses, {} CAN frames, {} events, {} statuses{}",
+        "{}: {} poses, {} CAN frames, {} events, {} statuses{lost}",
         s.path.display(),
         s.poses,
         s.can_frames,
         s.events,
         s.statuses,
-        if s.dropped > 0 {
-            format!(" ({} messages dropped: the disk fell behind)", s.dropped)
-        } else {
-            String::new()
-        }
     );
     Ok(())
 }

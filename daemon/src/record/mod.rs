@@ -46,6 +46,9 @@ const QUEUE: usize = 8192;
 /// of the bus, the queue 8192 items.
 const BATCH: Duration = Duration::from_millis(50);
 
+/// How late a pose may reach the recorder and still be recorded (the daemon's limit is 0.5 s).
+const LATE_POSE: Duration = Duration::from_secs(60);
+
 /// What to record, and from where.
 #[derive(Debug, Clone)]
 pub struct RecordOptions {
@@ -75,6 +78,9 @@ pub struct RecordSummary {
     pub statuses: u64,
     /// Messages dropped because the writer fell behind.
     pub dropped: u64,
+    /// Camera frames that never reached the recorder (gaps in the camera's sequence): dropped
+    /// by the camera, or overwritten in the subscriber's buffer while the recorder stalled.
+    pub camera_frames_lost: u64,
 }
 
 /// Why recording failed.
@@ -189,6 +195,7 @@ pub fn record(opts: &RecordOptions, stop: &AtomicBool) -> Result<RecordSummary, 
         tx,
         dropped: Arc::new(AtomicU64::new(0)),
     };
+    let frames_lost = Arc::new(AtomicU64::new(0));
     let quit = Arc::new(AtomicBool::new(false));
     let mut readers = Vec::new();
     // The sources open before the file does: a wrong interface or service leaves no file.
@@ -200,9 +207,14 @@ pub fn record(opts: &RecordOptions, stop: &AtomicBool) -> Result<RecordSummary, 
     if let Some(cfg) = &opts.pose {
         // iceoryx2's ports stay on the thread that made them; it says whether they opened.
         let (ready_tx, ready_rx) = sync_channel(1);
-        let (o, q, c) = (offer.clone(), quit.clone(), cfg.clone());
+        let (o, q, c, l) = (
+            offer.clone(),
+            quit.clone(),
+            cfg.clone(),
+            frames_lost.clone(),
+        );
         readers.push(std::thread::spawn(move || {
-            pose_reader(&c, &ready_tx, &o, &q)
+            pose_reader(&c, &ready_tx, &o, &l, &q)
         }));
         let opened = ready_rx.recv().unwrap_or_else(|_| {
             Err(crate::pose::PoseError::Iceoryx {
@@ -235,7 +247,10 @@ pub fn record(opts: &RecordOptions, stop: &AtomicBool) -> Result<RecordSummary, 
     let result = write_file(&path, &part, opts.duration, stop, &rx, &mut readers);
     // After a failed write too.
     readers.stop();
-    result
+    result.map(|s| RecordSummary {
+        camera_frames_lost: frames_lost.load(Ordering::Relaxed),
+        ..s
+    })
 }
 
 /// Writes what the readers send into `part`, until told to stop, then finishes and renames it.
@@ -324,6 +339,7 @@ fn write_file(
         events: counts[3],
         statuses: counts[4],
         dropped: lost,
+        camera_frames_lost: 0,
     })
 }
 
@@ -487,12 +503,17 @@ fn pose_reader(
     cfg: &PoseServiceConfig,
     ready: &SyncSender<Result<(), crate::pose::PoseError>>,
     offer: &Offer,
+    frames_lost: &AtomicU64,
     quit: &AtomicBool,
 ) {
-    // What the daemon refuses this refuses too, but with no speed check: the recording shows
-    // the camera's poses, jumps included; a teleport is for the daemon to judge.
+    // What the daemon refuses this refuses too, with two exceptions: no speed check (the
+    // recording shows the camera's poses, jumps included; a teleport is for the daemon to judge)
+    // and no staleness within a minute: a pose the recorder takes late (it was descheduled, the
+    // machine is loaded) is still the camera's frame, stamped with its capture time. Refusing
+    // those lost 5 of 62 learned transitions' poses in a loaded CI guest.
     let validation = PoseValidation {
         max_speed: None,
+        max_age: LATE_POSE,
         ..PoseValidation::default()
     };
     let mut sub = match PoseSubscriber::new(cfg, validation) {
@@ -506,6 +527,9 @@ fn pose_reader(
         }
     };
     let mut failing = false;
+    // Frames lost since the last note, said at most once a second (a camera that drops every
+    // other frame would otherwise say so 20 times a second).
+    let (mut said_lost, mut said_at) = (0, Instant::now());
     while !quit.load(Ordering::Relaxed) {
         std::thread::sleep(BATCH);
         let mut open = true;
@@ -524,9 +548,33 @@ fn pose_reader(
             Err(_) => std::thread::sleep(Duration::from_millis(100)),
             Ok(_) => failing = false,
         }
+        let lost = sub.stats().frames_lost;
+        frames_lost.store(lost, Ordering::Relaxed);
+        if lost > said_lost && said_at.elapsed() >= Duration::from_secs(1) {
+            open &= offer.note(
+                Level::Warning,
+                "pose",
+                format!(
+                    "{} camera frames lost (gaps in the camera's sequence), {lost} in all",
+                    lost - said_lost
+                ),
+            );
+            (said_lost, said_at) = (lost, Instant::now());
+        }
         if !open {
             return;
         }
+    }
+    let lost = sub.stats().frames_lost;
+    if lost > said_lost {
+        offer.note(
+            Level::Warning,
+            "pose",
+            format!(
+                "{} camera frames lost (gaps in the camera's sequence), {lost} in all",
+                lost - said_lost
+            ),
+        );
     }
 }
 

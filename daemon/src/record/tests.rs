@@ -257,7 +257,20 @@ fn record_takes_the_poses_a_publisher_sends_over_iceoryx2() {
         assert!(Instant::now() < deadline, "the recorder never subscribed");
         std::thread::sleep(Duration::from_millis(10));
     }
-    let mut sent = Vec::new();
+    // A pose the recorder takes late (captured 2 s before it is sent: a stalled camera, a
+    // descheduled recorder) is still the camera's frame: recorded, not refused as stale.
+    let late = publisher
+        .publish(
+            now_ns() - 2_000_000_000,
+            -1.0,
+            1.0,
+            0.0,
+            1.0,
+            crate::pose::flags::VALID,
+            7,
+        )
+        .unwrap();
+    let mut sent = vec![late];
     for i in 0..50 {
         let p = publisher
             .publish(
@@ -274,6 +287,23 @@ fn record_takes_the_poses_a_publisher_sends_over_iceoryx2() {
         // A 30 Hz camera: the recorder drains every 50 ms, and its subscriber's 16 samples
         // hold half a second of them, however late a loaded machine wakes it.
         std::thread::sleep(Duration::from_millis(33));
+    }
+    // A burst of 200 between two drains overflows the subscriber's 16 samples: what is lost is
+    // counted from the camera's sequence and said, never silently missing.
+    let mut burst = Vec::new();
+    for i in 0..200 {
+        let p = publisher
+            .publish(
+                now_ns(),
+                100.0 + f64::from(i),
+                1.0,
+                0.0,
+                1.0,
+                crate::pose::flags::VALID,
+                7,
+            )
+            .unwrap();
+        burst.push(p.x);
     }
     // A pose with a NaN is refused: said in the log, not drawn.
     publisher
@@ -292,8 +322,10 @@ fn record_takes_the_poses_a_publisher_sends_over_iceoryx2() {
     stop.store(true, Ordering::Relaxed);
     let summary = recorder.join().unwrap().unwrap();
     assert_eq!(summary.path, out);
-    assert_eq!(summary.poses, 50);
     assert_eq!(summary.dropped, 0);
+    // Every frame published is recorded, refused (the NaN) or counted lost.
+    assert_eq!(summary.poses + 1 + summary.camera_frames_lost, 51 + 200 + 1);
+    assert!(summary.camera_frames_lost > 0, "{summary:?}");
     assert!(!part_path(&out).exists());
     let all = read_back(&std::fs::read(&out).unwrap());
     let xs: Vec<f64> = all
@@ -301,7 +333,14 @@ fn record_takes_the_poses_a_publisher_sends_over_iceoryx2() {
         .filter(|(t, _, _)| t == topic::POSE)
         .map(|(_, _, b)| b["pose"]["position"]["x"].as_f64().unwrap())
         .collect();
-    assert_eq!(xs, sent.iter().map(|p| p.x).collect::<Vec<_>>());
+    assert_eq!(xs[..51], sent.iter().map(|p| p.x).collect::<Vec<_>>());
+    // The burst's recorded frames are some of the burst, in order, the newest among them.
+    let tail = &xs[51..];
+    assert!(
+        tail.iter().all(|x| burst.contains(x)) && tail.is_sorted(),
+        "{tail:?}"
+    );
+    assert_eq!(tail.last(), burst.last());
     let logs: Vec<String> = all
         .iter()
         .filter(|(t, _, _)| t == topic::EVENTS)
@@ -310,6 +349,13 @@ fn record_takes_the_poses_a_publisher_sends_over_iceoryx2() {
     assert!(
         logs.iter()
             .any(|m| m.starts_with("1 poses refused, the last: pose field x is not finite")),
+        "{logs:?}"
+    );
+    let lost = summary.camera_frames_lost;
+    assert!(
+        logs.iter().any(|m| m.ends_with(&format!(
+            "camera frames lost (gaps in the camera's sequence), {lost} in all"
+        ))),
         "{logs:?}"
     );
     assert_eq!(logs.last().unwrap(), "recording stopped");
