@@ -705,6 +705,45 @@ fn limbs_that_return_one_by_one_end_in_a_gait_with_no_stale_error() {
 }
 
 #[test]
+fn when_standing_still_is_the_plan_the_robot_stands() {
+    // The operator fails limbs 1 and 2: with limb 3 alone the best +x gait is standing still.
+    // The daemon says stopped, and the loop stands relaxed instead of walking its last gait on.
+    let dir = temp_dir("standstill");
+    let mut w = World::new(config(&dir, true));
+    w.run_until(3.0, |_| false);
+    assert_eq!(w.sup.mode(), Mode::Walking);
+    w.sup.set_fault(1, &mut w.offer);
+    w.sup.set_fault(2, &mut w.offer);
+    w.run_until(2.0, |_| false);
+    let st = w.sup.status();
+    assert_eq!(st.mode, Mode::Stopped, "{st:?}");
+    assert!(
+        st.last_error
+            .as_deref()
+            .is_some_and(|e| e.contains("standing still")),
+        "{st:?}"
+    );
+    assert!(
+        !w.ex.is_faulted(),
+        "the operator's fault leaves the loop running"
+    );
+    let t0 = w.ex.stats.transitions;
+    w.run_until(3.0, |_| false);
+    assert_eq!(w.ex.stats.transitions, t0, "stopped, yet walking");
+    // Limb 1 back: a gait again.
+    w.sup.clear_fault(1, &mut w.offer);
+    assert!(
+        w.run_until(2.0, |s| s.mode() == Mode::Walking),
+        "{:?}",
+        w.sup.status()
+    );
+    let t1 = w.ex.stats.transitions;
+    w.run_until(3.0, |_| false);
+    assert!(w.ex.stats.transitions > t1, "walking again");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_flapping_limb_is_held_out_of_the_gait_longer_each_time() {
     use softgait::supervisor::{FLAP_HOLD_MAX_NS, FLAP_HOLD_NS, flap_hold_ns};
     assert_eq!((flap_hold_ns(1), flap_hold_ns(2)), (0, FLAP_HOLD_NS));

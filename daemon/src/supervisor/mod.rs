@@ -748,7 +748,7 @@ impl Supervisor {
                     "exploring"
                 );
             }
-            Err(e) => self.stop(format!("cannot explore: {e}")),
+            Err(e) => self.stop(offer, format!("cannot explore: {e}")),
         }
     }
 
@@ -764,7 +764,7 @@ impl Supervisor {
         let rewards = self.learner.rewards();
         let req = match self.request(&graph) {
             Ok(r) => r,
-            Err(e) => return self.stop(format!("the task: {e}")),
+            Err(e) => return self.stop(offer, format!("the task: {e}")),
         };
         let t0 = std::time::Instant::now();
         // The solver is a dependency: should it ever panic, this becomes a failed plan (the
@@ -795,23 +795,29 @@ impl Supervisor {
         let planned = match planned {
             Ok(r) => r,
             Err(panic) => {
-                return self.stop(format!(
-                    "planning failed: the planner panicked: {}",
-                    panic_message(panic.as_ref())
-                ));
+                return self.stop(
+                    offer,
+                    format!(
+                        "planning failed: the planner panicked: {}",
+                        panic_message(panic.as_ref())
+                    ),
+                );
             }
         };
         match planned {
             Ok((p, risk_sigma)) if p.gait.is_empty() => {
-                self.stop(match risk_sigma {
-                    None => "the best gait for the task is standing still".into(),
-                    Some(_) => format!(
-                        "no moving gait keeps the task's bounds with probability Phi({}) given \
+                self.stop(
+                    offer,
+                    match risk_sigma {
+                        None => "the best gait for the task is standing still".into(),
+                        Some(_) => format!(
+                            "no moving gait keeps the task's bounds with probability Phi({}) given \
                          the learned rewards' uncertainty (learning.risk_z): learn more samples \
                          per arc (learning.explore_repetitions) or lower risk_z",
-                        risk.z
-                    ),
-                });
+                            risk.z
+                        ),
+                    },
+                );
             }
             Ok((p, risk_sigma)) => {
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -839,7 +845,7 @@ impl Supervisor {
                     );
                 }
             }
-            Err(e) => self.stop(format!("planning failed: {e}")),
+            Err(e) => self.stop(offer, format!("planning failed: {e}")),
         }
     }
 
@@ -912,7 +918,7 @@ impl Supervisor {
                 }
                 self.stopped_why = None;
             }
-            Err(e) => self.stop(format!("the gait cannot be run: {e}")),
+            Err(e) => self.stop(offer, format!("the gait cannot be run: {e}")),
         }
     }
 
@@ -924,8 +930,11 @@ impl Supervisor {
         }
     }
 
-    fn stop(&mut self, why: String) {
+    /// No gait to run: the loop gets the stop program (every limb relaxed at the next
+    /// boundary), so a robot the status calls stopped does not walk its last gait on.
+    fn stop(&mut self, offer: &mut Offer<GaitProgram>, why: String) {
         warn!(reason = %why, mode = Mode::Stopped.name(), "no gait to run");
+        self.offer_stop_program(offer);
         self.status.waiting_for_poses = false;
         self.mode = Mode::Stopped;
         self.status.mode = Mode::Stopped;

@@ -378,7 +378,7 @@ impl Supervisor {
         })
     }
 
-    fn offer_stop_program(&mut self, offer: &mut Offer<GaitProgram>) {
+    pub(super) fn offer_stop_program(&mut self, offer: &mut Offer<GaitProgram>) {
         let generation = self.next_generation;
         self.next_generation += 1;
         match GaitProgram::stop(generation, self.model.limbs(), self.stuck()) {
