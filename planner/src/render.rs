@@ -130,8 +130,9 @@ pub fn svg(
         "<rect width=\"100%\" height=\"100%\" fill=\"white\"/><text x=\"10\" y=\"22\" font-size=\"15\">{}</text>",
         xml_escape(title)
     );
-    // An arc is drawn as a slightly bent curve so that a->b and b->a do not overlap.
-    let arc_path = |t: Transition| {
+    // An arc is drawn as a slightly bent curve so that a->b and b->a do not overlap: a quadratic
+    // Bezier from the edge of one state's circle to the other's.
+    let arc_curve = |t: Transition| {
         let (x1, y1) = pos(t.from);
         let (x2, y2) = pos(t.to);
         let (dx, dy) = (x2 - x1, y2 - y1);
@@ -141,17 +142,16 @@ pub fn svg(
         let (ex, ey) = (x2 - ux * node_r, y2 - uy * node_r);
         let bend = 0.12 * len;
         let (cx, cy) = ((sx + ex) / 2.0 - uy * bend, (sy + ey) / 2.0 + ux * bend);
-        // The curve's midpoint, where its label goes.
-        let (mx, my) = ((sx + 2.0 * cx + ex) / 4.0, (sy + 2.0 * cy + ey) / 4.0);
-        (
-            format!("M{sx:.1},{sy:.1} Q{cx:.1},{cy:.1} {ex:.1},{ey:.1}"),
-            (mx, my),
-        )
+        [(sx, sy), (cx, cy), (ex, ey)]
+    };
+    let path_d = |c: Curve| {
+        let [(sx, sy), (cx, cy), (ex, ey)] = c;
+        format!("M{sx:.1},{sy:.1} Q{cx:.1},{cy:.1} {ex:.1},{ey:.1}")
     };
     if n <= 16 {
         for t in graph.transitions() {
             if circ.uses(t) == 0 {
-                let (d, _) = arc_path(t);
+                let d = path_d(arc_curve(t));
                 let _ = writeln!(
                     out,
                     "<path d=\"{d}\" fill=\"none\" stroke=\"#ddd\" stroke-width=\"1\" marker-end=\"url(#arrow)\"/>"
@@ -159,23 +159,59 @@ pub fn svg(
             }
         }
     }
-    for (t, k) in circ.iter() {
-        let (d, (cx, cy)) = arc_path(t);
+    let arcs: Vec<(u32, Curve, String)> = circ
+        .iter()
+        .map(|(t, k)| {
+            let r = rewards
+                .and_then(|r| r.mean(t))
+                .map(|r| format!(" {}", reward_label(r)))
+                .unwrap_or_default();
+            (k, arc_curve(t), format!("x{k}{r}"))
+        })
+        .collect();
+    for (k, c, _) in &arcs {
         let _ = writeln!(
             out,
-            "<path d=\"{d}\" fill=\"none\" stroke=\"#c0392b\" stroke-width=\"{:.1}\" marker-end=\"url(#arrow-gait)\"/>",
-            1.5 + k as f64
-        );
-        let r = rewards
-            .and_then(|r| r.mean(t))
-            .map(|r| format!(" {}", reward_label(r)))
-            .unwrap_or_default();
-        let _ = writeln!(
-            out,
-            "<text x=\"{cx:.1}\" y=\"{cy:.1}\" font-size=\"10\" fill=\"#c0392b\" stroke=\"white\" stroke-width=\"3\" paint-order=\"stroke\" text-anchor=\"middle\">x{k}{}</text>",
-            xml_escape(&r)
+            "<path d=\"{}\" fill=\"none\" stroke=\"#c0392b\" stroke-width=\"{:.1}\" marker-end=\"url(#arrow-gait)\"/>",
+            path_d(*c),
+            1.5 + f64::from(*k)
         );
     }
+    // The labels go on top of every arc, each where it covers no other label, no state and
+    // as little of the gait's arcs as can be: two arcs between the same states, or arcs crossing
+    // near the middle, would otherwise put their labels on one another.
+    let nodes: Vec<(f64, f64)> = m.states().map(pos).collect();
+    let curves: Vec<Curve> = arcs.iter().map(|a| a.1).collect();
+    let canvas = LabelBox {
+        x0: 0.0,
+        y0: 30.0,
+        x1: width,
+        y1: size + 60.0,
+    };
+    let mut placed: Vec<LabelBox> = Vec::new();
+    let mut texts = String::new();
+    for (_, c, text) in &arcs {
+        let spot = place_label(text, *c, &curves, &nodes, node_r, &placed, canvas);
+        let (ax, ay) = bezier(*c, spot.along);
+        if spot.offset > 0.0 {
+            // Moved off its arc: a thin leader says whose label it is (drawn before every
+            // label, so that no leader crosses another's text).
+            let _ = writeln!(
+                out,
+                "<line x1=\"{ax:.1}\" y1=\"{ay:.1}\" x2=\"{:.1}\" y2=\"{:.1}\" stroke=\"#c0392b\" stroke-width=\"0.6\" stroke-opacity=\"0.7\"/>",
+                spot.anchor.0, spot.anchor.1
+            );
+        }
+        let _ = writeln!(
+            texts,
+            "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"{LABEL_FONT}\" fill=\"#c0392b\" stroke=\"white\" stroke-width=\"3\" paint-order=\"stroke\" text-anchor=\"middle\">{}</text>",
+            spot.text_x,
+            spot.text_y,
+            xml_escape(text)
+        );
+        placed.push(spot.bounds);
+    }
+    out.push_str(&texts);
     let on = circ.states();
     for s in m.states() {
         let (x, y) = pos(s);
@@ -201,6 +237,148 @@ pub fn svg(
     out.push_str(&strip.2);
     out.push_str("</svg>\n");
     out
+}
+
+/// A gait arc as drawn: a quadratic Bezier curve's start, control point and end.
+type Curve = [(f64, f64); 3];
+
+/// The gait arcs' label font (px, monospace: every character is 0.6 em wide).
+const LABEL_FONT: f64 = 10.0;
+
+/// An axis-aligned box in the picture's pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LabelBox {
+    x0: f64,
+    y0: f64,
+    x1: f64,
+    y1: f64,
+}
+
+impl LabelBox {
+    /// The box of `text` drawn centred on x with its baseline at y.
+    fn of_text(text: &str, x: f64, y: f64) -> LabelBox {
+        // 0.6 em a character, and the white halo (stroke-width 3) around it.
+        let w = text.chars().count() as f64 * 0.6 * LABEL_FONT + 3.0;
+        LabelBox {
+            x0: x - w / 2.0,
+            y0: y - 0.8 * LABEL_FONT - 1.5,
+            x1: x + w / 2.0,
+            y1: y + 0.25 * LABEL_FONT + 1.5,
+        }
+    }
+
+    fn overlap(&self, o: &LabelBox) -> f64 {
+        let w = (self.x1.min(o.x1) - self.x0.max(o.x0)).max(0.0);
+        let h = (self.y1.min(o.y1) - self.y0.max(o.y0)).max(0.0);
+        w * h
+    }
+
+    fn area(&self) -> f64 {
+        (self.x1 - self.x0) * (self.y1 - self.y0)
+    }
+
+    fn contains(&self, (x, y): (f64, f64)) -> bool {
+        (self.x0..=self.x1).contains(&x) && (self.y0..=self.y1).contains(&y)
+    }
+
+    /// Overlap with a circle, as the overlap with the square around it.
+    fn overlap_circle(&self, (x, y): (f64, f64), r: f64) -> f64 {
+        self.overlap(&LabelBox {
+            x0: x - r,
+            y0: y - r,
+            x1: x + r,
+            y1: y + r,
+        })
+    }
+}
+
+/// The point at parameter `t` of a quadratic Bezier curve.
+fn bezier([(sx, sy), (cx, cy), (ex, ey)]: Curve, t: f64) -> (f64, f64) {
+    let u = 1.0 - t;
+    (
+        u * u * sx + 2.0 * u * t * cx + t * t * ex,
+        u * u * sy + 2.0 * u * t * cy + t * t * ey,
+    )
+}
+
+/// Where one label goes: the point of its arc it belongs to (`along`), how far off the arc it
+/// was moved, the text's anchor and its box.
+struct LabelSpot {
+    along: f64,
+    offset: f64,
+    anchor: (f64, f64),
+    text_x: f64,
+    text_y: f64,
+    bounds: LabelBox,
+}
+
+/// The first spot, nearest its arc's middle, where `text` covers no placed label, no state and
+/// stays on the canvas, covering as few points of the gait's arcs as it can; failing that, the
+/// spot that overlaps least.
+fn place_label(
+    text: &str,
+    curve: Curve,
+    curves: &[Curve],
+    nodes: &[(f64, f64)],
+    node_r: f64,
+    placed: &[LabelBox],
+    canvas: LabelBox,
+) -> LabelSpot {
+    let samples: Vec<(f64, f64)> = curves
+        .iter()
+        .flat_map(|&c| (0..=24).map(move |i| bezier(c, f64::from(i) / 24.0)))
+        .collect();
+    let [(sx, sy), _, (ex, ey)] = curve;
+    let len = ((ex - sx).powi(2) + (ey - sy).powi(2)).sqrt().max(1e-9);
+    // Perpendicular to the chord, on the side the arc bends to first (away from its twin).
+    let (nx, ny) = (-(ey - sy) / len, (ex - sx) / len);
+    let mut best: (f64, Option<LabelSpot>) = (f64::INFINITY, None);
+    for offset in [0.0, 9.0, 18.0, 28.0, 40.0, 55.0, 75.0, 100.0, 130.0] {
+        for along in [0.5, 0.4, 0.6, 0.3, 0.7, 0.22, 0.78] {
+            let (ax, ay) = bezier(curve, along);
+            for side in [-1.0, 1.0] {
+                if offset == 0.0 && side > 0.0 {
+                    continue;
+                }
+                let (tx, ty) = (ax + side * nx * offset, ay + side * ny * offset);
+                // Centre the box on the spot: the baseline sits below the middle.
+                let text_y = ty + 0.3 * LABEL_FONT;
+                let bounds = LabelBox::of_text(text, tx, text_y);
+                let hard: f64 = placed.iter().map(|b| b.overlap(&bounds)).sum::<f64>()
+                    + nodes
+                        .iter()
+                        .map(|&p| bounds.overlap_circle(p, node_r + 2.0))
+                        .sum::<f64>()
+                    + (bounds.area() - bounds.overlap(&canvas));
+                let covered = samples.iter().filter(|&&p| bounds.contains(p)).count() as f64;
+                // A clear spot first, then as little arc covered as can be, then the nearest.
+                let cost = hard * 1e6 + covered * 50.0 + offset + 20.0 * (along - 0.5).abs();
+                let spot = LabelSpot {
+                    along,
+                    offset,
+                    anchor: (tx, ty),
+                    text_x: tx,
+                    text_y,
+                    bounds,
+                };
+                if best.1.is_none() || cost < best.0 {
+                    best = (cost, Some(spot));
+                }
+            }
+        }
+    }
+    // The first candidate (offset 0) always sets it.
+    best.1.unwrap_or_else(|| {
+        let (x, y) = bezier(curve, 0.5);
+        LabelSpot {
+            along: 0.5,
+            offset: 0.0,
+            anchor: (x, y),
+            text_x: x,
+            text_y: y,
+            bounds: LabelBox::of_text(text, x, y),
+        }
+    })
 }
 
 /// The gait as a strip of states, one picture per state like the paper's figures: each limb a
@@ -481,6 +659,118 @@ mod tests {
             .collect();
         let gait = Gait::from_walk(w, &g).unwrap();
         (m, g, r, gait)
+    }
+
+    /// The gait labels as drawn (`<text ... fill="#c0392b">`): their boxes, from the SVG.
+    fn label_boxes(svg: &str) -> Vec<(LabelBox, String)> {
+        let attr = |tag: &str, name: &str| -> f64 {
+            let at = tag.find(&format!(" {name}=\"")).unwrap() + name.len() + 3;
+            tag[at..at + tag[at..].find('"').unwrap()].parse().unwrap()
+        };
+        svg.lines()
+            .filter(|l| l.starts_with("<text") && l.contains("fill=\"#c0392b\""))
+            .map(|l| {
+                let text = &l[l.find('>').unwrap() + 1..l.rfind("</text>").unwrap()];
+                let b = LabelBox::of_text(text, attr(l, "x"), attr(l, "y"));
+                (b, text.to_string())
+            })
+            .collect()
+    }
+
+    /// Every gait label clear of every other and of every state's circle, and on the picture.
+    fn assert_labels_clear(svg: &str, arcs: usize) {
+        let labels = label_boxes(svg);
+        assert_eq!(labels.len(), arcs, "one label per gait arc");
+        let circles: Vec<(f64, f64, f64)> = svg
+            .lines()
+            .filter(|l| l.starts_with("<circle"))
+            .map(|l| {
+                let get = |n: &str| -> f64 {
+                    let at = l.find(&format!(" {n}=\"")).unwrap() + n.len() + 3;
+                    l[at..at + l[at..].find('"').unwrap()].parse().unwrap()
+                };
+                (get("cx"), get("cy"), get("r"))
+            })
+            .collect();
+        for (i, (a, ta)) in labels.iter().enumerate() {
+            assert!(a.x0 >= 0.0 && a.y0 >= 0.0, "{ta} off the picture: {a:?}");
+            for (b, tb) in &labels[i + 1..] {
+                assert!(a.overlap(b) == 0.0, "{ta:?} {a:?} covers {tb:?} {b:?}");
+            }
+            for &(x, y, r) in &circles {
+                // The nearest point of the box to the centre is outside the circle.
+                let nx = x.clamp(a.x0, a.x1) - x;
+                let ny = y.clamp(a.y0, a.y1) - y;
+                assert!(
+                    nx * nx + ny * ny > r * r,
+                    "{ta:?} {a:?} covers the state at ({x}, {y})"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_papers_gaits_have_labels_that_do_not_overlap() {
+        let (m, g, r, _) = setup();
+        let failed = g.clone().with_stuck_limb(m.stuck_limb(2, 0).unwrap());
+        for graph in [&g, &failed] {
+            for objective in crate::Objective::ALL {
+                let req = crate::optimize::PlanRequest::paper(objective);
+                let p = crate::optimize::plan(graph, &r, &req).unwrap();
+                let s = svg(graph, Some(&r), &p.gait, None, "paper");
+                assert_labels_clear(&s, p.gait.circulation().iter().count());
+            }
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(48))]
+        /// Any closed walk of up to 15 transitions on 3 or 4 limbs, with rewards of any size
+        /// (their labels up to 30 characters): the labels never overlap.
+        #[test]
+        fn labels_never_overlap(
+            limbs in 3usize..=4,
+            steps in proptest::collection::vec(0usize..16, 2..15),
+            seed in 0u64..1000,
+        ) {
+            let m = Model::sma(limbs).unwrap();
+            let n = m.state_count();
+            let states: Vec<State> = m.states().collect();
+            // Consecutive states differ, and the walk closes.
+            let mut walk = vec![states[0]];
+            for &k in &steps {
+                let next = states[k % n];
+                if next != *walk.last().unwrap() {
+                    walk.push(next);
+                }
+            }
+            if *walk.last().unwrap() != states[0] {
+                walk.push(states[0]);
+            }
+            let g = Graph::complete(m);
+            let gait = Gait::from_walk(walk, &g).unwrap();
+            // A reward table of continuous values, some large.
+            let mut csv = String::from("from,to,dx,dy,dtheta\n");
+            let mut x = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let mut next = || {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((x >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 200.0
+            };
+            for t in g.transitions() {
+                let _ = writeln!(
+                    csv,
+                    "{},{},{:.2},{:.2},{:.1}",
+                    m.format_state(t.from),
+                    m.format_state(t.to),
+                    next(),
+                    next(),
+                    next()
+                );
+            }
+            let r = Rewards::from_csv_inferred(&csv, 2).unwrap();
+            let s = svg(&g, Some(&r), &gait, None, "random");
+            assert_labels_clear(&s, gait.circulation().iter().count());
+        }
     }
 
     #[test]
