@@ -5,7 +5,8 @@ softgaitd drives simulated SMA boards (sma-sim) over CAN and learns from a synth
 learned, loses limb 2 and re-plans, gets it back, then goes to a goal behind a post, closed loop
 on the camera, which reports any collision, and stops. At the end it writes into
 --out: route.svg (the table, the post, the route planned last and the path walked),
-trajectory.svg (ground truth against the poses the daemon was sent and the ones it learned from),
+trajectory.svg and trajectory.pdf (one figure, with axes and time: ground truth against the poses
+the daemon was sent and the transition ends it learned from or rejected, the events marked),
 gait-graph.svg and gait-graph-limb-2-failed.svg (the daemon's live state graph with its gait,
 before and after the fault), learned-rewards.csv, observations.csv (the daemon's log of every
 transition's poses, sample and outcome), run.mcap (`softgait record`'s recording of the whole run:
@@ -17,8 +18,6 @@ Run it with ./demo (which sets up, builds and starts this through tests/vm/vcan-
 from __future__ import annotations
 
 import argparse
-import csv
-import html
 import itertools
 import math
 import shutil
@@ -41,6 +40,7 @@ from harness import (
     read_rewards,
     read_truth,
 )
+from harness.plots import trajectory_plot
 
 # The last act's table, around where the robot stands when it begins (the camera and the daemon
 # take it then, so a user's surface, which leaves the robot anywhere, gets the same act): a post of
@@ -84,82 +84,6 @@ def show_plan(s: Json, title: str) -> None:
     say(f"{title}: J(L) = ({j[0]:.1f}, {j[1]:.1f}, {j[2]:.1f}) over {len(p['walk']) - 1} "
         f"transitions, solved in {p['solve_ms']:.1f} ms")  # fmt: skip
     say(f"  gait: {' '.join(p['walk'])}")
-
-
-def trajectory_svg(
-    truth: Path, observations: Path, out: Path, events: list[tuple[int, str]]
-) -> None:
-    """Ground truth (line) against the published poses (dots) and the transition-end poses the
-    daemon took (rings: learned; crosses: rejected as outliers), with the events marked."""
-    transitions, frames = read_truth(truth)
-    ends: list[tuple[float, float, str]] = []
-    if observations.exists():
-        with observations.open() as f:
-            ends = [
-                (float(r["end_x"]), float(r["end_y"]), r["outcome"])
-                for r in csv.DictReader(f)
-                if r["end_x"] and r["outcome"] in ("learned", "restarted", "rejected")
-            ]
-    true_xy = [(float(f["x"]), float(f["y"])) for f in frames]
-    seen = [
-        (float(f["seen_x"]), float(f["seen_y"]))
-        for f in frames
-        if f.get("published") in ("1", "True", "true") and f.get("seen_x")
-    ]
-    pts = true_xy + seen or [(0.0, 0.0)]
-    x0, x1 = min(p[0] for p in pts), max(p[0] for p in pts)
-    y0, y1 = min(p[1] for p in pts), max(p[1] for p in pts)
-    w, h, m, top = 900, 600, 50, 110  # the title and legend live above `top`
-    scale = min((w - 2 * m) / max(x1 - x0, 1e-6), (h - m - top) / max(y1 - y0, 1e-6))
-
-    def tx(x: float, y: float) -> tuple[float, float]:
-        return m + (x - x0) * scale, h - m - (y - y0) * scale
-
-    line = " ".join(f"{a:.1f},{b:.1f}" for a, b in (tx(*p) for p in true_xy))
-    dots = "".join(
-        f'<circle cx="{a:.1f}" cy="{b:.1f}" r="1.6" fill="#e8710a" fill-opacity="0.6"/>'
-        for a, b in (tx(*p) for p in seen[::2])
-    )
-    for x, y, outcome in ends:
-        a, b = tx(x, y)
-        if outcome == "rejected":
-            dots += (
-                f'<path d="M{a - 4:.1f},{b - 4:.1f}l8,8m0,-8l-8,8" stroke="#c5221f" '
-                f'stroke-width="1.5"/>'
-            )
-        else:
-            dots += (
-                f'<circle cx="{a:.1f}" cy="{b:.1f}" r="3.5" fill="none" stroke="#188038" '
-                f'stroke-width="1.2"/>'
-            )
-    marks = ""
-    if true_xy:
-        a, b = tx(*true_xy[0])
-        marks += f'<text x="{a + 6:.1f}" y="{b + 16:.1f}" font-size="13">start</text>'
-    for t_ns, label in events:
-        before = [r for r in transitions if int(r["t_ns"]) <= t_ns]
-        if before:
-            a, b = tx(float(before[-1]["x"]), float(before[-1]["y"]))
-            marks += (
-                f'<circle cx="{a:.1f}" cy="{b:.1f}" r="6" fill="none" stroke="#c5221f" '
-                f'stroke-width="2"/><text x="{a + 9:.1f}" y="{b - 9:.1f}" font-size="13" '
-                f'fill="#c5221f">{html.escape(label)}</text>'
-            )
-    out.write_text(
-        f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" '
-        f'font-family="sans-serif"><rect width="100%" height="100%" fill="white"/>'
-        f'<text x="{m}" y="28" font-size="16">softgait demo: the robot on the table '
-        f"(table units; x right, y up)</text>"
-        f'<polyline points="{line}" fill="none" stroke="#1a73e8" stroke-width="2"/>{dots}{marks}'
-        f'<rect x="{w - 330}" y="40" width="300" height="66" fill="white" stroke="#999"/>'
-        f'<line x1="{w - 320}" y1="60" x2="{w - 290}" y2="60" stroke="#1a73e8" stroke-width="2"/>'
-        f'<text x="{w - 282}" y="64" font-size="12">ground truth (synthetic camera)</text>'
-        f'<circle cx="{w - 305}" cy="80" r="3" fill="#e8710a"/>'
-        f'<text x="{w - 282}" y="84" font-size="12">poses the daemon was sent (noisy)</text>'
-        f'<circle cx="{w - 305}" cy="98" r="3.5" fill="none" stroke="#188038"/>'
-        f'<text x="{w - 282}" y="102" font-size="12">transition ends it learned from</text>'
-        f"</svg>\n"
-    )
 
 
 def act_map(x: float, y: float, k: float) -> str:
@@ -321,7 +245,7 @@ def main() -> int:
         s = progress(robot, lambda s: s["plan"] and 2 in s["plan"]["stuck_limbs"]
                      and s["running_generation"] == s["plan"]["generation"],
                      "a gait without limb 2 runs", 120 * SLOW)  # fmt: skip
-        events.append((s["last_fault_ns"] or 0, "limb 2 fails"))
+        events.append((s["last_fault_ns"] or time.monotonic_ns(), "limb 2 fails"))
         say(f"  fault: {s['last_fault']}")
         lat = (s["adopted_ns"] - s["last_fault_ns"]) / 1e6 if s["last_fault_ns"] else float("nan")
         show_plan(s, f"re-planned without re-learning ({lat:.1f} ms fault -> new gait)")
@@ -354,12 +278,13 @@ def main() -> int:
     observations = robot.state / "observations.csv"
     if observations.exists():
         shutil.copy(observations, args.out / "observations.csv")
-    trajectory_svg(robot.truth, observations, args.out / "trajectory.svg", events)
+    trajectory_plot(robot.truth, observations, args.out / "trajectory.svg", events)
     rows = robot.transitions()
     say(f"done in {time.monotonic() - t_start:.0f} s: {len(rows)} transitions, the robot ended at "
         f"x {float(rows[-1]['x']):.1f}, y {float(rows[-1]['y']):.1f}")  # fmt: skip
-    for name in ("trajectory.svg", "route.svg", "gait-graph.svg", "gait-graph-limb-2-failed.svg",
-                 "learned-rewards.csv", "observations.csv", "run.mcap", "logs/"):  # fmt: skip
+    for name in ("trajectory.svg", "trajectory.pdf", "route.svg", "gait-graph.svg",
+                 "gait-graph-limb-2-failed.svg", "learned-rewards.csv", "observations.csv",
+                 "run.mcap", "logs/"):  # fmt: skip
         say(f"  {args.out / name}")
     if act_failed:
         say(f"demo: the last act failed: {act_failed}")
