@@ -484,6 +484,77 @@ pub fn request_line(
     Ok(reply)
 }
 
+/// The daemon's watch stream on a connection of its own: the status reply now, then each time
+/// the status changes (at least once a second), one line each.
+pub struct Watch {
+    stream: UnixStream,
+    /// What was read past the last line.
+    buf: Vec<u8>,
+    shown: String,
+}
+
+impl Watch {
+    /// Connects and asks to watch.
+    pub fn open(path: &std::path::Path, timeout: Duration) -> Result<Watch, CliError> {
+        let shown = path.display().to_string();
+        let stream = UnixStream::connect(path).map_err(|source| CliError::Connect {
+            path: shown.clone(),
+            source,
+        })?;
+        let io = |e: std::io::Error| CliError::Io {
+            path: shown.clone(),
+            what: format!("asking to watch: {e}"),
+        };
+        stream.set_write_timeout(Some(timeout)).map_err(io)?;
+        let line = format!("{}\n", Request::Watch.to_line());
+        send_all(&stream, line.as_bytes()).map_err(io)?;
+        Ok(Watch {
+            stream,
+            buf: Vec::new(),
+            shown,
+        })
+    }
+
+    /// The next line of the stream (without its newline), or None if none came within `wait`.
+    pub fn next_line(&mut self, wait: Duration) -> Result<Option<Vec<u8>>, CliError> {
+        let io = |what: String| CliError::Io {
+            path: self.shown.clone(),
+            what,
+        };
+        let deadline = Instant::now() + wait;
+        let mut chunk = [0u8; 16 * 1024];
+        loop {
+            if let Some(i) = self.buf.iter().position(|&b| b == b'\n') {
+                let line = self.buf[..i].to_vec();
+                self.buf.drain(..=i);
+                return Ok(Some(line));
+            }
+            if self.buf.len() > MAX_REPLY {
+                return Err(io(format!(
+                    "a watch line is longer than {} MiB: is this a softgaitd control socket?",
+                    MAX_REPLY >> 20
+                )));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            self.stream
+                .set_read_timeout(Some(left))
+                .map_err(|e| io(e.to_string()))?;
+            match self.stream.read(&mut chunk) {
+                Ok(0) => return Err(io("the daemon closed the watch stream".into())),
+                Ok(n) => self.buf.extend_from_slice(&chunk[..n]),
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
+                    return Ok(None);
+                }
+                Err(e) => return Err(io(format!("watching: {e}"))),
+            }
+        }
+    }
+}
+
 /// Runs one control subcommand; prints its result on stdout.
 pub fn run(cmd: ControlCommand) -> Result<(), CliError> {
     match cmd {

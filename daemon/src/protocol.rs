@@ -61,6 +61,9 @@ pub enum Request {
     Stop,
     /// The table, the planned route and the walked path, as SVG.
     Route,
+    /// The status now, and again on the same connection each time it changes (the watch
+    /// stream: every line a status reply, as `status` gives).
+    Watch,
 }
 
 /// Where `goto` goes. Lengths in the rewards' unit, angles in degrees.
@@ -164,7 +167,7 @@ pub enum RequestError {
     Version { client: u32 },
     #[error(
         "unknown command `{0}` (status, task, fault, rewards, gait, graph, map, goto, follow, \
-         stop, route)"
+         stop, route, watch)"
     )]
     UnknownCommand(String),
     #[error("`{cmd}` takes no `{field}`")]
@@ -269,6 +272,7 @@ impl Request {
             "graph" => Ok(Request::Graph),
             "stop" => Ok(Request::Stop),
             "route" => Ok(Request::Route),
+            "watch" => Ok(Request::Watch),
             "task" => {
                 let task = w.task.ok_or_else(|| missing("a `task` object"))?;
                 // Checked before the supervisor ever sees the task.
@@ -338,6 +342,7 @@ impl Request {
             }
             Request::Stop => "stop",
             Request::Route => "route",
+            Request::Watch => "watch",
         }
         .to_string();
         // A struct of strings, numbers and a task: serialising it cannot fail.
@@ -348,7 +353,12 @@ impl Request {
     pub fn is_read(&self) -> bool {
         matches!(
             self,
-            Request::Status | Request::Rewards | Request::Gait | Request::Graph | Request::Route
+            Request::Status
+                | Request::Rewards
+                | Request::Gait
+                | Request::Graph
+                | Request::Route
+                | Request::Watch
         )
     }
 }

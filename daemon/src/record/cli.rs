@@ -44,7 +44,8 @@ pub struct RecordArgs {
     /// Do not ask the daemon for its status (no events either).
     #[arg(long)]
     pub no_status: bool,
-    /// Seconds between two status requests (the events' resolution).
+    /// Seconds between two statuses on /status (the events come from every status the daemon's
+    /// watch stream sends).
     #[arg(long, value_name = "SECONDS", default_value_t = 0.5)]
     pub status_interval: f64,
     /// Stop after this many seconds.

@@ -1,7 +1,8 @@
 //! `softgait record`: the run as an MCAP file that opens in Foxglove. A process of its own, so
 //! the daemon keeps its hardening (no new files, no IP): it subscribes to the pose service like
-//! the daemon, reads every frame on the CAN bus from its own socket, and polls the control
-//! socket's status, whose changes become the run's events.
+//! the daemon, reads every frame on the CAN bus from its own socket, and reads the control
+//! socket's watch stream (the status each time it changes), whose changes become the run's
+//! events.
 //!
 //! Three reader threads feed one bounded queue; the calling thread writes the file, so a slow
 //! disk drops messages (counted, and said in the file and on stderr) instead of growing memory.
@@ -34,7 +35,7 @@ use driver_can::bus::{Bus, BusConfig, BusEvent, Filters};
 use driver_can::{Frame, Message};
 
 use crate::pose::{Pose, PoseServiceConfig, PoseSubscriber, PoseValidation};
-use crate::protocol::{Request, StatusReply, parse_reply};
+use crate::protocol::{StatusReply, parse_reply};
 
 /// Items in flight between the readers and the writer: seconds of a busy bus.
 const QUEUE: usize = 8192;
@@ -126,6 +127,9 @@ enum Item {
         at_ns: u64,
         raw: serde_json::Value,
         reply: Box<StatusReply>,
+        /// Written to `/status` (at most every `--status-interval`); every status makes its
+        /// events.
+        keep: bool,
     },
     Note {
         at_ns: u64,
@@ -381,8 +385,15 @@ fn write_item<W: std::io::Write + std::io::Seek>(
             frame,
             decoded,
         } => rec.can(rx_ns, &frame, decoded.as_ref().map_err(Clone::clone)),
-        Item::Status { at_ns, raw, reply } => {
-            rec.status(at_ns, &raw)?;
+        Item::Status {
+            at_ns,
+            raw,
+            reply,
+            keep,
+        } => {
+            if keep {
+                rec.status(at_ns, &raw)?;
+            }
             for e in changes(last.as_ref(), &reply) {
                 rec.event(at_ns, e.level, "softgaitd", &e.message)?;
             }
@@ -578,6 +589,9 @@ fn pose_reader(
     }
 }
 
+/// The daemon's status from its watch stream: every status it publishes makes its events
+/// (so no mode that lasted a fraction of a second is missed between two polls), and the
+/// `/status` topic keeps one at most every `every`.
 fn status_reader(
     socket: &Path,
     every: Duration,
@@ -585,49 +599,92 @@ fn status_reader(
     offer: &Offer,
     quit: &AtomicBool,
 ) {
-    let line = Request::Status.to_line();
     // Said once when the daemon becomes unreachable, once when it is back.
     let mut unreachable = false;
-    let mut next = Instant::now();
-    while !quit.load(Ordering::Relaxed) {
-        let now = Instant::now();
-        if now < next {
-            std::thread::sleep((next - now).min(Duration::from_millis(100)));
-            continue;
-        }
-        next = now + every;
-        let got = crate::cli_control::request_line(socket, &line, timeout)
-            .map_err(|e| e.to_string())
-            .and_then(|bytes| {
-                let reply: StatusReply = parse_reply(&bytes).map_err(|e| e.to_string())?;
-                let raw: serde_json::Value =
-                    serde_json::from_slice(&bytes).map_err(|e| e.to_string())?;
-                Ok((reply, raw))
-            });
-        let sent = match got {
-            Ok((reply, mut raw)) => {
-                if unreachable {
-                    unreachable = false;
-                    offer.note(Level::Info, "record", "the daemon answers again".into());
-                }
-                if let Some(o) = raw.as_object_mut() {
-                    o.remove("ok");
-                    o.remove("version");
-                }
-                offer.send(Item::Status {
-                    at_ns: now_ns(),
-                    raw,
-                    reply: Box::new(reply),
-                })
-            }
-            Err(e) if !unreachable => {
-                unreachable = true;
-                offer.note(Level::Warning, "record", format!("no status: {e}"))
-            }
-            Err(_) => true,
+    let mut kept: Option<Instant> = None;
+    let fail = |why: String, unreachable: &mut bool| {
+        let open = if *unreachable {
+            true
+        } else {
+            *unreachable = true;
+            offer.note(Level::Warning, "record", format!("no status: {why}"))
         };
-        if !sent {
-            return;
+        // Then again in a while, as a daemon restarting comes back.
+        let until = Instant::now() + Duration::from_millis(500);
+        while Instant::now() < until && !quit.load(Ordering::Relaxed) {
+            std::thread::sleep(BATCH);
+        }
+        open
+    };
+    while !quit.load(Ordering::Relaxed) {
+        let mut watch = match crate::cli_control::Watch::open(socket, timeout) {
+            Ok(w) => w,
+            Err(e) => {
+                if !fail(e.to_string(), &mut unreachable) {
+                    return;
+                }
+                continue;
+            }
+        };
+        // The daemon sends at least once a second: silence for `timeout` is a stuck daemon.
+        let mut last_line = Instant::now();
+        while !quit.load(Ordering::Relaxed) {
+            let bytes = match watch.next_line(BATCH) {
+                Ok(Some(b)) => b,
+                Ok(None) if last_line.elapsed() < timeout => continue,
+                Ok(None) => {
+                    let why = format!(
+                        "the watch stream said nothing for {:.0} s",
+                        timeout.as_secs_f64()
+                    );
+                    if !fail(why, &mut unreachable) {
+                        return;
+                    }
+                    break;
+                }
+                Err(e) => {
+                    if !fail(e.to_string(), &mut unreachable) {
+                        return;
+                    }
+                    break;
+                }
+            };
+            last_line = Instant::now();
+            let reply = parse_reply::<StatusReply>(&bytes).map_err(|e| e.to_string());
+            let raw =
+                serde_json::from_slice::<serde_json::Value>(&bytes).map_err(|e| e.to_string());
+            let (reply, mut raw) = match (reply, raw) {
+                (Ok(r), Ok(v)) => (r, v),
+                (Err(e), _) | (_, Err(e)) => {
+                    // A refusal (a daemon of another version) or garbage: said, and tried
+                    // again, as the daemon may be replaced.
+                    if !fail(e, &mut unreachable) {
+                        return;
+                    }
+                    break;
+                }
+            };
+            if unreachable {
+                unreachable = false;
+                offer.note(Level::Info, "record", "the daemon answers again".into());
+            }
+            if let Some(o) = raw.as_object_mut() {
+                o.remove("ok");
+                o.remove("version");
+            }
+            let keep = kept.is_none_or(|t| t.elapsed() >= every);
+            if keep {
+                kept = Some(Instant::now());
+            }
+            let sent = offer.send(Item::Status {
+                at_ns: now_ns(),
+                raw,
+                reply: Box::new(reply),
+                keep,
+            });
+            if !sent {
+                return;
+            }
         }
     }
 }

@@ -36,7 +36,8 @@ impl Command {
             | Request::Rewards
             | Request::Gait
             | Request::Graph
-            | Request::Route => {
+            | Request::Route
+            | Request::Watch => {
                 return None;
             }
         })
@@ -106,7 +107,8 @@ pub fn dispatch(
         Err(e) => return bad_request(e),
     };
     match req {
-        Request::Status => ok_line(&StatusReply {
+        // Here one reply a line: the watch stream's first (the socket thread sends the rest).
+        Request::Status | Request::Watch => ok_line(&StatusReply {
             status: sup.status().clone(),
             rt: loop_status.clone(),
         }),

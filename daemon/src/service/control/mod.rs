@@ -23,6 +23,10 @@
 //!   client makes room for a new one.
 //! - Replies come in request order; a read pipelined behind a command waits for its reply, so
 //!   it shows the command's effect.
+//! - `watch` makes the client a watcher: the status reply now, then each time the published
+//!   status changes, and at least every [`WATCH_EVERY`] (rendered once for all
+//!   watchers). A watcher with [`SOFT_UNSENT`] bytes unsent skips a line (each is a whole
+//!   status); one that reads nothing for [`STALL`] is dropped like any client.
 //!
 //! The parts, each using only those above it: `reply` (the reply lines), `command` (one command
 //! carried out on the supervisor: [`execute`]), `mailbox`, `snapshot` (what the supervisor
@@ -41,7 +45,7 @@ mod snapshot;
 pub use command::{Command, dispatch, execute};
 pub use mailbox::Mailbox;
 pub use reply::io_status;
-pub use serve::serve;
+pub use serve::{WATCH_EVERY, serve};
 pub use server::{ControlError, ControlServer, Reply};
 pub use snapshot::{Publisher, Shared, Snapshot};
 

@@ -1,23 +1,27 @@
 //! The socket thread's body: reads answered from the snapshot, commands through the mailbox.
 
 use super::command::Command;
-use super::reply::{bad_request, limb_error, status_reply, superseded_reply};
+use super::reply::{bad_request, limb_error, line_of, status_reply, superseded_reply};
 use super::server::{ControlServer, Reply};
 use super::snapshot::Shared;
 use crate::protocol::Request;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use tracing::info;
 
 /// How often a command's reply is looked for while a client awaits one.
 const REPLY_POLL: Duration = Duration::from_millis(5);
 /// How long the thread sleeps with no reply awaited, unless a client wakes it: also how soon it
-/// sees `stop`.
+/// sees `stop`, and a watcher a changed status.
 const IDLE_POLL: Duration = Duration::from_millis(50);
 
+/// The watch stream's status goes out when it changed, and at least this often: the watcher
+/// knows the daemon is alive, and sees the loop's counters move.
+pub const WATCH_EVERY: Duration = Duration::from_secs(1);
+
 /// The socket thread's body: serves `server` until `stop`, answering reads from the shared
-/// snapshot and passing commands through the mailbox.
+/// snapshot, passing commands through the mailbox and streaming the status to watchers.
 pub fn serve(
     mut server: ControlServer,
     shared: &Shared,
@@ -25,9 +29,22 @@ pub fn serve(
     stop: &AtomicBool,
 ) {
     let mut next_ticket = 1u64;
+    // The status the watchers were last sent, and when.
+    let mut watched: Option<(crate::protocol::Status, Instant)> = None;
     info!(socket = %server.path().display(), "control socket served");
     while !stop.load(Ordering::Acquire) {
         let snap = shared.snapshot();
+        if server.watchers() == 0 {
+            watched = None;
+        } else if watched
+            .as_ref()
+            .is_none_or(|(st, at)| *st != snap.status || at.elapsed() >= WATCH_EVERY)
+        {
+            // Rendered once for every watcher.
+            let line = line_of(status_reply(&snap.status, snap.rate_hz, stats));
+            server.broadcast(&line);
+            watched = Some((snap.status.clone(), Instant::now()));
+        }
         let more = server.pump(
             |line, waiting, next| {
                 let req = match Request::parse(line) {
@@ -40,6 +57,8 @@ pub fn serve(
                 }
                 Some(match req {
                     Request::Status => Reply::Now(status_reply(&snap.status, snap.rate_hz, stats)),
+                    // Its first line; the loop above sends the others.
+                    Request::Watch => Reply::Watch(status_reply(&snap.status, snap.rate_hz, stats)),
                     Request::Rewards => Reply::Line(Arc::clone(&snap.rewards)),
                     Request::Gait => Reply::Line(Arc::clone(&snap.gait)),
                     Request::Graph => Reply::Line(Arc::clone(&snap.graph)),

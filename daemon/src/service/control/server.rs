@@ -20,6 +20,9 @@ pub enum Reply {
     Now(String),
     Line(Arc<[u8]>),
     Later(u64),
+    /// This line now, and the client watches: it gets each line [`ControlServer::broadcast`]
+    /// sends from then on.
+    Watch(String),
 }
 
 enum Pending {
@@ -49,6 +52,8 @@ struct Client {
     stall: Duration,
     /// Dropped: a reason to log, or None for a plain close.
     gone: Option<Option<String>>,
+    /// It asked to watch: broadcast lines go to it too.
+    watching: bool,
 }
 
 impl Client {
@@ -193,6 +198,13 @@ impl ControlServer {
             deliver(c, &mut done);
             flush(c);
         }
+        self.drop_gone();
+        // Lines already read wait for the next pass: no need to wait for the socket then.
+        self.clients.iter().any(|c| c.more)
+    }
+
+    /// Removes the clients that are gone, logging why (rate-limited).
+    fn drop_gone(&mut self) {
         let log = &mut self.drop_log;
         self.clients.retain(|c| match &c.gone {
             None => true,
@@ -204,8 +216,6 @@ impl ControlServer {
             }
             Some(None) => false,
         });
-        // Lines already read wait for the next pass: no need to wait for the socket then.
-        self.clients.iter().any(|c| c.more)
     }
 
     fn accept(&mut self) {
@@ -245,6 +255,7 @@ impl ControlServer {
                         more: false,
                         stall: STALL,
                         gone: None,
+                        watching: false,
                     });
                 }
                 Err(e) if e.kind() == ErrorKind::Interrupted => continue,
@@ -252,6 +263,35 @@ impl ControlServer {
                 Err(_) => break,
             }
         }
+    }
+
+    /// Sends `line` to every watching client that has room for it: one with
+    /// [`SOFT_UNSENT`] bytes already waiting skips it (each line is a whole status, so the
+    /// next one it takes is the newest, and what it missed is in the counters), and one that
+    /// reads nothing is dropped after [`STALL`] like any client. Returns how many skipped it.
+    pub fn broadcast(&mut self, line: &Arc<[u8]>) -> usize {
+        let mut skipped = 0;
+        for c in self
+            .clients
+            .iter_mut()
+            .filter(|c| c.watching && c.gone.is_none())
+        {
+            if c.blocked() {
+                skipped += 1;
+                // A full buffer still counts toward the stall.
+                flush(c);
+                continue;
+            }
+            c.pending.push_back(Pending::Ready(Arc::clone(line)));
+            flush(c);
+        }
+        self.drop_gone();
+        skipped
+    }
+
+    /// How many clients watch.
+    pub fn watchers(&self) -> usize {
+        self.clients.iter().filter(|c| c.watching).count()
     }
 
     /// Waits up to `timeout` until a client or the listener is ready (poll(2)).
@@ -424,6 +464,10 @@ fn process_lines(
         match reply {
             Some(Reply::Now(v)) => c.pending.push_back(Pending::Ready(line_of(v))),
             Some(Reply::Line(bytes)) => c.pending.push_back(Pending::Ready(bytes)),
+            Some(Reply::Watch(v)) => {
+                c.pending.push_back(Pending::Ready(line_of(v)));
+                c.watching = true;
+            }
             Some(Reply::Later(t)) => {
                 c.pending.push_back(Pending::Waiting(t));
                 after_command(c);

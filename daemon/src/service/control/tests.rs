@@ -278,6 +278,108 @@ fn a_client_that_stops_reading_is_dropped_and_others_are_served() {
     assert_eq!(polite_answered, 3);
 }
 
+/// Serves one pass: `watch` lines become watchers (their first line `{"n":0}`), others echo.
+fn pump_watch(server: &mut ControlServer) {
+    server.pump(
+        |line, _, _| {
+            Some(if line.contains("watch") {
+                Reply::Watch(json!({"ok": true, "n": 0}).to_string())
+            } else {
+                Reply::Now(json!({"ok": true, "echo": line}).to_string())
+            })
+        },
+        &mut |_| {},
+    );
+}
+
+#[test]
+fn a_watcher_gets_each_status_and_one_that_never_reads_is_dropped() {
+    let path = sock("watch");
+    let mut server = ControlServer::bind(&path).unwrap();
+    server.set_stall(Duration::from_millis(300));
+    let mut watcher = UnixStream::connect(server.path()).unwrap();
+    watcher.write_all(b"{\"cmd\":\"watch\"}\n").unwrap();
+    // Watches, and never reads.
+    let mut deaf = UnixStream::connect(server.path()).unwrap();
+    deaf.write_all(b"{\"cmd\":\"watch\"}\n").unwrap();
+    for _ in 0..200 {
+        pump_watch(&mut server);
+        if server.watchers() == 2 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(server.watchers(), 2);
+    watcher
+        .set_read_timeout(Some(Duration::from_millis(20)))
+        .unwrap();
+    let mut reader = BufReader::new(watcher.try_clone().unwrap());
+    let mut got: Vec<Value> = Vec::new();
+    let mut read = |got: &mut Vec<Value>| {
+        let mut s = String::new();
+        while reader.read_line(&mut s).is_ok() && s.ends_with('\n') {
+            got.push(serde_json::from_str(&s).unwrap());
+            s.clear();
+        }
+    };
+    // Statuses of 20 kB, sent while the deaf one's buffers fill: the watcher gets each in
+    // order; the deaf one skips what does not fit and is dropped once it has read nothing for
+    // the stall time.
+    let filler = "x".repeat(20_000);
+    let (mut skipped, mut n) = (0, 0);
+    let t0 = std::time::Instant::now();
+    while server.watchers() == 2 && t0.elapsed() < Duration::from_secs(30) {
+        n += 1;
+        let line = super::reply::line_of(json!({"ok": true, "n": n, "pad": filler}).to_string());
+        skipped += server.broadcast(&line);
+        pump_watch(&mut server);
+        read(&mut got);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(
+        server.watchers(),
+        1,
+        "the watcher that never reads is still there"
+    );
+    assert!(
+        skipped > 0,
+        "the deaf watcher was never skipped: its buffer grew"
+    );
+    // The one that reads has had every line, and goes on getting them; a request on its
+    // connection is still answered.
+    watcher.write_all(b"{\"cmd\":\"echo\"}\n").unwrap();
+    server.broadcast(&super::reply::line_of(
+        json!({"ok": true, "n": n + 1}).to_string(),
+    ));
+    for _ in 0..200 {
+        pump_watch(&mut server);
+        read(&mut got);
+        if got.iter().any(|v| v.get("echo").is_some()) && got.last().unwrap()["n"] == json!(n + 1) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let ns: Vec<i64> = got.iter().filter_map(|v| v["n"].as_i64()).collect();
+    assert_eq!(ns, (0..=n + 1).collect::<Vec<_>>());
+    assert!(
+        got.iter().any(|v| v.get("echo").is_some()),
+        "{:?}",
+        got.len()
+    );
+    // Closing ends the watch.
+    drop(reader);
+    drop(watcher);
+    for _ in 0..200 {
+        pump_watch(&mut server);
+        server.broadcast(&super::reply::line_of("{\"ok\":true}".into()));
+        if server.watchers() == 0 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(server.watchers(), 0);
+}
+
 #[test]
 fn requests_parse_and_bad_ones_are_named() {
     let r = Request::parse(r#"{"cmd":"fault","action":"set","limb":2}"#).unwrap();
