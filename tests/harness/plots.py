@@ -12,9 +12,11 @@ from pathlib import Path
 import matplotlib as mpl
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
+from matplotlib.text import Annotation, Text
 
 from .robot import read_truth
 
@@ -26,6 +28,12 @@ LEARNED, REJECTED = ("learned", "restarted"), ("rejected",)
 MAX_SEEN = 1500
 # Event labels on the table stay legible over the path they sit on.
 LABEL_BOX = {"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8}
+# Where an event's label may go from its mark (points), nearest first: events close on the
+# table (a fault and a goal given where the robot stood) take different ones.
+OFFSETS = [(6, 7), (6, -14), (-8, 7), (-8, -14), (6, 20), (6, -27), (-8, 20), (-8, -27),
+           (6, 33), (6, -40), (-8, 33), (-8, -40)]  # fmt: skip
+# A thin line from a label to its mark, shown only when the label moved away.
+LEADER = {"arrowstyle": "-", "color": "tab:red", "lw": 0.5, "alpha": 0.6}
 
 
 def _ends(observations: Path) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
@@ -94,13 +102,12 @@ def _plan_view(
         ax.scatter(rx, ry, s=28, marker="x", c="tab:red", linewidths=1.2, zorder=4,
                    label="transition ends it rejected")  # fmt: skip
     ax.plot(x[:1], y[:1], ls="none", marker="s", ms=6, c="black", zorder=5, label="start")
-    for i, (_, ex, ey, label) in enumerate(events):
+    for _, ex, ey, label in events:
         ax.plot([ex], [ey], ls="none", marker="o", ms=7, mfc="none", mec="tab:red", mew=1.5,
                 zorder=6)  # fmt: skip
-        # Alternately above and below: events close on the table keep their labels apart.
-        dy = 7 if i % 2 == 0 else -13
-        ax.annotate(label, (ex, ey), xytext=(6, dy), textcoords="offset points", fontsize=8,
-                    color="tab:red", zorder=7, bbox=LABEL_BOX)  # fmt: skip
+        # Placed once the figure is laid out (`_spread_labels`).
+        ax.annotate(label, (ex, ey), xytext=OFFSETS[0], textcoords="offset points", fontsize=8,
+                    color="tab:red", zorder=7, bbox=LABEL_BOX, arrowprops=LEADER)  # fmt: skip
 
     ax.autoscale_view()  # add_collection does not rescale the axes by itself
     ax.set_aspect("equal", adjustable="datalim")
@@ -161,7 +168,29 @@ def trajectory_figure(truth: Path, observations: Path, events: list[tuple[int, s
     top, bottom = fig.subplots(2, 1, height_ratios=(3, 2))
     _plan_view(top, fig, t, x, y, frames, observations, placed)
     _against_time(bottom, t, x, y, placed)
+    _spread_labels(fig, top)
     return fig
+
+
+def _spread_labels(fig: Figure, ax: Axes) -> None:
+    """Moves each event label on `ax` to the first of OFFSETS where it covers no label placed
+    before it and not the legend; the layout (equal aspect, constrained) is known only once the
+    figure is drawn, so it is drawn first (without rendering)."""
+    renderer = FigureCanvasAgg(fig).get_renderer()  # type: ignore[no-untyped-call]
+    fig.draw_without_rendering()
+    legend = ax.get_legend()
+    taken = [legend.get_window_extent(renderer)] if legend else []
+    for ann in (c for c in ax.texts if isinstance(c, Annotation)):
+        for i, offset in enumerate(OFFSETS):
+            ann.xyann = offset
+            box = Text.get_window_extent(ann, renderer)  # the label, not its leader
+            if not any(box.overlaps(b) for b in taken) or i == len(OFFSETS) - 1:
+                break
+        if ann.xyann != OFFSETS[0] and ann.arrow_patch is not None:
+            ann.arrow_patch.set_visible(True)
+        elif ann.arrow_patch is not None:
+            ann.arrow_patch.set_visible(False)
+        taken.append(Text.get_window_extent(ann, renderer))
 
 
 def trajectory_plot(

@@ -8,8 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.text import Annotation, Text
 
-from harness.plots import trajectory_plot
+from harness.plots import trajectory_figure, trajectory_plot
 from softgait_vision.rewards import Pose2
 from softgait_vision.sim import Transition, TruthWriter
 
@@ -82,3 +84,21 @@ def test_truth_without_frames_names_the_file(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=re.escape(f"no frames in {truth}")):
         trajectory_plot(truth, tmp_path / "observations.csv", tmp_path / "t.svg", EVENTS)
     assert not (tmp_path / "t.svg").exists()
+
+
+def test_events_at_one_place_keep_their_labels_apart(tmp_path: Path) -> None:
+    # A fault, a repair and a goal given while the robot stood: three marks on one spot.
+    truth = tmp_path / "truth.csv"
+    write_walk(truth, None)
+    at = T0_NS + 4_000_000_000
+    events = [(at, "limb 2 fails"), (at + 1, "limb 2 back"), (at + 2, "goto"), (at + 3, "stop")]
+    fig = trajectory_figure(truth, tmp_path / "absent.csv", events)
+    renderer = FigureCanvasAgg(fig).get_renderer()  # type: ignore[no-untyped-call]
+    fig.draw_without_rendering()
+    plan = fig.axes[0]
+    # The labels' own boxes (an Annotation's extent includes its leader).
+    boxes = [Text.get_window_extent(a, renderer) for a in plan.texts if isinstance(a, Annotation)]
+    assert len(boxes) == len(events)
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            assert not a.overlaps(b), (a, b)
