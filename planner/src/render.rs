@@ -117,19 +117,6 @@ pub fn svg(
     let width = size.max(strip.0 + 20.0);
     let height = size + 70.0 + strip.1 + 20.0;
     let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{width:.0}\" height=\"{height:.0}\" viewBox=\"0 0 {width:.0} {height:.0}\" font-family=\"monospace\">"
-    );
-    out.push_str(
-        "<defs><marker id=\"arrow\" viewBox=\"0 0 10 10\" refX=\"9\" refY=\"5\" markerUnits=\"userSpaceOnUse\" markerWidth=\"8\" markerHeight=\"8\" orient=\"auto-start-reverse\"><path d=\"M0,0 L10,5 L0,10 z\" fill=\"#999\"/></marker>\
-<marker id=\"arrow-gait\" viewBox=\"0 0 10 10\" refX=\"9\" refY=\"5\" markerUnits=\"userSpaceOnUse\" markerWidth=\"14\" markerHeight=\"14\" orient=\"auto-start-reverse\"><path d=\"M0,0 L10,5 L0,10 z\" fill=\"#c0392b\"/></marker></defs>\n",
-    );
-    let _ = writeln!(
-        out,
-        "<rect width=\"100%\" height=\"100%\" fill=\"white\"/><text x=\"10\" y=\"22\" font-size=\"15\">{}</text>",
-        xml_escape(title)
-    );
     // An arc is drawn as a slightly bent curve so that a->b and b->a do not overlap: a quadratic
     // Bezier from the edge of one state's circle to the other's.
     let arc_curve = |t: Transition| {
@@ -179,19 +166,43 @@ pub fn svg(
     }
     // The labels go on top of every arc, each where it covers no other label, no state and
     // as little of the gait's arcs as can be: two arcs between the same states, or arcs crossing
-    // near the middle, would otherwise put their labels on one another.
+    // near the middle, would otherwise put their labels on one another. A label with no clear
+    // spot near its arc goes to a column right of the graph, with a leader. Above
+    // MAX_LABELLED_ARCS (an exploring circuit) labels would hide the picture: left out, said.
     let nodes: Vec<(f64, f64)> = m.states().map(pos).collect();
     let curves: Vec<Curve> = arcs.iter().map(|a| a.1).collect();
+    let samples: Vec<(f64, f64)> = curves
+        .iter()
+        .flat_map(|&c| (0..=24).map(move |i| bezier(c, f64::from(i) / 24.0)))
+        .collect();
     let canvas = LabelBox {
         x0: 0.0,
         y0: 30.0,
-        x1: width,
+        x1: size,
         y1: size + 60.0,
     };
     let mut placed: Vec<LabelBox> = Vec::new();
     let mut texts = String::new();
-    for (_, c, text) in &arcs {
-        let spot = place_label(text, *c, &curves, &nodes, node_r, &placed, canvas);
+    let mut column_y = 50.0;
+    let mut column_w: f64 = 0.0;
+    let labelled = arcs.len() <= MAX_LABELLED_ARCS;
+    for (_, c, text) in arcs.iter().filter(|_| labelled) {
+        let spot =
+            place_label(text, *c, &samples, &nodes, node_r, &placed, canvas).unwrap_or_else(|| {
+                // The column: every label there is below the one before, so none overlap.
+                let w = LabelBox::of_text(text, 0.0, 0.0).x1 * 2.0;
+                column_w = column_w.max(w);
+                let (x, y) = (size + 10.0 + w / 2.0, column_y);
+                column_y += 1.4 * LABEL_FONT;
+                LabelSpot {
+                    along: 0.5,
+                    offset: f64::INFINITY,
+                    anchor: (size + 10.0, y - 0.3 * LABEL_FONT),
+                    text_x: x,
+                    text_y: y,
+                    bounds: LabelBox::of_text(text, x, y),
+                }
+            });
         let (ax, ay) = bezier(*c, spot.along);
         if spot.offset > 0.0 {
             // Moved off its arc: a thin leader says whose label it is (drawn before every
@@ -211,7 +222,19 @@ pub fn svg(
         );
         placed.push(spot.bounds);
     }
+    if !labelled {
+        let _ = writeln!(
+            texts,
+            "<text x=\"10\" y=\"40\" font-size=\"11\" fill=\"#555\">{} arcs: their labels are left out (softgait rewards lists each)</text>",
+            arcs.len()
+        );
+    }
     out.push_str(&texts);
+    let width = if column_w > 0.0 {
+        width.max(size + 20.0 + column_w)
+    } else {
+        width
+    };
     let on = circ.states();
     for s in m.states() {
         let (x, y) = pos(s);
@@ -236,11 +259,29 @@ pub fn svg(
     }
     out.push_str(&strip.2);
     out.push_str("</svg>\n");
-    out
+    let mut head = String::new();
+    let _ = writeln!(
+        head,
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{width:.0}\" height=\"{height:.0}\" viewBox=\"0 0 {width:.0} {height:.0}\" font-family=\"monospace\">"
+    );
+    head.push_str(
+        "<defs><marker id=\"arrow\" viewBox=\"0 0 10 10\" refX=\"9\" refY=\"5\" markerUnits=\"userSpaceOnUse\" markerWidth=\"8\" markerHeight=\"8\" orient=\"auto-start-reverse\"><path d=\"M0,0 L10,5 L0,10 z\" fill=\"#999\"/></marker>\
+<marker id=\"arrow-gait\" viewBox=\"0 0 10 10\" refX=\"9\" refY=\"5\" markerUnits=\"userSpaceOnUse\" markerWidth=\"14\" markerHeight=\"14\" orient=\"auto-start-reverse\"><path d=\"M0,0 L10,5 L0,10 z\" fill=\"#c0392b\"/></marker></defs>\n",
+    );
+    let _ = writeln!(
+        head,
+        "<rect width=\"100%\" height=\"100%\" fill=\"white\"/><text x=\"10\" y=\"22\" font-size=\"15\">{}</text>",
+        xml_escape(title)
+    );
+    head + &out
 }
 
 /// A gait arc as drawn: a quadratic Bezier curve's start, control point and end.
 type Curve = [(f64, f64); 3];
+
+/// More gait arcs than this (an exploring circuit covers every arc) get no labels: they would
+/// hide the picture, and placing them costs the supervisor's thread, which renders the SVG.
+const MAX_LABELLED_ARCS: usize = 32;
 
 /// The gait arcs' label font (px, monospace: every character is 0.6 em wide).
 const LABEL_FONT: f64 = 10.0;
@@ -312,29 +353,25 @@ struct LabelSpot {
     bounds: LabelBox,
 }
 
-/// The first spot, nearest its arc's middle, where `text` covers no placed label, no state and
-/// stays on the canvas, covering as few points of the gait's arcs as it can; failing that, the
-/// spot that overlaps least.
+/// The best spot near its arc where `text` covers no placed label, no state and stays on the
+/// canvas: the first (nearest the arc's middle) that covers no point of the gait's arcs
+/// (`samples`), else the clear one covering fewest. None when no spot is clear.
 fn place_label(
     text: &str,
     curve: Curve,
-    curves: &[Curve],
+    samples: &[(f64, f64)],
     nodes: &[(f64, f64)],
     node_r: f64,
     placed: &[LabelBox],
     canvas: LabelBox,
-) -> LabelSpot {
-    let samples: Vec<(f64, f64)> = curves
-        .iter()
-        .flat_map(|&c| (0..=24).map(move |i| bezier(c, f64::from(i) / 24.0)))
-        .collect();
+) -> Option<LabelSpot> {
     let [(sx, sy), _, (ex, ey)] = curve;
     let len = ((ex - sx).powi(2) + (ey - sy).powi(2)).sqrt().max(1e-9);
     // Perpendicular to the chord, on the side the arc bends to first (away from its twin).
     let (nx, ny) = (-(ey - sy) / len, (ex - sx) / len);
-    let mut best: (f64, Option<LabelSpot>) = (f64::INFINITY, None);
-    for offset in [0.0, 9.0, 18.0, 28.0, 40.0, 55.0, 75.0, 100.0, 130.0] {
-        for along in [0.5, 0.4, 0.6, 0.3, 0.7, 0.22, 0.78] {
+    let mut best: Option<(f64, LabelSpot)> = None;
+    for offset in [0.0, 9.0, 18.0, 28.0, 40.0, 55.0, 75.0, 100.0, 130.0, 170.0] {
+        for along in [0.5, 0.4, 0.6, 0.3, 0.7, 0.22, 0.78, 0.15, 0.85] {
             let (ax, ay) = bezier(curve, along);
             for side in [-1.0, 1.0] {
                 if offset == 0.0 && side > 0.0 {
@@ -344,15 +381,15 @@ fn place_label(
                 // Centre the box on the spot: the baseline sits below the middle.
                 let text_y = ty + 0.3 * LABEL_FONT;
                 let bounds = LabelBox::of_text(text, tx, text_y);
-                let hard: f64 = placed.iter().map(|b| b.overlap(&bounds)).sum::<f64>()
-                    + nodes
+                let clear = bounds.overlap(&canvas) >= bounds.area() - 1e-9
+                    && placed.iter().all(|b| b.overlap(&bounds) == 0.0)
+                    && nodes
                         .iter()
-                        .map(|&p| bounds.overlap_circle(p, node_r + 2.0))
-                        .sum::<f64>()
-                    + (bounds.area() - bounds.overlap(&canvas));
-                let covered = samples.iter().filter(|&&p| bounds.contains(p)).count() as f64;
-                // A clear spot first, then as little arc covered as can be, then the nearest.
-                let cost = hard * 1e6 + covered * 50.0 + offset + 20.0 * (along - 0.5).abs();
+                        .all(|&p| bounds.overlap_circle(p, node_r + 2.0) == 0.0);
+                if !clear {
+                    continue;
+                }
+                let covered = samples.iter().filter(|&&p| bounds.contains(p)).count();
                 let spot = LabelSpot {
                     along,
                     offset,
@@ -361,24 +398,17 @@ fn place_label(
                     text_y,
                     bounds,
                 };
-                if best.1.is_none() || cost < best.0 {
-                    best = (cost, Some(spot));
+                if covered == 0 {
+                    return Some(spot);
+                }
+                let cost = covered as f64 * 50.0 + offset + 20.0 * (along - 0.5).abs();
+                if best.as_ref().is_none_or(|(c, _)| cost < *c) {
+                    best = Some((cost, spot));
                 }
             }
         }
     }
-    // The first candidate (offset 0) always sets it.
-    best.1.unwrap_or_else(|| {
-        let (x, y) = bezier(curve, 0.5);
-        LabelSpot {
-            along: 0.5,
-            offset: 0.0,
-            anchor: (x, y),
-            text_x: x,
-            text_y: y,
-            bounds: LabelBox::of_text(text, x, y),
-        }
-    })
+    best.map(|(_, s)| s)
 }
 
 /// The gait as a strip of states, one picture per state like the paper's figures: each limb a
@@ -692,8 +722,15 @@ mod tests {
                 (get("cx"), get("cy"), get("r"))
             })
             .collect();
+        let width: f64 = {
+            let at = svg.find(" width=\"").unwrap() + 8;
+            svg[at..at + svg[at..].find('"').unwrap()].parse().unwrap()
+        };
         for (i, (a, ta)) in labels.iter().enumerate() {
-            assert!(a.x0 >= 0.0 && a.y0 >= 0.0, "{ta} off the picture: {a:?}");
+            assert!(
+                a.x0 >= 0.0 && a.y0 >= 0.0 && a.x1 <= width,
+                "{ta} off the picture: {a:?}"
+            );
             for (b, tb) in &labels[i + 1..] {
                 assert!(a.overlap(b) == 0.0, "{ta:?} {a:?} covers {tb:?} {b:?}");
             }
@@ -723,8 +760,92 @@ mod tests {
         }
     }
 
+    /// A closed walk through `steps` (state indices, consecutive repeats dropped) from state 0
+    /// on `limbs` limbs, with continuous rewards of up to +-100 from `seed`: its labels clear.
+    fn check_random_walk(limbs: usize, steps: &[usize], seed: u64) -> String {
+        let m = Model::sma(limbs).unwrap();
+        let n = m.state_count();
+        let states: Vec<State> = m.states().collect();
+        let mut walk = vec![states[0]];
+        for &k in steps {
+            let next = states[k % n];
+            if next != *walk.last().unwrap() {
+                walk.push(next);
+            }
+        }
+        if *walk.last().unwrap() != states[0] {
+            walk.push(states[0]);
+        }
+        let g = Graph::complete(m);
+        let gait = Gait::from_walk(walk, &g).unwrap();
+        let mut csv = String::from("from,to,dx,dy,dtheta\n");
+        let mut x = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let mut next = || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((x >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 200.0
+        };
+        for t in g.transitions() {
+            let _ = writeln!(
+                csv,
+                "{},{},{:.2},{:.2},{:.1}",
+                m.format_state(t.from),
+                m.format_state(t.to),
+                next(),
+                next(),
+                next()
+            );
+        }
+        let r = Rewards::from_csv_inferred(&csv, 2).unwrap();
+        let s = svg(&g, Some(&r), &gait, None, "random");
+        assert_labels_clear(&s, gait.circulation().iter().count());
+        s
+    }
+
+    #[test]
+    fn labels_with_no_clear_spot_by_their_arc_go_to_the_column() {
+        // Found by the property test: spots by the arcs alone left two labels overlapping.
+        let _ = check_random_walk(4, &[4, 11, 12, 13, 11, 13], 46);
+        // Found by searching walks: 15 arcs with one label that has no clear spot by its arc.
+        let steps = [12, 1, 5, 13, 11, 12, 9, 6, 12, 13, 10, 12, 12, 1, 12];
+        let s = check_random_walk(4, &steps, 119);
+        let column = label_boxes(&s).iter().filter(|(b, _)| b.x0 > 640.0).count();
+        assert!(column > 0, "no label in the column");
+    }
+
+    #[test]
+    fn an_exploring_circuit_is_drawn_without_labels_and_says_so() {
+        // Every arc: i -> j -> i for each pair, from 0 back to 0.
+        let (m, g, r, _) = setup();
+        let states: Vec<State> = m.states().collect();
+        let mut walk = vec![states[0]];
+        for i in 0..8 {
+            if *walk.last().unwrap() != states[i] {
+                walk.push(states[i]);
+            }
+            for j in i + 1..8 {
+                walk.extend([states[j], states[i]]);
+            }
+        }
+        if *walk.last().unwrap() != states[0] {
+            walk.push(states[0]);
+        }
+        let gait = Gait::from_walk(walk, &g).unwrap();
+        assert_eq!(gait.circulation().iter().count(), 56);
+        let s = svg(&g, Some(&r), &gait, None, "exploring");
+        assert_labels_clear(&s, 0);
+        assert!(
+            s.contains("56 arcs: their labels are left out"),
+            "{}",
+            &s[..400]
+        );
+    }
+
     proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(48))]
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
         /// Any closed walk of up to 15 transitions on 3 or 4 limbs, with rewards of any size
         /// (their labels up to 30 characters): the labels never overlap.
         #[test]
@@ -733,43 +854,7 @@ mod tests {
             steps in proptest::collection::vec(0usize..16, 2..15),
             seed in 0u64..1000,
         ) {
-            let m = Model::sma(limbs).unwrap();
-            let n = m.state_count();
-            let states: Vec<State> = m.states().collect();
-            // Consecutive states differ, and the walk closes.
-            let mut walk = vec![states[0]];
-            for &k in &steps {
-                let next = states[k % n];
-                if next != *walk.last().unwrap() {
-                    walk.push(next);
-                }
-            }
-            if *walk.last().unwrap() != states[0] {
-                walk.push(states[0]);
-            }
-            let g = Graph::complete(m);
-            let gait = Gait::from_walk(walk, &g).unwrap();
-            // A reward table of continuous values, some large.
-            let mut csv = String::from("from,to,dx,dy,dtheta\n");
-            let mut x = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            let mut next = || {
-                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((x >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 200.0
-            };
-            for t in g.transitions() {
-                let _ = writeln!(
-                    csv,
-                    "{},{},{:.2},{:.2},{:.1}",
-                    m.format_state(t.from),
-                    m.format_state(t.to),
-                    next(),
-                    next(),
-                    next()
-                );
-            }
-            let r = Rewards::from_csv_inferred(&csv, 2).unwrap();
-            let s = svg(&g, Some(&r), &gait, None, "random");
-            assert_labels_clear(&s, gait.circulation().iter().count());
+            let _ = check_random_walk(limbs, &steps, seed);
         }
     }
 
