@@ -744,6 +744,33 @@ fn when_standing_still_is_the_plan_the_robot_stands() {
 }
 
 #[test]
+fn a_task_that_cannot_be_planned_leaves_the_robot_walking_its_gait() {
+    // x of at least 1000 a period: no gait of 15 transitions gets there.
+    let dir = temp_dir("badtask");
+    let mut w = World::new(config(&dir, true));
+    w.run_until(3.0, |_| false);
+    assert_eq!(w.sup.mode(), Mode::Walking);
+    let before = w.sup.task().clone();
+    let mut task = before.clone();
+    task.objective = planner::Objective::PlusY;
+    task.eps_x = Some(planner::Bound {
+        lo: 1000.0,
+        hi: 2000.0,
+    });
+    let superseded = w.offer.superseded();
+    assert!(w.sup.set_task(task, &mut w.offer).is_err());
+    assert_eq!(w.sup.task(), &before);
+    assert_eq!(w.sup.mode(), Mode::Walking, "{:?}", w.sup.status());
+    // No stop program was offered on the way (it would have been replaced by the old task's
+    // gait before the loop took it here; on the robot the loop could take it in between).
+    assert_eq!(w.offer.superseded(), superseded);
+    let t0 = w.ex.stats.transitions;
+    w.run_until(3.0, |_| false);
+    assert!(w.ex.stats.transitions > t0 + 3, "walking on");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_flapping_limb_is_held_out_of_the_gait_longer_each_time() {
     use softgait::supervisor::{FLAP_HOLD_MAX_NS, FLAP_HOLD_NS, flap_hold_ns};
     assert_eq!((flap_hold_ns(1), flap_hold_ns(2)), (0, FLAP_HOLD_NS));

@@ -104,6 +104,10 @@ pub struct Supervisor {
     /// Standing by request, or after a goal: only a new task or goal moves the robot (a fault
     /// or a recovered limb re-plans nothing).
     held: bool,
+    /// Set while [`Supervisor::set_task`] tries a new task: a plan that fails then is no stop,
+    /// as the old task is planned again at once (offering the stop program first could let the
+    /// loop take it in between, and relax every limb of a robot that walks on).
+    trying_task: bool,
     /// Whether the loop held a fresh pose at the last [`Supervisor::sense`].
     poses_live: bool,
     /// Whether the last transition had poses at both ends (what the log's "open-loop" and
@@ -187,6 +191,7 @@ impl Supervisor {
             stopped_why: None,
             nav: Navigator::default(),
             held: false,
+            trying_task: false,
             poses_live: false,
             transition_fresh: false,
             state_dir,
@@ -335,7 +340,9 @@ impl Supervisor {
         if self.mode == Mode::Navigating {
             self.nav_cancel("a task replaced the goal");
         }
+        self.trying_task = true;
         self.replan(offer, "task changed");
+        self.trying_task = false;
         if self.mode == Mode::Stopped {
             // Keep walking the old task rather than standing still on a bad request.
             let why = self.status.last_error.clone().unwrap_or_default();
@@ -934,7 +941,9 @@ impl Supervisor {
     /// boundary), so a robot the status calls stopped does not walk its last gait on.
     fn stop(&mut self, offer: &mut Offer<GaitProgram>, why: String) {
         warn!(reason = %why, mode = Mode::Stopped.name(), "no gait to run");
-        self.offer_stop_program(offer);
+        if !self.trying_task {
+            self.offer_stop_program(offer);
+        }
         self.status.waiting_for_poses = false;
         self.mode = Mode::Stopped;
         self.status.mode = Mode::Stopped;
