@@ -490,6 +490,8 @@ pub struct Watch {
     stream: UnixStream,
     /// What was read past the last line.
     buf: Vec<u8>,
+    /// How much of `buf` is known to hold no newline (each read is scanned once).
+    scanned: usize,
     shown: String,
 }
 
@@ -511,6 +513,7 @@ impl Watch {
         Ok(Watch {
             stream,
             buf: Vec::new(),
+            scanned: 0,
             shown,
         })
     }
@@ -524,11 +527,14 @@ impl Watch {
         let deadline = Instant::now() + wait;
         let mut chunk = [0u8; 16 * 1024];
         loop {
-            if let Some(i) = self.buf.iter().position(|&b| b == b'\n') {
-                let line = self.buf[..i].to_vec();
-                self.buf.drain(..=i);
+            if let Some(i) = self.buf[self.scanned..].iter().position(|&b| b == b'\n') {
+                let end = self.scanned + i;
+                let line = self.buf[..end].to_vec();
+                self.buf.drain(..=end);
+                self.scanned = 0;
                 return Ok(Some(line));
             }
+            self.scanned = self.buf.len();
             if self.buf.len() > MAX_REPLY {
                 return Err(io(format!(
                     "a watch line is longer than {} MiB: is this a softgaitd control socket?",

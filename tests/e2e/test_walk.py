@@ -282,10 +282,14 @@ def test_the_recording_holds_the_run(robot: Robot) -> None:
     )
     # A pose reaches the recorder late when the guest stalls: kept. One overwritten in the
     # subscriber's 16-frame buffer by a longer stall is lost, and the recording says how many
-    # (the camera's sequence has a gap): each missing end pose must be among those.
+    # (the camera's sequence has a gap), as it says what its own queue dropped: each missing
+    # end pose must be among those.
     lost_note = r"camera frames lost \(gaps in the camera's sequence\), (\d+) in all"
     said_lost = [int(g.group(1)) for e in rec.events() if (g := re.search(lost_note, e))]
-    lost = said_lost[-1] if said_lost else 0
+    # And what the recorder's own queue dropped (said at the end), poses among it.
+    dropped_note = r"(\d+) messages dropped"
+    said_dropped = [int(g.group(1)) for e in rec.events() if (g := re.search(dropped_note, e))]
+    lost = (said_lost[-1] if said_lost else 0) + sum(said_dropped)
     print(f"recording: {found}/{len(ends)} learned transitions' end poses, {lost} frames lost")
     assert len(ends) > 50 and found >= 0.8 * len(ends), f"{found} of {len(ends)} end poses"
     assert len(ends) - found <= lost, f"{len(ends) - found} end poses missing, {lost} said lost"

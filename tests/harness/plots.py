@@ -113,8 +113,8 @@ def _plan_view(
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (table units)")
     ax.set_ylabel("y (table units)")
-    ax.set_title("plan view", fontsize=10)
     ax.grid(True, lw=0.4, alpha=0.5)
+    ax.set_title("plan view", fontsize=10)
     ax.legend(loc="best", fontsize=7.5, framealpha=0.9, markerscale=1.5)
 
 
@@ -179,7 +179,13 @@ def _spread_labels(fig: Figure, ax: Axes) -> None:
     renderer = FigureCanvasAgg(fig).get_renderer()  # type: ignore[no-untyped-call]
     fig.draw_without_rendering()
     legend = ax.get_legend()
-    taken = [legend.get_window_extent(renderer)] if legend else []
+    taken = []
+    if legend:
+        box = legend.get_window_extent(renderer)
+        # Held where "best" put it now: left to itself it would be chosen again at each save,
+        # after the labels were placed clear of it, and could land on one of them.
+        legend.set_loc(tuple(ax.transAxes.inverted().transform((box.x0, box.y0))))
+        taken.append(box)
     for ann in (c for c in ax.texts if isinstance(c, Annotation)):
         for i, offset in enumerate(OFFSETS):
             ann.xyann = offset

@@ -99,6 +99,9 @@ def test_events_at_one_place_keep_their_labels_apart(tmp_path: Path) -> None:
     # The labels' own boxes (an Annotation's extent includes its leader).
     boxes = [Text.get_window_extent(a, renderer) for a in plan.texts if isinstance(a, Annotation)]
     assert len(boxes) == len(events)
+    legend = plan.get_legend()
+    assert legend is not None
+    boxes.append(legend.get_window_extent(renderer))  # and none covers the legend
     for i, a in enumerate(boxes):
         for b in boxes[i + 1 :]:
             assert not a.overlaps(b), (a, b)

@@ -1,5 +1,5 @@
-//! The run's events, found by comparing two status replies: what changed between two polls of
-//! the control socket becomes one log message each (a mode, a gait with its walk, a fault with
+//! The run's events, found by comparing two status replies: what changed between two statuses
+//! of the control socket's watch stream becomes one log message each (a mode, a gait with its walk, a fault with
 //! its cause, a re-plan, a drift, learning progress, the camera and the bus).
 
 use super::writer::Level;

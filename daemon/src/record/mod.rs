@@ -61,9 +61,10 @@ pub struct RecordOptions {
     pub can: Option<String>,
     /// The pose service; `None`: no poses.
     pub pose: Option<PoseServiceConfig>,
-    /// How often the status is asked for.
+    /// At most how often a status goes to `/status` (every one makes its events).
     pub status_interval: Duration,
-    /// How long one status request may take.
+    /// How long the watch stream may be silent (the daemon sends one a second) before the
+    /// daemon counts as unreachable and the stream is opened again.
     pub status_timeout: Duration,
     /// Stop after this long (else at SIGINT/SIGTERM, `stop`).
     pub duration: Option<Duration>,

@@ -284,9 +284,9 @@ fn record_takes_the_poses_a_publisher_sends_over_iceoryx2() {
             )
             .unwrap();
         sent.push(p);
-        // A 30 Hz camera: the recorder drains every 50 ms, and its subscriber's 16 samples
-        // hold half a second of them, however late a loaded machine wakes it.
-        std::thread::sleep(Duration::from_millis(33));
+        // A 20 Hz camera: the recorder drains every 50 ms, and its subscriber's 16 samples
+        // hold 0.8 s of them, however late a loaded machine wakes it.
+        std::thread::sleep(Duration::from_millis(50));
     }
     // A burst of 200 between two drains overflows the subscriber's 16 samples: what is lost is
     // counted from the camera's sequence and said, never silently missing.

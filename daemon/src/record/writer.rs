@@ -21,7 +21,7 @@ pub mod topic {
     /// foxglove.Log: the run's events (modes, gaits, faults, re-plans, drift, learning, poses
     /// refused) and the recorder's own.
     pub const EVENTS: &str = "/events";
-    /// softgait.Status: the daemon's status reply, polled.
+    /// softgait.Status: the daemon's status reply, from its watch stream.
     pub const STATUS: &str = "/status";
 }
 

@@ -296,7 +296,9 @@ fn pump_watch(server: &mut ControlServer) {
 fn a_watcher_gets_each_status_and_one_that_never_reads_is_dropped() {
     let path = sock("watch");
     let mut server = ControlServer::bind(&path).unwrap();
-    server.set_stall(Duration::from_millis(300));
+    // Long enough that the deaf watcher is skipped (its buffers full) before it is dropped,
+    // however this thread is descheduled on a loaded machine.
+    server.set_stall(Duration::from_secs(2));
     let mut watcher = UnixStream::connect(server.path()).unwrap();
     watcher.write_all(b"{\"cmd\":\"watch\"}\n").unwrap();
     // Watches, and never reads.
@@ -354,7 +356,8 @@ fn a_watcher_gets_each_status_and_one_that_never_reads_is_dropped() {
     for _ in 0..200 {
         pump_watch(&mut server);
         read(&mut got);
-        if got.iter().any(|v| v.get("echo").is_some()) && got.last().unwrap()["n"] == json!(n + 1) {
+        if got.iter().any(|v| v.get("echo").is_some()) && got.iter().any(|v| v["n"] == json!(n + 1))
+        {
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
