@@ -247,15 +247,13 @@ pub fn record(opts: &RecordOptions, stop: &AtomicBool) -> Result<RecordSummary, 
         handles: readers,
         quit,
         dropped: offer.dropped.clone(),
+        frames_lost,
     };
     drop(offer);
     let result = write_file(&path, &part, opts.duration, stop, &rx, &mut readers);
     // After a failed write too.
     readers.stop();
-    result.map(|s| RecordSummary {
-        camera_frames_lost: frames_lost.load(Ordering::Relaxed),
-        ..s
-    })
+    result
 }
 
 /// Writes what the readers send into `part`, until told to stop, then finishes and renames it.
@@ -344,15 +342,18 @@ fn write_file(
         events: counts[3],
         statuses: counts[4],
         dropped: lost,
-        camera_frames_lost: 0,
+        // The readers have stopped: the pose reader's last count is in.
+        camera_frames_lost: readers.frames_lost.load(Ordering::Relaxed),
     })
 }
 
-/// The reader threads, their stop flag and the queue's count of what did not fit.
+/// The reader threads, their stop flag, the queue's count of what did not fit and the pose
+/// reader's count of camera frames lost.
 struct Readers {
     handles: Vec<std::thread::JoinHandle<()>>,
     quit: Arc<AtomicBool>,
     dropped: Arc<AtomicU64>,
+    frames_lost: Arc<AtomicU64>,
 }
 
 impl Readers {
@@ -563,14 +564,7 @@ fn pose_reader(
         let lost = sub.stats().frames_lost;
         frames_lost.store(lost, Ordering::Relaxed);
         if lost > said_lost && said_at.elapsed() >= Duration::from_secs(1) {
-            open &= offer.note(
-                Level::Warning,
-                "pose",
-                format!(
-                    "{} camera frames lost (gaps in the camera's sequence), {lost} in all",
-                    lost - said_lost
-                ),
-            );
+            open &= note_lost(offer, said_lost, lost);
             (said_lost, said_at) = (lost, Instant::now());
         }
         if !open {
@@ -578,21 +572,25 @@ fn pose_reader(
         }
     }
     let lost = sub.stats().frames_lost;
+    frames_lost.store(lost, Ordering::Relaxed);
     if lost > said_lost {
-        offer.note(
-            Level::Warning,
-            "pose",
-            format!(
-                "{} camera frames lost (gaps in the camera's sequence), {lost} in all",
-                lost - said_lost
-            ),
-        );
+        note_lost(offer, said_lost, lost);
     }
+}
+
+/// Says the camera frames lost since `said` of `lost` in all.
+fn note_lost(offer: &Offer, said: u64, lost: u64) -> bool {
+    let text = format!(
+        "{} camera frames lost (gaps in the camera's sequence), {lost} in all",
+        lost - said
+    );
+    offer.note(Level::Warning, "pose", text)
 }
 
 /// The daemon's status from its watch stream: every status it publishes makes its events
 /// (so no mode that lasted a fraction of a second is missed between two polls), and the
-/// `/status` topic keeps one at most every `every`.
+/// `/status` topic keeps one at most every `every`. A stream that cannot be opened or breaks
+/// is said once, and opened again every 0.5 s (a daemon restarting comes back).
 fn status_reader(
     socket: &Path,
     every: Duration,
@@ -603,91 +601,101 @@ fn status_reader(
     // Said once when the daemon becomes unreachable, once when it is back.
     let mut unreachable = false;
     let mut kept: Option<Instant> = None;
-    let fail = |why: String, unreachable: &mut bool| {
-        let open = if *unreachable {
-            true
-        } else {
-            *unreachable = true;
-            offer.note(Level::Warning, "record", format!("no status: {why}"))
-        };
-        // Then again in a while, as a daemon restarting comes back.
-        let until = Instant::now() + Duration::from_millis(500);
-        while Instant::now() < until && !quit.load(Ordering::Relaxed) {
-            std::thread::sleep(BATCH);
-        }
-        open
-    };
     while !quit.load(Ordering::Relaxed) {
-        let mut watch = match crate::cli_control::Watch::open(socket, timeout) {
-            Ok(w) => w,
-            Err(e) => {
-                if !fail(e.to_string(), &mut unreachable) {
-                    return;
-                }
-                continue;
-            }
+        let ended = match crate::cli_control::Watch::open(socket, timeout) {
+            Ok(mut watch) => read_watch(
+                &mut watch,
+                every,
+                timeout,
+                offer,
+                quit,
+                &mut kept,
+                &mut unreachable,
+            ),
+            Err(e) => StreamEnd::Broken(e.to_string()),
         };
-        // The daemon sends at least once a second: silence for `timeout` is a stuck daemon.
-        let mut last_line = Instant::now();
-        while !quit.load(Ordering::Relaxed) {
-            let bytes = match watch.next_line(BATCH) {
-                Ok(Some(b)) => b,
-                Ok(None) if last_line.elapsed() < timeout => continue,
-                Ok(None) => {
-                    let why = format!(
-                        "the watch stream said nothing for {:.0} s",
-                        timeout.as_secs_f64()
-                    );
-                    if !fail(why, &mut unreachable) {
+        match ended {
+            StreamEnd::Quit => return,
+            StreamEnd::Broken(why) => {
+                if !unreachable {
+                    unreachable = true;
+                    if !offer.note(Level::Warning, "record", format!("no status: {why}")) {
                         return;
                     }
-                    break;
                 }
-                Err(e) => {
-                    if !fail(e.to_string(), &mut unreachable) {
-                        return;
-                    }
-                    break;
+                let until = Instant::now() + Duration::from_millis(500);
+                while Instant::now() < until && !quit.load(Ordering::Relaxed) {
+                    std::thread::sleep(BATCH);
                 }
-            };
-            last_line = Instant::now();
-            let reply = parse_reply::<StatusReply>(&bytes).map_err(|e| e.to_string());
-            let raw =
-                serde_json::from_slice::<serde_json::Value>(&bytes).map_err(|e| e.to_string());
-            let (reply, mut raw) = match (reply, raw) {
-                (Ok(r), Ok(v)) => (r, v),
-                (Err(e), _) | (_, Err(e)) => {
-                    // A refusal (a daemon of another version) or garbage: said, and tried
-                    // again, as the daemon may be replaced.
-                    if !fail(e, &mut unreachable) {
-                        return;
-                    }
-                    break;
-                }
-            };
-            if unreachable {
-                unreachable = false;
-                offer.note(Level::Info, "record", "the daemon answers again".into());
-            }
-            if let Some(o) = raw.as_object_mut() {
-                o.remove("ok");
-                o.remove("version");
-            }
-            let keep = kept.is_none_or(|t| t.elapsed() >= every);
-            if keep {
-                kept = Some(Instant::now());
-            }
-            let sent = offer.send(Item::Status {
-                at_ns: now_ns(),
-                raw,
-                reply: Box::new(reply),
-                keep,
-            });
-            if !sent {
-                return;
             }
         }
     }
+}
+
+/// Why [`read_watch`] returned.
+enum StreamEnd {
+    /// Told to stop, or the writer is gone.
+    Quit,
+    /// The stream closed, went silent for the timeout, or sent what is not a status.
+    Broken(String),
+}
+
+/// Sends each status of the stream to the writer until it breaks or the recorder stops.
+fn read_watch(
+    watch: &mut crate::cli_control::Watch,
+    every: Duration,
+    timeout: Duration,
+    offer: &Offer,
+    quit: &AtomicBool,
+    kept: &mut Option<Instant>,
+    unreachable: &mut bool,
+) -> StreamEnd {
+    // The daemon sends at least once a second: silence for `timeout` is a stuck daemon.
+    let mut last_line = Instant::now();
+    while !quit.load(Ordering::Relaxed) {
+        let bytes = match watch.next_line(BATCH) {
+            Ok(Some(b)) => b,
+            Ok(None) if last_line.elapsed() < timeout => continue,
+            Ok(None) => {
+                let s = timeout.as_secs_f64();
+                return StreamEnd::Broken(format!("the watch stream said nothing for {s:.0} s"));
+            }
+            Err(e) => return StreamEnd::Broken(e.to_string()),
+        };
+        last_line = Instant::now();
+        // A refusal (a daemon of another version) or garbage breaks the stream: the daemon may
+        // be replaced.
+        let reply = match parse_reply::<StatusReply>(&bytes) {
+            Ok(r) => r,
+            Err(e) => return StreamEnd::Broken(e.to_string()),
+        };
+        let mut raw = match serde_json::from_slice::<serde_json::Value>(&bytes) {
+            Ok(v) => v,
+            Err(e) => return StreamEnd::Broken(e.to_string()),
+        };
+        if *unreachable {
+            *unreachable = false;
+            offer.note(Level::Info, "record", "the daemon answers again".into());
+        }
+        if let Some(o) = raw.as_object_mut() {
+            o.remove("ok");
+            o.remove("version");
+        }
+        let keep = kept.is_none_or(|t| t.elapsed() >= every);
+        if keep {
+            *kept = Some(Instant::now());
+        }
+        let sent = offer.send(Item::Status {
+            at_ns: now_ns(),
+            raw,
+            reply: Box::new(reply),
+            keep,
+        });
+        if !sent {
+            return StreamEnd::Quit;
+        }
+    }
+    StreamEnd::Quit
 }
 
 #[cfg(test)]

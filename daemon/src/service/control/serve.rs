@@ -36,9 +36,8 @@ pub fn serve(
         let snap = shared.snapshot();
         if server.watchers() == 0 {
             watched = None;
-        } else if watched
-            .as_ref()
-            .is_none_or(|(st, at)| *st != snap.status || at.elapsed() >= WATCH_EVERY)
+        } else if let Some((st, at)) = &watched
+            && (*st != snap.status || at.elapsed() >= WATCH_EVERY)
         {
             // Rendered once for every watcher.
             let line = line_of(status_reply(&snap.status, snap.rate_hz, stats));
@@ -58,7 +57,11 @@ pub fn serve(
                 Some(match req {
                     Request::Status => Reply::Now(status_reply(&snap.status, snap.rate_hz, stats)),
                     // Its first line; the loop above sends the others.
-                    Request::Watch => Reply::Watch(status_reply(&snap.status, snap.rate_hz, stats)),
+                    Request::Watch => {
+                        // What the watchers have now: the next goes out when it changes.
+                        watched.get_or_insert_with(|| (snap.status.clone(), Instant::now()));
+                        Reply::Watch(status_reply(&snap.status, snap.rate_hz, stats))
+                    }
                     Request::Rewards => Reply::Line(Arc::clone(&snap.rewards)),
                     Request::Gait => Reply::Line(Arc::clone(&snap.gait)),
                     Request::Graph => Reply::Line(Arc::clone(&snap.graph)),
