@@ -990,8 +990,13 @@ pub fn render_status(r: &StatusReply) -> String {
     ));
     let can = &l.io.can;
     line(format!(
-        "can:         rx {} tx {} invalid {} errors {} bus-off {}",
-        can.rx_frames, can.tx_frames, can.invalid_frames, can.error_frames, can.bus_off
+        "can:         rx {} tx {} invalid {} dropped {} errors {} bus-off {}",
+        can.rx_frames,
+        can.tx_frames,
+        can.invalid_frames,
+        can.rx_dropped,
+        can.error_frames,
+        can.bus_off
     ));
     if let Some(n) = &s.navigation {
         line(format!("navigation:  {}", nav_line(n)));

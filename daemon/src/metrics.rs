@@ -109,6 +109,11 @@ pub fn render(r: &StatusReply, format: Format) -> String {
             c.tx_dropped,
         ),
         (
+            "softgait_can_rx_dropped_frames",
+            "CAN frames the kernel dropped before the daemon read them (receive buffer full).",
+            c.rx_dropped,
+        ),
+        (
             "softgait_can_invalid_frames",
             "CAN frames received that do not decode.",
             c.invalid_frames,
@@ -478,6 +483,7 @@ mod tests {
                         rx_frames: 1000,
                         tx_frames: 2000,
                         tx_dropped: 1,
+                        rx_dropped: 7,
                         invalid_frames: 2,
                         error_frames: 3,
                         bus_off: false,
@@ -541,6 +547,7 @@ mod tests {
             "softgait_can_rx_frames_total 1000",
             "softgait_can_tx_dropped_frames_total 1",
             "softgait_can_invalid_frames_total 2",
+            "softgait_can_rx_dropped_frames_total 7",
             "softgait_can_bus_offs_total 1",
             "softgait_can_state{state=\"error-active\"} 0",
             "softgait_can_state{state=\"error-warning\"} 1",

@@ -776,6 +776,9 @@ pub struct CanStatus {
     pub rx_frames: u64,
     pub tx_frames: u64,
     pub tx_dropped: u64,
+    /// Frames the kernel dropped before the loop read them (its receive buffer was full).
+    #[serde(default)]
+    pub rx_dropped: u64,
     pub invalid_frames: u64,
     pub error_frames: u64,
     pub bus_off: bool,
@@ -944,6 +947,7 @@ mod tests {
                     rx_frames: 1,
                     tx_frames: 2,
                     tx_dropped: 0,
+                    rx_dropped: 4,
                     invalid_frames: 3,
                     error_frames: 0,
                     bus_off: false,
@@ -1045,6 +1049,7 @@ mod tests {
         assert_eq!(v["status"]["plan"]["kind"], "task");
         assert_eq!(v["status"]["coverage"][1], 56);
         assert_eq!(v["loop"]["io"]["can"]["invalid_frames"], 3);
+        assert_eq!(v["loop"]["io"]["can"]["rx_dropped"], 4);
         assert_eq!(v["loop"]["io"]["vision"]["rejected_malformed"], 1);
         let v: serde_json::Value =
             serde_json::from_str(&ok_line(&CommandReply::superseded("task request"))).unwrap();
@@ -1077,7 +1082,10 @@ mod tests {
                 "{key}"
             );
         }
+        let can = v["loop"]["io"]["can"].as_object_mut().unwrap();
+        assert!(can.remove("rx_dropped").is_some());
         let r: StatusReply = parse_reply(v.to_string().as_bytes()).unwrap();
+        assert_eq!(r.rt.io.can.rx_dropped, 0);
         assert_eq!((r.status.faults, r.status.replans), (0, 0));
         assert_eq!(r.rt.latency, None);
         assert_eq!(r.status.drifts, 1);

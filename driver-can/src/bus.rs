@@ -10,13 +10,16 @@
 //! - Error frames (bus-off, error passive, warnings, restarted) arrive as [`BusEvent::Error`].
 //! - Every frame carries its kernel receive timestamp (`SO_TIMESTAMPNS`), converted to
 //!   CLOCK_MONOTONIC nanoseconds, the clock the daemon uses everywhere.
+//! - Frames the kernel dropped because the socket's receive buffer was full (the reader fell
+//!   behind a flood) are counted (`SO_RXQ_OVFL`, [`BusStats::rx_dropped`]): a lost frame is
+//!   never silent. The kernel tells the count with the next frame it queues after the drops.
 //! - The interface going down or vanishing is an event ([`BusEvent::Down`]); the bus then
 //!   retries every `reopen_interval` and reports [`BusEvent::Reopened`] once it is back up.
 
 use crate::protocol::{
     self, DecodeError, FC_COMMAND, FC_EMCY, FC_HEARTBEAT, FC_STATUS, Frame, Message,
 };
-use socketcan::{CanFilter, CanFrame, CanSocket, EmbeddedFrame, Frame as _, Socket, SocketOptions};
+use socketcan::{CanFilter, CanSocket, EmbeddedFrame, Socket, SocketOptions};
 use std::ffi::CString;
 use std::io;
 use std::os::fd::{AsRawFd, RawFd};
@@ -239,6 +242,8 @@ pub struct BusStats {
     pub rx_error_frames: u64,
     pub tx_frames: u64,
     pub tx_dropped: u64,
+    /// Frames the kernel dropped before we read them: the receive buffer was full.
+    pub rx_dropped: u64,
     pub downs: u64,
     pub reopens: u64,
 }
@@ -254,6 +259,8 @@ pub struct Bus {
     down_errno: Option<i32>,
     last_attempt_ns: u64,
     stats: BusStats,
+    /// `rx_dropped` of the sockets before the current one (a reopened socket counts from 0).
+    dropped_before: u64,
 }
 
 fn clock_ns(clock: libc::clockid_t) -> u64 {
@@ -279,6 +286,78 @@ fn is_gone(errno: i32) -> bool {
     matches!(errno, libc::ENETDOWN | libc::ENODEV | libc::ENXIO)
 }
 
+/// One frame as `recvmsg` gave it, with what its control messages said.
+struct Received {
+    frame: libc::can_frame,
+    /// `SO_TIMESTAMPNS`: arrival, CLOCK_REALTIME nanoseconds.
+    stamp: Option<u64>,
+    /// `SO_RXQ_OVFL`: frames this socket dropped so far (absent while none were).
+    dropped: Option<u32>,
+}
+
+/// Aligned for `cmsghdr`; room for a timespec and a u32 with their headers, and to spare.
+#[repr(C, align(8))]
+struct ControlBuffer([u8; 128]);
+
+/// Reads one classic CAN frame with its control messages, on the stack. (socketcan's
+/// `read_frame_with_timestamps` does not pass `SO_RXQ_OVFL` on.)
+fn receive(fd: RawFd) -> io::Result<Received> {
+    // SAFETY: can_frame is plain data; all-zero is a valid value.
+    let mut frame: libc::can_frame = unsafe { std::mem::zeroed() };
+    let mut iov = libc::iovec {
+        iov_base: (&raw mut frame).cast(),
+        iov_len: std::mem::size_of::<libc::can_frame>(),
+    };
+    let mut control = ControlBuffer([0; 128]);
+    // SAFETY: msghdr is plain data; the fields set below point at live buffers of the stated
+    // lengths, which outlive the call.
+    let mut msg: libc::msghdr = unsafe { std::mem::zeroed() };
+    msg.msg_iov = &raw mut iov;
+    msg.msg_iovlen = 1;
+    msg.msg_control = control.0.as_mut_ptr().cast();
+    msg.msg_controllen = control.0.len() as _;
+    // SAFETY: see above; recvmsg writes at most the lengths given.
+    let n = unsafe { libc::recvmsg(fd, &raw mut msg, libc::MSG_DONTWAIT) };
+    if n < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    if usize::try_from(n).ok() != Some(std::mem::size_of::<libc::can_frame>()) {
+        return Err(io::Error::from(io::ErrorKind::InvalidData));
+    }
+    let mut out = Received {
+        frame,
+        stamp: None,
+        dropped: None,
+    };
+    // SAFETY: the CMSG_* walk stays within msg_controllen, which the kernel set; each payload
+    // is read unaligned and only when its cmsg_len covers it.
+    unsafe {
+        let mut cmsg = libc::CMSG_FIRSTHDR(&raw const msg);
+        while !cmsg.is_null() {
+            let (level, kind, len) = ((*cmsg).cmsg_level, (*cmsg).cmsg_type, (*cmsg).cmsg_len);
+            let data = libc::CMSG_DATA(cmsg);
+            let covers = |size: usize| len >= libc::CMSG_LEN(size as u32) as usize;
+            match (level, kind) {
+                (libc::SOL_SOCKET, libc::SO_TIMESTAMPNS)
+                    if covers(std::mem::size_of::<libc::timespec>()) =>
+                {
+                    let t = std::ptr::read_unaligned(data.cast::<libc::timespec>());
+                    out.stamp = u64::try_from(t.tv_sec).ok().map(|s| {
+                        s.saturating_mul(1_000_000_000)
+                            .saturating_add(t.tv_nsec as u64)
+                    });
+                }
+                (libc::SOL_SOCKET, libc::SO_RXQ_OVFL) if covers(4) => {
+                    out.dropped = Some(std::ptr::read_unaligned(data.cast::<u32>()));
+                }
+                _ => {}
+            }
+            cmsg = libc::CMSG_NXTHDR(&raw const msg, cmsg);
+        }
+    }
+    Ok(out)
+}
+
 impl Bus {
     /// Opens the interface. It must exist; it may be down (then the bus waits for it).
     pub fn open(cfg: BusConfig) -> Result<Bus, OpenError> {
@@ -292,6 +371,7 @@ impl Bus {
             down_errno: None,
             last_attempt_ns: monotonic_ns(),
             stats: BusStats::default(),
+            dropped_before: 0,
         };
         let sock = bus.open_socket()?;
         bus.sock = Some(sock);
@@ -352,6 +432,8 @@ impl Bus {
             | err::RESTARTED;
         sock.set_error_filter(mask).map_err(err)?;
         sock.set_recv_timestamp(true).map_err(err)?;
+        sock.set_socket_option_int(libc::SOL_SOCKET, libc::SO_RXQ_OVFL, 1)
+            .map_err(err)?;
         if self.cfg.rcvbuf_bytes > 0 {
             let v = i32::try_from(self.cfg.rcvbuf_bytes).unwrap_or(i32::MAX);
             sock.set_socket_option_int(libc::SOL_SOCKET, libc::SO_RCVBUF, v)
@@ -382,6 +464,7 @@ impl Bus {
 
     fn went_down(&mut self, errno: i32) -> BusEvent {
         self.sock = None;
+        self.dropped_before = self.stats.rx_dropped;
         self.stats.downs += 1;
         self.last_attempt_ns = monotonic_ns();
         BusEvent::Down { errno }
@@ -428,7 +511,7 @@ impl Bus {
             let Some(sock) = self.sock.as_ref() else {
                 break;
             };
-            let (frame, ts) = match sock.read_frame_with_timestamps() {
+            let rx = match receive(sock.as_raw_fd()) {
                 Ok(x) => x,
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
@@ -445,22 +528,24 @@ impl Bus {
                 }
             };
             frames += 1;
+            if let Some(dropped) = rx.dropped {
+                self.stats.rx_dropped = self.dropped_before + u64::from(dropped);
+            }
             let at = RxTime {
-                mono_ns: ts
-                    .socket
-                    .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
-                    .map(|d| (d.as_nanos() as i128 - offset).clamp(0, u64::MAX as i128) as u64)
+                mono_ns: rx
+                    .stamp
+                    .map(|t| (t as i128 - offset).clamp(0, u64::MAX as i128) as u64)
                     .unwrap_or(mono),
             };
-            on_event(self.classify(&frame, at));
+            on_event(self.classify(&rx.frame, at));
             n += 1;
         }
         n
     }
 
-    fn classify(&mut self, frame: &CanFrame, at: RxTime) -> BusEvent {
-        let word = frame.id_word();
-        let data = frame.data();
+    fn classify(&mut self, frame: &libc::can_frame, at: RxTime) -> BusEvent {
+        let word = frame.can_id;
+        let data = &frame.data[..usize::from(frame.can_dlc).min(8)];
         if word & CAN_ERR_FLAG != 0 {
             self.stats.rx_error_frames += 1;
             return BusEvent::Error {

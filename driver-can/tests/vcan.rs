@@ -585,6 +585,66 @@ fn garbage_and_a_babbling_board_do_not_disturb_good_frames() {
     assert!(st.rx_invalid >= u64::from(bad_16 + bad_other));
 }
 
+/// A reader that falls behind a flood loses frames in the kernel, and says how many: every frame
+/// sent is either read or counted in `rx_dropped` (SO_RXQ_OVFL). Before, the loss was silent.
+#[test]
+#[ignore = "needs vcan: run through tests/vm/vcan-run (tests/run does)"]
+fn frames_a_flood_overflows_are_counted_as_dropped() {
+    let _g = serial();
+    let mut tx = Bus::open(BusConfig::new(&iface(), Filters::ALL)).unwrap();
+    let mut rx = Bus::open(BusConfig::new(&iface(), Filters::DAEMON)).unwrap();
+    // Far more than the default receive buffer holds (a few hundred frames), unread meanwhile.
+    let flood: u32 = 3000;
+    let (mut sent, mut waits) = (0u32, 0u32);
+    while sent < flood {
+        match tx.send_frame(&Frame::new(0x1FF, &[sent as u8]).unwrap()) {
+            Ok(()) => sent += 1,
+            Err(driver_can::bus::SendError::QueueFull) if waits < 10_000 => {
+                waits += 1;
+                std::thread::sleep(Duration::from_micros(200));
+            }
+            Err(e) => panic!("sending frame {sent}: {e:?}"),
+        }
+    }
+    let mut ours = 0u32;
+    let mut read_all = |rx: &mut Bus| loop {
+        let mut n = 0;
+        rx.drain(|e| {
+            n += 1;
+            if let BusEvent::Invalid { frame, .. } = e
+                && frame.id == 0x1FF
+            {
+                ours += 1;
+            }
+        });
+        if n == 0 {
+            break;
+        }
+    };
+    read_all(&mut rx);
+    // The kernel stamps its drop count on the next frame it queues: the frames already in the
+    // buffer were queued before the drops. On a live bus the next heartbeat carries it.
+    tx.send_frame(&Frame::new(0x1FF, &[0]).unwrap()).unwrap();
+    std::thread::sleep(Duration::from_millis(20));
+    read_all(&mut rx);
+    let flood = flood + 1;
+    let st = rx.stats();
+    println!(
+        "flood of {flood}: {ours} read, {} dropped by the kernel",
+        st.rx_dropped
+    );
+    assert!(
+        st.rx_dropped > 0,
+        "{ours} of {flood} read and none dropped: no overflow?"
+    );
+    assert!(ours > 0 && ours < flood, "{ours} of {flood} read");
+    assert!(
+        u64::from(ours) + st.rx_dropped >= u64::from(flood),
+        "{flood} sent, {ours} read, {} counted dropped: some lost silently",
+        st.rx_dropped
+    );
+}
+
 /// Every test vector crosses vcan: valid frames decode as specified, invalid ones give their
 /// error kind, and the kernel filter keeps identifiers that are not ours away entirely.
 #[test]

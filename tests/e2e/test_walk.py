@@ -440,9 +440,12 @@ def test_garbage_floods_bad_poses_and_garbled_requests(robot: Robot) -> None:
     io = s["loop"].get("io") or {}
     can_io, vision = io.get("can") or {}, io.get("vision") or {}
     can0 = (s0["loop"].get("io") or {}).get("can") or {}
-    assert can_io.get("invalid_frames", 0) - can0.get("invalid_frames", 0) >= 4000, (
-        f"4000 garbage frames not counted: {can_io}"
-    )
+    # Each garbage frame is counted: as invalid, or as dropped by the kernel when the flood
+    # outran the daemon's receive buffer (a starved guest does not read every 10 ms).
+    invalid = can_io.get("invalid_frames", 0) - can0.get("invalid_frames", 0)
+    dropped = can_io.get("rx_dropped", 0) - can0.get("rx_dropped", 0)
+    print(f"4000 garbage frames: {invalid} counted invalid, {dropped} dropped by the kernel")
+    assert invalid > 0 and invalid + dropped >= 4000, f"4000 garbage frames not counted: {can_io}"
     assert vision.get("rejected_malformed", 0) >= 2, f"NaN/inf poses not rejected: {vision}"
     # The old pose and the three teleports come from a second source while the camera is live:
     # refused as such; or, when the flood above stalled the camera past the stale time (it can,

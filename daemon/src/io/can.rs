@@ -400,6 +400,7 @@ impl CanHardware {
         st.can_rx_frames.store(s.rx_frames, Ordering::Relaxed);
         st.can_tx_frames.store(s.tx_frames, Ordering::Relaxed);
         st.can_tx_dropped.store(s.tx_dropped, Ordering::Relaxed);
+        st.can_rx_dropped.store(s.rx_dropped, Ordering::Relaxed);
         st.can_invalid_frames.store(s.rx_invalid, Ordering::Relaxed);
         st.can_error_frames
             .store(s.rx_error_frames, Ordering::Relaxed);

@@ -9,6 +9,8 @@ pub struct IoStats {
     pub can_rx_frames: AtomicU64,
     pub can_tx_frames: AtomicU64,
     pub can_tx_dropped: AtomicU64,
+    /// Dropped by the kernel before the loop read them (the socket's receive buffer was full).
+    pub can_rx_dropped: AtomicU64,
     pub can_invalid_frames: AtomicU64,
     pub can_error_frames: AtomicU64,
     pub can_bus_off: AtomicBool,

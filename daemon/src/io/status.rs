@@ -13,6 +13,7 @@ impl IoStats {
                 "rx_frames": r(&self.can_rx_frames),
                 "tx_frames": r(&self.can_tx_frames),
                 "tx_dropped": r(&self.can_tx_dropped),
+                "rx_dropped": r(&self.can_rx_dropped),
                 "invalid_frames": r(&self.can_invalid_frames),
                 "error_frames": r(&self.can_error_frames),
                 "bus_off": self.can_bus_off.load(Ordering::Relaxed),

@@ -103,6 +103,7 @@ pub fn io_status(io: &crate::io::IoStats, now_ns: u64) -> IoStatus {
             rx_frames: r(&io.can_rx_frames),
             tx_frames: r(&io.can_tx_frames),
             tx_dropped: r(&io.can_tx_dropped),
+            rx_dropped: r(&io.can_rx_dropped),
             invalid_frames: r(&io.can_invalid_frames),
             error_frames: r(&io.can_error_frames),
             bus_off: io.can_bus_off.load(Ordering::Relaxed),
