@@ -300,8 +300,16 @@ def test_the_recording_holds_the_run(robot: Robot) -> None:
     seen = Counter((f.id, f.data) for f in robot.recorder.since(t0) if f.t < t1)
     got = Counter((m.body["id"], bytes.fromhex(m.body["data"])) for m in can)
     missing = sum((seen - got).values())
-    print(f"recording: {sum(seen.values()) - missing}/{sum(seen.values())} of candump's frames")
-    assert sum(seen.values()) > 500 and missing <= 0.01 * sum(seen.values()), missing
+    # Frames the kernel dropped when the recorder fell behind the bus, the recording says.
+    can_note = r"CAN frames lost \(the kernel dropped them.*\), (\d+) in all"
+    can_lost = max((int(g.group(1)) for e in rec.events() if (g := re.search(can_note, e))),
+                   default=0)  # fmt: skip
+    print(
+        f"recording: {sum(seen.values()) - missing}/{sum(seen.values())} of candump's frames,"
+        f" {can_lost} said lost"
+    )
+    assert sum(seen.values()) > 500, seen
+    assert missing <= 0.01 * sum(seen.values()) + can_lost + sum(said_dropped), missing
     kinds = Counter(m.body["kind"] for m in can)
     assert kinds["status"] and kinds["command"] and kinds["heartbeat"], kinds
     status = next(m.body for m in can if m.body["kind"] == "status")

@@ -152,6 +152,9 @@ pub fn run(args: &RecordArgs) -> Result<(), RecordCliError> {
     if s.camera_frames_lost > 0 {
         lost += &format!(" ({} camera frames lost)", s.camera_frames_lost);
     }
+    if s.can_frames_lost > 0 {
+        lost += &format!(" ({} CAN frames lost)", s.can_frames_lost);
+    }
     if s.dropped > 0 {
         lost += &format!(" ({} messages dropped: the disk fell behind)", s.dropped);
     }

@@ -43,9 +43,14 @@ const QUEUE: usize = 8192;
 /// Every thread works in batches, this often: waking per pose or frame cost 190 µs a pose here
 /// and 189 s of CPU in a 12-minute e2e run in the emulated guest (a syscall round per pose in
 /// iceoryx2's listener, a futex per item), where batched it costs 30 µs and 15 s; the
-/// subscriber's 16-sample buffer holds 0.5 s of a 30 Hz camera, the CAN socket's buffer seconds
-/// of the bus, the queue 8192 items.
+/// subscriber's 16-sample buffer holds 0.5 s of a 30 Hz camera, the CAN socket's buffer (as large
+/// as the kernel allows an unprivileged socket, [`CAN_RCVBUF`]) about 550 frames, the queue 8192
+/// items. What overflows either buffer is counted and said.
 const BATCH: Duration = Duration::from_millis(50);
+
+/// The CAN socket's receive buffer asked for; the kernel caps it at twice `net.core.rmem_max`
+/// (2 x 208 KiB by default, about 550 frames; the default buffer holds about 280).
+const CAN_RCVBUF: usize = 1 << 20;
 
 /// How late a pose may reach the recorder and still be recorded (the daemon's limit is 0.5 s).
 const LATE_POSE: Duration = Duration::from_secs(60);
@@ -83,6 +88,8 @@ pub struct RecordSummary {
     /// Camera frames that never reached the recorder (gaps in the camera's sequence): dropped
     /// by the camera, or overwritten in the subscriber's buffer while the recorder stalled.
     pub camera_frames_lost: u64,
+    /// CAN frames the kernel dropped before the recorder read them (its socket's buffer was full).
+    pub can_frames_lost: u64,
 }
 
 /// Why recording failed.
@@ -200,24 +207,21 @@ pub fn record(opts: &RecordOptions, stop: &AtomicBool) -> Result<RecordSummary, 
         tx,
         dropped: Arc::new(AtomicU64::new(0)),
     };
-    let frames_lost = Arc::new(AtomicU64::new(0));
+    let lost = Arc::new(Lost::default());
     let quit = Arc::new(AtomicBool::new(false));
     let mut readers = Vec::new();
     // The sources open before the file does: a wrong interface or service leaves no file.
     if let Some(iface) = &opts.can {
-        let bus = Bus::open(BusConfig::new(iface, Filters::ALL))?;
-        let (o, q) = (offer.clone(), quit.clone());
-        readers.push(std::thread::spawn(move || can_reader(bus, &o, &q)));
+        let mut cfg = BusConfig::new(iface, Filters::ALL);
+        cfg.rcvbuf_bytes = CAN_RCVBUF;
+        let bus = Bus::open(cfg)?;
+        let (o, q, l) = (offer.clone(), quit.clone(), lost.clone());
+        readers.push(std::thread::spawn(move || can_reader(bus, &o, &l, &q)));
     }
     if let Some(cfg) = &opts.pose {
         // iceoryx2's ports stay on the thread that made them; it says whether they opened.
         let (ready_tx, ready_rx) = sync_channel(1);
-        let (o, q, c, l) = (
-            offer.clone(),
-            quit.clone(),
-            cfg.clone(),
-            frames_lost.clone(),
-        );
+        let (o, q, c, l) = (offer.clone(), quit.clone(), cfg.clone(), lost.clone());
         readers.push(std::thread::spawn(move || {
             pose_reader(&c, &ready_tx, &o, &l, &q)
         }));
@@ -247,7 +251,7 @@ pub fn record(opts: &RecordOptions, stop: &AtomicBool) -> Result<RecordSummary, 
         handles: readers,
         quit,
         dropped: offer.dropped.clone(),
-        frames_lost,
+        lost,
     };
     drop(offer);
     let result = write_file(&path, &part, opts.duration, stop, &rx, &mut readers);
@@ -343,7 +347,8 @@ fn write_file(
         statuses: counts[4],
         dropped: lost,
         // The readers have stopped: the pose reader's last count is in.
-        camera_frames_lost: readers.frames_lost.load(Ordering::Relaxed),
+        camera_frames_lost: readers.lost.camera_frames.load(Ordering::Relaxed),
+        can_frames_lost: readers.lost.can_frames.load(Ordering::Relaxed),
     })
 }
 
@@ -353,7 +358,14 @@ struct Readers {
     handles: Vec<std::thread::JoinHandle<()>>,
     quit: Arc<AtomicBool>,
     dropped: Arc<AtomicU64>,
-    frames_lost: Arc<AtomicU64>,
+    lost: Arc<Lost>,
+}
+
+/// What the sources lost before the recorder read it, as their readers last counted it.
+#[derive(Debug, Default)]
+struct Lost {
+    camera_frames: AtomicU64,
+    can_frames: AtomicU64,
 }
 
 impl Readers {
@@ -450,7 +462,9 @@ fn utc_stamp(secs: u64) -> String {
     )
 }
 
-fn can_reader(mut bus: Bus, offer: &Offer, quit: &AtomicBool) {
+fn can_reader(mut bus: Bus, offer: &Offer, lost: &Lost, quit: &AtomicBool) {
+    // Said at most once a second, as the camera's.
+    let (mut said_lost, mut said_at) = (0, Instant::now());
     while !quit.load(Ordering::Relaxed) {
         // Down, the bus reopens on a drain at its own interval.
         std::thread::sleep(BATCH);
@@ -506,9 +520,18 @@ fn can_reader(mut bus: Bus, offer: &Offer, quit: &AtomicBool) {
             };
             open &= offer.send(item);
         });
+        let n = bus.stats().rx_dropped;
+        lost.can_frames.store(n, Ordering::Relaxed);
+        if n > said_lost && said_at.elapsed() >= Duration::from_secs(1) {
+            open &= note_lost(offer, Source::Can, said_lost, n);
+            (said_lost, said_at) = (n, Instant::now());
+        }
         if !open {
             return;
         }
+    }
+    if bus.stats().rx_dropped > said_lost {
+        note_lost(offer, Source::Can, said_lost, bus.stats().rx_dropped);
     }
 }
 
@@ -516,7 +539,7 @@ fn pose_reader(
     cfg: &PoseServiceConfig,
     ready: &SyncSender<Result<(), crate::pose::PoseError>>,
     offer: &Offer,
-    frames_lost: &AtomicU64,
+    lost: &Lost,
     quit: &AtomicBool,
 ) {
     // What the daemon refuses this refuses too, with two exceptions: no speed check (the
@@ -561,30 +584,47 @@ fn pose_reader(
             Err(_) => std::thread::sleep(Duration::from_millis(100)),
             Ok(_) => failing = false,
         }
-        let lost = sub.stats().frames_lost;
-        frames_lost.store(lost, Ordering::Relaxed);
-        if lost > said_lost && said_at.elapsed() >= Duration::from_secs(1) {
-            open &= note_lost(offer, said_lost, lost);
-            (said_lost, said_at) = (lost, Instant::now());
+        let n = sub.stats().frames_lost;
+        lost.camera_frames.store(n, Ordering::Relaxed);
+        if n > said_lost && said_at.elapsed() >= Duration::from_secs(1) {
+            open &= note_lost(offer, Source::Camera, said_lost, n);
+            (said_lost, said_at) = (n, Instant::now());
         }
         if !open {
             return;
         }
     }
-    let lost = sub.stats().frames_lost;
-    frames_lost.store(lost, Ordering::Relaxed);
-    if lost > said_lost {
-        note_lost(offer, said_lost, lost);
+    let n = sub.stats().frames_lost;
+    lost.camera_frames.store(n, Ordering::Relaxed);
+    if n > said_lost {
+        note_lost(offer, Source::Camera, said_lost, n);
     }
 }
 
-/// Says the camera frames lost since `said` of `lost` in all.
-fn note_lost(offer: &Offer, said: u64, lost: u64) -> bool {
-    let text = format!(
-        "{} camera frames lost (gaps in the camera's sequence), {lost} in all",
-        lost - said
-    );
-    offer.note(Level::Warning, "pose", text)
+/// Whose frames were lost.
+#[derive(Debug, Clone, Copy)]
+enum Source {
+    Camera,
+    Can,
+}
+
+/// Says the frames lost since `said` of `lost` in all.
+fn note_lost(offer: &Offer, source: Source, said: u64, lost: u64) -> bool {
+    let new = lost - said;
+    let (name, text) = match source {
+        Source::Camera => (
+            "pose",
+            format!("{new} camera frames lost (gaps in the camera's sequence), {lost} in all"),
+        ),
+        Source::Can => (
+            "can",
+            format!(
+                "{new} CAN frames lost (the kernel dropped them: the recorder fell behind the \
+                 bus), {lost} in all"
+            ),
+        ),
+    };
+    offer.note(Level::Warning, name, text)
 }
 
 /// The daemon's status from its watch stream: every status it publishes makes its events
