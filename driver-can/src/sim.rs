@@ -73,6 +73,8 @@ pub enum SimError {
     Times,
     #[error("board {node}: {channels} channels, a board has 1..={max}", max = MAX_CHANNELS)]
     Channels { node: NodeId, channels: usize },
+    #[error("a channel's slowness must be a finite factor in 0.1..=20, got {0}")]
+    Slowness(f64),
     #[error("board {node} has no channel {channel} (it has {channels})")]
     NoChannel {
         node: NodeId,
@@ -178,6 +180,8 @@ struct ChannelState {
     heat: f64,
     /// Continuous heating so far, ns.
     on_ns: u64,
+    /// This coil's thermal time constant: the board's, or a slow (or fast) limb's.
+    tau: f64,
     faults: Faults,
     open_circuit: bool,
     shorted: bool,
@@ -223,6 +227,7 @@ impl Board {
         let ch = (0..p.channels)
             .map(|_| ChannelState {
                 temp_c: p.thermal.ambient_c,
+                tau,
                 ..ChannelState::default()
             })
             .collect();
@@ -279,6 +284,23 @@ impl Board {
             register: ErrorRegister::from_faults(all),
             channel,
         }));
+    }
+
+    /// Makes one coil heat and cool `factor` times slower than the board's others (a thicker
+    /// wire, a limb in the shade): it activates after `factor` x activate_time at full duty and
+    /// relaxes after `factor` x relax_time, with the same steady state.
+    pub fn set_slowness(&mut self, channel: usize, factor: f64) -> Result<(), SimError> {
+        if !(factor.is_finite() && (0.1..=20.0).contains(&factor)) {
+            return Err(SimError::Slowness(factor));
+        }
+        let channels = self.ch.len();
+        let c = self.ch.get_mut(channel).ok_or(SimError::NoChannel {
+            node: self.node,
+            channel,
+            channels,
+        })?;
+        c.tau = self.tau * factor;
+        Ok(())
     }
 
     /// Injects (or clears) a fault; `channel: None` means every channel / the board.
@@ -429,7 +451,7 @@ impl Board {
         let th = self.p.thermal;
         for c in &mut self.ch {
             let t_ss = th.ambient_c + c.heat * self.gain;
-            c.temp_c = t_ss + (c.temp_c - t_ss) * (-dt / self.tau).exp();
+            c.temp_c = t_ss + (c.temp_c - t_ss) * (-dt / c.tau).exp();
             if c.temp_c >= th.activate_c {
                 c.activated = true;
             } else if c.temp_c < th.relax_c {
@@ -683,30 +705,56 @@ mod tests {
         );
     }
 
-    #[test]
-    fn activates_after_about_a_second_and_relaxes_after_about_two_and_a_half() {
-        let mut b = started_board();
+    /// Channel 0 driven at full duty until it activates, then off until it relaxes: the two
+    /// times, ms.
+    fn activate_then_relax(b: &mut Board) -> (u64, u64) {
         let mut t = 0;
         while !b.channel(0).unwrap().1 {
             t += MS;
-            command(&mut b, 100, t);
+            command(b, 100, t);
             b.step(t);
-            assert!(t < 3000 * MS, "never activated");
+            assert!(t < 10_000 * MS, "never activated");
         }
-        assert!(
-            (950 * MS..=1050 * MS).contains(&t),
-            "activated after {} ms",
-            t / MS
-        );
         let start = t;
         while b.channel(0).unwrap().1 {
             t += MS;
-            command(&mut b, 0, t);
+            command(b, 0, t);
             b.step(t);
-            assert!(t < start + 6000 * MS, "never relaxed");
+            assert!(t < start + 20_000 * MS, "never relaxed");
         }
-        let relax = (t - start) / MS;
+        (start / MS, (t - start) / MS)
+    }
+
+    #[test]
+    fn activates_after_about_a_second_and_relaxes_after_about_two_and_a_half() {
+        let (activate, relax) = activate_then_relax(&mut started_board());
+        assert!(
+            (950..=1050).contains(&activate),
+            "activated after {activate} ms"
+        );
         assert!((2300..=2700).contains(&relax), "relaxed after {relax} ms");
+    }
+
+    #[test]
+    fn a_slow_channel_activates_and_relaxes_that_many_times_later() {
+        let mut b = started_board();
+        b.set_slowness(0, 1.5).unwrap();
+        let (activate, relax) = activate_then_relax(&mut b);
+        assert!(
+            (1425..=1575).contains(&activate),
+            "activated after {activate} ms"
+        );
+        assert!((3450..=4050).contains(&relax), "relaxed after {relax} ms");
+        // The other channels keep the board's timing; a bad factor or channel is refused.
+        assert_eq!(
+            b.set_slowness(4, 2.0).unwrap_err().to_string(),
+            "board 1 has no channel 4 (it has 4)"
+        );
+        assert!(matches!(
+            b.set_slowness(1, f64::NAN),
+            Err(SimError::Slowness(_))
+        ));
+        assert!(matches!(b.set_slowness(1, 0.0), Err(SimError::Slowness(_))));
     }
 
     #[test]

@@ -56,6 +56,16 @@ fn bad_faults_are_named() {
             "channel \"x\" is not a number",
         ),
         (&["--fault", "2"], "expected SECONDS:NODE[.CHANNEL]:KIND"),
+        (&["--slow", "1.2"], "expected NODE.CHANNEL:FACTOR"),
+        (&["--slow", "1:3"], "expected NODE.CHANNEL:FACTOR"),
+        (&["--slow", "9.0:2"], "no board 9"),
+        (&["--slow", "1.7:2"], "board 1 has no channel 7 (it has 4)"),
+        (&["--slow", "1.0:fast"], "factor \"fast\" is not a number"),
+        (
+            &["--slow", "1.0:0"],
+            "a channel's slowness must be a finite factor in 0.1..=20, got 0",
+        ),
+        (&["--slow", "1.0:inf"], "got inf"),
     ] {
         let (ok, err) = run(args);
         assert!(!ok, "{args:?} succeeded");

@@ -54,6 +54,10 @@ struct Args {
     /// Time from activation to relaxing, unpowered.
     #[arg(long, default_value_t = 2500)]
     relax_ms: u64,
+    /// A slow (or fast) coil: NODE.CHANNEL:FACTOR heats and cools FACTOR times slower than
+    /// --activate-ms and --relax-ms say (0.1..=20). Repeatable.
+    #[arg(long = "slow", value_name = "NODE.CHANNEL:FACTOR")]
+    slow: Vec<String>,
     /// Frames per second a babbling board sends.
     #[arg(long, default_value_t = 2000)]
     babble_fps: u32,
@@ -121,6 +125,30 @@ fn parse_fault(s: &str, start_ns: u64) -> Result<Fault> {
         channel,
         what,
     })
+}
+
+/// `--slow NODE.CHANNEL:FACTOR`.
+fn parse_slow(s: &str) -> Result<(NodeId, usize, f64)> {
+    let (target, factor) = s
+        .split_once(':')
+        .with_context(|| format!("--slow {s:?}: expected NODE.CHANNEL:FACTOR"))?;
+    let (n, c) = target
+        .split_once('.')
+        .with_context(|| format!("--slow {s:?}: expected NODE.CHANNEL:FACTOR"))?;
+    let n: u8 = n
+        .trim()
+        .parse()
+        .with_context(|| format!("--slow {s:?}: node {n:?} is not a number"))?;
+    let node = NodeId::new(n).with_context(|| format!("--slow {s:?}: node {n} outside 1..=127"))?;
+    let channel: usize = c
+        .trim()
+        .parse()
+        .with_context(|| format!("--slow {s:?}: channel {c:?} is not a number"))?;
+    let factor: f64 = factor
+        .trim()
+        .parse()
+        .with_context(|| format!("--slow {s:?}: factor {factor:?} is not a number"))?;
+    Ok((node, channel, factor))
 }
 
 fn parse_board(s: &str) -> Result<(NodeId, usize)> {
@@ -250,11 +278,38 @@ fn main() -> Result<()> {
             );
         }
     }
-    let mut sim = Sim { boards: Vec::new() };
+    let slow: Vec<(NodeId, usize, f64)> = args
+        .slow
+        .iter()
+        .map(|s| parse_slow(s))
+        .collect::<Result<_>>()?;
+    for ((node, ..), text) in slow.iter().zip(&args.slow) {
+        if !layout.iter().any(|(n, _)| n == node) {
+            bail!(
+                "--slow {text:?}: no board {node} (boards: {:?})",
+                args.boards
+            );
+        }
+    }
+    // The boards are made (and --slow applied) before any socket opens.
+    let mut boards = Vec::new();
     for (node, channels) in layout {
-        let board = Board::new(node, BoardParams { channels, ..params }, start)?;
+        let mut board = Board::new(node, BoardParams { channels, ..params }, start)?;
+        for ((_, channel, factor), text) in slow
+            .iter()
+            .zip(&args.slow)
+            .filter(|((n, ..), _)| *n == node)
+        {
+            board
+                .set_slowness(*channel, *factor)
+                .with_context(|| format!("--slow {text:?}"))?;
+        }
+        boards.push(board);
+    }
+    let mut sim = Sim { boards: Vec::new() };
+    for board in boards {
         let bus = Bus::open(BusConfig::new(&args.iface, Filters::BOARD))
-            .with_context(|| format!("board {node}"))?;
+            .with_context(|| format!("board {}", board.node))?;
         sim.boards.push((board, bus));
     }
     timed.sort_by_key(|f| f.at_ns);
