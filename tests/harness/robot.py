@@ -595,10 +595,16 @@ class Robot:
             env["WATCHDOG_USEC"] = str(int(watchdog_s * 1e6))
         return self._start("softgaitd", [*self.wrap, *argv], env)
 
-    def start(self, *camera_args: str, rewards: Path = PAPER, map: Path | None = None) -> None:
+    def start(
+        self,
+        *camera_args: str,
+        rewards: Path = PAPER,
+        map: Path | None = None,
+        boards: Sequence[str] = BOARD_ARGS,
+    ) -> None:
         self.start_candump(0x180 + NODE, 0x200 + NODE, name="recorder")
         self.bus = BusRecorder(self.dir / "recorder.log")
-        self.start_boards(*BOARD_ARGS)
+        self.start_boards(*boards)
         self.start_camera(*camera_args, rewards=rewards, map=map)
         self.start_daemon()
         self.wait_for(lambda: self.status() is not None, 60 * SLOW, "the control socket answers")

@@ -1,0 +1,160 @@
+"""A robot with a deliberately slow limb, learned from scratch on vcan: the arcs it really makes.
+
+Limb 2's coil (board channel 1) heats and cools four times slower than the others (sma-sim
+--slow): it activates after 800 ms and relaxes after 1.2 s, where limbs 1 and 3 take 200 and
+300 ms. Every commanded transition that switches limb 2 together with another limb therefore
+passes through a third state: 24 of the 56 arcs. The camera (softgait-vision sim) applies the two
+arcs the robot really made; the daemon's feedback sees the limbs switch 500-1000 ms apart,
+refuses such a sample as the commanded arc until the arc does it every time
+(learning.min_samples in a row), then learns what commanding the arc does here: the two real
+arcs composed. The test asserts that the learned table is that, that the gait planned on it
+moves the robot as planned, and that the refusals were counted.
+
+Run: tests/e2e/run tests/e2e/test_slow_limb.py (tests/run runs it with the other scenarios).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from harness import (
+    DAEMON_NODE,
+    NODE,
+    PAPER,
+    SLOW,
+    VCAN,
+    Json,
+    Robot,
+    copy_artifacts,
+    read_rewards,
+    walk_reward,
+)
+
+pytestmark = pytest.mark.skipif(not VCAN, reason="needs vcan: run through tests/vm/vcan-run")
+
+NOISE = ("--noise-xy", "0.02", "--noise-theta", "0.2", "--seed", "11")
+TRUE = read_rewards(PAPER.read_text())
+FACTOR = 4.0
+Reward = tuple[float, float, float]
+
+
+@pytest.fixture(scope="module")
+def robot(
+    tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest
+) -> Iterator[Robot]:
+    r = Robot(tmp_path_factory.mktemp("slow-limb"))
+    # The slow coil needs 800 ms of full duty: the daemon's heat limit and the board's on-time
+    # limit above it are raised to match (the e2e robot's are 1 s and 2 s). Three passes in a
+    # row make a passing arc's sample what commanding it does (the e2e robot asks five).
+    r.override_config({
+        "sma": {"max_heat_s": 2.5, "board_on_time_limit_s": 4.0},
+        "learning": {"min_samples": 3},
+    })  # fmt: skip
+    boards = ("--daemon-node", str(DAEMON_NODE), "--on-time-limit-ms", "4000",
+              "--slow", f"{NODE}.1:{FACTOR}")  # fmt: skip
+    r.start(*NOISE, boards=boards)
+    yield r
+    r.stop()
+    out = request.config.getoption("--artifacts", default=None)
+    if out:
+        copy_artifacts(r, Path(out) / "slow-limb")
+
+
+def compose(a: Reward, b: Reward) -> Reward:
+    """Arc a, then arc b in the body frame a ended in: the move in a's start frame."""
+    th = math.radians(a[2])
+    return (
+        a[0] + math.cos(th) * b[0] - math.sin(th) * b[1],
+        a[1] + math.sin(th) * b[0] + math.cos(th) * b[1],
+        a[2] + b[2],
+    )
+
+
+def walking(s: Json) -> bool:
+    plan = s.get("plan")
+    return bool(
+        s["mode"] == "walking"
+        and plan is not None
+        and plan["kind"] == "task"
+        and s["running_generation"] == plan["generation"]
+    )
+
+
+def test_a_slow_limb_is_learned_as_the_arcs_it_really_makes(robot: Robot) -> None:
+    s = robot.wait_status(walking, 900 * SLOW, "exploration ends and a gait is walked")
+    assert tuple(s["coverage"]) == (56, 56), s["coverage"]
+    print(
+        f"slow limb: {s['observations']} transitions explored, {s['accepted']} learned, "
+        f"{s['passed_through']} refused as passing through a third state"
+    )
+
+    # What each arc really did, from the observation log: the state the feedback passed
+    # through, for the samples the daemon learned.
+    with (robot.state / "observations.csv").open() as f:
+        observed = list(csv.DictReader(f))
+    assert robot.doc is not None
+    limit_ms = float(robot.doc["learning"]["max_switch_spread_ms"])
+    learned_via: dict[tuple[str, str], Counter[str]] = {}
+    for r in observed:
+        if r["outcome"] in ("learned", "restarted"):
+            passed = float(r["switch_spread_ms"]) > limit_ms and r["via"]
+            learned_via.setdefault((r["from"], r["to"]), Counter())[r["via"] if passed else ""] += 1
+    # The arcs that switch limb 2 with another limb: limb 2 is the middle digit.
+    slow_arcs = {a for a in TRUE if a[0][1] != a[1][1] and (a[0][0], a[0][2]) != (a[1][0], a[1][2])}
+    assert len(slow_arcs) == 24
+    passing = {a for a, vias in learned_via.items() if vias.most_common(1)[0][0]}
+    assert passing == slow_arcs, (
+        f"arcs learned as passing through a third state: {sorted(passing)}; "
+        f"expected those switching limb 2 with another: {sorted(slow_arcs)}"
+    )
+    # Each was refused until it passed through every time (min_samples in a row), and said so.
+    assert s["passed_through"] >= 2 * len(slow_arcs), s["passed_through"]
+
+    # The learned table is what commanding each arc does on this robot: the true arc, or for a
+    # passing arc the two real arcs composed. Most passing arcs differ from their direct truth,
+    # so a daemon that learned the commanded arc's table, or the sum as the direct arc, fails.
+    learned = read_rewards(robot.rewards())
+    expected: dict[tuple[str, str], Reward] = {}
+    for a in TRUE:
+        via = learned_via[a].most_common(1)[0][0] if a in passing else ""
+        expected[a] = compose(TRUE[a[0], via], TRUE[via, a[1]]) if via else TRUE[a]
+    errs = sorted(
+        (max(abs(learned[a][0] - expected[a][0]), abs(learned[a][1] - expected[a][1])), a)
+        for a in TRUE
+    )
+    close = sum(e < 0.3 for e, _ in errs)
+    naive = sum(
+        max(abs(learned[a][0] - TRUE[a][0]), abs(learned[a][1] - TRUE[a][1])) < 0.3
+        for a in slow_arcs
+    )
+    print(
+        f"slow limb: {close}/56 arcs within 0.3 of what commanding them does, median "
+        f"{errs[28][0]:.3f}, worst {errs[-3:]}; {naive}/24 passing arcs within 0.3 of the "
+        "direct arc"
+    )
+    assert errs[28][0] < 0.1, f"median dx/dy error {errs[28][0]:.3f}"
+    assert close >= 52, f"only {close} of 56 arcs learned right; worst {errs[-4:]}"
+    assert naive <= 12, f"{naive} of 24 passing arcs equal their direct arc: the test tells nothing"
+
+    # The gait is planned on that table, and the robot really makes its planned J: its true
+    # value (on what commanding each arc does) is within 10 % of the planned.
+    walk = s["plan"]["walk"]
+    planned = s["plan"]["planned"][0]
+    true_j = walk_reward(expected, walk)
+    print(f"slow limb: gait {walk}: planned J_x {planned:.2f}, true {true_j[0]:.2f}")
+    assert true_j[0] >= 0.9 * planned, f"planned J_x {planned:.2f}, true {true_j[0]:.2f}"
+    # And measured per period by the camera, as the status shows it.
+    period = robot.wait_status(
+        lambda st: walking(st) and st["last_period"] is not None
+        and st["last_period"]["period"] >= 2,
+        240 * SLOW,
+        "two periods of the gait are walked",
+    )["last_period"]  # fmt: skip
+    print(f"slow limb: last period observed {period['observed']}, planned {period['planned']}")
+    assert period["observed"][0] >= 0.8 * period["planned"][0], period
