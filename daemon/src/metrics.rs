@@ -291,6 +291,11 @@ pub fn render(r: &StatusReply, format: Format) -> String {
         o.sample_u64("softgait_samples_total", &[("outcome", outcome)], n);
     }
     o.counter(
+        "softgait_separated_arcs",
+        "Real arcs learned from the pose held in a third state that a transition passed through.",
+        s.separated,
+    );
+    o.counter(
         "softgait_replans",
         "Task plans made (the first included).",
         s.replans,
@@ -457,6 +462,7 @@ mod tests {
                 rejected: 7,
                 implausible: 3,
                 passed_through: 2,
+                separated: 4,
                 without_pose: 10,
                 last_period: None,
                 drifts: 1,
@@ -548,6 +554,7 @@ mod tests {
             "softgait_can_tx_dropped_frames_total 1",
             "softgait_can_invalid_frames_total 2",
             "softgait_can_rx_dropped_frames_total 7",
+            "softgait_separated_arcs_total 4",
             "softgait_can_bus_offs_total 1",
             "softgait_can_state{state=\"error-active\"} 0",
             "softgait_can_state{state=\"error-warning\"} 1",

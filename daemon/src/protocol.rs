@@ -601,6 +601,10 @@ pub struct Status {
     /// learning.max_switch_spread_ms): not learned as the commanded arc.
     #[serde(default)]
     pub passed_through: u64,
+    /// Real arcs learned from the pose held in the third state such a transition passed
+    /// through (two per transition: from -> via, via -> to), whatever each sample's outcome.
+    #[serde(default)]
+    pub separated: u64,
     pub without_pose: u64,
     pub last_period: Option<PeriodSummary>,
     pub drifts: u64,
@@ -644,6 +648,7 @@ impl Status {
             rejected: 0,
             implausible: 0,
             passed_through: 0,
+            separated: 0,
             without_pose: 0,
             last_period: None,
             drifts: 0,
@@ -878,6 +883,7 @@ mod tests {
             rejected: 1,
             implausible: 0,
             passed_through: 0,
+            separated: 0,
             without_pose: 1,
             last_period: Some(PeriodSummary {
                 period: 4,

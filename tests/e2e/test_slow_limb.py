@@ -4,11 +4,13 @@ Limb 2's coil (board channel 1) heats and cools four times slower than the other
 --slow): it activates after 800 ms and relaxes after 1.2 s, where limbs 1 and 3 take 200 and
 300 ms. Every commanded transition that switches limb 2 together with another limb therefore
 passes through a third state: 24 of the 56 arcs. The camera (softgait-vision sim) applies the two
-arcs the robot really made; the daemon's feedback sees the limbs switch 500-1000 ms apart,
-refuses such a sample as the commanded arc until the arc does it every time
+arcs the robot really made; the daemon's feedback sees the limbs switch 500-1000 ms apart and
+learns each of the two real arcs from its own poses (the one held in the third state splits
+them), refuses the sample as the commanded arc until the arc does it every time
 (learning.min_samples in a row), then learns what commanding the arc does here: the two real
-arcs composed. The test asserts that the learned table is that, that the gait planned on it
-moves the robot as planned, and that the refusals were counted.
+arcs composed. The test asserts that the learned table is that, that the split-off arcs are
+their true arcs, that the gait planned on it moves the robot as planned, and that the refusals
+were counted.
 
 Run: tests/e2e/run tests/e2e/test_slow_limb.py (tests/run runs it with the other scenarios).
 """
@@ -115,6 +117,24 @@ def test_a_slow_limb_is_learned_as_the_arcs_it_really_makes(robot: Robot) -> Non
     )
     # Each was refused until it passed through every time (min_samples in a row), and said so.
     assert s["passed_through"] >= 2 * len(slow_arcs), s["passed_through"]
+
+    # And each such transition was split at the pose held in the third state into its two
+    # real arcs, learned from their own poses: those samples lie around the real arcs' truth.
+    parts = [r for r in observed if r["part_of"]]
+    learned_parts = [r for r in parts if r["outcome"] in ("learned", "restarted")]
+    part_errs = sorted(
+        max(abs(float(r["dx"]) - TRUE[r["from"], r["to"]][0]),
+            abs(float(r["dy"]) - TRUE[r["from"], r["to"]][1]))
+        for r in learned_parts
+    )  # fmt: skip
+    print(
+        f"slow limb: {len(parts)} real arcs split off ({s['separated']} in the status), "
+        f"{len(learned_parts)} learned, median error {part_errs[len(part_errs) // 2]:.3f}"
+    )
+    assert s["separated"] == len(parts) and len(parts) >= s["passed_through"], s
+    assert all(r["part_of"].split(">") in ([a, b] for a, b in slow_arcs) for r in parts)
+    assert part_errs[len(part_errs) // 2] < 0.1, part_errs
+    assert sum(e < 0.3 for e in part_errs) >= 0.9 * len(part_errs), part_errs
 
     # The learned table is what commanding each arc does on this robot: the true arc, or for a
     # passing arc the two real arcs composed. Most passing arcs differ from their direct truth,

@@ -30,7 +30,7 @@ pub struct Observation {
 /// How the limbs' feedback got from `from` to `to` within one commanded transition. Limbs that
 /// switch far apart (one activates while another is still relaxing) take the robot through a third
 /// state: what it moved is then the sum of two arcs, not the commanded one's reward.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Passage {
     /// When the feedback first left `from` (the first limb switched); 0 if it never did before
     /// matching (a transition from a state to itself, or feedback that jumped in one tick).
@@ -38,6 +38,12 @@ pub struct Passage {
     /// The other state the feedback held longest, and for how long (0: none).
     pub via: u16,
     pub via_ns: u64,
+    /// When the feedback entered `via`.
+    pub via_since_ns: u64,
+    /// The last valid pose captured while the feedback held `via`, at least the settle time
+    /// after it entered (None: it was not held that long, or vision had nothing then). With it
+    /// the two real arcs, from -> via and via -> to, each have their own poses.
+    pub via_pose: Option<Pose>,
 }
 
 impl Observation {
@@ -73,6 +79,8 @@ pub struct FaultEvent {
 }
 
 /// What the loop tells the supervisor, through the observation ring.
+// By value, not boxed: the ring is preallocated, and the loop never allocates.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum LoopEvent {
     Transition(Observation),

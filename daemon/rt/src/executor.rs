@@ -90,6 +90,8 @@ pub struct Executor {
     passage: Passage,
     /// The feedback state seen last in it, and since when.
     seen: (u16, u64),
+    /// The last valid pose captured in that state, the settle time after it was entered.
+    seen_pose: Option<Pose>,
     on_since: [u64; MAX_LIMBS],
     /// Hardware fault bits of the previous tick, to see them clear.
     last_hw_faults: u32,
@@ -113,6 +115,7 @@ impl Executor {
             start_pose: None,
             passage: Passage::default(),
             seen: (0, 0),
+            seen_pose: None,
             on_since: [0; MAX_LIMBS],
             last_hw_faults: 0,
             commands: Commands::all_cool(limbs),
@@ -201,7 +204,8 @@ impl Executor {
                 let matched = fb.known & self.all_limbs == self.all_limbs
                     && fb.activated & self.all_limbs == u32::from(to);
                 if fb.known & self.all_limbs == self.all_limbs {
-                    self.track_passage(now_ns, from, to, (fb.activated & self.all_limbs) as u16);
+                    let state = (fb.activated & self.all_limbs) as u16;
+                    self.track_passage(now_ns, from, to, state, latest_pose);
                 }
                 if matched {
                     self.phase = Phase::Settling {
@@ -343,10 +347,28 @@ impl Executor {
     }
 
     /// Follows the feedback's state through a transition: when it first leaves `from`, and the
-    /// other state it dwells in longest (closed when the feedback moves on or reaches `to`).
-    fn track_passage(&mut self, now_ns: u64, from: u16, to: u16, state: u16) {
+    /// other state it dwells in longest (closed when the feedback moves on or reaches `to`), with
+    /// the last pose captured there after settling.
+    fn track_passage(
+        &mut self,
+        now_ns: u64,
+        from: u16,
+        to: u16,
+        state: u16,
+        latest_pose: Option<&Pose>,
+    ) {
         let (last, since) = self.seen;
         if state == last {
+            if last != from
+                && last != to
+                && let Some(p) = latest_pose.filter(|p| {
+                    p.is_valid()
+                        && p.capture_ns >= since.saturating_add(self.p.settle_ns)
+                        && p.capture_ns <= now_ns
+                })
+            {
+                self.seen_pose = Some(*p);
+            }
             return;
         }
         if last != from && last != to {
@@ -354,17 +376,21 @@ impl Executor {
             if dwell > self.passage.via_ns {
                 self.passage.via = last;
                 self.passage.via_ns = dwell;
+                self.passage.via_since_ns = since;
+                self.passage.via_pose = self.seen_pose;
             }
         }
         if self.passage.switched_ns == 0 && state != from {
             self.passage.switched_ns = now_ns.max(1);
         }
         self.seen = (state, now_ns);
+        self.seen_pose = None;
     }
 
     fn begin_next(&mut self, now_ns: u64) {
         self.passage = Passage::default();
         self.seen = (self.state, now_ns);
+        self.seen_pose = None;
         match self.target() {
             Some(to) => {
                 self.phase = Phase::Moving {
@@ -655,8 +681,19 @@ mod tests {
                 assert!(
                     o.passage.switched_ns > o.started_ns && o.passage.switched_ns < o.matched_ns
                 );
+                // The pose the robot held in 111, captured after it settled there: the two real
+                // arcs, 011 -> 111 and 111 -> 101, have their own poses.
+                let p = &o.passage;
+                assert_eq!(p.via_since_ns, p.switched_ns, "{o:?}");
+                let pose = p.via_pose.expect("a pose held in the state passed through");
+                assert!(
+                    pose.capture_ns >= p.via_since_ns + params().settle_ns
+                        && pose.capture_ns <= p.via_since_ns + p.via_ns,
+                    "{pose:?} not captured while settled in 111: {p:?}"
+                );
             } else {
                 assert_eq!((o.passage.via_ns, spread_ms), (0, 0), "{o:?}");
+                assert_eq!(o.passage.via_pose, None, "{o:?}");
             }
         }
     }

@@ -25,7 +25,7 @@ pub const ROTATED_FILE: &str = "observations.1.csv";
 /// start of the transition (what the arc's reward estimate learns from).
 pub const HEADER: &str = "ended_ns,generation,from,to,walk_pos,seconds,\
 start_capture_ns,start_x,start_y,start_theta_deg,end_capture_ns,end_x,end_y,end_theta_deg,\
-dx,dy,dtheta_deg,outcome,sigmas,switch_spread_ms,via,via_ms\n";
+dx,dy,dtheta_deg,outcome,sigmas,switch_spread_ms,via,via_ms,part_of\n";
 
 #[derive(Debug, thiserror::Error)]
 pub enum JournalError {
@@ -83,7 +83,19 @@ impl ObservationLog {
 
     /// Appends one observation and its outcome.
     pub fn record(&mut self, o: &Observation, update: &Update) -> Result<(), JournalError> {
-        self.format(o, update);
+        self.record_part(o, update, None)
+    }
+
+    /// Appends one observation and its outcome; `part_of` is the commanded transition it was a
+    /// real arc of (one that passed through a third state, [`super::learning::Learner::parts`]),
+    /// said in the `part_of` column as `FROM>TO`.
+    pub fn record_part(
+        &mut self,
+        o: &Observation,
+        update: &Update,
+        part_of: Option<&Observation>,
+    ) -> Result<(), JournalError> {
+        self.format(o, update, part_of);
         if self.written + self.line.len() as u64 > self.limit {
             self.rotate()?;
         }
@@ -110,7 +122,7 @@ impl ObservationLog {
         Ok(())
     }
 
-    fn format(&mut self, o: &Observation, update: &Update) {
+    fn format(&mut self, o: &Observation, update: &Update, part_of: Option<&Observation>) {
         let l = &mut self.line;
         l.clear();
         let m = self.limbs;
@@ -171,6 +183,15 @@ impl ObservationLog {
             );
         } else {
             l.push(',');
+        }
+        l.push(',');
+        if let Some(c) = part_of {
+            let _ = write!(
+                l,
+                "{}>{}",
+                state_string(u32::from(c.from), m),
+                state_string(u32::from(c.to), m)
+            );
         }
         l.push('\n');
     }
@@ -317,6 +338,7 @@ mod tests {
             switched_ns: 1_020_000_000,
             via: 0b111,
             via_ns: 180_000_000,
+            ..Passage::default()
         };
         let u = Update::PassedThrough {
             sample: [2.0, 0.0, 0.0],
@@ -330,7 +352,37 @@ mod tests {
         // Matched at 1.25 s, the first limb switched at 1.02 s.
         assert_eq!(col("switch_spread_ms"), "230.0");
         assert_eq!((col("via"), col("via_ms")), ("111".into(), "180.0".into()));
+        assert_eq!(col("part_of"), "");
         assert_eq!(r[1].len(), header.len());
+        // A real arc of it, learned from the pose held in 111, says whose part it is.
+        let mut part = o;
+        (part.from, part.to, part.passage) = (0b111, o.to, Passage::default());
+        log.record_part(
+            &part,
+            &Update::Accepted {
+                sample: [1.0, 0.0, 0.0],
+            },
+            Some(&o),
+        )
+        .unwrap();
+        let r = rows(dir.path(), OBSERVATIONS_FILE);
+        let col = |name: &str| r[2][header.iter().position(|h| *h == name).unwrap()].clone();
+        assert_eq!(
+            (col("from"), col("outcome")),
+            ("111".into(), "learned".into())
+        );
+        assert_eq!(
+            col("part_of"),
+            format!(
+                "{}>{}",
+                state_string(u32::from(o.from), 3),
+                state_string(u32::from(o.to), 3)
+            )
+        );
+        assert_eq!(
+            (col("via"), col("switch_spread_ms")),
+            ("".into(), "0.0".into())
+        );
     }
 
     #[test]

@@ -23,7 +23,7 @@ use planner::model::Model;
 use planner::rewards::csv::{self as table, ArcReader, ArcRow, Columns, CsvError};
 use planner::rewards::{ArcStats, Reward, Rewards, TransitionTimes};
 use planner::text::ReadError;
-use softgait_rt::events::Observation;
+use softgait_rt::events::{Observation, Passage};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -362,6 +362,47 @@ impl Learner {
         }
         e.add(x, seconds, lambda);
         Update::Accepted { sample: x }
+    }
+
+    /// The two real arcs of a transition whose limbs switched further apart than
+    /// `max_switch_spread_ms`, each with its own poses: `from -> via` (the start pose to the pose
+    /// held in `via` after settling) and `via -> to` (that pose to the end pose). None where they
+    /// cannot be separated: the limbs did not switch apart, no pose was held in `via`, an end
+    /// has no pose, or the feedback passed through more than the one state (a part's own limbs
+    /// switched further apart than the limit). Each part is then learned as any transition.
+    pub fn parts(&self, o: &Observation) -> Option<[Observation; 2]> {
+        let p = &o.passage;
+        if o.switch_spread_ns() <= self.max_spread_ns || p.via_ns == 0 {
+            return None;
+        }
+        let (Some(_), Some(held), Some(_)) = (o.start, p.via_pose, o.end) else {
+            return None;
+        };
+        let left_ns = p.via_since_ns.saturating_add(p.via_ns);
+        let first = Observation {
+            to: p.via,
+            matched_ns: p.via_since_ns,
+            ended_ns: held.capture_ns,
+            end: Some(held),
+            passage: Passage {
+                switched_ns: p.switched_ns,
+                ..Passage::default()
+            },
+            ..*o
+        };
+        // Its time is the whole transition's: its limbs were driven from the start.
+        let second = Observation {
+            from: p.via,
+            start: Some(held),
+            passage: Passage {
+                switched_ns: left_ns,
+                ..Passage::default()
+            },
+            ..*o
+        };
+        (first.switch_spread_ns() <= self.max_spread_ns
+            && second.switch_spread_ns() <= self.max_spread_ns)
+            .then_some([first, second])
     }
 
     /// The arc slot, the sample and the transition's duration of an observation with poses at
@@ -844,6 +885,74 @@ mod tests {
         assert_eq!(wrap_degrees(540.5), -179.5);
     }
 
+    /// 011 -> 101 that stood in 001 for a second (limb 2 relaxed 1 s before limb 1 activated):
+    /// the pose held there splits it into its two real arcs, each learned from its own poses.
+    #[test]
+    fn a_transition_through_another_state_is_learned_as_its_two_real_arcs() {
+        let model = Model::sma(3).unwrap();
+        let mut l = Learner::new(model, &cfg());
+        // Facing +y: the first arc moves 1 forward and turns 90 deg left, the second 2 forward.
+        let (a, held, b) = (
+            pose(0.0, 0.0, 90.0),
+            pose(0.0, 1.0, 180.0),
+            pose(-2.0, 1.0, 180.0),
+        );
+        let through = |held: Option<Pose>, first_switch_s: f64, left_s: f64| Observation {
+            passage: Passage {
+                switched_ns: (first_switch_s * 1e9) as u64,
+                via: 0b001,
+                via_since_ns: (first_switch_s * 1e9) as u64,
+                via_ns: ((left_s - first_switch_s) * 1e9) as u64,
+                via_pose: held.map(|p| Pose {
+                    capture_ns: 1_500_000_000,
+                    ..p
+                }),
+            },
+            ..obs(0b011, 0b101, a, b)
+        };
+        // Left 001 when it matched 101, at 2 s.
+        let o = through(Some(held), 0.5, 2.0);
+        let [first, second] = l.parts(&o).expect("separable: a pose was held in 001");
+        assert_eq!((first.from, first.to), (0b011, 0b001));
+        assert_eq!((second.from, second.to), (0b001, 0b101));
+        assert_eq!((first.started_ns, first.matched_ns), (0, 500_000_000));
+        assert_eq!((second.started_ns, second.matched_ns), (0, 2_000_000_000));
+        assert_eq!(
+            (first.switch_spread_ns(), second.switch_spread_ns()),
+            (0, 0)
+        );
+        // The commanded arc is not learned from it; each real arc is, in its own start frame.
+        assert!(matches!(l.observe(&o), Update::PassedThrough { .. }));
+        for (part, want) in [(first, [1.0, 0.0, 90.0]), (second, [2.0, 0.0, 0.0])] {
+            let Update::Accepted { sample } = l.observe(&part) else {
+                panic!("{part:?} not learned");
+            };
+            for c in 0..3 {
+                assert!((sample[c] - want[c]).abs() < 1e-9, "{sample:?} != {want:?}");
+            }
+        }
+        assert_eq!(l.get(0b011, 0b001).unwrap().count, 1);
+        assert_eq!(l.get(0b001, 0b101).unwrap().count, 1);
+        assert!(
+            l.get(0b011, 0b101).is_none(),
+            "the commanded arc learned nothing"
+        );
+
+        // Not separable: no pose held in 001; the limbs within the limit (one arc); or the
+        // feedback went on through more states before matching (the second part's own limbs
+        // 0.3 s apart, limit 0.2 s).
+        assert!(l.parts(&through(None, 0.5, 2.0)).is_none());
+        assert!(l.parts(&through(Some(held), 1.9, 2.0)).is_none());
+        let longer = through(Some(held), 0.5, 1.7);
+        assert!(
+            l.parts(&longer).is_none(),
+            "left 001 at 1.7 s, matched at 2 s"
+        );
+        let mut no_end = through(Some(held), 0.5, 2.0);
+        no_end.end = None;
+        assert!(l.parts(&no_end).is_none());
+    }
+
     #[test]
     fn a_sample_through_another_state_is_not_learned_unless_the_arc_always_does_that() {
         let model = Model::sma(3).unwrap();
@@ -855,6 +964,7 @@ mod tests {
                 switched_ns: (first_switch_s * 1e9) as u64,
                 via: 1,
                 via_ns: 300_000_000,
+                ..Passage::default()
             },
             ..obs(3, 5, a, b)
         };

@@ -22,7 +22,7 @@ use planner::model::Model;
 use planner::optimize::plan;
 use planner::optimize::risk::{Risk, plan_with_risk};
 use planner::rewards::{Reward, Rewards, TransitionTimes};
-use softgait_rt::events::{FaultEvent, FaultKind, LoopEvent};
+use softgait_rt::events::{FaultEvent, FaultKind, LoopEvent, Observation};
 use softgait_rt::hardware::limb_bit;
 use softgait_rt::latest::PoseSample;
 use softgait_rt::program::{GaitKind, GaitProgram};
@@ -407,19 +407,69 @@ impl Supervisor {
         self.status.faulty_limbs = self.health.stuck_limbs();
     }
 
+    /// Learns one observation (a commanded transition, or a real arc of `part_of`, one that
+    /// passed through a third state): the learner, the observation log, the status's counts and
+    /// warnings.
+    fn learn(&mut self, o: &Observation, part_of: Option<&Observation>) -> Update {
+        let update = self.learner.observe(o);
+        if let Some(log) = self.journal.as_mut()
+            && let Err(e) = log.record_part(o, &update, part_of)
+        {
+            warn!(error = %e, "observation log stopped");
+            self.status.last_error = Some(e.to_string());
+            self.journal = None;
+        }
+        match update {
+            Update::Accepted { .. } | Update::Restarted { .. } => {
+                self.status.accepted += 1;
+                self.dirty = true;
+            }
+            Update::Rejected { .. } => self.status.rejected += 1,
+            Update::Implausible { sample, component } => {
+                self.status.implausible += 1;
+                let m = self.model.limbs();
+                if self.implausible_warned.allow(o.ended_ns).is_some() {
+                    warn!(
+                        from = %crate::config::state_string(u32::from(o.from), m),
+                        to = %crate::config::state_string(u32::from(o.to), m),
+                        sample = ?sample,
+                        limit = self.learner.max_step()[component],
+                        "a transition's sample is more than one transition can do: not \
+                         learned (a second pose publisher, or a pose from elsewhere)"
+                    );
+                }
+            }
+            Update::PassedThrough { .. } => {
+                self.status.passed_through += 1;
+                let m = self.model.limbs();
+                if self.passed_warned.allow(o.ended_ns).is_some() {
+                    warn!(
+                        from = %crate::config::state_string(u32::from(o.from), m),
+                        to = %crate::config::state_string(u32::from(o.to), m),
+                        via = %crate::config::state_string(u32::from(o.passage.via), m),
+                        spread_ms = o.switch_spread_ns() as f64 / 1e6,
+                        "a transition's limbs switched further apart than \
+                         learning.max_switch_spread_ms: the robot passed through another \
+                         state, its sample is two arcs' sum and is not learned as the commanded \
+                         arc (its two real arcs are, from the pose held between, if one was)"
+                    );
+                }
+            }
+            // A part is skipped when its arc is not allowed, not for want of a pose.
+            Update::Skipped if part_of.is_none() => self.status.without_pose += 1,
+            Update::Skipped => {}
+        }
+        if part_of.is_some() {
+            self.status.separated += 1;
+        }
+        update
+    }
+
     fn handle(&mut self, e: LoopEvent, offer: &mut Offer<GaitProgram>) {
         match e {
             LoopEvent::Transition(o) => {
                 self.last_state = o.to;
                 self.status.observations += 1;
-                let update = self.learner.observe(&o);
-                if let Some(log) = self.journal.as_mut()
-                    && let Err(e) = log.record(&o, &update)
-                {
-                    warn!(error = %e, "observation log stopped");
-                    self.status.last_error = Some(e.to_string());
-                    self.journal = None;
-                }
                 let fresh = o.start.is_some() && o.end.is_some();
                 if fresh != self.transition_fresh {
                     if fresh {
@@ -429,42 +479,13 @@ impl Supervisor {
                     }
                     self.transition_fresh = fresh;
                 }
-                match update {
-                    Update::Accepted { .. } | Update::Restarted { .. } => {
-                        self.status.accepted += 1;
-                        self.dirty = true;
+                let update = self.learn(&o, None);
+                // A transition through a third state: its two real arcs, each from its own
+                // poses (the one held in between), where they can be separated.
+                if let Some(parts) = self.learner.parts(&o) {
+                    for part in &parts {
+                        self.learn(part, Some(&o));
                     }
-                    Update::Rejected { .. } => self.status.rejected += 1,
-                    Update::Implausible { sample, component } => {
-                        self.status.implausible += 1;
-                        let m = self.model.limbs();
-                        if self.implausible_warned.allow(o.ended_ns).is_some() {
-                            warn!(
-                                from = %crate::config::state_string(u32::from(o.from), m),
-                                to = %crate::config::state_string(u32::from(o.to), m),
-                                sample = ?sample,
-                                limit = self.learner.max_step()[component],
-                                "a transition's sample is more than one transition can do: not \
-                                 learned (a second pose publisher, or a pose from elsewhere)"
-                            );
-                        }
-                    }
-                    Update::PassedThrough { .. } => {
-                        self.status.passed_through += 1;
-                        let m = self.model.limbs();
-                        if self.passed_warned.allow(o.ended_ns).is_some() {
-                            warn!(
-                                from = %crate::config::state_string(u32::from(o.from), m),
-                                to = %crate::config::state_string(u32::from(o.to), m),
-                                via = %crate::config::state_string(u32::from(o.passage.via), m),
-                                spread_ms = o.switch_spread_ns() as f64 / 1e6,
-                                "a transition's limbs switched further apart than \
-                                 learning.max_switch_spread_ms: the robot passed through another \
-                                 state, its sample is two arcs' sum and is not learned"
-                            );
-                        }
-                    }
-                    Update::Skipped => self.status.without_pose += 1,
                 }
                 let graph = self.graph();
                 let k = u64::from(self.cfg.learning.explore_repetitions);
