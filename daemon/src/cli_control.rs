@@ -950,7 +950,7 @@ pub fn render_status(r: &StatusReply) -> String {
     }
     line(format!(
         "learning:    {}/{} arcs covered; {} observations ({} accepted, {} rejected, {} through \
-         another state, {} without pose); {} drifts",
+         another state, {} without pose); {} real arcs split off; {} drifts",
         s.coverage.0,
         s.coverage.1,
         s.observations,
@@ -958,6 +958,7 @@ pub fn render_status(r: &StatusReply) -> String {
         s.rejected,
         s.passed_through,
         s.without_pose,
+        s.separated,
         s.drifts
     ));
     line(format!(

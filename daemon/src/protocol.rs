@@ -593,6 +593,8 @@ pub struct Status {
     /// Arcs with at least k own samples, of all allowed arcs.
     pub coverage: (usize, usize),
     pub observations: u64,
+    /// Samples learned: of the observed transitions, and of the real arcs split off
+    /// (`separated`).
     pub accepted: u64,
     pub rejected: u64,
     /// Samples beyond what one transition can do (learning.max_step): never learned.
