@@ -85,13 +85,31 @@ def follows_walk(states: list[str], walk: list[str]) -> int:
     return sum((a, b) in arcs for a, b in itertools.pairwise(states))
 
 
+def planned_vs_true(what: str, s: Json) -> None:
+    """Prints the plan's J against its true J (the winner's curse: a gait chosen for its learned
+    sum is planned optimistically)."""
+    planned = s["plan"]["planned"]
+    true = walk_reward(TRUE, s["plan"]["walk"])
+    print(
+        f"{what}: planned J ({planned[0]:.2f}, {planned[1]:.2f}, {planned[2]:.1f}), true "
+        f"({true[0]:.2f}, {true[1]:.2f}, {true[2]:.1f}), {s['plan']['walk']}"
+    )
+
+
 def test_learns_from_scratch_then_walks_plus_x(robot: Robot) -> None:
+    t_start = time.monotonic()
     s = robot.wait_status(lambda s: s["mode"] == "exploring", 60 * SLOW, "it explores")
     assert s["plan"] is None or s["plan"]["kind"] == "explore", s["plan"]
     # Until the camera's first fresh pose the robot stands: nothing is walked blind.
     if s["waiting_for_poses"]:
         assert s["observations"] == 0 and s["plan"] is None, s
     s = robot.wait_status(walking, 600 * SLOW, "exploration ends and a gait is walked")
+    print(
+        f"explored: walking {time.monotonic() - t_start:.0f} s after the daemon started, "
+        f"{s['observations']} transitions ({s['without_pose']} without a pose, "
+        f"{s['rejected']} rejected, {s['passed_through']} through another state)"
+    )
+    planned_vs_true("+x", s)
     covered, arcs = s["coverage"]
     assert arcs == 56 and covered == 56, f"coverage {s['coverage']}: every arc of 3 limbs"
 
@@ -169,6 +187,7 @@ def test_task_change_swaps_the_gait(robot: Robot) -> None:
         60 * SLOW, "a -x gait runs",
     )  # fmt: skip
     walk = s["plan"]["walk"]
+    planned_vs_true("-x", s)
     jx, _, _ = walk_reward(TRUE, walk)
     assert jx < -20, f"the -x gait {walk} makes J_x {jx} on the true table"
     # The command line sees the same: status, gait, graph and rewards.
@@ -211,6 +230,7 @@ def test_limb_2_fails_mid_walk(robot: Robot) -> None:
     assert s["mode"] == "walking", "re-planned, not re-exploring"
     assert s["coverage"] == before["coverage"], "no re-learning after a limb fault"
     best = plan_on(PAPER, "--fail-limb", "2")
+    planned_vs_true(f"limb 2 failed (optimum {best['objective']['x']})", s)
     jx, _, _ = walk_reward(TRUE, walk)
     # Nearly: on 4 states the arcs are small, so noise may pick the optimum's near-twin.
     assert jx >= best["objective"]["x"] - 1.0, f"{walk}: J_x {jx} vs {best['objective']}"
