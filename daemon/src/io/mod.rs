@@ -12,11 +12,9 @@
 //! | `can.rs` | real-time | `CanHardware`: the boards over driver-can's bus (`BusHealth`, limb feedback, NMT) |
 //! | `vision.rs` | real-time | `VisionSource`: the pose subscriber's freshest pose, counters published |
 //! | `stats.rs` | both | `IoStats`, `BusState`: atomics written by the loop |
-//! | `status.rs` | supervisor, control | `IoStats::to_json` for the status |
 
 pub mod can;
 pub mod stats;
-mod status;
 pub mod vision;
 
 pub use can::{BusHealth, CanError, CanHardware};

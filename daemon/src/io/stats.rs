@@ -1,5 +1,6 @@
 //! The io's counters: plain relaxed atomics that the loop's io writes and the rest of the
-//! process reads (each value stands alone). Their JSON for the status is in `status.rs`.
+//! process reads (each value stands alone). Their status object is built by
+//! `service::control::reply::io_status`.
 
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64};
 

@@ -530,8 +530,9 @@ fn can_reader(mut bus: Bus, offer: &Offer, lost: &Lost, quit: &AtomicBool) {
             return;
         }
     }
-    if bus.stats().rx_dropped > said_lost {
-        note_lost(offer, Source::Can, said_lost, bus.stats().rx_dropped);
+    let n = bus.stats().rx_dropped;
+    if n > said_lost {
+        note_lost(offer, Source::Can, said_lost, n);
     }
 }
 

@@ -135,3 +135,27 @@ pub fn io_status(io: &crate::io::IoStats, now_ns: u64) -> IoStatus {
         },
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::{BusState, IoStats};
+
+    #[test]
+    fn the_status_names_the_controller_state() {
+        let s = IoStats::default();
+        s.can_state.store(BusState::BusOff as u8, Ordering::Relaxed);
+        s.can_bus_off.store(true, Ordering::Relaxed);
+        let j = serde_json::to_value(io_status(&s, 0)).unwrap();
+        assert_eq!(j["can"]["state"], "bus-off");
+        assert_eq!(j["can"]["bus_off"], true);
+        for st in [
+            BusState::ErrorActive,
+            BusState::ErrorWarning,
+            BusState::ErrorPassive,
+            BusState::BusOff,
+        ] {
+            assert_eq!(BusState::from_u8(st as u8), st);
+        }
+    }
+}
