@@ -21,6 +21,7 @@
 
 mod arcs;
 mod backends;
+pub mod decide;
 mod ilp;
 mod request;
 pub mod risk;

@@ -299,8 +299,9 @@ pub fn plan_with_risk(
     }
 }
 
-/// The request's bounds tightened by the margins; None when one leaves nothing.
-fn tightened(req: &PlanRequest, margins: Reward) -> Option<crate::task::Bounds> {
+/// The request's bounds tightened by the margins (widened, for negative ones); None when one
+/// leaves nothing.
+pub(super) fn tightened(req: &PlanRequest, margins: Reward) -> Option<crate::task::Bounds> {
     let mut out = req.bounds;
     for c in Component::ALL {
         let b = req.bounds.get(c);
@@ -321,7 +322,7 @@ fn tightened(req: &PlanRequest, margins: Reward) -> Option<crate::task::Bounds> 
     Some(out)
 }
 
-fn set(r: &mut Reward, c: Component, v: f64) {
+pub(super) fn set(r: &mut Reward, c: Component, v: f64) {
     match c {
         Component::X => r.dx = v,
         Component::Y => r.dy = v,

@@ -1,0 +1,173 @@
+//! Does the choice of gait depend on arcs the robot knows too little (issue 13 item 4)? If so,
+//! which arcs would decide it?
+//!
+//! The chosen gait (the incumbent I) is put against the best challenger its uncertainty allows.
+//! With mu_a the learned mean of arc a, v_a the variance of that mean, z the confidence, and the
+//! objective's sign s (+1 when maximising):
+//!
+//! - every arc I uses is valued pessimistically, mu_a - s z sqrt(v_a), every other arc
+//!   optimistically, mu_a + s z sqrt(v_a), on the objective's component;
+//! - the bounds are widened by z sigma_J of the challenger (a gait the means put just outside a
+//!   bound may be inside it in truth), found as in [`super::risk`]: the margins only grow, at
+//!   most [`super::risk::MAX_ROUNDS`] plans;
+//! - the challenger C is the plan on that table. I itself is one of its candidates (it keeps its
+//!   bounds without widening), so C's value there is at least I's.
+//!
+//! The gain is C's value less I's on that table: sum over arcs of (u_C(a) - u_I(a)) times the
+//! arc's value there, the most C could beat I by if every arc they use differently were off by
+//! z standard deviations in C's favour. When it is small (the caller's threshold), no plausible
+//! error in the table changes the decision. When it is large, the arcs with u_C(a) != u_I(a) are
+//! the ones whose samples decide; arcs the two share count the same in both and decide nothing.
+//!
+//! The per-arc spread sum u sqrt(v) is a linear stand-in for sigma_J (it is >= sigma_J), so the
+//! challenger is, if anything, too optimistic: the caller samples a little more than needed,
+//! never less.
+
+use super::risk::{MAX_ROUNDS, RiskError, circulation_sigma, set, tightened};
+use super::{Plan, PlanError, PlanRequest, plan};
+use crate::gait::Circulation;
+use crate::graph::{Graph, Transition};
+use crate::rewards::{ArcStats, Component, Reward, Rewards};
+use crate::task::TOLERANCE;
+
+/// The best challenger to a chosen gait, and the arcs that would decide between them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Challenge {
+    /// The challenger's plan, its `objective` J on the learned means.
+    pub plan: Plan,
+    /// How much more the challenger could make than the incumbent in the objective's direction
+    /// (>= 0): its optimistic value less the incumbent's pessimistic one.
+    pub gain: f64,
+    /// The arcs the two gaits use a different number of times, the largest uncertainty on the
+    /// objective's component (|u_C - u_I| sqrt(v)) first.
+    pub arcs: Vec<Transition>,
+}
+
+/// The best challenger to `incumbent` (a circulation on `graph`, usually the plan of `req` on
+/// `rewards`) at confidence `z`; None when it is the incumbent itself (nothing the uncertainty
+/// allows beats it). `variance(t)` is the variance of arc t's learned mean about its truth.
+pub fn challenge(
+    graph: &Graph,
+    rewards: &Rewards,
+    variance: &dyn Fn(Transition) -> Reward,
+    req: &PlanRequest,
+    incumbent: &Circulation,
+    z: f64,
+) -> Result<Option<Challenge>, RiskError> {
+    if !(z.is_finite() && z >= 0.0) {
+        return Err(RiskError::BadRisk { z, kappa: 0.0 });
+    }
+    let oc = req.objective.component();
+    let sign = if req.objective.maximise() { 1.0 } else { -1.0 };
+    // The duel table: the incumbent's arcs pessimistic, every other arc optimistic.
+    let mut duel = rewards.clone();
+    for t in graph.transitions() {
+        let v = variance(t);
+        if ![v.dx, v.dy, v.dtheta]
+            .iter()
+            .all(|x| x.is_finite() && *x >= 0.0)
+        {
+            return Err(RiskError::BadVariance(crate::gait::transition_name(
+                &rewards.model(),
+                t,
+            )));
+        }
+        let Some(stats) = rewards.get(t) else {
+            continue;
+        };
+        let toward = if incumbent.uses(t) > 0 { -1.0 } else { 1.0 };
+        let mut mean = stats.mean();
+        let moved_to = mean.get(oc) + toward * sign * z * v.get(oc).sqrt();
+        set(&mut mean, oc, moved_to);
+        let moved = match stats.variance() {
+            Some(var) => ArcStats::with_variance(mean, stats.count(), var),
+            None => ArcStats::from_mean(mean, stats.count()),
+        };
+        duel.set(t, moved)
+            .map_err(|e| PlanError::BadRequest(e.to_string()))?;
+    }
+    let value = |c: &Circulation| -> f64 {
+        c.iter()
+            .filter_map(|(t, u)| duel.mean(t).map(|m| m.get(oc) * f64::from(u)))
+            .sum::<f64>()
+            * sign
+    };
+    let held = value(incumbent);
+    let t0 = std::time::Instant::now();
+    let mut margins = Reward::ZERO;
+    let mut best: Option<(f64, Plan)> = None;
+    for _ in 0..MAX_ROUNDS {
+        let Some(bounds) = tightened(req, margins * -1.0) else {
+            break;
+        };
+        let left = req.time_limit_s - t0.elapsed().as_secs_f64();
+        if left <= 0.0 {
+            break;
+        }
+        let mut r = req.clone();
+        r.bounds = bounds;
+        r.time_limit_s = left;
+        let mut p = match plan(graph, &duel, &r) {
+            Ok(p) => p,
+            // Nothing within the widened bounds (the incumbent standing still, say), or out of
+            // time with a challenger in hand.
+            Err(PlanError::Infeasible) => break,
+            Err(_) if best.is_some() => break,
+            Err(e) => return Err(e.into()),
+        };
+        let mut j = Reward::ZERO;
+        for (t, u) in p.circulation.iter() {
+            if let Some(m) = rewards.mean(t) {
+                j += m * f64::from(u);
+            }
+        }
+        p.objective = j;
+        // Plausible: its J on the means within the bounds widened by its own z sigma_J.
+        let sigma = circulation_sigma(&p.circulation, variance);
+        let mut needed = margins;
+        let mut plausible = true;
+        for c in Component::ALL {
+            let b = req.bounds.get(c);
+            if b.lo == f64::NEG_INFINITY && b.hi == f64::INFINITY {
+                continue;
+            }
+            let m = z * sigma.get(c);
+            if m > needed.get(c) {
+                set(&mut needed, c, m);
+            }
+            let jc = j.get(c);
+            plausible &= jc >= b.lo - m - TOLERANCE && jc <= b.hi + m + TOLERANCE;
+        }
+        if plausible {
+            let v = value(&p.circulation);
+            if best.as_ref().is_none_or(|(bv, _)| v > *bv + TOLERANCE) {
+                best = Some((v, p));
+            }
+        }
+        if needed == margins {
+            break;
+        }
+        margins = needed;
+    }
+    let Some((v, challenger)) = best else {
+        return Ok(None);
+    };
+    let gain = v - held;
+    let mut arcs: Vec<(f64, Transition)> = graph
+        .transitions()
+        .into_iter()
+        .filter_map(|t| {
+            let d = challenger.circulation.uses(t).abs_diff(incumbent.uses(t));
+            (d > 0).then(|| (f64::from(d) * variance(t).get(oc).sqrt(), t))
+        })
+        .collect();
+    if arcs.is_empty() || gain <= TOLERANCE {
+        return Ok(None);
+    }
+    arcs.sort_by(|a, b| b.0.total_cmp(&a.0));
+    Ok(Some(Challenge {
+        plan: challenger,
+        gain,
+        arcs: arcs.into_iter().map(|(_, t)| t).collect(),
+    }))
+}
