@@ -961,6 +961,18 @@ pub fn render_status(r: &StatusReply) -> String {
         s.separated,
         s.drifts
     ));
+    if let Some(d) = &s.deciding {
+        line(format!(
+            "deciding:    lap {}: walking {} arcs ({}): a gait at J = {} could beat the plan's {} \
+             by {:.2}",
+            d.round,
+            d.arcs.len(),
+            d.arcs.join(" "),
+            triple(&d.challenger),
+            triple(&d.planned),
+            d.gain
+        ));
+    }
     line(format!(
         "faults:      limbs {}{}",
         list(&s.faulty_limbs),

@@ -296,6 +296,11 @@ pub fn render(r: &StatusReply, format: Format) -> String {
         s.separated,
     );
     o.counter(
+        "softgait_deciding_laps",
+        "Laps walked after exploring over the arcs the task's choice of gait depended on.",
+        s.deciding_laps,
+    );
+    o.counter(
         "softgait_replans",
         "Task plans made (the first included).",
         s.replans,
@@ -477,6 +482,8 @@ mod tests {
                 faults: 4,
                 replans: 6,
                 navigation: None,
+                deciding: None,
+                deciding_laps: 2,
             },
             rt: LoopStatus {
                 ticks: 123_456,
@@ -555,6 +562,7 @@ mod tests {
             "softgait_can_invalid_frames_total 2",
             "softgait_can_rx_dropped_frames_total 7",
             "softgait_separated_arcs_total 4",
+            "softgait_deciding_laps_total 2",
             "softgait_can_bus_offs_total 1",
             "softgait_can_state{state=\"error-active\"} 0",
             "softgait_can_state{state=\"error-warning\"} 1",

@@ -635,6 +635,29 @@ pub struct Status {
     /// The navigator's view while it has a goal (and after: arrived, or why not).
     #[serde(default)]
     pub navigation: Option<NavStatus>,
+    /// While exploring walks the arcs the task's choice of gait depends on
+    /// (learning.decide_z): what it decides between.
+    #[serde(default)]
+    pub deciding: Option<DecidingStatus>,
+    /// Deciding laps walked since the start.
+    #[serde(default)]
+    pub deciding_laps: u64,
+}
+
+/// A deciding lap: another gait could beat the plan if the arcs the two use differently were
+/// off by decide_z standard deviations in its favour; those arcs are being sampled.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DecidingStatus {
+    /// 1 for the first lap after an exploration.
+    pub round: u32,
+    /// The arcs walked to decide, as "FROM>TO".
+    pub arcs: Vec<String>,
+    /// The plan's J(L) on the learned means, [x, y, theta]...
+    pub planned: [f64; 3],
+    /// ...the challenger's...
+    pub challenger: [f64; 3],
+    /// ...and how much more than the plan it could make (the objective's direction).
+    pub gain: f64,
 }
 
 impl Status {
@@ -665,6 +688,8 @@ impl Status {
             faults: 0,
             replans: 0,
             navigation: None,
+            deciding: None,
+            deciding_laps: 0,
         }
     }
 }
@@ -927,6 +952,14 @@ mod tests {
             }),
             faults: 2,
             replans: 3,
+            deciding: Some(DecidingStatus {
+                round: 1,
+                arcs: vec!["000>001".into()],
+                planned: [4.0, 0.0, -4.0],
+                challenger: [5.0, 0.0, -5.1],
+                gain: 1.4,
+            }),
+            deciding_laps: 1,
         }
     }
 

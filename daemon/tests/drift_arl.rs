@@ -139,6 +139,7 @@ fn learning(reps: u32) -> LearningConfig {
         max_switch_spread_ms: 200,
         risk_z: 0.0,
         risk_kappa: 0.0,
+        ..Default::default()
     }
 }
 

@@ -314,6 +314,96 @@ fn every_limb_faulted_while_waiting_explores_once_they_recover() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// Samples learned of every arc, and of all arcs together.
+fn samples(sup: &Supervisor) -> u64 {
+    (0..8)
+        .flat_map(|f| (0..8).map(move |t| (f, t)))
+        .filter_map(|(f, t)| sup.learner().get(f, t).map(|e| e.count))
+        .sum()
+}
+
+#[test]
+fn exploring_ends_by_sampling_the_arcs_the_choice_of_gait_depends_on() {
+    // One sample an arc: each mean is uncertain by min_sigma (0.1), and the paper's table has
+    // gaits within that of its +x optimum (34.5 at l_max 15), so the choice depends on the
+    // arcs they use differently. Any gain above min_sigma is asked for (decide_margin 0; the
+    // default 3 % of 34.5 is more than these near-twins can gain, and none is walked).
+    let dir = temp_dir("decide");
+    let mut cfg = config(&dir, false);
+    cfg.learning.decide_margin = 0.0;
+    let mut w = World::new(cfg);
+    assert!(
+        w.run_until(120.0, |s| s.status().deciding.is_some()),
+        "no deciding lap: {:?}",
+        w.sup.status()
+    );
+    let st = w.sup.status().clone();
+    let d = st.deciding.clone().unwrap();
+    assert_eq!(st.mode, Mode::Exploring);
+    assert_eq!(st.coverage, (56, 56), "deciding comes after exploring");
+    assert_eq!(d.round, 1);
+    assert!(!d.arcs.is_empty());
+    // Worth walking for: more than min_sigma.
+    assert!(d.gain > 0.1, "{d:?}");
+    assert_eq!(
+        st.plan.as_ref().unwrap().kind,
+        softgait::supervisor::PlanKind::Explore
+    );
+    // The lap walks those arcs: each gets a second sample (explore_repetitions = 1 more).
+    let model = planner::model::Model::sma(3).unwrap();
+    let decided: Vec<(usize, usize)> = d
+        .arcs
+        .iter()
+        .map(|a| {
+            let (f, t) = a.split_once('>').unwrap();
+            (
+                model.parse_state(f).unwrap().index(),
+                model.parse_state(t).unwrap().index(),
+            )
+        })
+        .collect();
+    assert!(
+        w.run_until(120.0, |s| s.mode() == Mode::Walking),
+        "deciding did not end: {:?}",
+        w.sup.status()
+    );
+    for &(f, t) in &decided {
+        assert!(w.sup.learner().get(f, t).unwrap().count >= 2, "{f}->{t}");
+    }
+    let st = w.sup.status().clone();
+    assert!(st.deciding.is_none());
+    assert!((1..=3).contains(&st.deciding_laps), "{}", st.deciding_laps);
+    // Noise-free camera: the gait walked is the true optimum from where it starts.
+    let plan = st.plan.clone().unwrap();
+    let rewards = planner::rewards::Rewards::from_csv(&paper_csv(), model).unwrap();
+    let mut req = planner::optimize::PlanRequest::paper(planner::Objective::PlusX);
+    req.start = model.state(w.ex.state() as usize).ok();
+    let want =
+        planner::optimize::plan(&planner::graph::Graph::complete(model), &rewards, &req).unwrap();
+    assert!(
+        (plan.planned[0] - want.objective.dx).abs() < 1e-6,
+        "{plan:?}"
+    );
+    let with_deciding = samples(&w.sup);
+    std::fs::remove_dir_all(&dir).ok();
+
+    // With decide_z = 0 the plan is walked as soon as exploring ends: no deciding lap, fewer
+    // samples.
+    let dir = temp_dir("decide-off");
+    let mut cfg = config(&dir, false);
+    cfg.learning.decide_margin = 0.0;
+    cfg.learning.decide_z = 0.0;
+    let mut w = World::new(cfg);
+    assert!(w.run_until(120.0, |s| s.mode() == Mode::Walking));
+    assert_eq!(w.sup.status().deciding_laps, 0);
+    assert!(
+        samples(&w.sup) < with_deciding,
+        "{} samples without deciding, {with_deciding} with",
+        samples(&w.sup)
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn with_risk_z_the_gait_keeps_its_bounds_by_the_learned_uncertainty() {
     let dir = temp_dir("risk");

@@ -72,7 +72,8 @@ def progress(
             rows = robot.transitions()
             pos = f"x {float(rows[-1]['x']):6.1f} y {float(rows[-1]['y']):6.1f}" if rows else ""
             cov = s["coverage"]
-            mode = "waiting" if s.get("waiting_for_poses") else s["mode"]
+            mode = ("waiting" if s.get("waiting_for_poses")
+                    else "deciding" if s.get("deciding") else s["mode"])  # fmt: skip
             say(f"  {mode:<9} arcs learned {cov[0]:2}/{cov[1]}  transitions {len(rows):3}  "
                 f"poses accepted {s['accepted']:3}  {pos}")  # fmt: skip
         time.sleep(0.5)
@@ -222,6 +223,11 @@ def main() -> int:
         median, (worst, arc) = errs[len(errs) // 2][0], errs[-1]
         say(f"learned all 56 rewards; dx/dy error against {table}: median "
             f"{median:.3f}, worst {worst:.3f} ({arc[0]} -> {arc[1]})")  # fmt: skip
+        laps = s.get("deciding_laps", 0)
+        say(f"then {laps} deciding lap(s): walks over the arcs the choice of gait depended on "
+            "(another gait could have beaten the plan within the learned uncertainty)"
+            if laps else "no deciding lap: no gait within the learned uncertainty could beat "
+            "the plan by more than 3 %")  # fmt: skip
         walk = s["plan"]["walk"]
         say("the arcs of the gait it plans:")
         for a, b in dict.fromkeys(itertools.pairwise(walk)):  # each arc once, in walk order

@@ -107,9 +107,12 @@ def test_learns_from_scratch_then_walks_plus_x(robot: Robot) -> None:
     print(
         f"explored: walking {time.monotonic() - t_start:.0f} s after the daemon started, "
         f"{s['observations']} transitions ({s['without_pose']} without a pose, "
-        f"{s['rejected']} rejected, {s['passed_through']} through another state)"
+        f"{s['rejected']} rejected, {s['passed_through']} through another state), "
+        f"{s['deciding_laps']} deciding laps"
     )
     planned_vs_true("+x", s)
+    # Deciding samples end in the task's gait, within learning.decide_rounds laps.
+    assert s["deciding"] is None and 0 <= s["deciding_laps"] <= 3, s
     covered, arcs = s["coverage"]
     assert arcs == 56 and covered == 56, f"coverage {s['coverage']}: every arc of 3 limbs"
 

@@ -172,6 +172,18 @@ pub struct Learning {
     /// ...and the objective is the mean less this many standard deviations of the arcs' means
     /// (0: the mean alone), preferring arcs the robot knows well.
     pub risk_kappa: f64,
+    /// Deciding samples (planner::optimize::decide): when exploring ends, the task's gait is put
+    /// against the best challenger the learned uncertainty allows at decide_z standard
+    /// deviations; while it could beat the gait by more than decide_margin of |J| (and more than
+    /// min_sigma), the arcs the two use differently are walked explore_repetitions more times.
+    /// 0: plan right after exploring.
+    pub decide_z: f64,
+    /// ...the least gain worth walking for, as a fraction of the gait's |J|...
+    pub decide_margin: f64,
+    /// ...at most this many rounds of it after each exploration...
+    pub decide_rounds: u32,
+    /// ...and no arc sampled past this many samples by it.
+    pub decide_max_samples: u32,
 }
 
 /// Drift detection: has the surface changed?
@@ -282,6 +294,10 @@ impl Default for Learning {
             max_switch_spread_ms: 200,
             risk_z: 0.0,
             risk_kappa: 0.0,
+            decide_z: 1.0,
+            decide_margin: 0.03,
+            decide_rounds: 3,
+            decide_max_samples: 9,
         }
     }
 }

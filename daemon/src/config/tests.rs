@@ -397,6 +397,13 @@ fn risk_settings_out_of_range_are_refused_naming_the_key() {
         ("risk_z", "nan"),
         ("risk_kappa", "-1.0"),
         ("risk_kappa", "inf"),
+        ("decide_z", "-1.0"),
+        ("decide_z", "nan"),
+        ("decide_margin", "1.5"),
+        ("decide_margin", "-0.1"),
+        ("decide_rounds", "21"),
+        ("decide_max_samples", "0"),
+        ("decide_max_samples", "1001"),
     ] {
         let text = with(k, bad);
         let (line, key, msg) = invalid(&text);
@@ -406,4 +413,10 @@ fn risk_settings_out_of_range_are_refused_naming_the_key() {
     let c = parse(&with("risk_z", "1.645")).unwrap();
     assert_eq!(c.learning.risk_z, 1.645);
     assert_eq!(parse(GOOD).unwrap().learning.risk_kappa, 0.0);
+    // Deciding samples are on by default; decide_z = 0 turns them off.
+    assert_eq!(parse(GOOD).unwrap().learning.decide_z, 1.0);
+    assert_eq!(
+        parse(&with("decide_z", "0")).unwrap().learning.decide_z,
+        0.0
+    );
 }

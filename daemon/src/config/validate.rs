@@ -314,6 +314,24 @@ impl Validator<'_> {
         if !(l.risk_kappa.is_finite() && (0.0..=10.0).contains(&l.risk_kappa)) {
             return Err(self.err("learning.risk_kappa", "must be 0 to 10"));
         }
+        if !(l.decide_z.is_finite() && (0.0..=6.0).contains(&l.decide_z)) {
+            return Err(self.err(
+                "learning.decide_z",
+                "must be 0 to 6 (standard deviations; 0 turns deciding samples off)",
+            ));
+        }
+        if !(l.decide_margin.is_finite() && (0.0..=1.0).contains(&l.decide_margin)) {
+            return Err(self.err(
+                "learning.decide_margin",
+                "must be 0 to 1 (a fraction of the gait's |J|)",
+            ));
+        }
+        if l.decide_rounds > 20 {
+            return Err(self.err("learning.decide_rounds", "must be 0 to 20"));
+        }
+        if !(1..=1000).contains(&l.decide_max_samples) {
+            return Err(self.err("learning.decide_max_samples", "must be 1 to 1000"));
+        }
         if !(1..=60_000).contains(&l.max_switch_spread_ms) {
             return Err(self.err(
                 "learning.max_switch_spread_ms",

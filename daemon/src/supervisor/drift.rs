@@ -478,6 +478,7 @@ mod tests {
             max_switch_spread_ms: 200,
             risk_z: 0.0,
             risk_kappa: 0.0,
+            ..Default::default()
         };
         let mut learner = Learner::new(model, &lcfg);
         // One sample per arc, 0.1 off for 000 -> 100 (as after one exploration pass).

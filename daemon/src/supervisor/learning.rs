@@ -864,6 +864,7 @@ mod tests {
             max_switch_spread_ms: 200,
             risk_z: 0.0,
             risk_kappa: 0.0,
+            ..Default::default()
         }
     }
 

@@ -31,6 +31,7 @@ use softgait_rt::slot::Offer;
 use std::path::PathBuf;
 use tracing::{info, warn};
 
+mod deciding;
 pub mod drift;
 pub mod journal;
 pub mod learning;
@@ -113,6 +114,8 @@ pub struct Supervisor {
     /// Whether the last transition had poses at both ends (what the log's "open-loop" and
     /// "poses are back" lines follow).
     transition_fresh: bool,
+    /// Deciding laps walked since exploring last completed (see [`deciding`]).
+    decide_round: u32,
 }
 
 impl Supervisor {
@@ -194,6 +197,7 @@ impl Supervisor {
             trying_task: false,
             poses_live: false,
             transition_fresh: false,
+            decide_round: 0,
             state_dir,
             cfg,
         };
@@ -493,14 +497,20 @@ impl Supervisor {
                 match self.mode {
                     Mode::Exploring => {
                         let (done, all) = self.status.coverage;
-                        if done == all {
-                            self.save(o.ended_ns);
-                            self.replan(offer, "exploration complete");
-                        } else if o.period_end
+                        let lap_ended = o.period_end
                             && self.plan.as_ref().is_some_and(|p| {
                                 p.generation == o.generation && p.kind == PlanKind::Explore
-                            })
-                        {
+                            });
+                        if self.status.deciding.is_some() {
+                            // A deciding lap is walked whole, then the task planned again.
+                            if lap_ended {
+                                self.save(o.ended_ns);
+                                self.replan(offer, "deciding lap walked");
+                            }
+                        } else if done == all {
+                            self.save(o.ended_ns);
+                            self.replan(offer, "exploration complete");
+                        } else if lap_ended {
                             // A lap ended with arcs still short (poses lost): walk to those
                             // only, not a whole lap again. From where the robot is heading
                             // now (the lap's second state), so that it enters without transit.
@@ -756,6 +766,9 @@ impl Supervisor {
             // E.g. a limb failed while exploring and every arc left is learned already.
             return self.replan(offer, why);
         }
+        // A new exploration: its end may be decided again.
+        self.decide_round = 0;
+        self.status.deciding = None;
         let start = self
             .model
             .state(from as usize)
@@ -788,6 +801,8 @@ impl Supervisor {
         if self.held {
             return;
         }
+        // Planned at the end of exploring: the plan may be decided first (deciding samples).
+        let exploring = self.mode == Mode::Exploring;
         let graph = self.graph();
         let rewards = self.learner.rewards();
         let req = match self.request(&graph) {
@@ -849,6 +864,9 @@ impl Supervisor {
             }
             Ok((p, risk_sigma)) => {
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
+                if exploring && self.decide(offer, &graph, &rewards, &req, &p) {
+                    return;
+                }
                 let planned = [p.objective.dx, p.objective.dy, p.objective.dtheta];
                 self.mode = Mode::Walking;
                 self.offer_gait(
@@ -914,6 +932,10 @@ impl Supervisor {
         match GaitProgram::new(generation, kind, gait, graph, self.stuck(), planned) {
             Ok(program) => {
                 offer.offer(Box::new(program));
+                if kind != GaitKind::Explore {
+                    // A task gait or a route: nothing is being decided any more.
+                    self.status.deciding = None;
+                }
                 self.gait = Some((gait.clone(), graph.clone()));
                 let m = self.model.limbs();
                 let summary = PlanSummary {
@@ -966,6 +988,7 @@ impl Supervisor {
             self.offer_stop_program(offer);
         }
         self.status.waiting_for_poses = false;
+        self.status.deciding = None;
         self.mode = Mode::Stopped;
         self.status.mode = Mode::Stopped;
         self.stopped_why = Some(why.clone());

@@ -338,6 +338,7 @@ impl Supervisor {
         self.status.mode = Mode::Stopped;
         // A stop while exploring waits for the camera: the camera coming up moves nothing.
         self.status.waiting_for_poses = false;
+        self.status.deciding = None;
         self.drift = None;
         info!("stopped by the operator: standing relaxed at the next boundary");
         self.update_nav_status();
