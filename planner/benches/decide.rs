@@ -6,6 +6,10 @@
 //! - **same budget, even**: as many extra samples as deciding took, spread over every arc in
 //!   turn (so that deciding is judged against more data, not only against less).
 //!
+//! Deciding here samples exactly the arcs `challenge` names; the daemon walks a closed walk
+//! covering them, which also samples the transitions that connect them, so its extra
+//! transitions are more than the extra samples counted here.
+//!
 //! Regret is the true optimum's J (the plan on the true table) less the chosen gait's true J,
 //! on the objective's component (in its direction); a gait that breaks a bound in truth is
 //! counted apart ("broke": deciding does not aim at that, `learning.risk_z` does), and its
@@ -256,6 +260,21 @@ fn report(name: &str, outcomes: &[Outcome], arcs: usize) {
             broke
         );
     }
+    // Like for like: the seeds where no policy's gait breaks a bound in truth.
+    let kept: Vec<&Outcome> = outcomes
+        .iter()
+        .filter(|o| !o.broke.iter().any(|b| *b))
+        .collect();
+    let kept_mean =
+        |i: usize| kept.iter().map(|o| o.regret[i]).sum::<f64>() / kept.len().max(1) as f64;
+    println!(
+        "on the {} seeds where every policy's gait keeps its bounds in truth: mean regret {:.3}, \
+         {:.3}, {:.3}",
+        kept.len(),
+        kept_mean(0),
+        kept_mean(1),
+        kept_mean(2)
+    );
     let mut extra: Vec<f64> = outcomes.iter().map(|o| f64::from(o.extra)).collect();
     let decided = outcomes.iter().filter(|o| o.rounds > 0).count();
     println!(
@@ -276,9 +295,12 @@ fn report(name: &str, outcomes: &[Outcome], arcs: usize) {
         }
     };
     println!(
-        "mean regret, deciding / after exploring: {}; deciding / same budget even: {}",
+        "mean regret, deciding / after exploring: {}; deciding / same budget even: {} (on the \
+         seeds that keep their bounds: {}, {})",
         ratio(means[1], means[0]),
-        ratio(means[1], means[2])
+        ratio(means[1], means[2]),
+        ratio(kept_mean(1), kept_mean(0)),
+        ratio(kept_mean(1), kept_mean(2))
     );
 }
 

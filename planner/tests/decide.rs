@@ -53,10 +53,10 @@ fn a_gait_the_means_put_just_past_a_bound_challenges_the_plan_until_its_arcs_are
         .unwrap()
         .expect("the 5.0 gait is within the uncertainty");
     assert!(c.plan.objective.dx > 4.5, "{:?}", c.plan.objective);
-    // One more lap of the cycle, each of its arcs valued pessimistically (the plan uses them):
-    // 1.0 less 3 x 0.058.
+    // One more lap of the cycle: 1.0 on the means, plus one spread (0.058) of each of its three
+    // arcs in its favour.
     assert!(
-        (c.gain - (1.0 - 3.0 * (0.01f64 / 3.0).sqrt())).abs() < 1e-6,
+        (c.gain - (1.0 + 3.0 * (0.01f64 / 3.0).sqrt())).abs() < 1e-6,
         "{}",
         c.gain
     );

@@ -1,27 +1,28 @@
 //! Does the choice of gait depend on arcs the robot knows too little (issue 13 item 4)? If so,
 //! which arcs would decide it?
 //!
-//! The chosen gait (the incumbent I) is put against the best challenger its uncertainty allows.
-//! With mu_a the learned mean of arc a, v_a the variance of that mean, z the confidence, and the
-//! objective's sign s (+1 when maximising):
+//! The chosen gait (the incumbent I) is put against the best challenger C its uncertainty allows.
+//! With mu_a the learned mean of arc a, v_a the variance of that mean, z the confidence, the
+//! objective's sign s (+1 when maximising) and u_G(a) how often gait G uses arc a:
 //!
-//! - every arc I uses is valued pessimistically, mu_a - s z sqrt(v_a), every other arc
-//!   optimistically, mu_a + s z sqrt(v_a), on the objective's component;
-//! - the bounds are widened by z sigma_J of the challenger (a gait the means put just outside a
-//!   bound may be inside it in truth), found as in [`super::risk`]: the margins only grow, at
-//!   most [`super::risk::MAX_ROUNDS`] plans;
-//! - the challenger C is the plan on that table. I itself is one of its candidates (it keeps its
-//!   bounds without widening), so C's value there is at least I's.
+//! - **The gain** of C over I is the most C could beat I by if every arc the two use a different
+//!   number of times were off by z standard deviations in C's favour:
+//!   s sum (u_C - u_I) mu_a + z sum |u_C - u_I| sqrt(v_a), on the objective's component. Arcs
+//!   the two use equally count the same in both and decide nothing.
+//! - **The search** for C plans on a duel table: every arc I uses valued pessimistically,
+//!   mu_a - s z sqrt(v_a), every other arc optimistically, mu_a + s z sqrt(v_a). That is the gain
+//!   exactly for a challenger that uses I's arcs at most as often as I does; one that uses them
+//!   more is under-valued by the search (the exact value is piecewise linear in the uses, which a
+//!   single value per arc cannot hold), but its gain is computed exactly.
+//! - **The bounds** are widened by z sigma_J of the challenger (a gait the means put just outside
+//!   a bound may be inside it in truth), found as in [`super::risk`]: the margins only grow, at
+//!   most [`super::risk::MAX_ROUNDS`] plans. A challenger must keep the bounds within its own
+//!   z sigma_J.
 //!
-//! The gain is C's value less I's on that table: sum over arcs of (u_C(a) - u_I(a)) times the
-//! arc's value there, the most C could beat I by if every arc they use differently were off by
-//! z standard deviations in C's favour. When it is small (the caller's threshold), no plausible
-//! error in the table changes the decision. When it is large, the arcs with u_C(a) != u_I(a) are
-//! the ones whose samples decide; arcs the two share count the same in both and decide nothing.
-//!
-//! The per-arc spread sum u sqrt(v) is a linear stand-in for sigma_J (it is >= sigma_J), so the
-//! challenger is, if anything, too optimistic: the caller samples a little more than needed,
-//! never less.
+//! When the gain is small (the caller's threshold), no plausible error in the table changes the
+//! decision. When it is large, the arcs with u_C(a) != u_I(a) are the ones whose samples decide.
+//! The per-arc spread sum |u_C - u_I| sqrt(v) is a linear stand-in for the standard deviation of
+//! the difference (it is >= it), so the gain errs towards sampling, not against it.
 
 use super::risk::{MAX_ROUNDS, RiskError, circulation_sigma, set, tightened};
 use super::{Plan, PlanError, PlanRequest, plan};
@@ -36,7 +37,7 @@ pub struct Challenge {
     /// The challenger's plan, its `objective` J on the learned means.
     pub plan: Plan,
     /// How much more the challenger could make than the incumbent in the objective's direction
-    /// (>= 0): its optimistic value less the incumbent's pessimistic one.
+    /// if every arc the two use differently were off by z standard deviations in its favour.
     pub gain: f64,
     /// The arcs the two gaits use a different number of times, the largest uncertainty on the
     /// objective's component (|u_C - u_I| sqrt(v)) first.
@@ -92,7 +93,6 @@ pub fn challenge(
             .sum::<f64>()
             * sign
     };
-    let held = value(incumbent);
     let t0 = std::time::Instant::now();
     let mut margins = Reward::ZERO;
     let mut best: Option<(f64, Plan)> = None;
@@ -149,18 +149,23 @@ pub fn challenge(
         }
         margins = needed;
     }
-    let Some((v, challenger)) = best else {
+    let Some((_, challenger)) = best else {
         return Ok(None);
     };
-    let gain = v - held;
-    let mut arcs: Vec<(f64, Transition)> = graph
-        .transitions()
-        .into_iter()
-        .filter_map(|t| {
-            let d = challenger.circulation.uses(t).abs_diff(incumbent.uses(t));
-            (d > 0).then(|| (f64::from(d) * variance(t).get(oc).sqrt(), t))
-        })
-        .collect();
+    // The exact gain of the challenger found: the difference on the means, plus z spreads of
+    // every arc the two use differently.
+    let mut gain = 0.0;
+    let mut arcs: Vec<(f64, Transition)> = Vec::new();
+    for t in graph.transitions() {
+        let (uc, ui) = (challenger.circulation.uses(t), incumbent.uses(t));
+        if uc == ui {
+            continue;
+        }
+        let mu = rewards.mean(t).map_or(0.0, |m| m.get(oc));
+        let spread = f64::from(uc.abs_diff(ui)) * variance(t).get(oc).sqrt();
+        gain += sign * (f64::from(uc) - f64::from(ui)) * mu + z * spread;
+        arcs.push((spread, t));
+    }
     if arcs.is_empty() || gain <= TOLERANCE {
         return Ok(None);
     }
