@@ -362,14 +362,19 @@ fn exploring_ends_by_sampling_the_arcs_the_choice_of_gait_depends_on() {
             )
         })
         .collect();
+    // The lap may be entered anywhere in its walk; once it is over (the next lap, or the
+    // gait), every arc it named has its second sample.
+    assert!(w.run_until(120.0, |s| {
+        s.status().deciding.as_ref().is_none_or(|d| d.round > 1)
+    }));
+    for &(f, t) in &decided {
+        assert!(w.sup.learner().get(f, t).unwrap().count >= 2, "{f}->{t}");
+    }
     assert!(
         w.run_until(120.0, |s| s.mode() == Mode::Walking),
         "deciding did not end: {:?}",
         w.sup.status()
     );
-    for &(f, t) in &decided {
-        assert!(w.sup.learner().get(f, t).unwrap().count >= 2, "{f}->{t}");
-    }
     let st = w.sup.status().clone();
     assert!(st.deciding.is_none());
     assert!((1..=3).contains(&st.deciding_laps), "{}", st.deciding_laps);
@@ -402,6 +407,40 @@ fn exploring_ends_by_sampling_the_arcs_the_choice_of_gait_depends_on() {
         samples(&w.sup)
     );
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_fault_or_a_stop_during_a_deciding_lap_ends_it() {
+    for stop in [false, true] {
+        let dir = temp_dir(if stop { "decide-stop" } else { "decide-fault" });
+        let mut cfg = config(&dir, false);
+        cfg.learning.decide_margin = 0.0;
+        let mut w = World::new(cfg);
+        assert!(w.run_until(120.0, |s| s.status().deciding.is_some()));
+        let laps = w.sup.status().deciding_laps;
+        if stop {
+            w.sup.stop_walking(&mut w.offer);
+            assert_eq!(w.sup.mode(), Mode::Stopped);
+        } else {
+            // A robot that lost a limb moves on at once on the table as learned: no detour.
+            w.sup.set_fault(2, &mut w.offer);
+            assert_eq!(w.sup.mode(), Mode::Walking, "{:?}", w.sup.status());
+            assert!(
+                w.sup
+                    .status()
+                    .plan
+                    .as_ref()
+                    .unwrap()
+                    .stuck_limbs
+                    .contains(&2)
+            );
+        }
+        w.run_until(10.0, |_| false);
+        let st = w.sup.status();
+        assert!(st.deciding.is_none(), "{st:?}");
+        assert_eq!(st.deciding_laps, laps);
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
 
 #[test]

@@ -8,7 +8,10 @@
 //! laps after each exploration. Then the robot walks the plan.
 //!
 //! Only at the end of exploring: a re-plan after a fault or a task change walks at once (a
-//! robot that lost a limb should move on, not detour), on the table as learned.
+//! robot that lost a limb should move on, not detour), on the table as learned. With
+//! learning.risk_z the challenger keeps the bounds the plan kept (tightened by its margins);
+//! with learning.risk_kappa the plan was chosen on a penalised objective, but deciding compares
+//! on the means.
 
 use super::Supervisor;
 use crate::protocol::DecidingStatus;
@@ -17,11 +20,53 @@ use planner::graph::{Graph, Transition};
 use planner::optimize::decide::{Challenge, challenge};
 use planner::optimize::{Plan, PlanRequest};
 use planner::rewards::{Reward, Rewards};
+use planner::task::{Bound, Bounds};
+use softgait_rt::events::Observation;
 use softgait_rt::program::{GaitKind, GaitProgram};
 use softgait_rt::slot::Offer;
 use tracing::{info, warn};
 
+/// A deciding lap under way: the loop may enter its walk anywhere (it takes a new gait at the
+/// boundary after the one it is heading to), so the lap is over once it walked as many arcs of
+/// the walk as the walk has, every arc once, not at the walk's first period end.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct DecidingLap {
+    generation: u64,
+    len: usize,
+    walked: usize,
+}
+
+impl DecidingLap {
+    /// Counts `o` if it is an arc of the lap's walk (not a transit onto it); true when the lap
+    /// is walked.
+    pub(super) fn walked(&mut self, o: &Observation) -> bool {
+        if o.generation == self.generation && o.walk_pos.is_some() {
+            self.walked += 1;
+        }
+        self.walked >= self.len
+    }
+}
+
+/// The bounds tightened by risk margins (each >= 0, and kept by the plan that has them).
+pub(super) fn tightened(b: Bounds, m: Reward) -> Bounds {
+    let t = |b: Bound, m: f64| Bound {
+        lo: b.lo + m,
+        hi: b.hi - m,
+    };
+    Bounds {
+        x: t(b.x, m.dx),
+        y: t(b.y, m.dy),
+        theta: t(b.theta, m.dtheta),
+    }
+}
+
 impl Supervisor {
+    /// Nothing is being decided (any more): no lap under way, none in the status.
+    pub(super) fn end_deciding(&mut self) {
+        self.deciding_lap = None;
+        self.status.deciding = None;
+    }
+
     /// Whether the plan `p` (of `req` on `rewards`) is to be decided first; if so, the deciding
     /// lap was offered and the mode stays Exploring.
     pub(super) fn decide(
@@ -126,6 +171,11 @@ impl Supervisor {
             return true;
         }
         self.status.deciding_laps += 1;
+        self.deciding_lap = Some(DecidingLap {
+            generation: self.plan.as_ref().map_or(0, |p| p.generation),
+            len: gait.len(),
+            walked: 0,
+        });
         info!(
             round = status.round,
             arcs = %status.arcs.join(" "),

@@ -116,6 +116,8 @@ pub struct Supervisor {
     transition_fresh: bool,
     /// Deciding laps walked since exploring last completed (see [`deciding`]).
     decide_round: u32,
+    /// The deciding lap under way.
+    deciding_lap: Option<deciding::DecidingLap>,
 }
 
 impl Supervisor {
@@ -198,6 +200,7 @@ impl Supervisor {
             poses_live: false,
             transition_fresh: false,
             decide_round: 0,
+            deciding_lap: None,
             state_dir,
             cfg,
         };
@@ -501,15 +504,15 @@ impl Supervisor {
                             && self.plan.as_ref().is_some_and(|p| {
                                 p.generation == o.generation && p.kind == PlanKind::Explore
                             });
-                        if self.status.deciding.is_some() {
+                        if let Some(lap) = self.deciding_lap.as_mut() {
                             // A deciding lap is walked whole, then the task planned again.
-                            if lap_ended {
+                            if lap.walked(&o) {
                                 self.save(o.ended_ns);
-                                self.replan(offer, "deciding lap walked");
+                                self.plan_task(offer, "deciding lap walked", true);
                             }
                         } else if done == all {
                             self.save(o.ended_ns);
-                            self.replan(offer, "exploration complete");
+                            self.plan_task(offer, "exploration complete", true);
                         } else if lap_ended {
                             // A lap ended with arcs still short (poses lost): walk to those
                             // only, not a whole lap again. From where the robot is heading
@@ -704,6 +707,7 @@ impl Supervisor {
             // mode to return to is kept for when a limb recovers.
             self.status.mode = Mode::Stopped;
             self.status.last_error = Some(ALL_FAULTED.into());
+            self.end_deciding();
             warn!(mode = Mode::Stopped.name(), "{ALL_FAULTED}");
             return;
         }
@@ -737,6 +741,7 @@ impl Supervisor {
             // table that was never learned.
             self.mode = Mode::Exploring;
             self.status.mode = Mode::Stopped;
+            self.end_deciding();
             self.status.last_error = Some(ALL_FAULTED.into());
             warn!(mode = Mode::Stopped.name(), why, "{ALL_FAULTED}");
             return;
@@ -768,7 +773,7 @@ impl Supervisor {
         }
         // A new exploration: its end may be decided again.
         self.decide_round = 0;
-        self.status.deciding = None;
+        self.end_deciding();
         let start = self
             .model
             .state(from as usize)
@@ -795,14 +800,20 @@ impl Supervisor {
 
     /// Plans the task on the current graph with the current estimates and offers the gait.
     fn replan(&mut self, offer: &mut Offer<GaitProgram>, why: &str) {
+        self.plan_task(offer, why, false);
+    }
+
+    /// [`Self::replan`]; `may_decide`: planned as exploring ends (from scratch, after a drift,
+    /// or after a deciding lap), so the plan may be decided first ([`deciding`]). A re-plan after
+    /// a fault or a task change walks at once.
+    fn plan_task(&mut self, offer: &mut Offer<GaitProgram>, why: &str, may_decide: bool) {
         if self.mode == Mode::Navigating {
             return self.nav_stop_and_replan(offer, why);
         }
         if self.held {
             return;
         }
-        // Planned at the end of exploring: the plan may be decided first (deciding samples).
-        let exploring = self.mode == Mode::Exploring;
+        let may_decide = may_decide && self.mode == Mode::Exploring;
         let graph = self.graph();
         let rewards = self.learner.rewards();
         let req = match self.request(&graph) {
@@ -826,12 +837,12 @@ impl Supervisor {
         let planned = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             if risk == Risk::NONE {
                 plan(&graph, &rewards, &req)
-                    .map(|p| (p, None))
+                    .map(|p| (p, None, Reward::ZERO))
                     .map_err(|e| e.to_string())
             } else {
                 // Bounds that hold in truth with probability Phi(z), not only on the means.
                 plan_with_risk(&graph, &rewards, &variance, &req, risk)
-                    .map(|r| (r.plan, Some(r.sigma)))
+                    .map(|r| (r.plan, Some(r.sigma), r.margins))
                     .map_err(|e| e.to_string())
             }
         }));
@@ -848,7 +859,7 @@ impl Supervisor {
             }
         };
         match planned {
-            Ok((p, risk_sigma)) if p.gait.is_empty() => {
+            Ok((p, risk_sigma, _)) if p.gait.is_empty() => {
                 self.stop(
                     offer,
                     match risk_sigma {
@@ -862,10 +873,17 @@ impl Supervisor {
                     },
                 );
             }
-            Ok((p, risk_sigma)) => {
+            Ok((p, risk_sigma, margins)) => {
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
-                if exploring && self.decide(offer, &graph, &rewards, &req, &p) {
-                    return;
+                if may_decide {
+                    // Like for like: the challenger keeps the bounds the plan kept (tightened
+                    // by its risk margins), in what is left of the task's time limit.
+                    let mut dreq = req.clone();
+                    dreq.bounds = deciding::tightened(req.bounds, margins);
+                    dreq.time_limit_s = (req.time_limit_s - ms / 1e3).max(0.0);
+                    if self.decide(offer, &graph, &rewards, &dreq, &p) {
+                        return;
+                    }
                 }
                 let planned = [p.objective.dx, p.objective.dy, p.objective.dtheta];
                 self.mode = Mode::Walking;
@@ -933,8 +951,8 @@ impl Supervisor {
             Ok(program) => {
                 offer.offer(Box::new(program));
                 if kind != GaitKind::Explore {
-                    // A task gait or a route: nothing is being decided any more.
-                    self.status.deciding = None;
+                    // A task gait: nothing is being decided any more.
+                    self.end_deciding();
                 }
                 self.gait = Some((gait.clone(), graph.clone()));
                 let m = self.model.limbs();
@@ -988,7 +1006,7 @@ impl Supervisor {
             self.offer_stop_program(offer);
         }
         self.status.waiting_for_poses = false;
-        self.status.deciding = None;
+        self.end_deciding();
         self.mode = Mode::Stopped;
         self.status.mode = Mode::Stopped;
         self.stopped_why = Some(why.clone());

@@ -318,6 +318,7 @@ impl Supervisor {
         info!(goal = ?[goal.x, goal.y], tolerance = self.nav.tolerance, "navigating");
         self.mode = Mode::Navigating;
         self.status.mode = Mode::Navigating;
+        self.end_deciding();
         self.drift = None;
         self.nav_offer_stop(
             offer,
@@ -338,7 +339,7 @@ impl Supervisor {
         self.status.mode = Mode::Stopped;
         // A stop while exploring waits for the camera: the camera coming up moves nothing.
         self.status.waiting_for_poses = false;
-        self.status.deciding = None;
+        self.end_deciding();
         self.drift = None;
         info!("stopped by the operator: standing relaxed at the next boundary");
         self.update_nav_status();
