@@ -468,14 +468,7 @@ fn with_risk_z_the_gait_keeps_its_bounds_by_the_learned_uncertainty() {
         .collect();
     let gait =
         planner::gait::Gait::from_walk(walk, &planner::graph::Graph::complete(model)).unwrap();
-    let var = |t: planner::graph::Transition| {
-        let v = w
-            .sup
-            .learner()
-            .mean_variance(t.from.index(), t.to.index())
-            .unwrap();
-        planner::rewards::Reward::new(v[0], v[1], v[2])
-    };
+    let var = |t: planner::graph::Transition| w.sup.learner().mean_variance_of(t);
     let sigma = planner::optimize::risk::circulation_sigma(&gait.circulation(), &var);
     assert!(sigma.dy > 0.0);
     assert!(

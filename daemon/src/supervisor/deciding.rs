@@ -83,12 +83,7 @@ impl Supervisor {
         }
         let z = l.decide_z;
         let learner = &self.learner;
-        let variance = |t: Transition| {
-            let v = learner
-                .mean_variance(t.from.index(), t.to.index())
-                .unwrap_or([0.0; 3]);
-            Reward::new(v[0], v[1], v[2])
-        };
+        let variance = |t: Transition| learner.mean_variance_of(t);
         // The solver is a dependency: a panic in it must not take the supervisor thread down;
         // the plan is then walked undecided.
         let found = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {

@@ -476,6 +476,13 @@ impl Learner {
         }))
     }
 
+    /// [`Self::mean_variance`] of arc t as a reward (0 for an arc with no estimate), as the
+    /// planner's risk-aware and deciding plans take it.
+    pub fn mean_variance_of(&self, t: Transition) -> Reward {
+        self.mean_variance(t.from.index(), t.to.index())
+            .map_or(Reward::ZERO, |v| Reward::new(v[0], v[1], v[2]))
+    }
+
     /// What the estimates predict for one period of `gait` (see [`super::drift`] for why this
     /// variance): J(L) = the sum over the walk of the arcs' means, and per component
     ///   sigma^2 = sum over the walk of s_i^2  +  sum over the arcs of (u_i s_i)^2 / n_i,

@@ -828,12 +828,7 @@ impl Supervisor {
             kappa: self.cfg.learning.risk_kappa,
         };
         let learner = &self.learner;
-        let variance = |t: Transition| {
-            let v = learner
-                .mean_variance(t.from.index(), t.to.index())
-                .unwrap_or([0.0; 3]);
-            Reward::new(v[0], v[1], v[2])
-        };
+        let variance = |t: Transition| learner.mean_variance_of(t);
         let planned = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             if risk == Risk::NONE {
                 plan(&graph, &rewards, &req)

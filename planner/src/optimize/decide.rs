@@ -24,11 +24,13 @@
 //! The per-arc spread sum |u_C - u_I| sqrt(v) is a linear stand-in for the standard deviation of
 //! the difference (it is >= it), so the gain errs towards sampling, not against it.
 
-use super::risk::{MAX_ROUNDS, RiskError, circulation_sigma, set, tightened};
+use super::risk::{
+    MAX_ROUNDS, RiskError, checked_variance, circulation_sigma, set, shifted, tightened,
+};
 use super::{Plan, PlanError, PlanRequest, plan};
 use crate::gait::Circulation;
 use crate::graph::{Graph, Transition};
-use crate::rewards::{ArcStats, Component, Reward, Rewards};
+use crate::rewards::{Component, Reward, Rewards};
 use crate::task::TOLERANCE;
 
 /// The best challenger to a chosen gait, and the arcs that would decide between them.
@@ -63,27 +65,12 @@ pub fn challenge(
     // The duel table: the incumbent's arcs pessimistic, every other arc optimistic.
     let mut duel = rewards.clone();
     for t in graph.transitions() {
-        let v = variance(t);
-        if ![v.dx, v.dy, v.dtheta]
-            .iter()
-            .all(|x| x.is_finite() && *x >= 0.0)
-        {
-            return Err(RiskError::BadVariance(crate::gait::transition_name(
-                &rewards.model(),
-                t,
-            )));
-        }
+        let v = checked_variance(variance, rewards, t)?;
         let Some(stats) = rewards.get(t) else {
             continue;
         };
         let toward = if incumbent.uses(t) > 0 { -1.0 } else { 1.0 };
-        let mut mean = stats.mean();
-        let moved_to = mean.get(oc) + toward * sign * z * v.get(oc).sqrt();
-        set(&mut mean, oc, moved_to);
-        let moved = match stats.variance() {
-            Some(var) => ArcStats::with_variance(mean, stats.count(), var),
-            None => ArcStats::from_mean(mean, stats.count()),
-        };
+        let moved = shifted(stats, oc, toward * sign * z * v.get(oc).sqrt());
         duel.set(t, moved)
             .map_err(|e| PlanError::BadRequest(e.to_string()))?;
     }

@@ -111,30 +111,11 @@ pub fn plan_with_risk(
     // standard deviations; the others as learned (the bounds use the means plus margins).
     let mut penalised = rewards.clone();
     for t in graph.transitions() {
-        let v = variance(t);
-        if ![v.dx, v.dy, v.dtheta]
-            .iter()
-            .all(|x| x.is_finite() && *x >= 0.0)
-        {
-            return Err(RiskError::BadVariance(crate::gait::transition_name(
-                &rewards.model(),
-                t,
-            )));
-        }
+        let v = checked_variance(variance, rewards, t)?;
         if risk.kappa > 0.0
             && let Some(stats) = rewards.get(t)
         {
-            let mut mean = stats.mean();
-            let shift = sign * risk.kappa * v.get(oc).sqrt();
-            match oc {
-                Component::X => mean.dx -= shift,
-                Component::Y => mean.dy -= shift,
-                Component::Theta => mean.dtheta -= shift,
-            }
-            let moved = match stats.variance() {
-                Some(var) => ArcStats::with_variance(mean, stats.count(), var),
-                None => ArcStats::from_mean(mean, stats.count()),
-            };
+            let moved = shifted(stats, oc, -sign * risk.kappa * v.get(oc).sqrt());
             penalised
                 .set(t, moved)
                 .map_err(|e| PlanError::BadRequest(e.to_string()))?;
@@ -296,6 +277,37 @@ pub fn plan_with_risk(
                 hi: b.hi,
             })
         }
+    }
+}
+
+/// Arc t's variance, refused (by the arc's name) unless every component is finite and >= 0.
+pub(super) fn checked_variance(
+    variance: &dyn Fn(Transition) -> Reward,
+    rewards: &Rewards,
+    t: Transition,
+) -> Result<Reward, RiskError> {
+    let v = variance(t);
+    if [v.dx, v.dy, v.dtheta]
+        .iter()
+        .all(|x| x.is_finite() && *x >= 0.0)
+    {
+        Ok(v)
+    } else {
+        Err(RiskError::BadVariance(crate::gait::transition_name(
+            &rewards.model(),
+            t,
+        )))
+    }
+}
+
+/// `stats` with component c of its mean moved by `by`; its count and variance kept.
+pub(super) fn shifted(stats: &ArcStats, c: Component, by: f64) -> ArcStats {
+    let mut mean = stats.mean();
+    let moved_to = mean.get(c) + by;
+    set(&mut mean, c, moved_to);
+    match stats.variance() {
+        Some(var) => ArcStats::with_variance(mean, stats.count(), var),
+        None => ArcStats::from_mean(mean, stats.count()),
     }
 }
 
