@@ -20,7 +20,6 @@ use planner::graph::{Graph, Transition};
 use planner::optimize::decide::{Challenge, challenge};
 use planner::optimize::{Plan, PlanRequest};
 use planner::rewards::{Reward, Rewards};
-use planner::task::{Bound, Bounds};
 use softgait_rt::events::Observation;
 use softgait_rt::program::{GaitKind, GaitProgram};
 use softgait_rt::slot::Offer;
@@ -44,19 +43,6 @@ impl DecidingLap {
             self.walked += 1;
         }
         self.walked >= self.len
-    }
-}
-
-/// The bounds tightened by risk margins (each >= 0, and kept by the plan that has them).
-pub(super) fn tightened(b: Bounds, m: Reward) -> Bounds {
-    let t = |b: Bound, m: f64| Bound {
-        lo: b.lo + m,
-        hi: b.hi - m,
-    };
-    Bounds {
-        x: t(b.x, m.dx),
-        y: t(b.y, m.dy),
-        theta: t(b.theta, m.dtheta),
     }
 }
 

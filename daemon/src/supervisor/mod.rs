@@ -874,7 +874,8 @@ impl Supervisor {
                     // Like for like: the challenger keeps the bounds the plan kept (tightened
                     // by its risk margins), in what is left of the task's time limit.
                     let mut dreq = req.clone();
-                    dreq.bounds = deciding::tightened(req.bounds, margins);
+                    dreq.bounds =
+                        planner::optimize::risk::tightened(&req, margins).unwrap_or(req.bounds);
                     dreq.time_limit_s = (req.time_limit_s - ms / 1e3).max(0.0);
                     if self.decide(offer, &graph, &rewards, &dreq, &p) {
                         return;

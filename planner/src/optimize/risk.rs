@@ -313,7 +313,7 @@ pub(super) fn shifted(stats: &ArcStats, c: Component, by: f64) -> ArcStats {
 
 /// The request's bounds tightened by the margins (widened, for negative ones); None when one
 /// leaves nothing.
-pub(super) fn tightened(req: &PlanRequest, margins: Reward) -> Option<crate::task::Bounds> {
+pub fn tightened(req: &PlanRequest, margins: Reward) -> Option<crate::task::Bounds> {
     let mut out = req.bounds;
     for c in Component::ALL {
         let b = req.bounds.get(c);
